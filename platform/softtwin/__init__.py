@@ -1,0 +1,1 @@
+"""softtwin: live 3D twins of sensorized soft robots, recordable and replayable."""

@@ -1,0 +1,2 @@
+from softtwin.cli.main import main
+raise SystemExit(main())
