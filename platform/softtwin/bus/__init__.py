@@ -1,0 +1,1 @@
+"""The Zenoh bus: sessions from CLI flags, attachments, stage nodes, diagnostics."""

@@ -1,0 +1,120 @@
+"""A stage node: subscribe, decode, `step`, encode, publish, diagnostics about once a second.
+
+The core is any object with `step(message: dict) -> dict | None`; the node is
+the only part that knows about Zenoh, so the same core runs live, in one
+process for all stages, or offline over a recording.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import zenoh
+
+from softtwin import keys
+from softtwin.bus.diagnostics import StageCounters
+from softtwin.bus.publisher import StreamPublisher
+
+log = logging.getLogger(__name__)
+
+
+class StageCore(Protocol):
+    def step(self, message: dict) -> dict | None: ...
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What a node wires: its name and the streams it reads and writes."""
+
+    name: str
+    input_stream: str
+    output_stream: str
+
+    def __post_init__(self) -> None:
+        keys.stream(self.input_stream)
+        keys.stream(self.output_stream)
+        keys.diag_key("check", self.name)
+
+
+class StageNode:
+    """Runs one stage core for one robot on the bus."""
+
+    def __init__(self, session: zenoh.Session, spec: StageSpec, core: StageCore, robot: str, registry,
+                 clock_ns: Callable[[], int] = time.time_ns, diag_period_s: float = 1.0) -> None:
+        self.spec = spec
+        self.robot = robot
+        self._core = core
+        self._registry = registry
+        self._clock_ns = clock_ns
+        self._diag_period_s = diag_period_s
+        self.in_type = keys.stream(spec.input_stream).type_name
+        self.out_type = keys.stream(spec.output_stream).type_name
+        self.counters = StageCounters(spec.name, robot)
+        self._step_lock = threading.Lock()
+        self._out = StreamPublisher(session, keys.data_key(robot, spec.output_stream), self.out_type, registry)
+        self._diag = StreamPublisher(session, keys.diag_key(robot, spec.name), keys.DIAG_TYPE, registry)
+        self._stop = threading.Event()
+        self._diag_thread = threading.Thread(target=self._diag_loop, name=f"diag-{spec.name}", daemon=True)
+        self._diag_thread.start()
+        self._sub = session.declare_subscriber(keys.data_key(robot, spec.input_stream), self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self.counters.record_in()
+        try:
+            message = self._registry.decode(self.in_type, sample.payload.to_bytes())
+        except ValueError as exc:
+            self.counters.record_decode_error()
+            log.warning("%s: undecodable %s on %s: %s", self.spec.name, self.in_type, sample.key_expr, exc)
+            return
+        t0 = time.perf_counter_ns()
+        try:
+            with self._step_lock:
+                out = self._core.step(message)
+        except Exception:
+            self.counters.record_step_error()
+            log.exception("%s: step failed", self.spec.name)
+            return
+        step_us = (time.perf_counter_ns() - t0) / 1e3
+        if out is None:
+            self.counters.record_no_output(step_us)
+            return
+        try:
+            self._out.put(out)
+        except ValueError:
+            self.counters.record_step_error()
+            log.exception("%s: output does not encode as %s", self.spec.name, self.out_type)
+            return
+        self.counters.record_out(step_us, self._latency_us(out))
+
+    def _latency_us(self, out: dict) -> float | None:
+        stamp = out.get("header", {}).get("stamp")
+        if not stamp:
+            return None
+        return (self._clock_ns() - (int(stamp["sec"]) * 1_000_000_000 + int(stamp["nanosec"]))) / 1e3
+
+    def _diag_loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self._diag_period_s):
+            now = time.monotonic()
+            body = self.counters.snapshot(now - last)
+            last = now
+            body["header"] = {"stamp": _stamp(self._clock_ns()), "frame_id": self.robot}
+            try:
+                self._diag.put(body)
+            except Exception:
+                log.exception("%s: diagnostics not published", self.spec.name)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._sub.undeclare()
+        self._diag_thread.join(timeout=2)
+        self._out.close()
+        self._diag.close()
+
+
+def _stamp(t_ns: int) -> dict:
+    return {"sec": t_ns // 1_000_000_000, "nanosec": t_ns % 1_000_000_000}

@@ -1,0 +1,59 @@
+"""`softtwin bench ...`: run a benchmark and print its figures (and JSON with --json)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="bench", metavar="BENCH")
+    sub.required = True
+    rec = sub.add_parser("record", help="recorder throughput vs bare mcap, replay lateness, seek time, codec")
+    rec.add_argument("--count", type=int, default=300_000, help="64 B messages per run")
+    rec.add_argument("--big-count", type=int, default=400, help="1 MiB messages per run")
+    rec.add_argument("--seek-gb", type=float, default=1.0, help="size of the recording sought into")
+    rec.add_argument("--json", action="store_true")
+    codec = sub.add_parser("codec", help="CDR encode/decode against mcap_ros2")
+    codec.add_argument("--json", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bench == "codec":
+        from softtwin.bench.codec import run_codec_bench
+        results = {"codec": run_codec_bench()}
+    else:
+        from softtwin.bench.codec import run_codec_bench
+        from softtwin.bench.record import run_record_bench
+        results = run_record_bench(args.count, args.big_count, args.seek_gb,
+                                   progress=lambda m: print(m, file=sys.stderr))
+        results["codec"] = run_codec_bench()
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        print(format_results(results))
+    return 0
+
+
+def format_results(results: dict) -> str:
+    lines = []
+    for label, r in results.items():
+        if isinstance(r, dict) and "bare_mcap" in r:
+            b, rec = r["bare_mcap"], r["recorder"]
+            lines.append(f"{label:>10}: recorder {rec['msg_per_s']:>10.0f} msg/s {rec['mb_per_s']:>7.1f} MB/s "
+                         f"(drops {rec['dropped']}, written {rec['written']}/{rec['sent']}) | bare mcap "
+                         f"{b['msg_per_s']:>10.0f} msg/s {b['mb_per_s']:>7.1f} MB/s | ratio {r['ratio']:.2f}")
+    if "replay_1khz" in results:
+        r = results["replay_1khz"]
+        lines.append(f"replay 1 kHz: lateness p50 {r['lateness_p50_us']:.0f} us, p99 {r['lateness_p99_us']:.0f} us, "
+                     f"max {r['lateness_max_us']:.0f} us ({r['received']}/{r['published']} received)")
+    if "seek" in results:
+        r = results["seek"]
+        lines.append(f"seek: {r['seek_to_first_ms']:.1f} ms to the first message in the middle of a "
+                     f"{r['file_gb']:.2f} GB file ({r['messages']} messages, {r['state_keys']} keys re-emitted; "
+                     f"open {r['open_s'] * 1e3:.0f} ms)")
+    if "codec" in results:
+        for name, v in results["codec"].items():
+            lines.append(f"codec {name}: {v:.2f} us" if isinstance(v, (int, float)) else f"codec {name}: {v}")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""The recorder: Zenoh samples to crash-safe, split, indexed MCAP files."""

@@ -1,0 +1,317 @@
+"""The recorder node: Zenoh receive callback -> bounded queue -> one writer thread.
+
+`log_time` is stamped in the receive callback. The queue is bounded in
+messages and bytes; when full, the incoming sample is dropped (drop-newest:
+what is queued is already ordered and closest to being written) and counted
+per key; the counts go on the status key and into `softtwin.stats` of every
+file. Replayed samples (see bus.attachment) are skipped and counted unless
+`record_replayed` is set.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+import uuid
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import zenoh
+
+from softtwin import keys
+from softtwin.bus.attachment import unwrap_replayed
+from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    writer: WriterConfig
+    keyexprs: tuple[str, ...] = (keys.ALL_DATA,)
+    exclude: tuple[str, ...] = ()
+    queue_max_messages: int = 500_000
+    queue_max_bytes: int = 1 << 30
+    record_replayed: bool = False
+    latched_keyexprs: tuple[str, ...] = ()
+    query_latched_timeout_s: float = 0.5
+    status_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.keyexprs:
+            raise ValueError("give at least one key expression to record")
+        for expr in (*self.keyexprs, *self.exclude, *self.latched_keyexprs):
+            try:
+                zenoh.KeyExpr(expr)
+            except Exception:
+                raise ValueError(f"invalid key expression {expr!r}") from None
+        if self.queue_max_messages < 1 or self.queue_max_bytes < 1:
+            raise ValueError("queue bounds must be positive")
+
+
+@dataclass
+class _Command:
+    verb: str
+    done: threading.Event = field(default_factory=threading.Event)
+    result: dict = field(default_factory=dict)
+
+
+class Recorder:
+    """Records what it subscribes to until `stop()`; one session, possibly several split files."""
+
+    def __init__(self, session: zenoh.Session, config: RecorderConfig, registry,
+                 session_metadata: dict[str, str] | None = None,
+                 attachments: list[tuple[str, str, bytes]] = (),
+                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+        self.config = config
+        self._session = session
+        self._clock_ns = clock_ns
+        self.session_id = uuid.uuid4().hex
+        self._include = [zenoh.KeyExpr(e) for e in config.keyexprs]
+        self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
+        self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
+        self._accept: dict[str, bool] = {}
+        self._latched_cache: dict[str, bool] = {}
+        self._queue: deque = deque()
+        self._lock = threading.Lock()
+        self.received: Counter[str] = Counter()
+        self.dropped_queue_full: Counter[str] = Counter()
+        self.skipped_replayed = 0
+        self.decode_errors = 0
+        self._bytes_in = 0
+        self._bytes_out = 0
+        self.queue_high_water = 0
+        self.error: str | None = None
+        self._commands: deque[_Command] = deque()
+        self._stopping = threading.Event()
+        self._started_monotonic = time.monotonic()
+        meta = dict(session_metadata or {})
+        meta.setdefault("config", json.dumps(_config_dict(config), sort_keys=True))
+        self._writer = SessionWriter(config.writer, registry, self.session_id, meta, attachments,
+                                     latched=self._is_latched)
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._thread.start()
+        self._subs = [session.declare_subscriber(e, self._on_sample) for e in config.keyexprs]
+        self._query_latched()
+
+    # -- receive side (zenoh threads) ---------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        log_time_ns = self._clock_ns()
+        key = str(sample.key_expr)
+        accept = self._accept.get(key)
+        if accept is None:
+            accept = self._accept[key] = self._accepts(key)
+        if not accept or sample.kind != zenoh.SampleKind.PUT:
+            return
+        attachment = sample.attachment
+        attachment = attachment.to_bytes() if attachment is not None else None
+        replayed, original = unwrap_replayed(attachment)
+        if replayed:
+            if not self.config.record_replayed:
+                with self._lock:
+                    self.skipped_replayed += 1
+                return
+            attachment = original
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            self.received[key] += 1
+            depth = len(self._queue)
+            if (depth >= self.config.queue_max_messages
+                    or self._bytes_in - self._bytes_out + len(payload) > self.config.queue_max_bytes
+                    or self._stopping.is_set()):
+                self.dropped_queue_full[key] += 1
+                return
+            self._bytes_in += len(payload)
+            self._queue.append((log_time_ns, key, payload, sample.encoding, attachment, sample.timestamp))
+            if depth + 1 > self.queue_high_water:
+                self.queue_high_water = depth + 1
+
+    def _accepts(self, key: str) -> bool:
+        ke = zenoh.KeyExpr(key)
+        return (any(i.intersects(ke) for i in self._include)
+                and not any(x.intersects(ke) for x in self._exclude))
+
+    def _is_latched(self, key: str) -> bool:
+        cached = self._latched_cache.get(key)
+        if cached is None:
+            parsed = keys.parse_data_key(key)
+            cached = False
+            if parsed is not None:
+                try:
+                    cached = keys.stream(parsed[1]).latched
+                except keys.InvalidKey:
+                    cached = False
+            if not cached and self._latched_exprs:
+                ke = zenoh.KeyExpr(key)
+                cached = any(e.intersects(ke) for e in self._latched_exprs)
+            self._latched_cache[key] = cached
+        return cached
+
+    def _query_latched(self) -> None:
+        """Ask queryables (latched publishers, storages) for the current state of what we record."""
+        for expr in self.config.keyexprs:
+            try:
+                replies = self._session.get(expr, timeout=self.config.query_latched_timeout_s)
+                for reply in replies:
+                    if reply.ok is not None:
+                        self._on_sample(reply.ok)
+            except Exception as exc:
+                log.warning("latched state query on %s failed: %s", expr, exc)
+
+    # -- writer thread ------------------------------------------------------
+    def _run(self) -> None:
+        w = self._writer
+        queue = self._queue
+        while True:
+            if self._commands:
+                self._do(self._commands.popleft())
+                if self._stopping.is_set() and not queue:
+                    break
+                continue
+            try:
+                item = queue.popleft()
+            except IndexError:
+                if self._stopping.is_set() and self.error is None and not self._commands:
+                    break
+                if self.error is None:
+                    self._guard(lambda: w.flush_if_due(time.monotonic()))
+                time.sleep(0.002)
+                continue
+            if self.error is not None:
+                self._bytes_out += len(item[2])
+                continue
+            self._guard(lambda: self._write(item))
+            if w.due_split():
+                self._guard(lambda: w.split(self.stats()))
+            self._guard(lambda: w.flush_if_due(time.monotonic()))
+
+    def _write(self, item) -> None:
+        log_time_ns, key, payload, encoding, attachment, timestamp = item
+        self._bytes_out += len(payload)
+        publish_ns = timestamp.get_time_as_ntp64().as_nanos() if timestamp is not None else log_time_ns
+        try:
+            self._writer.write(Received(log_time_ns, key, payload, str(encoding), attachment, publish_ns))
+        except TypeChanged as exc:
+            log.warning("%s", exc)
+
+    def _guard(self, action) -> None:
+        """Run a file operation; an OSError (disk full, unplugged disk) stops writing, keeps the process."""
+        if self.error is not None:
+            return
+        try:
+            action()
+        except OSError as exc:
+            self.error = f"writing stopped: {exc.strerror or exc} ({self._writer.current_path})"
+            log.error("%s", self.error)
+
+    def _do(self, cmd: _Command) -> None:
+        w = self._writer
+        if cmd.verb == "split":
+            if self.error is None:
+                before = list(w.files)
+                self._guard(lambda: w.split(self.stats()))
+                cmd.result = {"finished": [str(p) for p in w.files if p not in before]}
+        elif cmd.verb == "stop":
+            while self._queue and self.error is None:
+                self._guard(lambda: self._write(self._queue.popleft()))
+            files: list[Path] = []
+            try:
+                files = w.finish(self.stats())
+            except OSError as exc:
+                self.error = self.error or f"finalizing failed: {exc.strerror or exc}"
+                log.error("%s", self.error)
+                files = list(w.files)
+            cmd.result = {"files": [str(p) for p in files], "error": self.error}
+        cmd.done.set()
+
+    def _submit(self, verb: str, timeout_s: float = 60.0) -> dict:
+        cmd = _Command(verb)
+        if not self._thread.is_alive():
+            return {"error": "recorder already stopped"}
+        self._commands.append(cmd)
+        if not cmd.done.wait(timeout_s):
+            return {"error": f"{verb} timed out after {timeout_s} s"}
+        return cmd.result
+
+    # -- control ------------------------------------------------------------
+    def split(self) -> dict:
+        return self._submit("split")
+
+    def stop(self) -> dict:
+        """Stop receiving, write what is queued, finalize every file; returns the file list."""
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
+        self._stopping.set()
+        result = self._submit("stop")
+        self._thread.join(timeout=30)
+        return result
+
+    @property
+    def stopped(self) -> bool:
+        return not self._thread.is_alive()
+
+    def stats(self) -> dict[str, str]:
+        """Counters as the string map stored in `softtwin.stats`."""
+        with self._lock:
+            received = dict(self.received)
+            dropped = dict(self.dropped_queue_full)
+            skipped = self.skipped_replayed
+        type_changes = self._writer.type_changes.copy()
+        out = {
+            "received_total": str(sum(received.values())),
+            "written_total": str(self._writer.written_total),
+            "dropped_total": str(sum(dropped.values()) + sum(type_changes.values())),
+            "dropped_queue_full": str(sum(dropped.values())),
+            "dropped_type_change": str(sum(type_changes.values())),
+            "decode_errors": str(self.decode_errors),
+            "skipped_replayed": str(skipped),
+            "queue_high_water": str(self.queue_high_water),
+            "drop_policy": "drop-newest",
+        }
+        for key, n in received.items():
+            out[f"received.{key}"] = str(n)
+        for key, n in dropped.items():
+            out[f"dropped.{key}"] = str(n)
+        for key, n in type_changes.items():
+            out[f"type_change.{key}"] = str(n)
+        if self.error:
+            out["error"] = self.error
+        return out
+
+    def status(self) -> dict:
+        with self._lock:
+            received = sum(self.received.values())
+            dropped = sum(self.dropped_queue_full.values())
+            depth = len(self._queue)
+            queued_bytes = self._bytes_in - self._bytes_out
+        return {
+            "session_id": self.session_id,
+            "recording": not self.stopped and not self._stopping.is_set(),
+            "file": str(self._writer.current_path) if self._writer.current_path else None,
+            "files_finished": [str(p) for p in self._writer.files],
+            "received": received,
+            "written": self._writer.written_total,
+            "dropped": dropped + self._writer.type_changes_total,
+            "queue_depth": depth,
+            "queue_bytes": queued_bytes,
+            "bytes_written": self._writer.bytes_written_closed + self._writer.current_bytes,
+            "uptime_s": time.monotonic() - self._started_monotonic,
+            "error": self.error,
+        }
+
+
+def _config_dict(config: RecorderConfig) -> dict:
+    w = config.writer
+    return {
+        "keyexprs": list(config.keyexprs), "exclude": list(config.exclude), "output": str(w.output),
+        "split_size_bytes": w.split_size_bytes, "split_duration_s": w.split_duration_s,
+        "compression": w.compression, "chunk_size_bytes": w.chunk_size_bytes,
+        "flush_interval_s": w.flush_interval_s, "fsync": w.fsync,
+        "queue_max_messages": config.queue_max_messages, "queue_max_bytes": config.queue_max_bytes,
+        "record_replayed": config.record_replayed, "drop_policy": "drop-newest",
+    }

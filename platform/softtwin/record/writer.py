@@ -1,0 +1,258 @@
+"""The session writer: MCAP files of one session, owned by one thread.
+
+Pure file logic, no Zenoh: the recorder thread hands it received samples.
+Bounded loss on a crash: the open chunk is closed, flushed and fsynced every
+`flush_interval_s`, so a `kill -9` loses at most the samples received in the
+last flush interval plus those still queued.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
+from softtwin.record import layout
+from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
+
+log = logging.getLogger(__name__)
+
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+@dataclass(frozen=True)
+class WriterConfig:
+    output: Path
+    split_size_bytes: int | None = None
+    split_duration_s: float | None = None
+    compression: str = "zstd"
+    chunk_size_bytes: int = 256 * 1024
+    flush_interval_s: float = 1.0
+    fsync: bool = True
+
+    def __post_init__(self) -> None:
+        if self.compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}")
+        if self.split_size_bytes is not None and self.split_size_bytes < 64 * 1024:
+            raise ValueError("split size must be at least 64 KiB")
+        if self.split_duration_s is not None and self.split_duration_s <= 0:
+            raise ValueError("split duration must be positive")
+        if not 1024 <= self.chunk_size_bytes <= 64 * 1024 * 1024:
+            raise ValueError("chunk size must be between 1 KiB and 64 MiB")
+        if not 0 < self.flush_interval_s <= 60:
+            raise ValueError("flush interval must be in (0, 60] s")
+
+    @property
+    def splits(self) -> bool:
+        return self.split_size_bytes is not None or self.split_duration_s is not None
+
+
+@dataclass(frozen=True)
+class Received:
+    """One Zenoh sample as the receive callback saw it (conversions done later, off the callback)."""
+
+    log_time_ns: int
+    key: str
+    payload: bytes
+    encoding: str
+    attachment: bytes | None
+    publish_time_ns: int
+
+
+class TypeChanged(ValueError):
+    """A sample whose encoding differs from the one its channel was created with."""
+
+
+@dataclass
+class _OpenFile:
+    path: Path
+    handle: object
+    writer: Writer
+    opened_monotonic: float
+    channel_ids: dict[str, int] = field(default_factory=dict)
+    schema_ids: dict[str, int] = field(default_factory=dict)
+    messages: int = 0
+
+
+class SessionWriter:
+    """Writes received samples into the session's current file; splits, flushes, finalizes."""
+
+    def __init__(self, config: WriterConfig, registry, session_id: str, session_metadata: dict[str, str],
+                 attachments: list[tuple[str, str, bytes]] = (), latched: callable = lambda key: False) -> None:
+        self.config = config
+        self.paths = SessionPaths(config.output, config.splits)
+        self.paths.folder.mkdir(parents=True, exist_ok=True)
+        self.paths.check_free()
+        self._registry = registry
+        self.session_id = session_id
+        self._session_metadata = dict(session_metadata)
+        self._attachments = list(attachments)
+        self._is_latched = latched
+        self._channels: dict[str, layout.ChannelSpec] = {}
+        self._channel_counters: Counter[str] = Counter()
+        self._latched_last: dict[str, Received] = {}
+        self.written: Counter[str] = Counter()
+        self.type_changes: Counter[str] = Counter()
+        self.written_total = 0
+        self.type_changes_total = 0
+        self.bytes_written_closed = 0
+        self.files: list[Path] = []
+        self._index = 0
+        self._file: _OpenFile | None = None
+        self._last_flush = time.monotonic()
+        self._open(0)
+
+    # -- files -------------------------------------------------------------
+    def _open(self, index: int) -> None:
+        final = self.paths.file(index)
+        path = active(final)
+        handle = open_locked(path)
+        writer = Writer(handle, chunk_size=self.config.chunk_size_bytes,
+                        compression=COMPRESSIONS[self.config.compression])
+        writer.start(profile="ros2", library=f"softtwin {_version()}")
+        self._file = _OpenFile(path, handle, writer, time.monotonic())
+        self._index = index
+        meta = dict(self._session_metadata, split_index=str(index), session_id=self.session_id,
+                    clocks=layout.CLOCKS)
+        writer.add_metadata(layout.SESSION_METADATA, meta)
+        now = time.time_ns()
+        for name, media_type, data in self._attachments:
+            writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
+        repeats = [[rec.key, rec.log_time_ns, self._write_message(rec, seq)]
+                   for rec, seq in list(self._latched_last.values())]
+        if repeats:
+            writer.add_metadata(layout.REPEATS_METADATA, {"repeats": json.dumps(repeats)})
+        self._file_flush()
+        if self.config.splits or index > 0:
+            write_manifest(self.paths, self.session_id, self.files + [final], finished=False)
+
+    def _close(self, stats: dict[str, str]) -> Path:
+        f = self._file
+        assert f is not None
+        f.writer.add_metadata(layout.STATS_METADATA, dict(stats, messages_in_file=str(f.messages)))
+        f.writer.finish()
+        f.handle.flush()
+        os.fsync(f.handle.fileno())
+        final = Path(str(f.path)[: -len(".active")])
+        os.rename(f.path, final)
+        f.handle.close()
+        fsync_dir(final.parent)
+        self.bytes_written_closed += final.stat().st_size
+        self.files.append(final)
+        self._file = None
+        return final
+
+    def split(self, stats: dict[str, str]) -> Path:
+        """Finalize the current file and open the next split; returns the finished file."""
+        done = self._close(stats)
+        self._open(self._index + 1)
+        return done
+
+    def finish(self, stats: dict[str, str]) -> list[Path]:
+        """Finalize the last file and the manifest; returns every file of the session."""
+        if self._file is not None:
+            self._close(stats)
+        if len(self.files) > 1 or self.config.splits:
+            write_manifest(self.paths, self.session_id, self.files, finished=True)
+        return list(self.files)
+
+    @property
+    def current_path(self) -> Path | None:
+        return self._file.path if self._file else None
+
+    @property
+    def current_bytes(self) -> int:
+        return self._file.handle.tell() if self._file else 0
+
+    # -- messages ----------------------------------------------------------
+    def write(self, rec: Received) -> None:
+        """Write one sample; raises TypeChanged if its encoding differs from its channel's."""
+        spec = self._channels.get(rec.key)
+        if spec is None:
+            layout_name = layout.attachment_layout_of(rec.attachment, parse_seq)
+            spec = layout.resolve_channel(rec.key, rec.encoding, layout_name, self._registry)
+            self._channels[rec.key] = spec
+        elif spec.zenoh_encoding != rec.encoding:
+            self.type_changes[rec.key] += 1
+            self.type_changes_total += 1
+            raise TypeChanged(f"{rec.key}: encoding {rec.encoding!r} differs from the channel's "
+                              f"{spec.zenoh_encoding!r}; sample refused")
+        seq = self._write_message(rec)
+        if self._is_latched(rec.key):
+            self._latched_last[rec.key] = (rec, seq)
+        self.written[rec.key] += 1
+        self.written_total += 1
+
+    def _write_message(self, rec: Received, seq: int | None = None) -> int:
+        f = self._file
+        spec = self._channels[rec.key]
+        channel_id = f.channel_ids.get(rec.key)
+        if channel_id is None:
+            channel_id = self._register(f, spec)
+        if seq is None:
+            seq = parse_seq(rec.attachment)
+        if seq is None:
+            seq = self._channel_counters[rec.key] % SEQ_MODULO
+            self._channel_counters[rec.key] += 1
+        rebuildable = (spec.attachment_layout == SEQ_LAYOUT and parse_seq(rec.attachment) is not None) or (
+            spec.attachment_layout == layout.ATTACHMENT_NONE and rec.attachment is None)
+        if not rebuildable:
+            companion_id = f.channel_ids.get(layout.companion_topic(rec.key))
+            if companion_id is None:
+                companion_id = f.writer.register_channel(layout.companion_topic(rec.key),
+                                                         layout.COMPANION_ENCODING, 0)
+                f.channel_ids[layout.companion_topic(rec.key)] = companion_id
+            f.writer.add_message(companion_id, rec.log_time_ns, layout.encode_companion(rec.attachment),
+                                 rec.publish_time_ns, seq)
+        f.writer.add_message(channel_id, rec.log_time_ns, rec.payload, rec.publish_time_ns, seq)
+        f.messages += 1
+        return seq
+
+    def _register(self, f: _OpenFile, spec: layout.ChannelSpec) -> int:
+        schema_id = 0
+        if spec.schema_name is not None:
+            schema_id = f.schema_ids.get(spec.schema_name, 0)
+            if not schema_id:
+                schema_id = f.writer.register_schema(spec.schema_name, "ros2msg", spec.schema_text.encode())
+                f.schema_ids[spec.schema_name] = schema_id
+        channel_id = f.writer.register_channel(spec.topic, spec.message_encoding, schema_id, spec.metadata())
+        f.channel_ids[spec.topic] = channel_id
+        return channel_id
+
+    # -- time-driven work ----------------------------------------------------
+    def due_split(self) -> bool:
+        f = self._file
+        if f is None or f.messages == 0:
+            return False
+        if self.config.split_size_bytes is not None and self.current_bytes >= self.config.split_size_bytes:
+            return True
+        return (self.config.split_duration_s is not None
+                and time.monotonic() - f.opened_monotonic >= self.config.split_duration_s)
+
+    def flush_if_due(self, now_monotonic: float) -> bool:
+        if now_monotonic - self._last_flush < self.config.flush_interval_s:
+            return False
+        self._file_flush()
+        return True
+
+    def _file_flush(self) -> None:
+        f = self._file
+        f.writer.flush()
+        if self.config.fsync:
+            os.fsync(f.handle.fileno())
+        self._last_flush = time.monotonic()
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("softtwin")
+    except PackageNotFoundError:
+        return "unknown"

@@ -1,0 +1,1 @@
+"""The replayer: recordings back onto the bus, bit-faithful and timed."""

@@ -1,0 +1,194 @@
+"""The player: publishes a timeline on the bus at a rate, with pause, seek and loop.
+
+Timing: each sample is due at `t0 + (log_time - start) / rate`; the player
+sleeps until shortly before and spins the last 300 us, and records its
+lateness (actual - due) so p50/p99 can be reported. Every sample goes out
+with its recorded payload and encoding and its attachment wrapped as
+replayed (bus.attachment), so recorders skip it unless asked.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from softtwin.bus.attachment import wrap_replayed
+from softtwin.replay.timeline import ReplaySample, Timeline
+
+log = logging.getLogger(__name__)
+_SPIN_S = 300e-6
+_PREFIX = re.compile(r"[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    rate: float = 1.0
+    as_fast_as_possible: bool = False
+    start_s: float = 0.0
+    end_s: float | None = None
+    loop: bool = False
+    prefix: str | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.rate <= 100:
+            raise ValueError(f"rate must be between 0.01 and 100, got {self.rate}")
+        if self.start_s < 0:
+            raise ValueError("--start must be >= 0 (seconds from the recording's start)")
+        if self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError("--end must be after --start")
+        if self.prefix is not None and not _PREFIX.fullmatch(self.prefix):
+            raise ValueError(f"invalid prefix {self.prefix!r}: key chunks of [A-Za-z0-9_-], no wildcards")
+
+
+class Player:
+    """Plays a timeline once (or in a loop); controllable from other threads."""
+
+    def __init__(self, session: zenoh.Session, timeline: Timeline, config: ReplayConfig) -> None:
+        self._session = session
+        self.timeline = timeline
+        self.config = config
+        self.rate = config.rate
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._encodings: dict[str, zenoh.Encoding] = {}
+        self._lock = threading.Lock()
+        self._paused = threading.Event()
+        self._resumed = threading.Event()
+        self._resumed.set()
+        self._stop = threading.Event()
+        self._seek_to_ns: int | None = None
+        self.lateness_us: deque[float] = deque(maxlen=1_000_000)
+        self.published = 0
+        self.loops = 0
+        self.position_ns = self._start_ns
+        self.finished = threading.Event()
+
+    @property
+    def _start_ns(self) -> int:
+        return self.timeline.start_ns + int(self.config.start_s * 1e9)
+
+    @property
+    def _end_ns(self) -> int | None:
+        return None if self.config.end_s is None else self.timeline.start_ns + int(self.config.end_s * 1e9)
+
+    def _key(self, key: str) -> str:
+        return f"{self.config.prefix}/{key}" if self.config.prefix else key
+
+    def _publish(self, s: ReplaySample) -> None:
+        key = self._key(s.key)
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self._session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+        enc = self._encodings.get(s.encoding)
+        if enc is None:
+            enc = self._encodings[s.encoding] = zenoh.Encoding(s.encoding)
+        pub.put(s.payload, encoding=enc, attachment=wrap_replayed(s.attachment))
+        self.published += 1
+
+    # -- control (any thread) -------------------------------------------------
+    def pause(self) -> None:
+        self._paused.set()
+        self._resumed.clear()
+
+    def resume(self) -> None:
+        self._paused.clear()
+        self._resumed.set()
+
+    def seek(self, offset_s: float) -> None:
+        """Jump to `offset_s` from the recording's start; the latest value of each key is re-emitted first."""
+        if not 0 <= offset_s <= self.timeline.duration_s + 1e-9:
+            raise ValueError(f"seek offset must be within 0..{self.timeline.duration_s:.3f} s")
+        with self._lock:
+            self._seek_to_ns = self.timeline.start_ns + int(offset_s * 1e9)
+
+    def set_rate(self, rate: float) -> None:
+        if not 0.01 <= rate <= 100:
+            raise ValueError(f"rate must be between 0.01 and 100, got {rate}")
+        with self._lock:
+            self.rate = rate
+            self._seek_to_ns = self.position_ns
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._resumed.set()
+
+    def status(self) -> dict:
+        lat = self.lateness_summary()
+        return {
+            "state": "finished" if self.finished.is_set() else ("paused" if self._paused.is_set() else "playing"),
+            "position_s": (self.position_ns - self.timeline.start_ns) / 1e9,
+            "duration_s": self.timeline.duration_s,
+            "rate": "max" if self.config.as_fast_as_possible else self.rate,
+            "published": self.published,
+            "loops": self.loops,
+            **lat,
+        }
+
+    def lateness_summary(self) -> dict:
+        if not self.lateness_us:
+            return {"lateness_p50_us": None, "lateness_p99_us": None, "lateness_max_us": None}
+        a = np.asarray(self.lateness_us)
+        return {"lateness_p50_us": float(np.percentile(a, 50)), "lateness_p99_us": float(np.percentile(a, 99)),
+                "lateness_max_us": float(a.max())}
+
+    # -- the play loop ---------------------------------------------------------
+    def run(self) -> None:
+        """Play until the end (or forever with loop) or until stop()."""
+        try:
+            start = self._start_ns
+            while not self._stop.is_set():
+                next_start = self._play_from(start, emit_state=start > self.timeline.start_ns)
+                if next_start is not None:
+                    start = next_start
+                    continue
+                if not self.config.loop:
+                    break
+                self.loops += 1
+                start = self._start_ns
+        finally:
+            self.finished.set()
+
+    def _play_from(self, start_ns: int, emit_state: bool) -> int | None:
+        """Plays from start_ns; returns a new start if a seek interrupted, None at the end."""
+        if emit_state:
+            for s in self.timeline.latest_before(start_ns):
+                self._publish(s)
+        t0 = time.perf_counter()
+        rate = self.rate
+        afap = self.config.as_fast_as_possible
+        for s in self.timeline.samples(start_ns, self._end_ns):
+            if self._stop.is_set():
+                return None
+            if self._paused.is_set():
+                paused_at = time.perf_counter()
+                self._resumed.wait()
+                t0 += time.perf_counter() - paused_at
+            if self._seek_to_ns is not None:
+                with self._lock:
+                    target, self._seek_to_ns = self._seek_to_ns, None
+                return target
+            if not afap:
+                due = t0 + (s.log_time_ns - start_ns) / 1e9 / rate
+                now = time.perf_counter()
+                if due - now > _SPIN_S:
+                    time.sleep(due - now - _SPIN_S)
+                while time.perf_counter() < due:
+                    pass
+                self._publish(s)
+                self.lateness_us.append((time.perf_counter() - due) * 1e6)
+            else:
+                self._publish(s)
+            self.position_ns = s.log_time_ns
+        return None
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()
