@@ -1,0 +1,1 @@
+"""The calibration network: datasets, training (LM + Bayesian regularisation), ONNX export and runtime."""
