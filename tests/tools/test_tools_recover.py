@@ -328,3 +328,40 @@ def test_cli_ok_and_errors(tmp_path, capsys):
     assert run(parse(str(src), "-q", "-o", str(tmp_path / "q.mcap"))) == 0
     assert capsys.readouterr().out == ""
     assert (tmp_path / "q.mcap").exists()
+
+
+def test_unchunked_source(tmp_path):
+    """Messages outside chunks are kept, gathered into indexed chunks."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    src = tmp_path / "flat.mcap"
+    with open(src, "wb") as f:
+        w = Writer(f, use_chunking=False)
+        w.start()
+        s = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        a = w.register_channel("softtwin/f1/a", "cdr", s, {"softtwin.payload": "ros2-cdr"})
+        b = w.register_channel("softtwin/f1/b", "application/json", 0, {"softtwin.payload": "json"})
+        w.add_metadata("softtwin.session", {"session_id": "x"})
+        for i in range(40):
+            w.add_message(a if i % 2 else b, 1000 + i, f"{i}".encode() * (i % 5 + 1), 999 + i, sequence=i)
+        w.finish()
+    data = src.read_bytes()
+    ends, pos = [], 8
+    while pos < len(data) - 8:
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        pos += 9 + ln
+        ends.append((op, pos))
+    with open(src, "rb") as f:
+        all_msgs = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    for n in sorted({e for _, e in ends} | {e - 3 for _, e in ends}):
+        if n < ends[0][1]:
+            continue
+        part = cut(src, tmp_path / "part.mcap", n)
+        report = recover(part, tmp_path / f"out{n}.mcap")
+        k = sum(1 for op, e in ends if op == 0x05 and e <= n)
+        summary, msgs, md, _ = read_all(report.dst)
+        assert [(m[0], m[2], m[5]) for m in msgs] == all_msgs[:k]
+        if k:
+            assert summary.chunk_indexes and all(c.compression == "" for c in summary.chunk_indexes)
+            assert summary.channels[1].metadata == {"softtwin.payload": "ros2-cdr"}

@@ -11,7 +11,7 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -190,13 +190,18 @@ def truth(path: Path) -> Truth:
 def read_all(path: Path):
     """Everything in a file, through the ordinary mcap reader (which needs the summary)."""
     with open(path, "rb") as f:
-        r = make_reader(f)
+        r = make_reader(f, validate_crcs=True)
         summary = r.get_summary()
         assert summary is not None, "no summary"
         msgs = [(c.topic, m.channel_id, m.log_time, m.publish_time, m.sequence, m.data)
                 for _, c, m in r.iter_messages(log_time_order=False)]
         metadata = [(m.name, dict(m.metadata)) for m in r.iter_metadata()]
         atts = [(a.name, a.media_type, a.data) for a in r.iter_attachments()]
+    # a streaming reader needs every channel defined before its first message
+    with open(path, "rb") as f:
+        streamed = [(c.topic, m.channel_id, m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, c, m in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)]
+    assert streamed == msgs
     return summary, msgs, metadata, atts
 
 

@@ -34,6 +34,7 @@ from .mcap_files import (
     ATTACHMENT_TOPIC_PREFIX,
     MAGIC,
     CorruptRecord,
+    MessageHead,
     RecordingError,
     RecordScanner,
     decode_chunk,
@@ -279,7 +280,7 @@ def _scan(f, size: int, info: FileInfo) -> _FileData:
         elif isinstance(rec, Channel) and rec.id not in chans:
             chans[rec.id] = _Chan(rec, schemas.get(rec.schema_id) if rec.schema_id else None)
 
-    def count(msg: Message) -> None:
+    def count(msg: Message | MessageHead) -> None:
         nonlocal unknown_channels
         c = chans.get(msg.channel_id)
         if c is None:
@@ -308,7 +309,7 @@ def _scan(f, size: int, info: FileInfo) -> _FileData:
                 info.chunks += 1
                 compression.add(chunk.compression or "none")
                 for _, rec in records:
-                    if isinstance(rec, Message):
+                    if isinstance(rec, MessageHead):
                         count(rec)
                     else:
                         define(rec)
@@ -369,6 +370,8 @@ def _inspect_file(path: Path) -> _FileData:
         except CorruptRecord as e:
             raise RecordingError(f"{path}: corrupt MCAP header record ({e})") from None
         info.profile, info.library = header.profile, header.library
+        if path.name.endswith(".active") and found.finalized:
+            info.notes.append("finalized but still named .active (the writer stopped before renaming it)")
         if found.summary is not None:
             try:
                 return _from_summary(f, size, found.summary, info)
@@ -378,10 +381,7 @@ def _inspect_file(path: Path) -> _FileData:
             info.notes.append(f"{found.reason}: scanned the whole file")
         info = FileInfo(path=path, size=size, finalized=found.finalized, indexed=False, notes=info.notes,
                         profile=header.profile, library=header.library)
-        data = _scan(f, size, info)
-        if path.name.endswith(".active") and found.finalized:
-            info.notes.append("finalized but still named .active (the writer stopped before renaming it)")
-        return data
+        return _scan(f, size, info)
 
 
 # --------------------------------------------------------------------------- recording
@@ -594,10 +594,11 @@ def format_info(info: RecordingInfo) -> str:
     out.append(f"Start:     {iso_utc(info.start_ns) or '-'}")
     out.append(f"End:       {iso_utc(info.end_ns) or '-'}")
     out.append(f"Duration:  {info.duration_s:.3f} s")
-    msg = f"Messages:  {info.message_count} on {len(info.channels)} channels"
+    msg = f"Messages:  {info.message_count} on {len(info.channels)} channel{'s' if len(info.channels) != 1 else ''}"
     if info.attachment_channels:
         n = sum(c.count for c in info.attachment_channels)
-        msg += f" (+ {n} per-message attachments on {len(info.attachment_channels)} side channels)"
+        k = len(info.attachment_channels)
+        msg += f" (+ {n} per-message attachments on {k} side channel{'s' if k != 1 else ''})"
     out.append(msg)
 
     if info.channels:
@@ -619,9 +620,9 @@ def format_info(info: RecordingInfo) -> str:
     if info.session:
         out.append("")
         out.append(f"Session ({SESSION_METADATA})")
-        rows = [[k, _short(v)] for k, v in info.session.items()]
-        out += _table(["field", "value"], rows)
         splits = [m.data.get("split_index") for m in info.metadata if m.name == SESSION_METADATA]
+        rows = [[k, _short(v)] for k, v in info.session.items() if not (k == "split_index" and len(splits) > 1)]
+        out += _table(["field", "value"], rows)
         if len(splits) > 1:
             out.append(f"  split files: {len(splits)} (split_index {', '.join(str(s) for s in splits)})")
 

@@ -51,6 +51,7 @@ __all__ = [
     "OutputExistsError",
     "CorruptRecord",
     "RawRecord",
+    "MessageHead",
     "RecordScanner",
     "session_files",
     "open_mcap",
@@ -64,6 +65,7 @@ __all__ = [
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEADER_SIZE = 9  # opcode (1) + length (8)
+_RECORD_HEAD = struct.Struct("<BQ")
 FOOTER_RECORD_SIZE = RECORD_HEADER_SIZE + 8 + 8 + 4
 #: Topics of the companion channels that carry per-message attachments.
 ATTACHMENT_TOPIC_PREFIX = "softtwin.attachment/"
@@ -340,12 +342,25 @@ def _decompress(chunk: Chunk) -> bytes:
     raise CorruptRecord(f"unsupported chunk compression {chunk.compression!r}")
 
 
-def decode_chunk(chunk: Chunk) -> list[tuple[int, Schema | Channel | Message]]:
+class MessageHead(NamedTuple):
+    """The fixed fields of a Message record inside a chunk (the payload is not copied)."""
+
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+
+
+def decode_chunk(chunk: Chunk) -> list[tuple[int, Schema | Channel | MessageHead]]:
     """Decompress a chunk, check its size and CRC, and parse its records.
 
     Returns ``(offset in the uncompressed data, record)`` for every Schema, Channel and
-    Message (other record types inside a chunk are skipped, as the spec says). Raises
-    :class:`CorruptRecord` on any failure (decompression, size, CRC, record framing).
+    Message, messages as :class:`MessageHead` (other record types inside a chunk are
+    skipped, as the spec says). Raises :class:`CorruptRecord` on any failure
+    (decompression, size, CRC, record framing).
     """
     try:
         data = _decompress(chunk)
@@ -359,18 +374,24 @@ def decode_chunk(chunk: Chunk) -> list[tuple[int, Schema | Channel | Message]]:
         crc = zlib.crc32(data)
         if crc != chunk.uncompressed_crc:
             raise CorruptRecord(f"chunk CRC mismatch (expected {chunk.uncompressed_crc:08x}, got {crc:08x})")
-    out: list[tuple[int, Schema | Channel | Message]] = []
+    out: list[tuple[int, Schema | Channel | MessageHead]] = []
+    append = out.append
     pos, n = 0, len(data)
-    view = memoryview(data)
+    unpack_head = _RECORD_HEAD.unpack_from
+    unpack_msg = _MESSAGE_HEAD.unpack_from
     while pos < n:
         if n - pos < RECORD_HEADER_SIZE:
             raise CorruptRecord(f"chunk ends inside a record header at offset {pos}")
-        opcode, length = struct.unpack_from("<BQ", data, pos)
+        opcode, length = unpack_head(data, pos)
         body_start = pos + RECORD_HEADER_SIZE
         if length > n - body_start:
             raise CorruptRecord(f"record at offset {pos} of the chunk runs past its end")
-        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-            out.append((pos, parse_record(opcode, bytes(view[body_start : body_start + length]))))
+        if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                raise CorruptRecord(f"message record at offset {pos} of the chunk is too short")
+            append((pos, MessageHead._make(unpack_msg(data, body_start))))
+        elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
+            append((pos, parse_record(opcode, data[body_start : body_start + length])))
         pos = body_start + length
     return out
 

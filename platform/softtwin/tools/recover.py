@@ -56,6 +56,7 @@ from tqdm import tqdm
 from .mcap_files import (
     MAGIC,
     CorruptRecord,
+    MessageHead,
     OutputExistsError,
     RawRecord,
     RecordingError,
@@ -193,7 +194,7 @@ class _IndexedWriter:
         self.channels[channel.id] = channel
 
     # messages ---------------------------------------------------------------
-    def _note_message(self, msg: Message) -> None:
+    def _note_message(self, msg: Message | MessageHead) -> None:
         self.message_count += 1
         self.channel_counts[msg.channel_id] += 1
         t = msg.log_time
@@ -208,7 +209,7 @@ class _IndexedWriter:
         index: dict[int, list[tuple[int, int]]] = {}
         t0 = t1 = None
         for off, rec in records:
-            if isinstance(rec, Message):
+            if isinstance(rec, MessageHead):
                 index.setdefault(rec.channel_id, []).append((rec.log_time, off))
                 self._note_message(rec)
                 t0 = rec.log_time if t0 is None else min(t0, rec.log_time)
@@ -408,7 +409,7 @@ class _Recovery:
             elif isinstance(rec, Channel):
                 self._ensure_schema(rec.schema_id, pending, schemas)
                 channels.add(rec.id)
-            elif isinstance(rec, Message):
+            elif isinstance(rec, MessageHead):
                 self._ensure_channel(rec.channel_id, pending, schemas, channels)
         self._write_pending(pending)
         for _, rec in records:
