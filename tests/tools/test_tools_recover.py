@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import struct
@@ -10,6 +11,7 @@ import struct
 import pytest
 from tools_mcapgen import cut, read_all, truth, write_recording
 
+from softtwin.tools.info import format_info, info_as_dict, inspect_recording
 from softtwin.tools.mcap_files import OutputExistsError, RecordingError
 from softtwin.tools.recover import (
     PLACEHOLDER_TOPIC_PREFIX,
@@ -365,3 +367,62 @@ def test_unchunked_source(tmp_path):
         if k:
             assert summary.chunk_indexes and all(c.compression == "" for c in summary.chunk_indexes)
             assert summary.channels[1].metadata == {"softtwin.payload": "ros2-cdr"}
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_random_damage_never_breaks_recover(tmp_path, compression):
+    """Flipped bytes anywhere plus a random cut: a RecordingError or a file every reader opens."""
+    src = tmp_path / "src.mcap"
+    write_recording(src, compression=compression, n=50, stats={"dropped_total": "0"})
+    clean = src.read_bytes()
+    rng = random.Random(99 if compression == "zstd" else 98)
+    outcomes = {"ok": 0, "error": 0}
+    for k in range(150):
+        data = bytearray(clean)
+        for _ in range(rng.randint(1, 4)):
+            data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+        data = data[: rng.randrange(len(data) // 2, len(data) + 1)]
+        p = tmp_path / "damaged.mcap"
+        p.write_bytes(bytes(data))
+        try:  # info copes too
+            info = inspect_recording(p)
+            format_info(info)
+            json.dumps(info_as_dict(info))
+        except RecordingError:
+            pass
+        try:
+            report = recover(p, tmp_path / f"out{k}.mcap")
+        except RecordingError as e:
+            assert str(p) in str(e)
+            outcomes["error"] += 1
+            continue
+        summary, msgs, md, _ = read_all(report.dst)
+        assert report.messages == len(msgs) == summary.statistics.message_count
+        assert md[-1][0] == RECOVERY_METADATA
+        outcomes["ok"] += 1
+    assert outcomes["ok"] > 100
+
+
+def test_chunk_that_readers_reject_is_reencoded(tmp_path):
+    """A zstd chunk split in two frames: intact content (CRC ok) that the ordinary readers
+    cannot decompress; recover keeps its messages and re-encodes it."""
+    import zstandard
+
+    src = tmp_path / "src.mcap"
+    write_recording(src, n=40, late_channel=False)
+    t = truth(src)
+    k = 3
+    c = t.chunks[k]
+    data = src.read_bytes()
+    body = data[c.start + 9 : c.end]
+    plain = zstandard.decompress(data[c.data_offset : c.data_offset + c.data_length])
+    two = zstandard.compress(plain[:100]) + zstandard.compress(plain[100:])
+    head = body[: c.data_offset - c.start - 9 - 8]
+    new_body = head + struct.pack("<Q", len(two)) + two
+    new = data[: c.start] + struct.pack("<BQ", 0x06, len(new_body)) + new_body + data[c.end : t.chunks[-1].end]
+    active = tmp_path / "odd.mcap.active"
+    active.write_bytes(new)
+    report = recover(active)
+    assert report.chunks_reencoded == 1 and report.chunks_bad == 0
+    _, msgs, _, _ = read_all(report.dst)  # the ordinary reader, with CRC checks
+    assert [(m[2], m[5]) for m in msgs] == [(m.log_time, m.data) for ch in t.chunks for m in ch.messages]

@@ -6,4 +6,15 @@ The cores are pure functions (:func:`softtwin.tools.info.inspect_recording`,
 and ``run(args) -> int`` for the command line. Shared helpers (opening a file,
 listing the files of a split session, a record scanner that survives truncation and
 corruption) live in :mod:`softtwin.tools.mcap_files`.
+
+Registering the sub-commands (argument dests: info ``paths``, ``json``; recover
+``files``, ``output``, ``quiet``)::
+
+    from softtwin.tools import info, recover
+    p = sub.add_parser("info", help="what is in a recording")
+    info.add_arguments(p); p.set_defaults(func=info.run)
+    p = sub.add_parser("recover", help="finalize a truncated or .active recording")
+    recover.add_arguments(p); p.set_defaults(func=recover.run)
+    ...
+    return args.func(args)   # 0 on success, 2 on a RecordingError (one line on stderr)
 """

@@ -305,7 +305,7 @@ def _scan(f, size: int, info: FileInfo) -> _FileData:
         try:
             if op == Opcode.CHUNK:
                 chunk = parse_chunk(raw.body)
-                records = decode_chunk(chunk)
+                records = decode_chunk(chunk).records
                 info.chunks += 1
                 compression.add(chunk.compression or "none")
                 for _, rec in records:

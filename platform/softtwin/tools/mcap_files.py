@@ -58,6 +58,8 @@ __all__ = [
     "parse_record",
     "parse_chunk",
     "decode_chunk",
+    "DecodedChunk",
+    "compress",
     "read_summary",
     "read_message_index",
     "opcode_name",
@@ -313,33 +315,70 @@ def parse_chunk(body: bytes) -> Chunk:
     )
 
 
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == "":
-        return chunk.data
-    if chunk.compression == "zstd":
+_STRICT_ALLOC_LIMIT = 256 << 20
+
+
+def _zstd_decompress(chunk: Chunk) -> tuple[bytes, bool]:
+    try:
+        import zstandard
+    except ImportError:
+        raise CorruptRecord("zstd chunk but the zstandard package is not installed") from None
+    usize = chunk.uncompressed_size
+    try:
+        declared = zstandard.frame_content_size(chunk.data)
+    except zstandard.ZstdError:
+        declared = -2
+    if declared == usize or (declared == -1 and usize <= _STRICT_ALLOC_LIMIT):
+        # What the ordinary readers do (bounded by the declared size): normally one pass.
         try:
-            import zstandard
-        except ImportError:
-            raise CorruptRecord("zstd chunk but the zstandard package is not installed") from None
-        # Streaming, bounded by the declared size: a corrupt header cannot make us allocate
-        # gigabytes, and frames without a content size decode too.
-        limit = chunk.uncompressed_size + 1
-        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data), read_across_frames=True)
-        parts, total = [], 0
-        while total < limit:
-            part = reader.read(min(limit - total, 1 << 20))
-            if not part:
-                break
-            parts.append(part)
-            total += len(part)
-        return b"".join(parts)
+            data = zstandard.decompress(chunk.data, max_output_size=max(usize, 1))
+            if len(data) == usize:
+                return data, True
+        except zstandard.ZstdError:
+            pass
+    # Streaming, bounded by the chunk's declared size, so a corrupt frame header cannot make
+    # us allocate gigabytes. If this works where the readers' way failed, the content may
+    # still be intact (the CRC decides) but the chunk must be re-encoded.
+    limit = usize + 1
+    reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data), read_across_frames=True)
+    parts, total = [], 0
+    while total < limit:
+        part = reader.read(min(limit - total, 1 << 20))
+        if not part:
+            break
+        parts.append(part)
+        total += len(part)
+    return b"".join(parts), False
+
+
+def _decompress(chunk: Chunk) -> tuple[bytes, bool]:
+    """(uncompressed bytes, whether ordinary readers decode the compressed data as is)."""
+    if chunk.compression == "":
+        return chunk.data, True
+    if chunk.compression == "zstd":
+        return _zstd_decompress(chunk)
     if chunk.compression == "lz4":
         try:
             import lz4.frame
         except ImportError:
             raise CorruptRecord("lz4 chunk but the lz4 package is not installed") from None
-        return lz4.frame.decompress(chunk.data)
+        return lz4.frame.decompress(chunk.data), True
     raise CorruptRecord(f"unsupported chunk compression {chunk.compression!r}")
+
+
+def compress(data: bytes, compression: str) -> bytes:
+    """Compress chunk data the way the mcap writer does."""
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdCompressor().compress(data)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.compress(data)
+    raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
 class MessageHead(NamedTuple):
@@ -354,16 +393,25 @@ class MessageHead(NamedTuple):
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 
 
-def decode_chunk(chunk: Chunk) -> list[tuple[int, Schema | Channel | MessageHead]]:
+@dataclass
+class DecodedChunk:
+    #: ``(offset in the uncompressed data, record)`` for every Schema, Channel and Message
+    records: list[tuple[int, Schema | Channel | MessageHead]]
+    #: the uncompressed data
+    data: bytes
+    #: ordinary readers decompress the chunk as it is (else it must be re-encoded)
+    canonical: bool
+
+
+def decode_chunk(chunk: Chunk) -> DecodedChunk:
     """Decompress a chunk, check its size and CRC, and parse its records.
 
-    Returns ``(offset in the uncompressed data, record)`` for every Schema, Channel and
-    Message, messages as :class:`MessageHead` (other record types inside a chunk are
-    skipped, as the spec says). Raises :class:`CorruptRecord` on any failure
-    (decompression, size, CRC, record framing).
+    Messages come as :class:`MessageHead`; other record types inside a chunk are skipped,
+    as the spec says. Raises :class:`CorruptRecord` on any failure (decompression, size,
+    CRC, record framing).
     """
     try:
-        data = _decompress(chunk)
+        data, canonical = _decompress(chunk)
     except CorruptRecord:
         raise
     except Exception as e:  # zstd.ZstdError, lz4 RuntimeError, MemoryError on a corrupt size
@@ -393,7 +441,7 @@ def decode_chunk(chunk: Chunk) -> list[tuple[int, Schema | Channel | MessageHead
         elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
             append((pos, parse_record(opcode, data[body_start : body_start + length])))
         pos = body_start + length
-    return out
+    return DecodedChunk(out, data, canonical)
 
 
 # --------------------------------------------------------------------------- scanning

@@ -56,11 +56,13 @@ from tqdm import tqdm
 from .mcap_files import (
     MAGIC,
     CorruptRecord,
+    DecodedChunk,
     MessageHead,
     OutputExistsError,
     RawRecord,
     RecordingError,
     RecordScanner,
+    compress,
     decode_chunk,
     open_mcap,
     opcode_name,
@@ -111,6 +113,9 @@ class RecoverReport:
     placeholders: int = 0
     #: schemas/channels taken from the source's summary because their record was lost
     restored_from_summary: int = 0
+    #: chunks whose content was intact (CRC) but whose compressed form readers reject:
+    #: re-encoded with the same compression
+    chunks_reencoded: int = 0
     #: the source was already a complete, finalized file
     source_complete: bool = False
     #: one line per skipped chunk or record: "offset N: why"
@@ -169,6 +174,8 @@ class _IndexedWriter:
         self.start_time: int | None = None
         self.end_time: int | None = None
         self._loose = ChunkBuilder()
+        #: chunks whose content was intact but whose compressed form had to be re-encoded
+        self.reencoded = 0
 
     def _write(self, data: bytes) -> int:
         offset = self.pos
@@ -203,9 +210,23 @@ class _IndexedWriter:
         if self.end_time is None or t > self.end_time:
             self.end_time = t
 
-    def add_chunk(self, raw: RawRecord, chunk: Chunk, records: list) -> None:
-        """Copy a valid chunk byte for byte, then write its message indexes."""
+    def add_chunk(self, raw: RawRecord, chunk: Chunk, decoded: DecodedChunk) -> None:
+        """Copy a valid chunk byte for byte (re-encoded only if readers could not
+        decompress it as is), then write its message indexes."""
         self.flush_loose()
+        records = decoded.records
+        rewrite = False
+        if not decoded.canonical:
+            chunk = Chunk(
+                compression=chunk.compression,
+                data=compress(decoded.data, chunk.compression),
+                message_start_time=chunk.message_start_time,
+                message_end_time=chunk.message_end_time,
+                uncompressed_crc=zlib.crc32(decoded.data),
+                uncompressed_size=len(decoded.data),
+            )
+            rewrite = True
+            self.reencoded += 1
         index: dict[int, list[tuple[int, int]]] = {}
         t0 = t1 = None
         for off, rec in records:
@@ -216,6 +237,7 @@ class _IndexedWriter:
                 t1 = rec.log_time if t1 is None else max(t1, rec.log_time)
         if t0 is not None and (t0, t1) != (chunk.message_start_time, chunk.message_end_time):
             # the chunk header (not covered by any CRC) disagrees with its messages: fix it
+            rewrite = True
             chunk = Chunk(
                 compression=chunk.compression,
                 data=chunk.data,
@@ -224,9 +246,7 @@ class _IndexedWriter:
                 uncompressed_crc=chunk.uncompressed_crc,
                 uncompressed_size=chunk.uncompressed_size,
             )
-            data = _record_bytes(chunk)
-        else:
-            data = raw.raw()
+        data = _record_bytes(chunk) if rewrite else raw.raw()
         self._write_chunk(data, chunk, index)
 
     def _write_chunk(self, data: bytes, chunk: Chunk, index: dict[int, list[tuple[int, int]]]) -> None:
@@ -399,7 +419,8 @@ class _Recovery:
             else:
                 self.w.add_channel(rec, write=True)
 
-    def chunk(self, raw: RawRecord, chunk: Chunk, records: list) -> None:
+    def chunk(self, raw: RawRecord, chunk: Chunk, decoded: DecodedChunk) -> None:
+        records = decoded.records
         pending: list = []
         schemas: set[int] = set()
         channels: set[int] = set()
@@ -417,7 +438,7 @@ class _Recovery:
                 self.w.add_schema(rec, write=False)
             elif isinstance(rec, Channel):
                 self.w.add_channel(rec, write=False)
-        self.w.add_chunk(raw, chunk, records)
+        self.w.add_chunk(raw, chunk, decoded)
 
     def top_level(self, rec) -> None:
         w = self.w
@@ -573,6 +594,7 @@ def recover(src: str | Path, dst: str | Path | None = None, progress: bool = Fal
                 report.schemas = len(writer.schemas)
                 report.metadata = len(writer.metadata_indexes)
                 report.attachments = len(writer.attachment_indexes)
+                report.chunks_reencoded = writer.reencoded
                 writer.add_metadata(Metadata(name=RECOVERY_METADATA, metadata=_recovery_metadata(report)))
                 writer.finish()
                 out.flush()
@@ -596,6 +618,7 @@ def _recovery_metadata(r: RecoverReport) -> dict[str, str]:
         "channels": str(r.channels),
         "chunks_ok": str(r.chunks_ok),
         "chunks_bad": str(r.chunks_bad),
+        "chunks_reencoded": str(r.chunks_reencoded),
         "unread_bytes": str(r.bytes_unread),
         "skipped_bytes": str(r.bytes_skipped),
         "records_skipped": str(r.records_skipped),
