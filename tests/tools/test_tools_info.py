@@ -120,8 +120,10 @@ def make_session(tmp_path, last_active=False):
     names, specs = [], []
     for k in range(3):
         name = f"S-{k:04d}.mcap"
-        stats = {"received_total": "100", "written_total": str(100 - k), "dropped_total": str(k),
-                 "dropped_queue_full": str(k), f"dropped.softtwin/f1/k{k}": str(k)}
+        # cumulative session counters, as the recorder writes them into every split file
+        stats = {"received_total": str(100 * (k + 1)), "written_total": str(100 * (k + 1) - k),
+                 "dropped_total": str(k), "dropped_queue_full": str(k), "messages_in_file": "68"}
+        stats.update({f"dropped.softtwin/f1/k{j}": str(j) for j in range(1, k + 1)})
         finish = not (last_active and k == 2)
         path = folder / (name + (".active" if not finish else ""))
         specs.append(write_recording(path, n=40, start_ns=BASE_NS + k * 1_000_000_000, split_index=k,
@@ -144,12 +146,14 @@ def test_split_session_manifest(tmp_path):
     assert ch["softtwin/f1/armature"].count == 120
     assert info.start_ns == BASE_NS
     assert info.duration_s == pytest.approx(2.39 + 0.000002, abs=1e-3)
-    assert info.stats["received_total"] == 300 and info.stats["written_total"] == 297
-    assert info.drops.total == 3 and info.drops.by_reason == {"queue_full": 3}
+    # the last file's cumulative counters are the session's; per-file counts are summed
+    assert info.stats["received_total"] == 300 and info.stats["written_total"] == 298
+    assert info.stats["messages_in_file"] == 3 * 68
+    assert info.drops.total == 2 and info.drops.by_reason == {"queue_full": 2}
     assert info.drops.by_key == {"softtwin/f1/k1": 1, "softtwin/f1/k2": 2}
     assert [m.data["split_index"] for m in info.metadata if m.name == "softtwin.session"] == ["0", "1", "2"]
     text = format_info(info)
-    assert "3 files" in text and "split_index 0, 1, 2" in text and "DROPPED 3" in text
+    assert "3 files" in text and "split_index 0, 1, 2" in text and "DROPPED 2" in text
     # the folder and the list of files give the same timeline
     for other in (inspect_recording(folder), inspect_recording([folder / f"S-{k:04d}.mcap" for k in range(3)])):
         assert [(c.topic, c.count) for c in other.channels] == [(c.topic, c.count) for c in info.channels]
@@ -232,7 +236,7 @@ def test_cli_table_json_and_errors(tmp_path, capsys):
     assert doc["finalized"] is True and len(doc["files"]) == 3
     arm = next(c for c in doc["channels"] if c["topic"] == "softtwin/f1/armature")
     assert arm["count"] == 120 and arm["first"].endswith("Z")
-    assert doc["drops"]["total"] == 3
+    assert doc["drops"]["total"] == 2
     assert doc == info_as_dict(inspect_recording(manifest))
     bad = tmp_path / "bad.mcap"
     bad.write_text("hello")
@@ -249,3 +253,17 @@ def test_finalized_but_still_active(tmp_path):
     info = inspect_recording(p)
     assert info.finalized and info.files[0].indexed
     assert any("still named .active" in n for n in info.notes)
+
+
+def test_stats_of_different_sessions_are_summed(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_recording(a, n=10, session_id="one", stats={"received_total": "10", "dropped_total": "1",
+                                                      "dropped.softtwin/f1/x": "1", "type_change.softtwin/f1/y": "2"})
+    write_recording(b, n=10, session_id="two", start_ns=BASE_NS + 10**9,
+                    stats={"received_total": "20", "dropped_total": "2", "dropped.softtwin/f1/x": "2",
+                           "error": "disk full"})
+    info = inspect_recording([a, b])
+    assert info.stats["received_total"] == 30 and info.drops.total == 3
+    assert info.drops.by_key == {"softtwin/f1/x": 3, "softtwin/f1/y": 2}
+    assert any("2 different sessions" in n for n in info.notes)
+    assert "recorder error: disk full" in format_info(info)

@@ -12,9 +12,9 @@ channel for exact first and last times): no full read. A file without a usable s
 
 :func:`format_info` renders a terminal table, :func:`info_as_dict` a JSON-ready dict.
 
-Counts of ``softtwin.stats`` are summed over the files of a split session (they are
-taken as per-file counts); a stats record with ``scope = session`` (or ``cumulative``)
-is taken as covering the session so far, and the last such record wins.
+The recorder writes its session counters so far into ``softtwin.stats`` of every file of
+a session: within one session (same ``session_id``) the last file's record is the total
+(``*_in_file`` counters are summed); records of different sessions are summed.
 """
 
 from __future__ import annotations
@@ -145,7 +145,7 @@ class DropInfo:
     total: int = 0
     #: dropped_<reason> counters (queue_full, type_change, ...), without the prefix
     by_reason: dict[str, int] = field(default_factory=dict)
-    #: dropped.<key> counters that are not zero
+    #: per key drops (dropped.<key> + type_change.<key>) that are not zero
     by_key: dict[str, int] = field(default_factory=dict)
     decode_errors: int = 0
 
@@ -398,21 +398,32 @@ def _to_int(v: str) -> int | str:
             return v
 
 
-def _merge_stats(records: list[MetadataInfo]) -> dict[str, int | str]:
-    merged: dict[str, int | str] = {}
+def _merge_stats(records: list[MetadataInfo], session_of: dict[str, str]) -> dict[str, int | str]:
+    """Merge the ``softtwin.stats`` records of the files, in timeline order.
+
+    The recorder writes its session counters so far into every file of a session, so
+    within one session (same ``session_id``) the last file's record wins, except the
+    per-file counters (``*_in_file``) which are summed. Records of different sessions
+    (or of files without a session record) are summed.
+    """
+    per_session: dict[str, dict[str, int | str]] = {}
     for md in records:
         data = {k: _to_int(v) for k, v in md.data.items()}
-        if str(md.data.get("scope", "")).lower() in ("session", "cumulative"):
-            merged = data
-            continue
+        sid = session_of.get(md.file) or f"file:{md.file}"
+        old = per_session.get(sid)
+        if old is not None:
+            for k, v in old.items():
+                if k.endswith("_in_file") and isinstance(v, int) and isinstance(data.get(k), int):
+                    data[k] = v + data[k]
+        per_session[sid] = data
+    merged: dict[str, int | str] = {}
+    for data in per_session.values():
         for k, v in data.items():
             old = merged.get(k)
             if isinstance(v, int) and isinstance(old, int):
                 merged[k] = old + v
-            elif old is None:
-                merged[k] = v
-            elif old != v:
-                merged[k] = v  # non-numeric: the last file's value
+            else:
+                merged[k] = v  # first value, or a non-numeric one: the last wins
     return merged
 
 
@@ -425,8 +436,9 @@ def _drops(stats: dict[str, int | str]) -> DropInfo:
             d.total = v
         elif k.startswith("dropped_"):
             d.by_reason[k[len("dropped_"):]] = v
-        elif k.startswith("dropped.") and v:
-            d.by_key[k[len("dropped."):]] = v
+        elif k.startswith(("dropped.", "type_change.")) and v:
+            key = k.split(".", 1)[1]
+            d.by_key[key] = d.by_key.get(key, 0) + v
         elif k == "decode_errors":
             d.decode_errors = v
     if "dropped_total" not in stats:
@@ -490,7 +502,8 @@ def inspect_recording(paths: str | Path | Iterable[str | Path]) -> RecordingInfo
     session_records = [m for m in metadata if m.name == SESSION_METADATA]
     session = dict(session_records[0].data) if session_records else {}
     stats_records = [m for m in metadata if m.name == STATS_METADATA]
-    stats = _merge_stats(stats_records)
+    session_of = {m.file: m.data.get("session_id", "") for m in session_records}
+    stats = _merge_stats(stats_records, session_of)
     drops = _drops(stats) if stats_records else None
 
     notes: list[str] = []
@@ -638,6 +651,8 @@ def format_info(info: RecordingInfo) -> str:
             parts.append("dropped 0")
         if d.decode_errors:
             parts.append(f"!! decode errors {d.decode_errors}")
+        if "error" in s:
+            parts.append(f"!! recorder error: {_short(str(s['error']), 80)}")
         out.append("  " + ", ".join(parts))
         if d.by_key:
             out.append("  drops per key:")

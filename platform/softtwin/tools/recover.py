@@ -126,16 +126,23 @@ class RecoverReport:
         return self.bytes_total - self.bytes_read
 
     def summary_line(self) -> str:
+        def n(k: int, word: str) -> str:
+            return f"{k} {word}{'' if k == 1 else 's'}"
+
         s = (
-            f"{self.src.name} -> {self.dst}: {self.messages} messages on {self.channels} channels, "
-            f"{self.chunks_ok} chunks"
+            f"{self.src.name} -> {self.dst}: {n(self.messages, 'message')} on {n(self.channels, 'channel')}, "
+            f"{n(self.chunks_ok, 'chunk')}"
         )
         if self.chunks_bad:
-            s += f" ({self.chunks_bad} corrupt chunks skipped)"
+            s += f" ({n(self.chunks_bad, 'corrupt chunk')} skipped)"
+        if self.records_skipped:
+            s += f" ({n(self.records_skipped, 'corrupt record')} skipped)"
         if self.source_complete:
-            s += "; the source was finalized, nothing unreadable"
-        else:
+            s += "; the source was finalized"
+        elif self.bytes_unread:
             s += f"; {self.bytes_unread} of {self.bytes_total} bytes unreadable: {self.stop_reason}"
+        else:
+            s += f"; every byte read ({self.stop_reason})"
         return s
 
 
