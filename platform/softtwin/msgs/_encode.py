@@ -1,0 +1,415 @@
+"""CDR encoder plans: built once per type from the parsed definition, no generated source.
+
+A plan is a tuple of small closures ``op(parts, msg, pos) -> pos``: each appends bytes to
+``parts`` (later joined once) and returns the new absolute offset (the 4-byte encapsulation
+header included). Alignment is XCDR1: relative to the byte after the header, natural up to 8.
+Consecutive scalar fields are packed by one ``struct.Struct`` per alignment phase.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Mapping
+from typing import Callable
+
+import numpy as np
+
+from ._prims import PACK_ERRORS, PRIMS, Prim, array_payload, describe, scalar_problem
+from .errors import MessageError
+from .idl import Field, MessageDef
+
+Run = Callable[[list, object, int], int]
+
+_LEN = tuple(struct.Struct(f"<{p}xI") for p in range(4))  # alignment pad + uint32
+_PAD = tuple(b"\0" * p for p in range(8))
+_EMPTY: Mapping = {}
+
+
+def run_structs(prims: list[Prim], endian: str) -> tuple[tuple[struct.Struct, ...], tuple[tuple[int, ...], ...]]:
+    """One struct per start phase (0..7) with the padding spelled out, and field offsets."""
+    structs, offsets = [], []
+    for phase in range(8):
+        fmt, pos, offs = [endian], phase, []
+        for p in prims:
+            pad = -pos & (p.size - 1)
+            fmt.append(f"{pad}x{p.code}" if pad else p.code)
+            pos += pad
+            offs.append(pos - phase)
+            pos += p.size
+        structs.append(struct.Struct("".join(fmt)))
+        offsets.append(tuple(offs))
+    return tuple(structs), tuple(offsets)
+
+
+def _zero(prim: Prim):
+    return False if prim.kind == "b" else 0.0 if prim.kind == "f" else 0
+
+
+def _scalar_packer(fields: list[Field]):
+    """(structs, names, defaults, fail) of a run of scalar fields."""
+    prims = [PRIMS[f.type.base] for f in fields]
+    names = tuple(f.name for f in fields)
+    defaults = tuple(_zero(p) if f.default is None else f.default for f, p in zip(fields, prims))
+    structs, _ = run_structs(prims, "<")
+
+    def fail(msg):
+        for name, prim, d in zip(names, prims, defaults):
+            problem = scalar_problem(prim, msg.get(name, d))
+            if problem:
+                return MessageError(problem, name)
+        return MessageError("cannot pack these values", names[0])
+
+    bools = tuple((n, d) for n, d, p in zip(names, defaults, prims) if p.kind == "b")
+    return structs, names, defaults, fail, bools
+
+
+def _check_bools(msg, bools):
+    for n, d in bools:
+        v = msg.get(n, d)
+        if v is not True and v is not False:
+            problem = scalar_problem(PRIMS["bool"], v)
+            if problem:
+                raise MessageError(problem, n)
+
+
+def _scalar_run(fields: list[Field]):
+    structs, names, defaults, fail, bools = _scalar_packer(fields)
+    if len(names) == 1:
+        n0, d0 = names[0], defaults[0]
+
+        def op(parts, msg, pos):
+            s = structs[(pos - 4) & 7]
+            try:
+                parts.append(s.pack(msg.get(n0, d0)))
+            except PACK_ERRORS:
+                raise fail(msg) from None
+            return pos + s.size
+    elif len(names) == 2:
+        n0, d0, n1, d1 = names[0], defaults[0], names[1], defaults[1]
+
+        def op(parts, msg, pos):
+            s = structs[(pos - 4) & 7]
+            try:
+                parts.append(s.pack(msg.get(n0, d0), msg.get(n1, d1)))
+            except PACK_ERRORS:
+                raise fail(msg) from None
+            return pos + s.size
+    else:
+        pairs = tuple(zip(names, defaults))
+
+        def op(parts, msg, pos):
+            s = structs[(pos - 4) & 7]
+            get = msg.get
+            try:
+                parts.append(s.pack(*[get(n, d) for n, d in pairs]))
+            except PACK_ERRORS:
+                raise fail(msg) from None
+            return pos + s.size
+
+    if not bools:
+        return op
+    pack_op = op
+
+    def bool_op(parts, msg, pos):
+        _check_bools(msg, bools)
+        return pack_op(parts, msg, pos)
+
+    return bool_op
+
+
+def _encode_str(value, where: str, bound: int | None) -> bytes:
+    try:
+        b = value.encode()
+    except AttributeError:
+        raise MessageError(f"expected a str, got {describe(value)}", where) from None
+    except UnicodeEncodeError as e:
+        raise MessageError(f"not encodable as UTF-8: {e.reason}", where) from None
+    if bound is not None and len(b) > bound:
+        raise MessageError(f"string of {len(b)} bytes exceeds the bound of {bound}", where)
+    return b
+
+
+def _string_op(f: Field):
+    name, bound = f.name, f.type.string_bound
+    default = "" if f.default is None else f.default
+
+    def op(parts, msg, pos):
+        v = msg.get(name, default)
+        if type(v) is str and bound is None:
+            try:
+                b = v.encode()
+            except UnicodeEncodeError as e:
+                raise MessageError(f"not encodable as UTF-8: {e.reason}", name) from None
+        else:
+            b = _encode_str(v, name, bound)
+        n = len(b)
+        pad = -pos & 3
+        parts.append(_LEN[pad].pack(n + 1))
+        parts.append(b)
+        parts.append(b"\0")
+        return pos + pad + 5 + n
+
+    return op
+
+
+def _check_count(name: str, n: int, kind: str | None, size: int | None):
+    if kind == "fixed" and n != size:
+        raise MessageError(f"expected exactly {size} elements, got {n}", name)
+    if kind == "bounded" and n > size:
+        raise MessageError(f"{n} elements exceed the bound of {size}", name)
+
+
+def _sequence(value, name: str) -> list | tuple:
+    if type(value) is list or type(value) is tuple:
+        return value
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return value
+    raise MessageError(f"expected a list or tuple, got {describe(value)}", name)
+
+
+def _string_array_op(f: Field):
+    name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
+    default = tuple(f.default) if f.default is not None else ("",) * size if kind == "fixed" else ()
+    fixed = kind == "fixed"
+
+    def op(parts, msg, pos):
+        v = msg.get(name)
+        v = default if v is None else _sequence(v, name)
+        n = len(v)
+        if kind:
+            _check_count(name, n, kind, size)
+        if not fixed:
+            pad = -pos & 3
+            parts.append(_LEN[pad].pack(n))
+            pos += pad + 4
+        append = parts.append
+        for i, s in enumerate(v):
+            if type(s) is str and bound is None:
+                try:
+                    b = s.encode()
+                except UnicodeEncodeError as e:
+                    raise MessageError(f"not encodable as UTF-8: {e.reason}", f"{name}[{i}]") from None
+            else:
+                b = _encode_str(s, f"{name}[{i}]", bound)
+            k = len(b)
+            pad = -pos & 3
+            append(_LEN[pad].pack(k + 1))
+            append(b)
+            append(b"\0")
+            pos += pad + 5 + k
+        return pos
+
+    return op
+
+
+def _prim_array_op(f: Field):
+    name, kind, size = f.name, f.type.array, f.type.array_size
+    prim = PRIMS[f.type.base]
+    isz, dtype = prim.size, prim.dtype
+    ndarray = np.ndarray
+    checked = kind in ("fixed", "bounded")
+    if f.default is not None:
+        default = array_payload(list(f.default), prim)
+    elif kind == "fixed":
+        default = (np.zeros(size, dtype), size)
+    else:
+        default = (b"", 0)
+
+    def payload(v):
+        try:
+            buf, n = array_payload(v, prim)
+        except MessageError as e:
+            raise e.prefix(name)
+        if checked and (n > size or (kind == "fixed" and n != size)):
+            _check_count(name, n, kind, size)
+        return buf, n
+
+    if kind == "fixed":
+        mask = isz - 1
+
+        def op(parts, msg, pos):
+            v = msg.get(name)
+            buf, n = default if v is None else payload(v)
+            pad = (4 - pos) & mask
+            if pad:
+                parts.append(_PAD[pad])
+            parts.append(buf)
+            return pos + pad + n * isz
+
+        return op
+
+    def op(parts, msg, pos):
+        v = msg.get(name)
+        if v is None:
+            buf, n = default
+        elif type(v) is ndarray and v.dtype is dtype and v.ndim and v.flags.c_contiguous and not checked:
+            buf, n = v, v.size
+        else:
+            buf, n = payload(v)
+        pad = -pos & 3
+        parts.append(_LEN[pad].pack(n))
+        pos += pad + 4
+        if n:
+            if isz == 8 and pos & 7 != 4:
+                parts.append(_PAD[4])
+                pos += 4
+            parts.append(buf)
+            pos += n * isz
+        return pos
+
+    return op
+
+
+def _sub_dict(v, name: str, known: frozenset):
+    """Check a nested message value; returns the mapping to read fields from."""
+    if v is None:
+        return _EMPTY
+    if type(v) is not dict and not isinstance(v, Mapping):
+        raise _not_mapping(v).prefix(name)
+    if not known.issuperset(v):
+        raise _unknown_fields(v, known).prefix(name)
+    return v
+
+
+def _nested_op(f: Field, plan: "EncodePlan"):
+    name, known = f.name, plan.known
+    if plan.fused is not None:  # a message made of one run of scalars (Time, Vector3, ...)
+        structs, names, defaults, fail = plan.fused
+        pairs = tuple(zip(names, defaults))
+        if len(names) == 2:
+            (n0, d0), (n1, d1) = pairs
+
+            def values(v):
+                return v.get(n0, d0), v.get(n1, d1)
+        else:
+
+            def values(v):
+                get = v.get
+                return [get(n, d) for n, d in pairs]
+
+        def op(parts, msg, pos):
+            v = msg.get(name)
+            if type(v) is not dict or not known.issuperset(v):
+                v = _sub_dict(v, name, known)
+            s = structs[(pos - 4) & 7]
+            try:
+                parts.append(s.pack(*values(v)))
+            except PACK_ERRORS:
+                raise fail(v).prefix(name) from None
+            return pos + s.size
+
+        return op
+    ops = plan.ops
+
+    def op(parts, msg, pos):
+        v = msg.get(name)
+        if type(v) is not dict or not known.issuperset(v):
+            v = _sub_dict(v, name, known)
+        try:
+            for o in ops:
+                pos = o(parts, v, pos)
+        except MessageError as e:
+            raise e.prefix(name)
+        return pos
+
+    return op
+
+
+def _nested_array_op(f: Field, plan: "EncodePlan"):
+    name, kind, size = f.name, f.type.array, f.type.array_size
+    default = (_EMPTY,) * size if kind == "fixed" else ()
+    sub = plan.run
+
+    def op(parts, msg, pos):
+        v = msg.get(name)
+        v = default if v is None else _sequence(v, name)
+        n = len(v)
+        if kind != "unbounded":
+            _check_count(name, n, kind, size)
+        if kind != "fixed":
+            pad = -pos & 3
+            parts.append(_LEN[pad].pack(n))
+            pos += pad + 4
+        for i, item in enumerate(v):
+            try:
+                pos = sub(parts, item, pos)
+            except MessageError as e:
+                raise e.prefix(f"{name}[{i}]")
+        return pos
+
+    return op
+
+
+def _empty_struct_op(parts, msg, pos):
+    # ROS 2 gives an empty message one uint8 member (structure_needs_at_least_one_member).
+    parts.append(b"\0")
+    return pos + 1
+
+
+def _not_mapping(msg) -> MessageError:
+    return MessageError(f"expected a dict of fields, got {describe(msg)}")
+
+
+def _unknown_fields(msg, known: frozenset) -> MessageError:
+    extra = sorted(str(k) for k in msg if k not in known)
+    return MessageError(f"unknown field(s) {', '.join(map(repr, extra))}; known: {', '.join(sorted(known)) or 'none'}")
+
+
+class EncodePlan:
+    """``run(parts, msg, pos) -> pos`` plus what enclosing plans need to inline it."""
+
+    __slots__ = ("run", "ops", "known", "fused")
+
+    def __init__(self, run, ops, known, fused):
+        self.run, self.ops, self.known, self.fused = run, ops, known, fused
+
+
+def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodePlan:
+    """The encoder plan of ``mdef``; ``sub_plans`` holds the plans of its nested types."""
+    ops: list = []
+    pending: list[Field] = []
+
+    def flush():
+        if pending:
+            ops.append(_scalar_run(list(pending)))
+            pending.clear()
+
+    for f in mdef.fields:
+        t = f.type
+        if t.is_primitive and not t.is_string and not t.is_array:
+            pending.append(f)
+            continue
+        flush()
+        if t.base == "wstring":
+            raise MessageError("wstring is not supported (no interoperable CDR mapping across ROS 2 middlewares)", f.name)
+        if not t.is_primitive:
+            sub = sub_plans[t.base]
+            ops.append(_nested_array_op(f, sub) if t.is_array else _nested_op(f, sub))
+        elif t.is_string:
+            ops.append(_string_array_op(f) if t.is_array else _string_op(f))
+        else:
+            ops.append(_prim_array_op(f))
+    flush()
+    if not mdef.fields:
+        ops.append(_empty_struct_op)
+    ops_t = tuple(ops)
+    known = frozenset(f.name for f in mdef.fields)
+    fused = None
+    scalars = [f for f in mdef.fields if f.type.is_primitive and not f.type.is_string and not f.type.is_array]
+    if mdef.fields and len(scalars) == len(mdef.fields):
+        structs, names, defaults, fail, bools = _scalar_packer(scalars)
+        if not bools:
+            fused = (structs, names, defaults, fail)
+
+    def run(parts, msg, pos):
+        if type(msg) is not dict and not isinstance(msg, Mapping):
+            raise _not_mapping(msg)
+        if not known.issuperset(msg):
+            raise _unknown_fields(msg, known)
+        for op in ops_t:
+            pos = op(parts, msg, pos)
+        return pos
+
+    return EncodePlan(run, ops_t, known, fused)

@@ -1,0 +1,28 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>softtwin_msgs</name>
+  <version>0.1.0</version>
+  <description>
+    Message definitions of softtwin (sensor frames, markers, spline, armature pose, mesh,
+    stage diagnostics): the Zenoh payloads and MCAP channel schemas, buildable as a ROS 2
+    interface package so ROS 2 tooling can read softtwin recordings natively.
+  </description>
+  <maintainer email="maintainers@softtwin.invalid">softtwin developers</maintainer>
+  <license>MIT</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+
+  <depend>builtin_interfaces</depend>
+  <depend>std_msgs</depend>
+  <depend>sensor_msgs</depend>
+
+  <exec_depend>rosidl_default_runtime</exec_depend>
+
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>

@@ -1,0 +1,23 @@
+# Test type: unbounded, fixed and bounded arrays of every primitive.
+bool[] bools
+byte[] octets
+char[] chars
+int8[] i8s
+uint8[] u8s
+int16[] i16s
+uint16[] u16s
+int32[] i32s
+uint32[] u32s
+int64[] i64s
+uint64[] u64s
+float32[] f32s
+float64[] f64s
+float64[3] fixed_f64
+uint8[4] fixed_u8
+int16[2] fixed_i16
+bool[2] fixed_bool
+int32[<=5] bounded_i32
+float64[<=2] bounded_f64
+string[] strings
+string[2] fixed_strings
+string<=4[<=3] bounded_strings

@@ -1,0 +1,2 @@
+# Test type: no fields at all (only a constant).
+int32 ANSWER=42
