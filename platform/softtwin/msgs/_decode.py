@@ -153,20 +153,41 @@ def _string_op(f: Field, u32):
 def _string_array_op(f: Field, u32):
     name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
 
+    unpack = u32.unpack_from
+    simple = bound is None
+
     def op(data, off, out):
         off += -off & 3
         if kind == "fixed":
             n = size
         else:
-            n = _read_len(u32, data, off, name)
+            try:
+                n = unpack(data, off)[0]
+            except struct.error:
+                raise _short("uint32 length", 4, data, off, name) from None
             off += 4
-            _check_count(n, kind, size, data, off, name)
+            if not n:
+                out[name] = []
+                return off
+            if kind == "bounded" and n > size:
+                raise DecodeError(f"{n} elements exceed the bound of {size}", name)
         if n * 4 > len(data) - off:
             raise DecodeError(f"{n} strings cannot fit in the {len(data) - off} bytes left", name)
         items = []
         append = items.append
+        size_left = len(data)
         for i in range(n):
             off += -off & 3
+            if simple and off + 4 <= size_left:  # fast path; _read_str explains any problem
+                k = unpack(data, off)[0]
+                end = off + 4 + k
+                if 1 < k and end <= size_left and not data[end - 1]:
+                    try:
+                        append(data[off + 4 : end - 1].decode())
+                        off = end
+                        continue
+                    except UnicodeDecodeError:
+                        pass
             s, off = _read_str(u32, data, off, f"{name}[{i}]", bound)
             append(s)
         out[name] = items

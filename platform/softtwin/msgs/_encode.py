@@ -173,12 +173,20 @@ def _string_array_op(f: Field):
     name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
     default = tuple(f.default) if f.default is not None else ("",) * size if kind == "fixed" else ()
     fixed = kind == "fixed"
+    checked = kind != "unbounded"
 
     def op(parts, msg, pos):
         v = msg.get(name)
-        v = default if v is None else _sequence(v, name)
+        if v is None:
+            if not default:
+                pad = -pos & 3
+                parts.append(_LEN[pad].pack(0))
+                return pos + pad + 4
+            v = default
+        elif type(v) is not list and type(v) is not tuple:
+            v = _sequence(v, name)
         n = len(v)
-        if kind:
+        if checked:
             _check_count(name, n, kind, size)
         if not fixed:
             pad = -pos & 3

@@ -1,0 +1,1 @@
+"""Benchmarks: figures measured in one run, ratios against the bare libraries."""
