@@ -13,7 +13,8 @@ from typing import Callable
 import numpy as np
 
 from ._encode import run_structs
-from ._prims import PRIMS
+from ._prims import PRIMS, read_len, truncated
+from ._strings import decode_string_array_op, decode_string_op
 from .errors import DecodeError, MessageError
 from .idl import Field, MessageDef
 
@@ -38,11 +39,6 @@ def _empty(dtype: np.dtype) -> np.ndarray:
     return a
 
 
-def _short(what: str, need: int, data: bytes, off: int, where: str) -> DecodeError:
-    left = max(0, len(data) - off)
-    return DecodeError(f"truncated payload: {what} needs {need} bytes at offset {off}, {left} left", where)
-
-
 def _scalar_unpacker(fields: list[Field], endian: str):
     prims = [PRIMS[f.type.base] for f in fields]
     names = tuple(f.name for f in fields)
@@ -52,7 +48,7 @@ def _scalar_unpacker(fields: list[Field], endian: str):
         phase = (off - 4) & 7
         for name, prim, rel in zip(names, prims, offsets[phase]):
             if off + rel + prim.size > len(data):
-                return _short(prim.name, prim.size, data, off + rel, name)
+                return truncated(prim.name, prim.size, data, off + rel, name)
         return DecodeError("truncated payload", names[0])
 
     return structs, names, fail
@@ -94,108 +90,6 @@ def _scalar_run(fields: list[Field], endian: str):
     return op
 
 
-def _read_len(u32, data, off, where):
-    try:
-        return u32.unpack_from(data, off)[0]
-    except struct.error:
-        raise _short("uint32 length", 4, data, off, where) from None
-
-
-def _read_str(u32, data, off, where, bound):
-    """Read one string at 4-aligned ``off``; returns (str, new offset)."""
-    n = _read_len(u32, data, off, where)
-    off += 4
-    end = off + n
-    if end > len(data):
-        raise DecodeError(f"string length {n} exceeds the {len(data) - off} bytes left", where)
-    if n <= 1:
-        return "", end
-    if data[end - 1]:
-        raise DecodeError("string is not NUL-terminated", where)
-    if bound is not None and n - 1 > bound:
-        raise DecodeError(f"string of {n - 1} bytes exceeds the bound of {bound}", where)
-    try:
-        return data[off : end - 1].decode(), end
-    except UnicodeDecodeError as e:
-        raise DecodeError(f"invalid UTF-8 ({e.reason})", where) from None
-
-
-def _check_count(n, kind, size, data, off, where):
-    if kind == "bounded" and n > size:
-        raise DecodeError(f"{n} elements exceed the bound of {size}", where)
-
-
-def _string_op(f: Field, u32):
-    name, bound = f.name, f.type.string_bound
-
-    unpack = u32.unpack_from
-    simple = bound is None
-
-    def op(data, off, out):
-        off += -off & 3
-        try:
-            n = unpack(data, off)[0]
-        except struct.error:
-            raise _short("uint32 length", 4, data, off, name) from None
-        end = off + 4 + n
-        if simple and n > 1 and end <= len(data) and not data[end - 1]:
-            try:
-                out[name] = data[off + 4 : end - 1].decode()
-                return end
-            except UnicodeDecodeError:
-                pass
-        out[name], end = _read_str(u32, data, off, name, bound)
-        return end
-
-    return op
-
-
-def _string_array_op(f: Field, u32):
-    name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
-
-    unpack = u32.unpack_from
-    simple = bound is None
-
-    def op(data, off, out):
-        off += -off & 3
-        if kind == "fixed":
-            n = size
-        else:
-            try:
-                n = unpack(data, off)[0]
-            except struct.error:
-                raise _short("uint32 length", 4, data, off, name) from None
-            off += 4
-            if not n:
-                out[name] = []
-                return off
-            if kind == "bounded" and n > size:
-                raise DecodeError(f"{n} elements exceed the bound of {size}", name)
-        if n * 4 > len(data) - off:
-            raise DecodeError(f"{n} strings cannot fit in the {len(data) - off} bytes left", name)
-        items = []
-        append = items.append
-        size_left = len(data)
-        for i in range(n):
-            off += -off & 3
-            if simple and off + 4 <= size_left:  # fast path; _read_str explains any problem
-                k = unpack(data, off)[0]
-                end = off + 4 + k
-                if 1 < k and end <= size_left and not data[end - 1]:
-                    try:
-                        append(data[off + 4 : end - 1].decode())
-                        off = end
-                        continue
-                    except UnicodeDecodeError:
-                        pass
-            s, off = _read_str(u32, data, off, f"{name}[{i}]", bound)
-            append(s)
-        out[name] = items
-        return off
-
-    return op
-
-
 def _prim_array_op(f: Field, u32, endian: str, copy_unaligned: bool):
     name, kind, size = f.name, f.type.array, f.type.array_size
     prim = PRIMS[f.type.base]
@@ -223,7 +117,7 @@ def _prim_array_op(f: Field, u32, endian: str, copy_unaligned: bool):
             try:
                 n = unpack(data, off)[0]
             except struct.error:
-                raise _short("uint32 length", 4, data, off, name) from None
+                raise truncated("uint32 length", 4, data, off, name) from None
             off += 4
             if not n:
                 out[name] = empty
@@ -271,7 +165,7 @@ def _fast_array_op(name, prim, wire, empty, unpack, slice_copy, copy_unaligned):
             try:
                 n = unpack(data, off)[0]
             except struct.error:
-                raise _short("uint32 length", 4, data, off, name) from None
+                raise truncated("uint32 length", 4, data, off, name) from None
             if n:
                 off += 8 if off & 7 == 4 else 4  # skip the length, then align the elements to 8
                 end = off + n * 8
@@ -295,7 +189,7 @@ def _fast_array_op(name, prim, wire, empty, unpack, slice_copy, copy_unaligned):
         try:
             n = unpack(data, off)[0]
         except struct.error:
-            raise _short("uint32 length", 4, data, off, name) from None
+            raise truncated("uint32 length", 4, data, off, name) from None
         off += 4
         if n:
             end = off + n * isz
@@ -362,9 +256,10 @@ def _nested_array_op(f: Field, plan: "DecodePlan", u32):
             n = size
         else:
             off += -off & 3
-            n = _read_len(u32, data, off, name)
+            n = read_len(u32, data, off, name)
             off += 4
-            _check_count(n, kind, size, data, off, name)
+            if kind == "bounded" and n > size:
+                raise DecodeError(f"{n} elements exceed the bound of {size}", name)
         if n > len(data) - off:  # every element takes at least one byte
             raise DecodeError(f"{n} elements cannot fit in the {len(data) - off} bytes left", name)
         items = []
@@ -383,7 +278,7 @@ def _nested_array_op(f: Field, plan: "DecodePlan", u32):
 
 def _empty_struct_op(data, off, out):
     if off >= len(data):
-        raise _short("empty-message placeholder byte", 1, data, off, "")
+        raise truncated("empty-message placeholder byte", 1, data, off, "")
     return off + 1
 
 
@@ -421,7 +316,7 @@ def build_decoder(
             sub = sub_plans[t.base]
             ops.append(_nested_array_op(f, sub, u32) if t.is_array else _nested_op(f, sub))
         elif t.is_string:
-            ops.append(_string_array_op(f, u32) if t.is_array else _string_op(f, u32))
+            ops.append(decode_string_array_op(f, u32) if t.is_array else decode_string_op(f, u32))
         else:
             ops.append(_prim_array_op(f, u32, endian, copy_unaligned))
     flush()

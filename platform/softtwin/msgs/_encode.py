@@ -14,14 +14,13 @@ from typing import Callable
 
 import numpy as np
 
-from ._prims import PACK_ERRORS, PRIMS, Prim, array_payload, describe, scalar_problem
+from ._prims import LEN, PACK_ERRORS, PAD, PRIMS, Prim, array_payload, as_sequence, check_count, describe, scalar_problem
+from ._strings import encode_string_array_op, encode_string_op
 from .errors import MessageError
 from .idl import Field, MessageDef
 
 Run = Callable[[list, object, int], int]
 
-_LEN = tuple(struct.Struct(f"<{p}xI") for p in range(4))  # alignment pad + uint32
-_PAD = tuple(b"\0" * p for p in range(8))
 _EMPTY: Mapping = {}
 
 
@@ -117,101 +116,6 @@ def _scalar_run(fields: list[Field]):
     return bool_op
 
 
-def _encode_str(value, where: str, bound: int | None) -> bytes:
-    try:
-        b = value.encode()
-    except AttributeError:
-        raise MessageError(f"expected a str, got {describe(value)}", where) from None
-    except UnicodeEncodeError as e:
-        raise MessageError(f"not encodable as UTF-8: {e.reason}", where) from None
-    if bound is not None and len(b) > bound:
-        raise MessageError(f"string of {len(b)} bytes exceeds the bound of {bound}", where)
-    return b
-
-
-def _string_op(f: Field):
-    name, bound = f.name, f.type.string_bound
-    default = "" if f.default is None else f.default
-
-    def op(parts, msg, pos):
-        v = msg.get(name, default)
-        if type(v) is str and bound is None:
-            try:
-                b = v.encode()
-            except UnicodeEncodeError as e:
-                raise MessageError(f"not encodable as UTF-8: {e.reason}", name) from None
-        else:
-            b = _encode_str(v, name, bound)
-        n = len(b)
-        pad = -pos & 3
-        parts.append(_LEN[pad].pack(n + 1))
-        parts.append(b)
-        parts.append(b"\0")
-        return pos + pad + 5 + n
-
-    return op
-
-
-def _check_count(name: str, n: int, kind: str | None, size: int | None):
-    if kind == "fixed" and n != size:
-        raise MessageError(f"expected exactly {size} elements, got {n}", name)
-    if kind == "bounded" and n > size:
-        raise MessageError(f"{n} elements exceed the bound of {size}", name)
-
-
-def _sequence(value, name: str) -> list | tuple:
-    if type(value) is list or type(value) is tuple:
-        return value
-    if isinstance(value, np.ndarray) and value.ndim == 1:
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return value
-    raise MessageError(f"expected a list or tuple, got {describe(value)}", name)
-
-
-def _string_array_op(f: Field):
-    name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
-    default = tuple(f.default) if f.default is not None else ("",) * size if kind == "fixed" else ()
-    fixed = kind == "fixed"
-    checked = kind != "unbounded"
-
-    def op(parts, msg, pos):
-        v = msg.get(name)
-        if v is None:
-            if not default:
-                pad = -pos & 3
-                parts.append(_LEN[pad].pack(0))
-                return pos + pad + 4
-            v = default
-        elif type(v) is not list and type(v) is not tuple:
-            v = _sequence(v, name)
-        n = len(v)
-        if checked:
-            _check_count(name, n, kind, size)
-        if not fixed:
-            pad = -pos & 3
-            parts.append(_LEN[pad].pack(n))
-            pos += pad + 4
-        append = parts.append
-        for i, s in enumerate(v):
-            if type(s) is str and bound is None:
-                try:
-                    b = s.encode()
-                except UnicodeEncodeError as e:
-                    raise MessageError(f"not encodable as UTF-8: {e.reason}", f"{name}[{i}]") from None
-            else:
-                b = _encode_str(s, f"{name}[{i}]", bound)
-            k = len(b)
-            pad = -pos & 3
-            append(_LEN[pad].pack(k + 1))
-            append(b)
-            append(b"\0")
-            pos += pad + 5 + k
-        return pos
-
-    return op
-
-
 def _prim_array_op(f: Field):
     name, kind, size = f.name, f.type.array, f.type.array_size
     prim = PRIMS[f.type.base]
@@ -231,7 +135,7 @@ def _prim_array_op(f: Field):
         except MessageError as e:
             raise e.prefix(name)
         if checked and (n > size or (kind == "fixed" and n != size)):
-            _check_count(name, n, kind, size)
+            check_count(name, n, kind, size)
         return buf, n
 
     if kind == "fixed":
@@ -242,7 +146,7 @@ def _prim_array_op(f: Field):
             buf, n = default if v is None else payload(v)
             pad = (4 - pos) & mask
             if pad:
-                parts.append(_PAD[pad])
+                parts.append(PAD[pad])
             parts.append(buf)
             return pos + pad + n * isz
 
@@ -257,11 +161,11 @@ def _prim_array_op(f: Field):
         else:
             buf, n = payload(v)
         pad = -pos & 3
-        parts.append(_LEN[pad].pack(n))
+        parts.append(LEN[pad].pack(n))
         pos += pad + 4
         if n:
             if isz == 8 and pos & 7 != 4:
-                parts.append(_PAD[4])
+                parts.append(PAD[4])
                 pos += 4
             parts.append(buf)
             pos += n * isz
@@ -332,13 +236,13 @@ def _nested_array_op(f: Field, plan: "EncodePlan"):
 
     def op(parts, msg, pos):
         v = msg.get(name)
-        v = default if v is None else _sequence(v, name)
+        v = default if v is None else as_sequence(v, name)
         n = len(v)
         if kind != "unbounded":
-            _check_count(name, n, kind, size)
+            check_count(name, n, kind, size)
         if kind != "fixed":
             pad = -pos & 3
-            parts.append(_LEN[pad].pack(n))
+            parts.append(LEN[pad].pack(n))
             pos += pad + 4
         for i, item in enumerate(v):
             try:
@@ -396,7 +300,7 @@ def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodeP
             sub = sub_plans[t.base]
             ops.append(_nested_array_op(f, sub) if t.is_array else _nested_op(f, sub))
         elif t.is_string:
-            ops.append(_string_array_op(f) if t.is_array else _string_op(f))
+            ops.append(encode_string_array_op(f) if t.is_array else encode_string_op(f))
         else:
             ops.append(_prim_array_op(f))
     flush()

@@ -7,10 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MessageError
+from .errors import DecodeError, MessageError
 from .idl import PRIMITIVES, int_range
 
 PACK_ERRORS = (struct.error, TypeError, ValueError, OverflowError, AttributeError)
+LEN = tuple(struct.Struct(f"<{p}xI") for p in range(4))  # alignment pad + uint32 length
+PAD = tuple(b"\0" * p for p in range(8))
 
 
 @dataclass(frozen=True)
@@ -147,3 +149,32 @@ def array_payload(value, prim: Prim):
     if isinstance(value, (str, bytes, bytearray, memoryview, dict)) or not hasattr(value, "__len__"):
         raise MessageError(f"expected a list, tuple or numpy array of {prim.name}, got {describe(value)}")
     return array_payload(np.asarray(value), prim)
+
+
+def check_count(name: str, n: int, kind: str | None, size: int | None):
+    if kind == "fixed" and n != size:
+        raise MessageError(f"expected exactly {size} elements, got {n}", name)
+    if kind == "bounded" and n > size:
+        raise MessageError(f"{n} elements exceed the bound of {size}", name)
+
+
+def as_sequence(value, name: str) -> list | tuple:
+    if type(value) is list or type(value) is tuple:
+        return value
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return value
+    raise MessageError(f"expected a list or tuple, got {describe(value)}", name)
+
+
+def truncated(what: str, need: int, data: bytes, off: int, where: str) -> DecodeError:
+    left = max(0, len(data) - off)
+    return DecodeError(f"truncated payload: {what} needs {need} bytes at offset {off}, {left} left", where)
+
+
+def read_len(u32, data, off, where):
+    try:
+        return u32.unpack_from(data, off)[0]
+    except struct.error:
+        raise truncated("uint32 length", 4, data, off, where) from None
