@@ -1,0 +1,19 @@
+"""The shape stage: an arc-length spline through the markers and the bones placed on it.
+
+``ShapeCore(profile).solve(markers_mm)`` is the stage's pure core; see ``armature`` for the frame,
+quaternion and packing conventions and ``spline`` for the fit.
+"""
+
+from softtwin.shape.armature import (
+    POSE_FIELDS,
+    PoseLayout,
+    ShapeConfig,
+    ShapeConfigError,
+    ShapeCore,
+    ShapeResult,
+    pose_matrices,
+)
+from softtwin.shape.spline import ArcLengthSpline, SplineError, fit_spline
+
+__all__ = ["POSE_FIELDS", "ArcLengthSpline", "PoseLayout", "ShapeConfig", "ShapeConfigError", "ShapeCore",
+           "ShapeResult", "SplineError", "fit_spline", "pose_matrices"]
