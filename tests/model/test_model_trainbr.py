@@ -181,3 +181,19 @@ def test_scaled_core_speed_smoke():
     _, info = trainbr_scaled(xp, tp, TrainbrConfig(epochs=20, mu_max=1e30))
     assert time.perf_counter() - t0 < 10
     assert info["epochs"] <= 20
+
+
+def test_no_denormals_reach_lapack():
+    # weights only the regulariser acts on decay geometrically; denormals would slow LAPACK ~6x
+    rng = np.random.default_rng(2)
+    dims = Dims(4, 3, 2)
+    xp = rng.uniform(-1, 1, (40, 4))
+    tp = np.column_stack([np.zeros(40), np.tanh(xp[:, 0])])     # output 0 constant (a fixed marker)
+    params0 = nguyen_widrow(dims, rng)
+    params0[dims.n_hidden_params:dims.n_hidden_params + 4] = 1e-200   # W2 row 0 and b2[0]
+    jj, jr, _ = normal_equations(params0, xp, tp, dims)
+    tiny = np.finfo(float).tiny
+    assert not np.any((jj != 0) & (np.abs(jj) < tiny)) and not np.any((jr != 0) & (np.abs(jr) < tiny))
+    w, info = trainbr_scaled(xp, tp, TrainbrConfig(hidden=3, epochs=5, mu_max=1e30), params0=params0)
+    assert not np.any((w != 0) & (np.abs(w) < 1e-150))
+    assert info["epochs"] >= 1

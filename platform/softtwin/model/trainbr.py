@@ -10,7 +10,8 @@ Objective F(w) = beta * E_D + alpha * E_W with E_D the sum of squared errors (ta
    beta = (n - gamma) / (2 E_D) with n the number of error terms.
 
 Stops on max epochs, mu > mu_max, or |grad F| < min_grad (grad F = 2 (beta J'r + alpha w)).
-There is no validation stop (trainbr disables it). Initialisation: Nguyen-Widrow for the tanh
+There is no validation stop (trainbr disables it). Parameters and normal-equation entries below
+1e-150 in magnitude are flushed to 0 (denormals would make LAPACK ~6x slower; see `_flush_tiny`). Initialisation: Nguyen-Widrow for the tanh
 layer (MATLAB `initnw`: inputs and net inputs in [-1, 1] and the tanh active range [-2, 2]),
 uniform [-1, 1] for the linear output layer.
 
@@ -178,7 +179,25 @@ def normal_equations(params: np.ndarray, xp: np.ndarray, tp: np.ndarray, dims: D
     jj[ph:, :ph] = cross.T
     jr_hidden = ((d * (r @ w2)).T @ xt).ravel()                              # (h, n_in+1)
     jr_out = (r.T @ at).ravel()                                              # (n_out, h+1)
-    return jj, np.concatenate([jr_hidden, jr_out]), float(np.einsum("ij,ij->", r, r))
+    jr = np.concatenate([jr_hidden, jr_out])
+    _flush_tiny(jj)
+    _flush_tiny(jr)
+    return jj, jr, float(np.einsum("ij,ij->", r, r))
+
+
+_TINY = 1e-150
+
+
+def _flush_tiny(a: np.ndarray) -> np.ndarray:
+    """Zero entries below 1e-150 in magnitude, in place.
+
+    Weights that only the regulariser acts on (e.g. the output row of a constant target, whose
+    optimum is exactly 0) shrink geometrically every epoch and reach denormal numbers after a few
+    hundred epochs; LAPACK on denormals is ~6x slower (measured: 5.5 -> 33 ms per epoch). Values
+    this small contribute nothing representable to any sum here.
+    """
+    a[np.abs(a) < _TINY] = 0.0
+    return a
 
 
 def _sse(params: np.ndarray, xp: np.ndarray, tp: np.ndarray, dims: Dims) -> float:
@@ -272,7 +291,7 @@ def _trainbr_scaled(xp, tp, config, params0, progress):
             ssw_new = float(w_new @ w_new)
             perf_new = beta * sse_new + alpha * ssw_new
             if perf_new < perf and np.isfinite(perf_new):
-                w = w_new
+                w = _flush_tiny(w_new)
                 mu = max(mu * config.mu_dec, 1e-20)
                 break
             mu *= config.mu_inc
