@@ -206,7 +206,7 @@ def test_replay_pause_seek_status_over_queryables(tmp_path):
     got = []
     session.declare_subscriber("softtwin/f1/sensors/raw", lambda s: got.append(
         parse_seq(unwrap_replayed(s.attachment.to_bytes())[1])))
-    rep = subprocess.Popen(softtwin_cmd("replay", str(out), "--paused", "--no-multicast", "--connect",
+    rep = subprocess.Popen(softtwin_cmd("replay", str(out), "--paused", "--rate", "0.5", "--no-multicast", "--connect",
                                         f"tcp/127.0.0.1:{port2}", "--listen", f"tcp/127.0.0.1:{free_port()}"),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)
@@ -221,7 +221,8 @@ def test_replay_pause_seek_status_over_queryables(tmp_path):
     assert ask("softtwin/@ctl/replay/seek?t=2.0")["ok"]
     ask("softtwin/@ctl/replay/resume")
     time.sleep(1.5)
-    ask("softtwin/@ctl/replay/stop")
+    assert ask("softtwin/@ctl/replay/status")["state"] == "playing"
+    assert ask("softtwin/@ctl/replay/stop")["ok"]
     out_text, err = rep.communicate(timeout=30)
     assert rep.returncode == 0, err
     assert got, "nothing replayed"

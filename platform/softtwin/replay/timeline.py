@@ -129,11 +129,10 @@ class Timeline:
             self._accepted[topic] = ok
         return ok
 
-    def _file_samples(self, f: _File, start_ns: int | None, end_ns: int | None,
-                      topics: list[str] | None = None) -> Iterator[ReplaySample]:
+    def _file_samples(self, f: _File, start_ns: int | None, end_ns: int | None) -> Iterator[ReplaySample]:
         pending: dict[tuple[str, int, int], bytes | None] = {}
         for _schema, channel, message in f.reader.iter_messages(
-                topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True):
+                topics=None, starting_at=start_ns, ending_before=end_ns, log_time_order=True):
             ch = f.channels[channel.id]
             if ch.companion:
                 pending[(ch.topic[len(layout.COMPANION_PREFIX):], message.log_time, message.sequence)] = \
@@ -169,26 +168,41 @@ class Timeline:
             yield s
 
     def latest_before(self, t_ns: int) -> list[ReplaySample]:
-        """The latest sample of each accepted key with log_time < t_ns, found through the chunk index."""
+        """The latest sample of each accepted key with log_time < t_ns (a reverse read through the index)."""
         latest: dict[str, ReplaySample] = {}
         for f in self.files:
             if f.start_ns >= t_ns:
                 continue
-            chunks = sorted(f.summary.chunk_indexes, key=lambda c: c.message_start_time)
-            for cid, ch in f.channels.items():
+            for ch in f.channels.values():
                 if ch.companion or not self._accepts(ch.topic):
                     continue
-                candidates = [c for c in chunks if c.message_start_time < t_ns and cid in c.message_index_offsets]
-                if not candidates:
-                    continue
-                from_ns = candidates[-1].message_start_time
-                last = None
-                for s in self._file_samples(f, from_ns, t_ns, topics=[ch.topic, layout.companion_topic(ch.topic)]):
-                    if s.key == ch.topic:
-                        last = s
+                last = self._last_in_file(f, ch, t_ns)
                 if last is not None and (ch.topic not in latest or latest[ch.topic].log_time_ns < last.log_time_ns):
                     latest[ch.topic] = last
         return sorted(latest.values(), key=lambda s: s.log_time_ns)
+
+    def _last_in_file(self, f: _File, ch: _Channel, t_ns: int) -> ReplaySample | None:
+        """Reading backwards, the main message comes first and its companion (same time) right after."""
+        found = None
+        companion = layout.companion_topic(ch.topic)
+        for _schema, channel, message in f.reader.iter_messages(
+                topics=[ch.topic, companion], ending_before=t_ns, log_time_order=True, reverse=True):
+            if found is None:
+                if channel.topic != ch.topic:
+                    continue
+                found = message
+                continue
+            if (channel.topic == companion and message.log_time == found.log_time
+                    and message.sequence == found.sequence):
+                attachment = layout.decode_companion(message.data)
+                return ReplaySample(found.log_time, found.publish_time, ch.topic, found.data, ch.encoding,
+                                    attachment, found.sequence)
+            break
+        if found is None:
+            return None
+        attachment = seq_attachment(found.sequence) if ch.attachment_layout == SEQ_LAYOUT else None
+        return ReplaySample(found.log_time, found.publish_time, ch.topic, found.data, ch.encoding, attachment,
+                            found.sequence)
 
     def close(self) -> None:
         for f in self.files:
