@@ -49,6 +49,8 @@ def test_marker_groups_and_units():
     assert marker_groups(["a", "b"]) is None
     assert parameter_units(["tip.x", "tip.angle", "k"]) == ["mm", "rad", ""]
     assert parameter_units(["a", "b"], {"pose_units": ["rad", "mm"]}) == ["rad", "mm"]
+    assert parameter_units(["a", "b"], {"units": {"pose_targets": "rad"}}) == ["rad", "rad"]
+    assert parameter_units(["bellow_1.rz_rad"]) == ["rad"]
 
 
 def test_calibrate_errors_and_card(small_ds, small_result):

@@ -128,9 +128,13 @@ def marker_groups(names: tuple[str, ...] | list[str]) -> list[tuple[str, list[in
 
 
 def parameter_units(names, meta: dict | None = None) -> list[str]:
-    """Unit per pose parameter: `meta["pose_units"]` (list or name -> unit) if given, else from the name."""
+    """Unit per pose parameter: `meta["pose_units"]` (list or name -> unit), else `meta["units"]["pose_targets"]`
+    (one unit for all, as the virtual actuator's datasets give), else guessed from the name."""
     meta = meta or {}
     given = meta.get("pose_units")
+    common = meta.get("units", {}).get("pose_targets") if isinstance(meta.get("units"), dict) else None
+    if given is None and isinstance(common, str):
+        return [common] * len(names)
     if isinstance(given, list) and len(given) == len(names):
         return [str(u) for u in given]
     if isinstance(given, dict):

@@ -1,0 +1,126 @@
+"""The `ffnn` stage core: SensorFrame (raw counts) -> MarkerSet (mm), through ONNX Runtime.
+
+A pure core, `step(message) -> message | None`, for `softtwin.bus.node.StageNode` (the node
+decodes `sensors/raw`, calls `step`, publishes on `markers`). The header stamp of the sensor
+sample is propagated unchanged. Frames that do not fit (wrong channel count, missing channels,
+NaN) are dropped and counted in `counters`; a frame whose channels come in another order than the
+model's inputs is reordered by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from softtwin.model.calibrate import marker_groups
+from softtwin.model.runtime import ModelLoadError, NetworkRuntime
+
+STAGE_NAME = "ffnn"
+INPUT_STREAM = "sensors/raw"
+OUTPUT_STREAM = "markers"
+
+
+@dataclass(frozen=True)
+class FfnnConfig:
+    model_path: Path
+    channel_names: tuple[str, ...]
+    marker_ids: tuple[int, ...]
+    dims: int = 2
+    frame_id: str = "base"
+    source: str = "ffnn"
+
+    @classmethod
+    def from_profile(cls, profile, model_path: str | Path | None = None, **overrides) -> "FfnnConfig":
+        path = Path(model_path) if model_path is not None else profile.model_path("ffnn")
+        if path is None:
+            raise ModelLoadError(f"profile {profile.name!r} names no ffnn model and none was given")
+        return cls(model_path=path, channel_names=tuple(profile.sensors.channel_names),
+                   marker_ids=tuple(range(profile.markers.count)), dims=profile.markers.dims, **overrides)
+
+
+@dataclass
+class FfnnCounters:
+    frames: int = 0
+    out: int = 0
+    wrong_size: int = 0
+    missing_channels: int = 0
+    non_finite: int = 0
+    reordered: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "extra"} | self.extra
+
+
+class FfnnCore:
+    """`FfnnCore(profile)` (model from the profile's `[models] ffnn`), or with `model_path=` / `config=`."""
+
+    def __init__(self, profile=None, *, model_path: str | Path | None = None, config: FfnnConfig | None = None,
+                 runtime: NetworkRuntime | None = None) -> None:
+        if config is None:
+            if profile is None:
+                raise TypeError("FfnnCore needs a profile or a config")
+            config = FfnnConfig.from_profile(profile, model_path)
+        self.config = config
+        n_out = len(config.marker_ids) * config.dims
+        self.runtime = runtime or NetworkRuntime(config.model_path, n_inputs=len(config.channel_names),
+                                                 n_outputs=n_out)
+        if self.runtime.n_in != len(config.channel_names) or self.runtime.n_out != n_out:
+            raise ModelLoadError(f"model {self.runtime.n_in}->{self.runtime.n_out} does not fit "
+                                 f"{len(config.channel_names)} channels -> {n_out} marker coordinates")
+        groups = marker_groups(list(self.runtime.output_names)) if self.runtime.output_names else None
+        if groups is not None and len(groups[0][1]) != config.dims:
+            raise ModelLoadError(f"the model gives {len(groups[0][1])}-D markers, the profile expects {config.dims}-D")
+        self.model_channels = self.runtime.input_names or config.channel_names
+        self.counters = FfnnCounters()
+        self._ids = np.asarray(config.marker_ids, dtype=np.uint32)
+        self._confidence = np.zeros(0, dtype=np.float32)
+        self._last_names: list | tuple | None = None
+        self._order: np.ndarray | None = None
+        self._n_in = self.runtime.n_in
+
+    def _channel_order(self, names) -> np.ndarray | None | bool:
+        """None: same order as the model; an index array: reorder; False: channels missing."""
+        if names is None or len(names) == 0 or tuple(names) == tuple(self.model_channels):
+            return None
+        pos = {n: i for i, n in enumerate(names)}
+        try:
+            return np.array([pos[n] for n in self.model_channels], dtype=np.intp)
+        except KeyError:
+            return False
+
+    def predict(self, values) -> np.ndarray:
+        """Counts in the model's channel order -> flat marker coordinates (M * dims,) in mm."""
+        return self.runtime.run_one(values)
+
+    def step(self, message: dict) -> dict | None:
+        c = self.counters
+        c.frames += 1
+        values = np.asarray(message["values"], dtype=np.float64)
+        names = message.get("channel_names")
+        if names is not None and names != self._last_names:
+            self._order = self._channel_order(names)
+            self._last_names = names
+        if self._order is False:
+            c.missing_channels += 1
+            return None
+        if self._order is not None:
+            if values.shape[0] != len(names):
+                c.wrong_size += 1
+                return None
+            values = values[self._order]
+            c.reordered += 1
+        if values.shape != (self._n_in,):
+            c.wrong_size += 1
+            return None
+        if not np.isfinite(values).all():
+            c.non_finite += 1
+            return None
+        positions = self.runtime.run_one(values)
+        c.out += 1
+        hdr = message.get("header") or {}
+        return {"header": {"stamp": hdr.get("stamp", {"sec": 0, "nanosec": 0}), "frame_id": self.config.frame_id},
+                "source": self.config.source, "units": "mm", "dims": self.config.dims, "ids": self._ids,
+                "positions": positions.astype(np.float64, copy=False), "confidence": self._confidence}
