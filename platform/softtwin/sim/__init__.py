@@ -1,0 +1,22 @@
+"""The virtual actuator: pure simulation cores (no bus, no I/O beyond the dataset writer and JPEG).
+
+- `pressure`: commanded -> chamber pressure (first order) -> effective pressure (hysteresis)
+- `kinematics`: bending with an inextensible layer, obstacle contact, markers and bone poses
+- `colour_sensor`: RGBC counts from the local bending (cross-talk, shot noise, outliers)
+- `actuator`: `VirtualActuator`, `SimSample`, `CommandGenerator`, `SimConfig`
+- `dataset`: `make_calibration_dataset`, `write_calibration_dataset`
+- `camera`: `CameraRenderer` (checkerboard, strip, red markers, lens distortion), `encode_jpeg`
+  (imports OpenCV; import it from `softtwin.sim.camera` directly)
+"""
+
+from softtwin.sim.actuator import Command, CommandConfig, CommandGenerator, SimConfig, SimSample, VirtualActuator
+from softtwin.sim.colour_sensor import ColourSensorModel, SensorConfig
+from softtwin.sim.dataset import make_calibration_dataset, write_calibration_dataset
+from softtwin.sim.kinematics import BendConfig, Kinematics, Obstacle, ObstacleConfig, Shape
+from softtwin.sim.pressure import PressureConfig, PressureModel
+
+__all__ = [
+    "BendConfig", "ColourSensorModel", "Command", "CommandConfig", "CommandGenerator", "Kinematics", "Obstacle",
+    "ObstacleConfig", "PressureConfig", "PressureModel", "SensorConfig", "Shape", "SimConfig", "SimSample",
+    "VirtualActuator", "make_calibration_dataset", "write_calibration_dataset",
+]

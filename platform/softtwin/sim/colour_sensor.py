@@ -1,0 +1,132 @@
+"""Raw RGBC counts of the colour sensors from the local bending of the actuator.
+
+Each sensor looks at a colour patch inside its bellow; bending the bellow tilts and compresses the
+patch, so the hue it sees turns and the brightness changes. Model, per sensor i:
+
+- local bend: b_i = sum_j w_ij theta_j, w_ij = exp(-((s_i - c_j) / sigma)^2 / 2) over the bellow
+  centres c_j (the own bellow weighs 1, its neighbours ~0.1 at the default sigma: cross-talk),
+  normalised to u_i = b_i / b_max_i in [0, 1] over the unit's bending range;
+- hue h = h0 + span * (u + 0.25 u^2) / 1.25 and intensity I = 1 + beta u - 0.1 u^2;
+  R, G, B = I (1 + A cos(h - phi_c)) with phases 120 degrees apart, C = I (1 + 0.05 cos(h - phi_C));
+- every channel is mapped affinely so that u in [0, 1] spans its profile range `range_counts`
+  without the outer `margin` on each side (typical readings stay inside the ranges);
+- shot noise: Gaussian with variance `shot_gain * counts + read_noise^2` (Poisson-like), rounded
+  to integer counts and clipped to [0, max_count];
+- rare outliers: with probability `outlier_rate` per reading one channel spikes (to 2x to 4x the top of
+  its range, or saturated) or drops to 0, always far outside the profile range, so a range check can catch it.
+
+The per-sensor constants (h0, span, beta, phase jitter) come from `unit_seed`: they describe the
+unit, not the run, so every run seed sees the same sensor physics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from softtwin.profiles.profile import RobotProfile
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    crosstalk_sigma_mm: float = 8.0
+    hue_span_rad: float = 1.3
+    channel_amplitude: float = 0.6
+    intensity_slope: float = 0.35
+    margin: float = 0.06
+    shot_gain: float = 0.03
+    """Variance per count (counts are not photo-electrons: TCS34725 at 50 ms, 60x)."""
+    read_noise_counts: float = 1.5
+    outlier_rate: float = 0.002
+    max_count: int = 65535
+    unit_seed: int = 2018
+
+
+class ColourSensorModel:
+    """Noise-free responses and noisy readings of all sensors of one unit."""
+
+    def __init__(self, profile: RobotProfile, theta_max: np.ndarray, config: SensorConfig | None = None) -> None:
+        self.config = cfg = config or SensorConfig()
+        spec = profile.sensors
+        a = profile.actuator
+        self.n_sensors = spec.count
+        self.n_channels = len(spec.channels)
+        self.n_inputs = spec.n_inputs
+        centres = a.base_length_mm + a.bellow_pitch_mm * (np.arange(a.bellows) + 0.5)
+        s = np.asarray(spec.arc_s_mm)[:, None]
+        self.weights = np.exp(-0.5 * ((s - centres[None, :]) / cfg.crosstalk_sigma_mm) ** 2)
+        self.weights[self.weights < 1e-4] = 0.0
+        self.b_max = self.weights @ np.asarray(theta_max, dtype=np.float64)
+        rng = np.random.default_rng([cfg.unit_seed, 7])
+        self.h0 = rng.uniform(0, 2 * np.pi, spec.count)
+        self.span = cfg.hue_span_rad * rng.uniform(0.85, 1.15, spec.count)
+        self.beta = cfg.intensity_slope * rng.uniform(0.8, 1.2, spec.count)
+        base_phases = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3, 0.7])[: self.n_channels]
+        if self.n_channels > 4:
+            base_phases = np.linspace(0, 2 * np.pi, self.n_channels, endpoint=False)
+        self.phases = base_phases[None, :] + rng.normal(0, 0.1, (spec.count, self.n_channels))
+        amp = np.full(self.n_channels, cfg.channel_amplitude)
+        if self.n_channels == 4 and spec.channels[3].lower() == "c":
+            amp[3] = 0.05
+        self.amplitude = amp
+        lo_hi = np.asarray(spec.range_counts, dtype=np.float64).reshape(spec.count, self.n_channels, 2)
+        # affine map of each channel: u in [0, 1] -> [lo + m w, hi - m w]
+        grid = np.linspace(0.0, 1.0, 401)
+        raw = self._raw(np.repeat(grid[:, None], spec.count, axis=1))  # (G, S, C)
+        rmin, rmax = raw.min(axis=0), raw.max(axis=0)
+        lo, hi = lo_hi[..., 0], lo_hi[..., 1]
+        w = hi - lo
+        self.out_lo = lo + cfg.margin * w
+        self.scale = (w * (1 - 2 * cfg.margin)) / np.maximum(rmax - rmin, 1e-12)
+        self.raw_min = rmin
+        self.range_lo, self.range_hi = lo.reshape(-1), hi.reshape(-1)
+
+    def _raw(self, u: np.ndarray) -> np.ndarray:
+        """u (..., S) -> raw response (..., S, C)."""
+        h = self.h0 + self.span * (u + 0.25 * u * u) / 1.25
+        inten = 1.0 + self.beta * u - 0.1 * u * u
+        return inten[..., None] * (1.0 + self.amplitude * np.cos(h[..., None] - self.phases))
+
+    def local_bend(self, angles: np.ndarray) -> np.ndarray:
+        """Bellow angles (..., n_bellows) -> normalised local bend u (..., n_sensors)."""
+        return np.asarray(angles) @ self.weights.T / self.b_max
+
+    def expected(self, angles: np.ndarray) -> np.ndarray:
+        """Noise-free counts (..., n_inputs), sensor-major."""
+        u = self.local_bend(angles)
+        counts = self.out_lo + self.scale * (self._raw(u) - self.raw_min)
+        return counts.reshape(*counts.shape[:-2], self.n_inputs)
+
+    def _spike(self, value: float, j: int, rng: np.random.Generator) -> float:
+        """A spike: 2x to 4x the reading, at least twice the top of the channel's range, or saturated."""
+        return float(min(self.config.max_count, max(value, 2.0 * self.range_hi[j]) * rng.uniform(1.0, 2.0)))
+
+    def read(self, angles: np.ndarray, rng: np.random.Generator, outlier_rate: float | None = None
+             ) -> tuple[np.ndarray, bool]:
+        """One noisy reading of all sensors: (counts uint16 (n_inputs,), outlier injected)."""
+        cfg = self.config
+        mean = self.expected(angles)
+        sd = np.sqrt(cfg.shot_gain * np.maximum(mean, 0.0) + cfg.read_noise_counts ** 2)
+        x = np.rint(mean + sd * rng.standard_normal(mean.shape))
+        rate = cfg.outlier_rate if outlier_rate is None else outlier_rate
+        outlier = False
+        if rate > 0 and rng.random() < rate:
+            outlier = True
+            j = int(rng.integers(self.n_inputs))
+            x[j] = 0.0 if rng.random() < 0.5 else self._spike(x[j], j, rng)
+        return np.clip(x, 0, cfg.max_count).astype(np.uint16), outlier
+
+    def read_batch(self, angles: np.ndarray, rng: np.random.Generator, outlier_rate: float | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Readings for a batch (B, n_bellows): counts (B, n_inputs) uint16, outlier flags (B,)."""
+        cfg = self.config
+        mean = self.expected(angles)
+        sd = np.sqrt(cfg.shot_gain * np.maximum(mean, 0.0) + cfg.read_noise_counts ** 2)
+        x = np.rint(mean + sd * rng.standard_normal(mean.shape))
+        rate = cfg.outlier_rate if outlier_rate is None else outlier_rate
+        flags = rng.random(len(x)) < rate
+        for b in np.flatnonzero(flags):
+            j = int(rng.integers(self.n_inputs))
+            x[b, j] = 0.0 if rng.random() < 0.5 else self._spike(x[b, j], j, rng)
+        return np.clip(x, 0, cfg.max_count).astype(np.uint16), flags

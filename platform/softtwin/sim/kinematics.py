@@ -1,0 +1,392 @@
+"""Planar kinematics of a bellows actuator with an inextensible layer, and obstacle contact.
+
+Geometry (base frame of `softtwin.profiles.profile`: x along the actuator at rest, y toward the
+bending side, mm and rad). The inextensible layer is the reference curve: a rigid straight base
+of `base_length_mm`, then `bellows` constant-curvature arcs of fixed arc length `bellow_pitch_mm`
+(bellow k turns by its angle theta_k), then a rigid straight tip. Positions are integrated in closed
+form along the layer (`chord = L * sinc(theta / 2)` at the mid-heading), so the layer length is
+exact for any angle. Markers, bones and sensors are points of the layer at their rest arc lengths.
+
+Free bending: theta_k(p) = theta_max_k * tanh(kappa_k * u ** gamma_k) / tanh(kappa_k), u = p / p_max,
+a smooth, monotone curve with a slow onset and a soft saturation, slightly different per bellow
+(the spread is drawn once from `BendConfig.unit_seed`, so it is a property of the unit, not of a run).
+
+Contact (the case constant-curvature models get wrong): an obstacle (a round rod seen as a point
+with a radius, or a wall) in the bending plane must not be penetrated by the layer. As pressure rises
+past the first-contact pressure p1 (the free chain just touches), the bellows proximal to the
+contact keep following the pressure, while the bellow at the contact and the ones beyond it stop
+at their contact angles and are straightened by one common factor alpha in [0, 1] just enough to
+stay out of the obstacle. When even a straight distal chain would penetrate, the contact moves one
+bellow toward the base (a new stage starting from the configuration reached) and so on. Every stage
+starts from the previous stage's end configuration, so the angles are continuous in the pressure.
+The first-contact and stage-change pressures depend on the obstacle only; they are found once per
+obstacle (vectorised grid search, refined three times) and cached. The state is a function of
+(effective pressure, obstacle) only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from softtwin.profiles.profile import RobotProfile
+
+
+@dataclass(frozen=True)
+class BendConfig:
+    gamma: float = 1.5
+    """Onset exponent of the pressure -> bend curve."""
+    kappa: float = 1.3
+    """Saturation of the pressure -> bend curve (tanh argument at full pressure)."""
+    gain_spread: float = 0.06
+    gamma_spread: float = 0.08
+    kappa_spread: float = 0.15
+    unit_seed: int = 2018
+    """Seeds the per-bellow spread: the same unit (same physics) for every run seed."""
+    substeps: int = 8
+    """Layer samples per bellow for contact checks and the dense curve."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """`kind` "point": a rod of `radius_mm` centred at `point`; "wall": the half-plane behind the
+    line through `point` with outward unit `normal` (free space is where (q - point) . normal >= 0)."""
+
+    kind: str
+    point: tuple[float, float]
+    normal: tuple[float, float] = (0.0, 0.0)
+    radius_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("point", "wall"):
+            raise ValueError("obstacle kind must be 'point' or 'wall'")
+        if self.kind == "wall":
+            n = math.hypot(*self.normal)
+            if not n > 0:
+                raise ValueError("a wall needs a non-zero normal")
+            object.__setattr__(self, "normal", (self.normal[0] / n, self.normal[1] / n))
+        if self.radius_mm < 0:
+            raise ValueError("radius_mm must be >= 0")
+        object.__setattr__(self, "point", (float(self.point[0]), float(self.point[1])))
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        """Signed clearance of a batch of polylines (B, P, 2): (B,), negative when penetrating.
+        For a rod the distance to the polyline segments is used, so it cannot slip between samples."""
+        c = np.asarray(self.point)
+        if self.kind == "wall":
+            return ((points - c) @ np.asarray(self.normal)).min(axis=1)
+        a = points[:, :-1]
+        d = points[:, 1:] - a
+        w = c - a
+        dd = np.einsum("bpi,bpi->bp", d, d)
+        t = np.clip(np.einsum("bpi,bpi->bp", w, d) / np.maximum(dd, 1e-12), 0.0, 1.0)
+        diff = w - t[..., None] * d
+        return np.sqrt(np.einsum("bpi,bpi->bp", diff, diff)).min(axis=1) - self.radius_mm
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    point_fraction: float = 0.5
+    rod_radius_mm: tuple[float, float] = (2.0, 6.0)
+    wall_tilt_rad: float = 0.4
+    min_contact_s_fraction: float = 0.5
+    """Contacts start this fraction of a pitch into bellow 1 (the base part cannot be touched)."""
+    min_rest_clearance_mm: float = 1.0
+    hit_fraction: tuple[float, float] = (0.15, 0.95)
+    """Random obstacles are hit at this fraction of the pressure range (effective pressure)."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """The actuator's configuration and everything derived from it (base frame, mm, rad)."""
+
+    angles_rad: np.ndarray
+    """(n_bellows,) bending angle of every bellow (turn of the layer's tangent across it)."""
+    markers_mm: np.ndarray
+    """(n_markers, 2) marker positions; marker 0 (on the rigid base) never moves."""
+    bone_poses: np.ndarray
+    """(n_bones, 3) x_mm, y_mm, heading_rad of the layer at every bone's rest arc length."""
+    layer_mm: np.ndarray
+    """(P, 2) dense layer curve from the base (s=0) to the tip end."""
+    layer_s_mm: np.ndarray
+    """(P,) arc length of every layer sample."""
+    contact: bool
+    effective_kpa: float = 0.0
+    clearance_mm: float = math.inf
+    """Clearance to the obstacle (>= 0 when there is one; inf without)."""
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """sin(x) / x, exact 1 at 0 (Taylor below 1e-4, where the quotient loses digits)."""
+    x = np.asarray(x, dtype=np.float64)
+    small = np.abs(x) < 1e-4
+    safe = np.where(small, 1.0, x)
+    return np.where(small, 1.0 - x * x / 6.0, np.sin(safe) / safe)
+
+
+class _Layer:
+    """Closed-form layer geometry for a batch of angle vectors, at fixed arc-length queries."""
+
+    def __init__(self, profile: RobotProfile, substeps: int) -> None:
+        a = profile.actuator
+        n = a.bellows
+        self.n = n
+        self.lengths = np.array([a.base_length_mm] + [a.bellow_pitch_mm] * n + [a.tip_length_mm])
+        self.starts = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
+        self.total = float(self.lengths.sum())
+        dense = [0.0, a.base_length_mm]
+        for k in range(n):
+            s0 = a.base_length_mm + k * a.bellow_pitch_mm
+            dense += list(s0 + a.bellow_pitch_mm * np.arange(1, substeps + 1) / substeps)
+        dense.append(self.total)
+        self.dense_s = np.array(dense)
+
+    def query(self, s: np.ndarray):
+        """Segment index and local arc length of every query (clamped to the actuator)."""
+        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.total)
+        idx = np.clip(np.searchsorted(self.starts, s, side="right") - 1, 0, len(self.lengths) - 1)
+        return idx, s - self.starts[idx]
+
+    def evaluate(self, angles: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
+        """angles (B, n) -> positions (B, Q, 2) and headings (B, Q) at the query `q` from `query`."""
+        idx, local = q
+        b = angles.shape[0]
+        seg_theta = np.zeros((b, self.n + 2))
+        seg_theta[:, 1:-1] = angles
+        cum = np.cumsum(seg_theta, axis=1)
+        heading0 = cum - seg_theta
+        half = 0.5 * seg_theta
+        chord = self.lengths * _sinc(half)
+        mid = heading0 + half
+        start = np.zeros((b, self.n + 2, 2))
+        np.cumsum(chord * np.cos(mid), axis=1, out=start[:, :, 0])
+        np.cumsum(chord * np.sin(mid), axis=1, out=start[:, :, 1])
+        start[:, 1:] = start[:, :-1].copy()
+        start[:, 0] = 0.0
+        th = seg_theta[:, idx] * (local / self.lengths[idx])
+        h0 = heading0[:, idx]
+        ln = local * _sinc(0.5 * th)
+        ang = h0 + 0.5 * th
+        pos = start[:, idx]
+        pos[..., 0] += ln * np.cos(ang)
+        pos[..., 1] += ln * np.sin(ang)
+        return pos, h0 + th
+
+
+def _last_nonnegative(f, grid: int = 9, tol_mm: float = 1e-4, max_iter: int = 40) -> float:
+    """Largest x in [0, 1] before the first sign change of a (vectorised) clearance f(x) >= 0 at 0:
+    a coarse batch grid finds the first crossing, Illinois regula falsi refines it. The result
+    is always on the feasible side (f >= 0), within `tol_mm` of touching. 0 if f(0) < 0."""
+    xs = np.linspace(0.0, 1.0, grid)
+    fs = f(xs)
+    if fs[0] < 0:
+        return 0.0
+    bad = np.flatnonzero(fs < 0)
+    if bad.size == 0:
+        return 1.0
+    i = int(bad[0])
+    a, b, fa, fb = float(xs[i - 1]), float(xs[i]), float(fs[i - 1]), float(fs[i])
+    side = 0
+    for _ in range(max_iter):
+        if fa <= tol_mm or b - a < 1e-12:
+            break
+        x = (a * fb - b * fa) / (fb - fa)
+        fx = float(f(np.array([x]))[0])
+        if fx >= 0:
+            a, fa = x, fx
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        else:
+            b, fb = x, fx
+            if side == -1:
+                fa *= 0.5
+            side = -1
+    return a
+
+
+@dataclass
+class _Stage:
+    p_start: float
+    k: int              # first clamped bellow (0-based)
+    ref: np.ndarray     # angles of bellows k.. at the stage start (scaled by alpha)
+    p_end: float = math.inf
+
+
+class Kinematics:
+    """Free bending curve, layer geometry and the contact solver of one unit."""
+
+    def __init__(self, profile: RobotProfile, config: BendConfig | None = None) -> None:
+        self.profile = profile
+        self.config = cfg = config or BendConfig()
+        a = profile.actuator
+        self.n = a.bellows
+        self.max_pressure_kpa = a.max_pressure_kpa
+        rng = np.random.default_rng(cfg.unit_seed)
+        spread = rng.uniform(-1.0, 1.0, size=(3, self.n))
+        self.theta_max = a.max_bend_rad_per_bellow * (1.0 + cfg.gain_spread * spread[0])
+        self.gamma = cfg.gamma * (1.0 + cfg.gamma_spread * spread[1])
+        self.kappa = cfg.kappa * (1.0 + cfg.kappa_spread * spread[2])
+        self._tanh_k = np.tanh(self.kappa)
+        self.layer = _Layer(profile, cfg.substeps)
+        self._q_dense = self.layer.query(self.layer.dense_s)
+        self._q_markers = self.layer.query(np.array(profile.markers.rest_s_mm))
+        self._q_bones = self.layer.query(np.array([b.rest_s_mm for b in profile.bones]))
+        self._n_dense, self._n_markers = len(self._q_dense[0]), len(self._q_markers[0])
+        self._q_all = tuple(np.concatenate([a, b, c]) for a, b, c in zip(self._q_dense, self._q_markers, self._q_bones))
+        self._cache: tuple[Obstacle, list[_Stage]] | None = None
+        # which bellow holds each dense sample (contact on the base counts as bellow 0, on the tip as the last)
+        seg = self._q_dense[0]
+        self._dense_bellow = np.clip(seg - 1, 0, self.n - 1)
+
+    # ---------------------------------------------------------------- free bending
+    def free_angles(self, effective_kpa) -> np.ndarray:
+        """Free bending angles for a scalar (n,) or an array (B, n) of effective pressures."""
+        p = np.asarray(effective_kpa, dtype=np.float64)
+        u = np.clip(p / self.max_pressure_kpa, 0.0, 1.0)[..., None]
+        return self.theta_max * np.tanh(self.kappa * u ** self.gamma) / self._tanh_k
+
+    # ---------------------------------------------------------------- geometry
+    def dense(self, angles: np.ndarray) -> np.ndarray:
+        """(B, n) -> (B, P, 2) layer samples."""
+        return self.layer.evaluate(np.atleast_2d(angles), self._q_dense)[0]
+
+    def shape(self, angles: np.ndarray, contact: bool = False, effective_kpa: float = 0.0,
+              obstacle: Obstacle | None = None) -> Shape:
+        angles = np.asarray(angles, dtype=np.float64).reshape(1, self.n)
+        pos, head = self.layer.evaluate(angles, self._q_all)
+        nd, nm = self._n_dense, self._n_markers
+        layer = pos[:, :nd]
+        markers = pos[:, nd:nd + nm]
+        bones = np.concatenate([pos[0, nd + nm:], head[0, nd + nm:, None]], axis=1)
+        clearance = float(obstacle.clearance(layer)[0]) if obstacle is not None else math.inf
+        return Shape(angles_rad=angles[0].copy(), markers_mm=markers[0], bone_poses=bones, layer_mm=layer[0],
+                     layer_s_mm=self.layer.dense_s.copy(), contact=contact, effective_kpa=float(effective_kpa),
+                     clearance_mm=clearance)
+
+    def positions_at(self, angles: np.ndarray, s_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Layer points and headings at arbitrary arc lengths: (B, Q, 2), (B, Q)."""
+        return self.layer.evaluate(np.atleast_2d(angles), self.layer.query(np.atleast_1d(s_mm)))
+
+    # ---------------------------------------------------------------- contact
+    def _feasible(self, angles: np.ndarray, obstacle: Obstacle) -> np.ndarray:
+        return obstacle.clearance(self.dense(angles)) >= 0.0
+
+    @staticmethod
+    def _first_false(values: np.ndarray, make, feasible, levels: int = 3, grid: int = 33) -> float:
+        """Smallest x in [values[0], values[-1]] where feasible(make(x)) turns False (inf if never)."""
+        lo, hi = float(values[0]), float(values[-1])
+        xs = np.linspace(lo, hi, grid)
+        ok = feasible(make(xs))
+        if ok.all():
+            return math.inf
+        for _ in range(levels):
+            i = int(np.argmin(ok))
+            if i == 0:
+                return float(xs[0])
+            xs = np.linspace(xs[i - 1], xs[i], grid)
+            ok = feasible(make(xs))
+            ok[0] = True
+        i = int(np.argmin(ok)) if not ok.all() else grid - 1
+        return float(xs[max(i - 1, 0)])
+
+    def _stage_config(self, st: _Stage, p: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        ang = self.free_angles(np.broadcast_to(p, np.shape(alpha)))
+        ang = np.atleast_2d(ang).copy()
+        ang[:, st.k:] = np.asarray(alpha).reshape(-1, 1) * st.ref
+        return ang
+
+    def _stages(self, obstacle: Obstacle) -> list[_Stage]:
+        if self._cache is not None and self._cache[0] == obstacle:
+            return self._cache[1]
+        feas = lambda a: self._feasible(a, obstacle)  # noqa: E731
+        pmax = self.max_pressure_kpa
+        stages: list[_Stage] = []
+        p1 = self._first_false(np.array([0.0, pmax]), self.free_angles, feas)
+        if math.isfinite(p1):
+            # the bellow at the first contact point
+            clear = self._point_clearance(self.dense(self.free_angles(np.array([p1])))[0], obstacle)
+            k = int(self._dense_bellow[int(np.argmin(clear))])
+            ref = self.free_angles(p1)[k:].copy()
+            st = _Stage(p1, k, ref)
+            stages.append(st)
+            while True:
+                zero = lambda ps, st=st: self._stage_config(st, ps, np.zeros(len(ps)))  # noqa: E731
+                p_end = self._first_false(np.array([st.p_start, pmax]), zero, feas)
+                st.p_end = p_end
+                if not math.isfinite(p_end) or st.k == 0:
+                    break
+                end = self._stage_config(st, np.array([p_end]), np.zeros(1))[0]
+                st = _Stage(p_end, st.k - 1, end[st.k - 1:].copy())
+                stages.append(st)
+        self._cache = (obstacle, stages)
+        return stages
+
+    @staticmethod
+    def _point_clearance(points: np.ndarray, obstacle: Obstacle) -> np.ndarray:
+        c = np.asarray(obstacle.point)
+        if obstacle.kind == "wall":
+            return (points - c) @ np.asarray(obstacle.normal)
+        return np.hypot(*(points - c).T) - obstacle.radius_mm
+
+    def first_contact_kpa(self, obstacle: Obstacle) -> float:
+        """Effective pressure at which the free actuator first touches `obstacle` (inf if never)."""
+        st = self._stages(obstacle)
+        return st[0].p_start if st else math.inf
+
+    def solve_angles(self, effective_kpa: float, obstacle: Obstacle | None) -> tuple[np.ndarray, bool]:
+        """Bellow angles at `effective_kpa` with `obstacle` (or none), and whether it is in contact."""
+        p = float(min(max(effective_kpa, 0.0), self.max_pressure_kpa))
+        free = self.free_angles(p)
+        if obstacle is None:
+            return free, False
+        stages = self._stages(obstacle)
+        if not stages or p < stages[0].p_start:
+            return free, False
+        st = next((s for s in stages if s.p_start <= p < s.p_end), stages[-1])
+        clear = lambda al: obstacle.clearance(self.dense(self._stage_config(st, np.array([p]), al)))  # noqa: E731
+        alpha = _last_nonnegative(clear, grid=9)
+        return self._stage_config(st, np.array([p]), np.array([alpha]))[0], True
+
+    def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
+        angles, contact = self.solve_angles(effective_kpa, obstacle)
+        return self.shape(angles, contact, effective_kpa, obstacle)
+
+    # ---------------------------------------------------------------- obstacles
+    def _valid(self, obstacle: Obstacle, checks: int = 6) -> bool:
+        """The solver keeps the actuator out of `obstacle` over the whole pressure range."""
+        ps = np.linspace(0.0, self.max_pressure_kpa, checks)
+        shapes = np.array([self.solve_angles(p, obstacle)[0] for p in ps])
+        return bool(np.all(obstacle.clearance(self.dense(shapes)) >= -1e-6))
+
+    def sample_obstacle(self, rng: np.random.Generator, hit_kpa: float, config: ObstacleConfig | None = None
+                        ) -> Obstacle | None:
+        """A random obstacle that the free actuator touches at about `hit_kpa` effective pressure:
+        a rod or a wall placed where a random point of the layer (bellow 1 to the tip) is at `hit_kpa`,
+        on the side it moves toward. None if no valid obstacle was found (the straight actuator must
+        stay clear)."""
+        cfg = config or ObstacleConfig()
+        a = self.profile.actuator
+        for _ in range(20):
+            s = rng.uniform(a.base_length_mm + cfg.min_contact_s_fraction * a.bellow_pitch_mm, self.layer.total)
+            pa = self.free_angles(np.array([hit_kpa, hit_kpa + 0.01 * self.max_pressure_kpa]))
+            pos, head = self.positions_at(pa, np.array([s]))
+            q = pos[0, 0]
+            v = pos[1, 0] - q
+            nv = math.hypot(*v)
+            if nv < 1e-9:
+                continue
+            v = v / nv
+            if rng.random() < cfg.point_fraction:
+                r = rng.uniform(*cfg.rod_radius_mm)
+                ob = Obstacle("point", tuple(q + v * r), radius_mm=r)
+            else:
+                tilt = rng.uniform(-cfg.wall_tilt_rad, cfg.wall_tilt_rad)
+                c, sn = math.cos(tilt), math.sin(tilt)
+                n = (-(c * v[0] - sn * v[1]), -(sn * v[0] + c * v[1]))
+                ob = Obstacle("wall", tuple(q), normal=n)
+            if ob.clearance(self.dense(np.zeros((1, self.n))))[0] >= cfg.min_rest_clearance_mm and self._valid(ob):
+                return ob
+        return None
