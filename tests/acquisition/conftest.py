@@ -6,11 +6,10 @@ from dataclasses import replace
 
 import pytest
 
-from softtwin.acquisition import BoardProtocol, SensorBoard
+from acq_helpers import TEST_TIMEOUT_S, make_board
+from softtwin.acquisition import BoardProtocol
 from softtwin.acquisition.emulator import BoardEmulator
 from softtwin.profiles import load_profile
-
-TEST_TIMEOUT_S = 0.2  # the profile's 1 s would make every timeout case slow
 
 
 @pytest.fixture
@@ -28,13 +27,6 @@ def emulator(tmp_path, profile, proto):
     emu = BoardEmulator(proto, ranges=profile.sensors.range_counts, link=tmp_path / "board", seed=1).start()
     yield emu
     emu.stop()
-
-
-def make_board(path, proto, **kwargs) -> SensorBoard:
-    kwargs.setdefault("reconnect_min_s", 0.02)
-    kwargs.setdefault("reconnect_max_s", 0.1)
-    kwargs.setdefault("quiet_s", 0.01)
-    return SensorBoard(str(path), proto, **kwargs)
 
 
 @pytest.fixture
