@@ -113,3 +113,27 @@ def test_rig_validation():
     with pytest.raises(RigError, match="bone that does not exist"):
         Rig(name="x", bone_names=("b",), parents=(-1,), rest_positions_mm=good.rest_positions_mm,
             triangles=good.triangles, joints=good.joints + 1, weights=good.weights, inverse_bind=good.inverse_bind)
+
+
+@pytest.mark.parametrize("method", ["dense", "blocks"])
+def test_methods_agree_with_the_reference(rig, profile, method):
+    core = ShapeCore(profile)
+    pos, quat = core.pose_from_free(np.linspace(0.3, 2.0, 6))
+    pose = pose_matrices(pos, quat)
+    lbs = LinearBlendSkinning(rig, method=method, min_run=256)
+    assert lbs.method == method
+    np.testing.assert_allclose(lbs.deform(pose), LinearBlendSkinning(rig).deform_gather(pose), atol=1e-3)
+    one = LinearBlendSkinning(rig, method=method, threads=1)
+    np.testing.assert_allclose(one.deform(pose), lbs.deform(pose), atol=1e-4)
+
+
+def test_blocks_on_a_shuffled_mesh_fall_back_to_dense(rig):
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(rig.n_vertices)
+    shuffled = Rig(name="s", bone_names=rig.bone_names, parents=rig.parents,
+                   rest_positions_mm=rig.rest_positions_mm[perm], triangles=np.zeros((0, 3), np.uint32),
+                   joints=rig.joints[perm], weights=rig.weights[perm], inverse_bind=rig.inverse_bind)
+    assert LinearBlendSkinning(shuffled).method == "dense"
+    assert LinearBlendSkinning(rig).method == "blocks"
+    with pytest.raises(ValueError, match="method"):
+        LinearBlendSkinning(rig, method="sparse")

@@ -1,0 +1,185 @@
+"""Skinning and shape benchmarks: the paper's scalability figure (skinning cost against vertex count
+and influences per vertex) and the cost of the spline plus bone placement.
+
+``run_skinning_bench()`` -> dict, ``skinning_table(results)`` -> markdown, ``plot_skinning(results, png)``
+(needs matplotlib), ``run_shape_bench()`` -> dict. Figures are medians of many frames or calls.
+"""
+
+from __future__ import annotations
+
+import platform as _platform
+import statistics
+import time
+import timeit
+
+import numpy as np
+
+TARGETS_MS = {100_000: 1.0, 1_000_000: 15.0}     # 4 influences, per frame
+SHAPE_TARGET_US = 50.0
+
+
+def _machine() -> dict:
+    import os
+    return {"python": _platform.python_version(), "numpy": np.__version__, "cpus": os.cpu_count(),
+            "machine": _platform.machine()}
+
+
+def _frame_times(fn, min_runs: int, budget_s: float, max_runs: int = 500) -> list[float]:
+    fn()                                                    # warm-up (first touch of the buffers)
+    times = []
+    start = time.perf_counter()
+    while len(times) < max_runs and (len(times) < min_runs or time.perf_counter() - start < budget_s):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1, 2, 4),
+                       methods=("dense", "blocks", "blocks-1thread", "gather"), profile=None,
+                       budget_s: float = 0.5, seed: int = 0, progress=None) -> dict:
+    """Skinning cost in ms per frame (median) for each vertex count, influence count and method.
+
+    ``dense``: one (N x 4B) @ (4B x 3) float32 product into a reused buffer, with numpy's default
+    BLAS threads; ``blocks``: the per-run products of the columns each run of
+    vertices uses (what ``method="auto"`` picks for this mesh); ``blocks-1thread``: the same on one
+    BLAS thread (robust when other work shares the cores);
+    ``gather``: the per-influence reference loop. The rigs are the procedural bellows mesh with a
+    ramp wide enough that most vertices have ``k`` influences (the weights are limited to ``k``).
+    ``progress(str)`` is called before each measurement if given.
+    """
+    from softtwin.profiles import load_profile
+    from softtwin.shape import ShapeCore, pose_matrices
+    from softtwin.skin import LinearBlendSkinning, bellows_rig
+
+    prof = profile or load_profile("bellows-finger")
+    core = ShapeCore(prof)
+    rng = np.random.default_rng(seed)
+    pos, quat = core.pose_from_free(np.cumsum(rng.uniform(0.0, 0.45, len(core.layout.free_names))))
+    pose = pose_matrices(pos, quat)
+    rows = []
+    for n in vertex_counts:
+        for k in influences:
+            rig = bellows_rig(prof, n, ramp_mm=3.0 * prof.actuator.bellow_pitch_mm, max_influences=k)
+            lbs = LinearBlendSkinning(rig, method="dense")
+            lbs1 = LinearBlendSkinning(rig, threads=1, method="blocks") if "blocks-1thread" in methods else None
+            lbsb = LinearBlendSkinning(rig, method="blocks") if "blocks" in methods else None
+            mean_infl = float((rig.weights > 0).sum(axis=1).mean())
+            out = np.empty((rig.n_vertices, 3), dtype=np.float32)
+            for method in methods:
+                if progress:
+                    progress(f"{method} {n} vertices x {k}")
+                if method == "dense":
+                    fn = lambda: lbs.deform(pose, out=out)          # noqa: E731
+                    min_runs = 20
+                elif method == "blocks":
+                    fn = lambda: lbsb.deform(pose, out=out)         # noqa: E731
+                    min_runs = 20
+                elif method == "blocks-1thread":
+                    fn = lambda: lbs1.deform(pose, out=out)         # noqa: E731
+                    min_runs = 20
+                elif method == "gather":
+                    fn = lambda: lbs.deform_gather(pose, k)          # noqa: E731
+                    min_runs = 5
+                else:
+                    raise ValueError(f"unknown method {method!r}")
+                t = _frame_times(fn, min_runs, budget_s)
+                rows.append({"method": method, "vertices": int(n), "actual_vertices": rig.n_vertices,
+                             "influences": int(k), "mean_influences": round(mean_infl, 3),
+                             "median_ms": statistics.median(t) * 1e3,
+                             "p90_ms": float(np.percentile(t, 90)) * 1e3, "runs": len(t)})
+            del lbs, lbs1, lbsb, rig, out
+    return {"bench": "skinning", "bones": len(prof.bones), "dtype": "float32", "machine": _machine(),
+            "vertex_counts": [int(n) for n in vertex_counts], "influences": [int(k) for k in influences],
+            "methods": list(methods), "targets_ms": {str(n): v for n, v in TARGETS_MS.items()}, "rows": rows}
+
+
+def skinning_table(results: dict) -> str:
+    """The results as a markdown table: one row per vertex count, one column per method x influences."""
+    methods, infl = results["methods"], results["influences"]
+    cells = {(r["method"], r["vertices"], r["influences"]): r["median_ms"] for r in results["rows"]}
+    head = "| vertices | " + " | ".join(f"{m} x{k} (ms)" for m in methods for k in infl) + " |"
+    sep = "|---:|" + "---:|" * (len(methods) * len(infl))
+    lines = [head, sep]
+    for n in results["vertex_counts"]:
+        vals = [cells.get((m, n, k)) for m in methods for k in infl]
+        lines.append(f"| {n:,} | " + " | ".join("-" if v is None else f"{v:.3g}" for v in vals) + " |")
+    return "\n".join(lines)
+
+
+def plot_skinning(results: dict, path_png) -> str:
+    """Cost per frame against vertex count, one line per method and influence count, log-log,
+    with the targets; written to ``path_png``. Needs matplotlib."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:                               # pragma: no cover - depends on the install
+        raise RuntimeError("plot_skinning needs matplotlib (pip install matplotlib)") from exc
+    fig, ax = plt.subplots(figsize=(7, 5))
+    markers = {1: "o", 2: "s", 3: "^", 4: "D"}
+    styles = {"dense": ":", "blocks": "-", "blocks-1thread": "-.", "gather": "--"}
+    for method in results["methods"]:
+        for k in results["influences"]:
+            pts = sorted((r["actual_vertices"], r["median_ms"]) for r in results["rows"]
+                         if r["method"] == method and r["influences"] == k)
+            if pts:
+                x, y = zip(*pts)
+                ax.plot(x, y, styles.get(method, ":"), marker=markers.get(k, "x"), label=f"{method}, {k} influences")
+    for n, ms in TARGETS_MS.items():
+        ax.plot([n], [ms], "r*", markersize=12)
+        ax.annotate(f"target {ms:g} ms", (n, ms), textcoords="offset points", xytext=(6, -12), color="r")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("vertices")
+    ax.set_ylabel("ms per frame (median)")
+    ax.set_title(f"Linear blend skinning, {results['bones']} bones, {results['dtype']}, numpy")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(str(path_png), dpi=120)
+    plt.close(fig)
+    return str(path_png)
+
+
+def run_shape_bench(profile=None, number: int = 1000, repeat: int = 15, seed: int = 0,
+                    radius_mm: float = 50.0) -> dict:
+    """Spline + bone placement cost in us per call (median over ``repeat`` batches of ``number``
+    calls of ``ShapeCore.solve``), for markers on an arc of ``radius_mm`` with 0.05 mm noise, next
+    to scipy's CubicSpline construction and evaluation for the same markers."""
+    from scipy.interpolate import CubicSpline
+
+    from softtwin.profiles import load_profile
+    from softtwin.shape import ShapeCore, fit_spline
+
+    prof = profile or load_profile("bellows-finger")
+    core = ShapeCore(prof)
+    no_samples = ShapeCore(prof, sample_count=0)
+    two_refinements = ShapeCore(prof, refinements=2)
+    rng = np.random.default_rng(seed)
+    s = np.asarray(prof.markers.rest_s_mm) - prof.markers.rest_s_mm[0]
+    markers = np.c_[prof.markers.rest_s_mm[0] + radius_mm * np.sin(s / radius_mm),
+                    radius_mm * (1.0 - np.cos(s / radius_mm))]
+    markers[1:] += rng.normal(0.0, 0.05, markers[1:].shape)
+
+    def per_call(fn) -> float:
+        fn()
+        return statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+
+    knots = fit_spline(markers, refinements=0).knots
+    u = np.asarray([b.rest_s_mm for b in prof.bones]) - prof.markers.rest_s_mm[0]
+
+    def scipy_baseline():
+        cs = CubicSpline(knots, markers)
+        return cs(u), cs(u, 1)
+
+    free = core.solve(markers).free
+    return {"bench": "shape", "machine": _machine(), "markers": int(len(s)), "bones": len(prof.bones),
+            "samples": core.config.sample_count, "refinements": core.config.refinements,
+            "solve_us": per_call(lambda: core.solve(markers)),
+            "solve_no_samples_us": per_call(lambda: no_samples.solve(markers)),
+            "solve_2_refinements_us": per_call(lambda: two_refinements.solve(markers)),
+            "fit_spline_us": per_call(lambda: fit_spline(markers)),
+            "pose_from_free_us": per_call(lambda: core.pose_from_free(free)),
+            "scipy_cubicspline_us": per_call(scipy_baseline),
+            "target_us": SHAPE_TARGET_US}
