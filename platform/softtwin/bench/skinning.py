@@ -119,13 +119,15 @@ def plot_skinning(results: dict, path_png) -> str:
     fig, ax = plt.subplots(figsize=(7, 5))
     markers = {1: "o", 2: "s", 3: "^", 4: "D"}
     styles = {"dense": ":", "blocks": "-", "blocks-1thread": "-.", "gather": "--"}
+    colours = {"dense": "tab:gray", "blocks": "tab:blue", "blocks-1thread": "tab:green", "gather": "tab:orange"}
     for method in results["methods"]:
         for k in results["influences"]:
             pts = sorted((r["actual_vertices"], r["median_ms"]) for r in results["rows"]
                          if r["method"] == method and r["influences"] == k)
             if pts:
                 x, y = zip(*pts)
-                ax.plot(x, y, styles.get(method, ":"), marker=markers.get(k, "x"), label=f"{method}, {k} influences")
+                ax.plot(x, y, styles.get(method, ":"), marker=markers.get(k, "x"), color=colours.get(method),
+                        label=f"{method}, {k} influence{'s' if k > 1 else ''}")
     for n, ms in TARGETS_MS.items():
         ax.plot([n], [ms], "r*", markersize=12)
         ax.annotate(f"target {ms:g} ms", (n, ms), textcoords="offset points", xytext=(6, -12), color="r")

@@ -5,29 +5,32 @@ The markers are ordered from the base to the tip, in the robot base frame (mm), 
 
 1. chord-length knots: ``t_0 = 0``, ``t_i = t_{i-1} + |p_i - p_{i-1}|``;
 2. an interpolating cubic spline per coordinate over those knots;
-3. ``refinements`` times: the arc length of each segment of that spline is integrated
-   (Simpson's rule on the exact speed at both knots and the midpoint) and the spline is rebuilt on the cumulative arc lengths.
+3. ``refinements`` times (default 1): the arc length of each segment of that spline is integrated
+   (Simpson's rule on the exact speed at both knots and the midpoint) and the spline is rebuilt
+   on the cumulative arc lengths.
 
-After the refinement the knot ``t_i`` *is* the arc length of the final curve at marker ``i``
-(to the quadrature's accuracy, about 1e-6 mm for these curves); between knots the parameter is
-arc length to second order (the speed ``|p'(u)|`` stays within a fraction of a percent of 1 for the
-curvatures a bending actuator reaches: see the tests).
+After one refinement the knot ``t_i`` is the arc length of the final curve at marker ``i`` to
+within 3e-3 mm at 0.45 rad of bending per 17 mm segment (7e-5 mm at 0.17 rad), against 0.65 mm
+for the chord-length knots; a second refinement changes the knots by less than 1e-3 mm. Between
+knots the parameter is arc length to within 0.6 % (the speed ``|p'(u)|``; see the tests).
 
 End conditions. The default is **not-a-knot** (third derivative continuous across the second
 and the last-but-one marker; the default of MATLAB's ``spline`` and of scipy's ``CubicSpline``).
 With six markers on a pressurised bellows the curve is close to an arc of constant curvature right
-to the ends, and not-a-knot reproduces such an arc to ~1e-3 rad in the end tangents, whereas the
-natural condition (zero second derivative at both ends) forces the curvature to zero at the first
-and last marker and bends the end tangents by ~1e-2 rad. ``"natural"`` stays available
+to the ends (the same pressure drives every chamber), and not-a-knot reproduces such an arc with
+an end-tangent error of about 0.18 (h/R)^3 rad (h the marker spacing: 0.013 rad at 0.45 rad per
+segment, 9e-4 rad at 0.17), whereas the natural condition (zero second derivative at both ends)
+forces the curvature to zero at the first and last marker, which the actuator does not have, and
+errs ten times more (0.12 and 0.05 rad). ``"natural"`` stays available
 (``end_condition="natural"``) for robots whose ends really are moment-free. With 3 markers
 not-a-knot is the single parabola through them, with 2 the straight line.
 
 The construction is closed form in numpy: the system of the second derivatives is assembled from
 constant matrices (it is linear in the knot intervals) and solved by LAPACK's ``dgesv`` called
 directly; every other step is one small matrix product. scipy's ``CubicSpline`` costs ~120 us per
-construction on this kind of machine; this fit with one refinement costs ~20 us. ``ArcLengthSpline.evaluate`` gives
-positions and unit tangents at any arc lengths; beyond the ends it extrapolates along the end
-tangent (a straight, rigid continuation).
+construction on this kind of machine; this fit with one refinement costs ~21 us.
+``ArcLengthSpline.evaluate`` gives positions and unit tangents at any arc lengths; beyond the ends
+it extrapolates along the end tangent (a straight, rigid continuation).
 """
 
 from __future__ import annotations
@@ -38,7 +41,6 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
 END_CONDITIONS = ("not-a-knot", "natural")
-
 
 
 class SplineError(ValueError):

@@ -5,10 +5,10 @@
 """
 
 from softtwin.skin.gltf import GltfError, export_glb, import_glb, rig_from_glb_bytes, rig_to_glb_bytes
-from softtwin.skin.lbs import LinearBlendSkinning, SkinCore
+from softtwin.skin.lbs import LinearBlendSkinning, SkinCore, blas_threads, set_blas_threads
 from softtwin.skin.mesh import bellows_mesh, bellows_rig, ramp_weights
 from softtwin.skin.rig import MAX_INFLUENCES, Rig, RigError, normalize_influences
 
 __all__ = ["GltfError", "LinearBlendSkinning", "MAX_INFLUENCES", "Rig", "RigError", "SkinCore", "bellows_mesh",
-           "bellows_rig", "export_glb", "import_glb", "normalize_influences", "ramp_weights", "rig_from_glb_bytes",
-           "rig_to_glb_bytes"]
+           "bellows_rig", "blas_threads", "export_glb", "import_glb", "normalize_influences", "ramp_weights",
+           "rig_from_glb_bytes", "rig_to_glb_bytes", "set_blas_threads"]

@@ -65,14 +65,28 @@ def _blas_thread_api():
     return _BLAS or None
 
 
+def set_blas_threads(n: int) -> bool:
+    """Set numpy's OpenBLAS thread count for the whole process, once (e.g. when a stage process
+    starts; ``OPENBLAS_NUM_THREADS=1`` in its environment does the same). False if numpy is not
+    linked with OpenBLAS."""
+    api = _blas_thread_api()
+    if api is None:
+        return False
+    with _BLAS_LOCK:
+        api[1](int(n))
+    return True
+
+
 @contextlib.contextmanager
 def blas_threads(n: int | None):
     """Run the block with OpenBLAS limited to ``n`` threads (a no-op for None or another BLAS).
 
-    The setting is process-wide while the block runs. One thread is the robust choice when other
-    busy threads or processes share the cores: a 2-thread GEMM whose second thread is descheduled
-    waits for it (1 M vertices: 15 ms with one thread against 25-60 ms with two on a loaded
-    2-core machine; ~11 ms with two on an idle one)."""
+    The setting is process-wide while the block runs, and OpenBLAS does not guard a change of its
+    thread count against BLAS calls running in other threads: use it where the skin core is the
+    only numpy user of its process (a stage process), or call ``set_blas_threads`` once. One
+    thread is the robust choice when other busy threads or processes share the cores: a 2-thread
+    GEMM whose second thread is descheduled waits for it (1 M vertices, dense: 15 ms with one
+    thread against 25-220 ms with two on a loaded 2-core machine)."""
     api = _blas_thread_api() if n else None
     if api is None:
         yield
