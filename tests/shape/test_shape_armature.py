@@ -188,3 +188,24 @@ def test_solve_is_fast_enough(core, profile):
     m = circle(profile, 50.0)
     best = min(timeit.repeat(lambda: core.solve(m), number=200, repeat=5)) / 200
     assert best < 500e-6          # target 50 us (bench); loose here for shared machines
+
+
+def test_bones_beyond_a_short_spline_continue_straight(core, profile):
+    markers = np.c_[15.0 + 0.5 * marker_s(profile), np.zeros(6)]        # a spline of 42.5 mm
+    r = core.solve(markers)
+    np.testing.assert_allclose(r.bone_positions_mm[1:6, 0], [15.0, 32.0, 49.0, 66.0, 83.0], atol=1e-9)
+    np.testing.assert_allclose(r.bone_positions_mm[6], [57.5, 0.0, 0.0], atol=1e-9)    # tip on the last marker
+    np.testing.assert_allclose(r.free, 0.0, atol=1e-12)
+
+
+def test_minimal_config_two_markers_one_sampled_bone():
+    cfg = ShapeConfig(bone_names=("root", "seg", "end"), parents=(-1, 0, 1), bone_rest_s_mm=(0.0, 10.0, 30.0),
+                      bone_rigid=(True, False, True), marker_rest_s_mm=(10.0, 30.0), sample_count=0)
+    core = ShapeCore(config=cfg)
+    th = 0.3
+    r = core.solve(np.array([[10.0, 0.0], [10.0 + 20 * np.cos(th), 20 * np.sin(th)]]))
+    np.testing.assert_allclose(r.free, [th, th], atol=1e-12)
+    np.testing.assert_allclose(r.bone_positions_mm[2, :2], [10.0 + 20 * np.cos(th), 20 * np.sin(th)], atol=1e-9)
+    pos, quat = core.pose_from_free(r.free)
+    np.testing.assert_allclose(pos, r.bone_positions_mm, atol=1e-9)
+    assert r.sample_points_mm.shape == (0, 2)
