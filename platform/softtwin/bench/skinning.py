@@ -36,14 +36,14 @@ def _frame_times(fn, min_runs: int, budget_s: float, max_runs: int = 500) -> lis
 
 
 def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1, 2, 4),
-                       methods=("dense", "blocks", "blocks-1thread", "gather"), profile=None,
+                       methods=("dense", "blocks", "blocks-2threads", "gather"), profile=None,
                        budget_s: float = 0.5, seed: int = 0, progress=None) -> dict:
     """Skinning cost in ms per frame (median) for each vertex count, influence count and method.
 
-    ``dense``: one (N x 4B) @ (4B x 3) float32 product into a reused buffer, with numpy's default
-    BLAS threads; ``blocks``: the per-run products of the columns each run of
-    vertices uses (what ``method="auto"`` picks for this mesh); ``blocks-1thread``: the same on one
-    BLAS thread (robust when other work shares the cores);
+    ``dense``: the (N x 4B) @ (4B x 3) float32 product into a reused buffer; ``blocks``: the
+    per-run products of the columns each run of vertices uses (what ``method="auto"`` picks for
+    this mesh); both in single-threaded row chunks (the default); ``blocks-2threads``: whole block
+    products on numpy's default BLAS threads (fast on an idle machine, erratic on a shared one);
     ``gather``: the per-influence reference loop. The rigs are the procedural bellows mesh with a
     ramp wide enough that most vertices have ``k`` influences (the weights are limited to ``k``).
     ``progress(str)`` is called before each measurement if given.
@@ -62,7 +62,8 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
         for k in influences:
             rig = bellows_rig(prof, n, ramp_mm=3.0 * prof.actuator.bellow_pitch_mm, max_influences=k)
             lbs = LinearBlendSkinning(rig, method="dense")
-            lbs1 = LinearBlendSkinning(rig, threads=1, method="blocks") if "blocks-1thread" in methods else None
+            lbs2 = (LinearBlendSkinning(rig, method="blocks", chunked=False)
+                    if "blocks-2threads" in methods else None)
             lbsb = LinearBlendSkinning(rig, method="blocks") if "blocks" in methods else None
             mean_infl = float((rig.weights > 0).sum(axis=1).mean())
             out = np.empty((rig.n_vertices, 3), dtype=np.float32)
@@ -75,8 +76,8 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
                 elif method == "blocks":
                     fn = lambda: lbsb.deform(pose, out=out)         # noqa: E731
                     min_runs = 20
-                elif method == "blocks-1thread":
-                    fn = lambda: lbs1.deform(pose, out=out)         # noqa: E731
+                elif method == "blocks-2threads":
+                    fn = lambda: lbs2.deform(pose, out=out)         # noqa: E731
                     min_runs = 20
                 elif method == "gather":
                     fn = lambda: lbs.deform_gather(pose, k)          # noqa: E731
@@ -88,7 +89,7 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
                              "influences": int(k), "mean_influences": round(mean_infl, 3),
                              "median_ms": statistics.median(t) * 1e3,
                              "p90_ms": float(np.percentile(t, 90)) * 1e3, "runs": len(t)})
-            del lbs, lbs1, lbsb, rig, out
+            del lbs, lbs2, lbsb, rig, out
     return {"bench": "skinning", "bones": len(prof.bones), "dtype": "float32", "machine": _machine(),
             "vertex_counts": [int(n) for n in vertex_counts], "influences": [int(k) for k in influences],
             "methods": list(methods), "targets_ms": {str(n): v for n, v in TARGETS_MS.items()}, "rows": rows}
@@ -118,8 +119,8 @@ def plot_skinning(results: dict, path_png) -> str:
         raise RuntimeError("plot_skinning needs matplotlib (pip install matplotlib)") from exc
     fig, ax = plt.subplots(figsize=(7, 5))
     markers = {1: "o", 2: "s", 3: "^", 4: "D"}
-    styles = {"dense": ":", "blocks": "-", "blocks-1thread": "-.", "gather": "--"}
-    colours = {"dense": "tab:gray", "blocks": "tab:blue", "blocks-1thread": "tab:green", "gather": "tab:orange"}
+    styles = {"dense": ":", "blocks": "-", "blocks-2threads": "-.", "gather": "--"}
+    colours = {"dense": "tab:gray", "blocks": "tab:blue", "blocks-2threads": "tab:green", "gather": "tab:orange"}
     for method in results["methods"]:
         for k in results["influences"]:
             pts = sorted((r["actual_vertices"], r["median_ms"]) for r in results["rows"]

@@ -125,14 +125,16 @@ class LinearBlendSkinning:
     """The skin stage's pure core: bone poses -> deformed vertices (N, 3) float32, mm.
 
     ``method``: ``"auto"``, ``"dense"`` or ``"blocks"`` (see the module docstring);
-    ``threads``: BLAS threads for the products (None: numpy's default pool; see ``blas_threads``)."""
+    ``chunked`` (default: when ``threads`` is None): single-threaded row slices;
+    ``threads``: run whole products with that many BLAS threads (see ``blas_threads``)."""
 
     def __init__(self, rig: Rig, dtype=np.float32, threads: int | None = None, method: str = "auto",
-                 min_run: int = 1024) -> None:
+                 min_run: int = 1024, chunked: bool | None = None) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}")
         self.rig = rig
         self.threads = threads
+        self.chunked = (threads is None) if chunked is None else bool(chunked)
         self.dtype = np.dtype(dtype)
         n, b = rig.n_vertices, rig.n_bones
         rest_h = np.ones((n, 4), dtype=np.float64)
@@ -160,6 +162,15 @@ class LinearBlendSkinning:
         if self._blocks is None:
             self._a = (wb[:, :, None] * rest_h[:, None, :]).reshape(n, 4 * b).astype(self.dtype)
         self.method = "dense" if self._blocks is None else "blocks"
+        # the products as (start, end, columns or None, A rows); chunked: row slices small enough
+        # that OpenBLAS computes each on the calling thread (rows * columns * 3 < 2^18)
+        parts = ([(0, n, None, self._a)] if self._blocks is None else list(self._blocks)) if n else []
+        self._parts = []
+        for start, end, cols, a in parts:
+            step = max(512, (1 << 18) // (3 * a.shape[1])) if self.chunked else max(end - start, 1)
+            for lo in range(start, end, step):
+                hi = min(lo + step, end)
+                self._parts.append((lo, hi, cols, a[lo - start:hi - start]))
 
     @property
     def n_vertices(self) -> int:
@@ -177,12 +188,10 @@ class LinearBlendSkinning:
         return g
 
     def _product(self, g: np.ndarray, out: np.ndarray | None) -> np.ndarray:
-        if self._blocks is None:
-            return np.matmul(self._a, g, out=out)
         if out is None:
             out = np.empty((self.n_vertices, 3), dtype=self.dtype)
-        for start, end, cols, a in self._blocks:
-            np.matmul(a, g[cols], out=out[start:end])
+        for start, end, cols, a in self._parts:
+            np.matmul(a, g if cols is None else g[cols], out=out[start:end])
         return out
 
     def deform(self, pose, out: np.ndarray | None = None) -> np.ndarray:
