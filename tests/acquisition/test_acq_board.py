@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from softtwin.acquisition import Frame, FrameError, Reason, SensorBoard
+from softtwin.acquisition import BoardProtocol, Frame, FrameError, Reason, SensorBoard
 from softtwin.acquisition.emulator import RANDOM_FAULTS, BoardEmulator, Fault
 
 from acq_helpers import TEST_TIMEOUT_S, make_board
@@ -193,3 +193,11 @@ def test_baud_timing_of_a_frame_at_9600(tmp_path, profile, proto):
         wire = proto.frame_time_s(emu.sent[-1].counts)
     assert 0.08 < wire < 0.1
     assert wire * 0.95 < float(np.median(durations)) < wire + 0.03
+
+
+def test_from_profile_warns_that_9600_baud_cannot_carry_100_hz(profile, caplog):
+    with caplog.at_level(logging.WARNING, logger="softtwin.acquisition.board"):
+        board = SensorBoard.from_profile("loop://", profile)
+    assert board.protocol == BoardProtocol.from_profile(profile)
+    assert any("100 Hz" in r.getMessage() and "9600 baud" in r.getMessage() for r in caplog.records)
+    board.close()

@@ -134,3 +134,11 @@ def test_cli_arguments():
     assert (args.link, args.fault_rate, args.profile) == ("/tmp/x", 0.1, "bellows-finger")
     bad = parser.parse_args(["--faults", "nonsense"])
     assert emulator.run(bad) == 2
+
+
+def test_link_never_replaces_a_real_file(tmp_path, proto):
+    victim = tmp_path / "precious"
+    victim.write_text("keep me")
+    with pytest.raises(ValueError):
+        BoardEmulator(proto, link=victim)
+    assert victim.read_text() == "keep me"

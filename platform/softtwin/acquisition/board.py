@@ -147,6 +147,9 @@ class SensorBoard:
         self._log_interval_s = log_interval_s
         self._max_buffer = _BUFFER_FRAMES * p.frame_bytes()
         self._timeout_set: float | None = None
+        if p.timeout_s < 1.5 * p.frame_time_s():
+            log.warning("sensor board %s: timeout %.3f s is short for a %.3f s frame at %d baud; late answers "
+                        "will be dropped as timeouts", url, p.timeout_s, p.frame_time_s(), p.baud)
 
     @classmethod
     def from_profile(cls, url: str, profile, **kwargs: Any) -> SensorBoard:
@@ -316,7 +319,7 @@ class SensorBoard:
             self.counters.frames += 1
             self.counters.last_read_s = elapsed
             return result
-        if result.reason not in (Reason.TIMEOUT, Reason.PARTIAL_LINE) or len(data) >= self._max_buffer:
+        if data:  # let the rest of a broken or late answer pass, so it cannot start the next frame
             try:
                 self._drain(p.timeout_s)
             except _DEVICE_ERRORS as exc:

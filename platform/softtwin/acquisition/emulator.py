@@ -124,7 +124,7 @@ class BoardEmulator:
                  counts: CountsSource | None = None, link: str | os.PathLike | None = None, fault_rate: float = 0.0,
                  faults: Sequence[Fault] = RANDOM_FAULTS, seed: int = 0, baud_timing: bool = False,
                  reply_delay_s: float = 0.0, unplug_s: float = 1.0, actuator: bool = False,
-                 history: int = 100_000, on_setpoint: Callable[[str, int], None] | None = None) -> None:
+                 history: int = 10_000, on_setpoint: Callable[[str, int], None] | None = None) -> None:
         self.protocol = p = protocol or BoardProtocol()
         if not 0.0 <= fault_rate <= 1.0:
             raise ValueError("fault_rate must be in [0, 1]")
@@ -151,6 +151,8 @@ class BoardEmulator:
             self._tmpdir = tempfile.mkdtemp(prefix="softtwin-board-")
             link = Path(self._tmpdir) / "board"
         self.link = Path(link)
+        if os.path.lexists(self.link) and not os.path.islink(self.link):
+            raise ValueError(f"{self.link} exists and is not a symlink; refusing to replace it")
         self.sent: deque[SentFrame] = deque(maxlen=history)
         self.requests = 0
         self.fault_counts: Counter[Fault] = Counter()
@@ -162,7 +164,7 @@ class BoardEmulator:
         self._counts_failed = False
         self._lock = threading.Lock()
         self._queued: deque[Fault] = deque()
-        self._control: deque[tuple[str, float]] = deque()
+        self._control: deque[tuple[str, float, threading.Event]] = deque()
         self._master: int | None = None
         self._slave: int | None = None
         self._replug_at: float | None = None
@@ -229,14 +231,20 @@ class BoardEmulator:
             self._queued.extend([fault] * times)
 
     def unplug(self, duration_s: float | None = None) -> None:
-        """Close the pty and remove the symlink now; a new pty appears at the same path after duration_s."""
-        self._control.append(("unplug", self.unplug_s if duration_s is None else duration_s))
-        self._poke()
+        """Close the pty and remove the symlink; a new pty appears at the same path after duration_s.
+        Returns once the pty is closed (the firmware thread does it between two requests)."""
+        self._command("unplug", self.unplug_s if duration_s is None else duration_s)
 
     def leak(self) -> None:
-        """Print `L` as the actuator board did when a bellow leaked."""
-        self._control.append(("leak", 0.0))
+        """Print `L` as the actuator board did when a bellow leaked; returns once written."""
+        self._command("leak", 0.0)
+
+    def _command(self, what: str, arg: float) -> None:
+        done = threading.Event()
+        self._control.append((what, arg, done))
         self._poke()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            done.wait(5.0)
 
     def set_counts(self, counts: CountsSource) -> None:
         """Swap the counts source (for example the virtual actuator's sensor model)."""
@@ -288,11 +296,12 @@ class BoardEmulator:
     def _serve(self) -> None:
         while not self._stop.is_set():
             while self._control:
-                what, arg = self._control.popleft()
+                what, arg, done = self._control.popleft()
                 if what == "unplug":
                     self._do_unplug(arg)
                 elif what == "leak" and self._master is not None:
                     self._write(b"L" + self.protocol.line_ending)
+                done.set()
             if self._master is None:
                 wait = 0.5 if self._replug_at is None else max(0.0, self._replug_at - time.monotonic())
                 if wait > 0:
