@@ -121,7 +121,16 @@ class _DropLog:
 
 
 class SensorBoard:
-    """A 2018-protocol sensor board on a serial URL; see the module docstring."""
+    """A 2018-protocol sensor board on a serial URL; see the module docstring.
+
+    ``protocol`` defaults to the 2018 board (use :meth:`from_profile`); ``reconnect_min_s`` /
+    ``reconnect_max_s`` bound the reopen backoff; ``log_interval_s`` is the least time between two
+    drop summaries; ``quiet_s`` the silence that ends the discarding after a bad answer (default:
+    two longest lines at the baud rate, at least 10 ms); ``opener`` replaces
+    ``serial.serial_for_url`` (same signature); ``exclusive`` asks pyserial for an exclusive lock.
+    The port is opened lazily by the first :meth:`read_frame` (or :meth:`open`). Use from one thread;
+    :attr:`counters` may be read and :meth:`close` called from any thread.
+    """
 
     def __init__(self, url: str, protocol: BoardProtocol | None = None, *, reconnect_min_s: float = 0.05,
                  reconnect_max_s: float = 2.0, log_interval_s: float = 10.0, quiet_s: float | None = None,
