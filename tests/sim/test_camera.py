@@ -58,6 +58,11 @@ def test_projection_matches_opencv(cam, samples):
     np.testing.assert_allclose(und, c[:, :2] / c[:, 2:], atol=1e-9)
 
 
+def test_unproject_inverts_project(cam, samples):
+    m = samples[2].markers_mm
+    np.testing.assert_allclose(cam.unproject_to_plane(cam.project(m)), m, atol=1e-6)
+
+
 def test_background_is_a_checkerboard(cam):
     cfg = cam.config
     g = cv2.cvtColor(cam.background, cv2.COLOR_BGR2GRAY)

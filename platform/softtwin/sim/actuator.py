@@ -146,6 +146,11 @@ class VirtualActuator:
         self._pending: Obstacle | None | bool = False   # False: nothing pending
         self.shape: Shape = self.kinematics.solve(0.0)
 
+    @property
+    def layer_s_mm(self) -> np.ndarray:
+        """Arc length of every row of `SimSample.layer_mm` (fixed by the profile)."""
+        return self.kinematics.layer.dense_s.copy()
+
     # ------------------------------------------------------------------ obstacles
     def set_obstacle(self, obstacle: Obstacle | None) -> None:
         """Place (or remove with None) an obstacle. One that the actuator would already penetrate

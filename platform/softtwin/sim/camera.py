@@ -138,6 +138,15 @@ class CameraRenderer:
         scale = np.where(rd > 1e-12, r / np.maximum(rd, 1e-12), 1.0)
         return np.stack([xd * scale, yd * scale], axis=-1)
 
+    def unproject_to_plane(self, pixels: np.ndarray, z_mm: float = 0.0) -> np.ndarray:
+        """Distorted pixels (N, 2) -> base-frame points (N, 2) on the plane z = `z_mm` (the bending
+        plane by default): the inverse of `project` for marker positions seen in a frame."""
+        und = self.undistort_normalized(np.atleast_2d(np.asarray(pixels, dtype=np.float64)))
+        rays = np.concatenate([und, np.ones((len(und), 1))], axis=1) @ self.R
+        centre = -self.R.T @ self.t
+        lam = (z_mm - centre[2]) / rays[:, 2]
+        return centre[:2] + lam[:, None] * rays[:, :2]
+
     def _render_background(self) -> np.ndarray:
         """The checkerboard through the lens: every pixel's ray meets the board plane; the squares
         are anti-aliased analytically (box filter of each edge over the pixel footprint)."""

@@ -48,7 +48,8 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
     pmax = profile.actuator.max_pressure_kpa
     n_in = profile.sensors.n_inputs
     inputs = np.empty((n, n_in))
-    targets = np.empty((n, profile.markers.count * 2))
+    dims = profile.markers.dims
+    targets = np.zeros((n, profile.markers.count * dims))
     poses = np.empty((n, profile.actuator.bellows))
     contact = np.zeros(n, dtype=bool)
     n_obstacles = 0
@@ -63,7 +64,7 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
         shape = kin.solve(eff, obstacle)
         counts, _ = act.sensors.read(shape.angles_rad, act._noise, outlier_rate)
         inputs[i] = counts
-        targets[i] = shape.markers_mm.reshape(-1)
+        targets[i].reshape(-1, dims)[:, :2] = shape.markers_mm     # planar: z = 0 for 3D markers
         poses[i] = shape.angles_rad
         contact[i] = shape.contact
         if progress is not None:
