@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from conftest import run_softtwin, softtwin_cmd
+from st_helpers import run_softtwin, softtwin_cmd
 from softtwin.bench.ports import free_port
 from softtwin.bus.attachment import parse_seq, unwrap_replayed
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import struct
 import sys
 import time
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         time.sleep(0.01)
     time.sleep(0.2)
-    body = bytes(max(0, args.size - 8))
+    body = random.Random(args.size).randbytes(max(0, args.size - 8))
     period = 1.0 / args.rate if args.rate > 0 else 0.0
     t0 = time.perf_counter()
     for i in range(args.count):

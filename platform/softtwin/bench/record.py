@@ -23,7 +23,7 @@ from softtwin.record.writer import WriterConfig
 def bare_mcap(path: Path, count: int, size: int, compression: str) -> dict:
     """The ceiling: the mcap writer alone on the same payloads."""
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-    payload = bytes(size)
+    payload = np.random.default_rng(size).bytes(size)
     t0 = time.perf_counter()
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=256 * 1024, compression=comp)

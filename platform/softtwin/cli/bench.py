@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,12 +18,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--json", action="store_true")
     codec = sub.add_parser("codec", help="CDR encode/decode against mcap_ros2")
     codec.add_argument("--json", action="store_true")
+    net = sub.add_parser("network", help="the 16-10-12 network: numpy, ONNX Runtime single sample and batch")
+    net.add_argument("--json", action="store_true")
+    skin = sub.add_parser("skinning", help="skinning cost against vertex count and influences (table and plot)")
+    skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
+    skin.add_argument("--max-vertices", type=int, default=1_000_000)
+    skin.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.bench == "codec":
         from softtwin.bench.codec import run_codec_bench
         results = {"codec": run_codec_bench()}
+    elif args.bench == "network":
+        from softtwin.bench.network import format_network_bench, run_network_bench
+        results = run_network_bench()
+        print(json.dumps(results, indent=2) if args.json else format_network_bench(results))
+        return 0
+    elif args.bench == "skinning":
+        from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
+        counts = tuple(n for n in (10_000, 100_000, 1_000_000) if n <= args.max_vertices)
+        results = run_skinning_bench(vertex_counts=counts)
+        shape = run_shape_bench()
+        plot_skinning(results, args.plot)
+        if args.json:
+            print(json.dumps({"skinning": results, "shape": shape}, indent=2, default=str))
+        else:
+            print(skinning_table(results))
+            print(f"shape (spline + bones): {json.dumps(shape)}")
+            print(f"plot: {args.plot}")
+        return 0
     else:
         from softtwin.bench.codec import run_codec_bench
         from softtwin.bench.record import run_record_bench
@@ -55,5 +80,6 @@ def format_results(results: dict) -> str:
                      f"open {r['open_s'] * 1e3:.0f} ms)")
     if "codec" in results:
         for name, v in results["codec"].items():
-            lines.append(f"codec {name}: {v:.2f} us" if isinstance(v, (int, float)) else f"codec {name}: {v}")
+            if name.endswith("_us"):
+                lines.append(f"codec {name[:-3]}: {v:.2f} us")
     return "\n".join(lines)

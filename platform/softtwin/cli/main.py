@@ -9,25 +9,33 @@ from softtwin.cli import common
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from softtwin.acquisition import emulator
     from softtwin.cli import bench, record, replay
+    from softtwin.model import calibrate
     from softtwin.tools import info, recover
 
-    parser = argparse.ArgumentParser(prog="softtwin", description=__doc__ and
-                                     "Live, recordable and replayable 3D twins of sensorized soft robots.")
+    parser = argparse.ArgumentParser(
+        prog="softtwin", description="Live, recordable and replayable 3D twins of sensorized soft robots.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     commands = (
-        ("record", record, "record Zenoh keys to MCAP (crash-safe, split, remote control)"),
-        ("replay", replay, "put a recording back on the bus (rate, seek, loop, remote control)"),
-        ("info", info, "channels, counts, rates, duration, metadata and drops of a recording"),
-        ("recover", recover, "finalize a truncated or .active recording into an indexed copy"),
-        ("bench", bench, "benchmarks with figures (record, codec)"),
+        ("record", record.add_arguments, record.run, "record Zenoh keys to MCAP (crash-safe, split, remote control)"),
+        ("replay", replay.add_arguments, replay.run, "put a recording back on the bus (rate, seek, loop, remote control)"),
+        ("info", info.add_arguments, info.run, "channels, counts, rates, duration, metadata and drops of a recording"),
+        ("recover", recover.add_arguments, recover.run, "finalize a truncated or .active recording into an indexed copy"),
+        ("calibrate", calibrate.add_calibrate_arguments, calibrate.run_calibrate,
+         "train the sensor-to-marker network (LM + Bayesian regularisation) and export ONNX"),
+        ("import-matlab", calibrate.add_import_arguments, calibrate.run_import,
+         "convert a MATLAB-exported network (JSON) to ONNX"),
+        ("emulate-board", emulator.add_arguments, emulator.run,
+         "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
+        ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
-    for name, module, help_text in commands:
+    for name, add_arguments, run, help_text in commands:
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(run=module.run)
+        add_arguments(p)
+        p.set_defaults(run=run)
     return parser
 
 

@@ -23,10 +23,16 @@ from typing import Callable
 import zenoh
 
 from softtwin import keys
-from softtwin.bus.attachment import unwrap_replayed
+from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
 from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
 
 log = logging.getLogger(__name__)
+_PUT = zenoh.SampleKind.PUT
+# The writer lets a batch build up before taking the GIL: writing one message per
+# callback makes the GIL bounce between the Zenoh thread and the writer (measured:
+# 85 k msg/s of 64 B with a busy writer; see README figures for the batched rate).
+_BATCH = 256
+_BATCH_WAIT_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -75,6 +81,8 @@ class Recorder:
         self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
         self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
         self._accept: dict[str, bool] = {}
+        self._max_messages = config.queue_max_messages
+        self._max_bytes = config.queue_max_bytes
         self._latched_cache: dict[str, bool] = {}
         self._queue: deque = deque()
         self._lock = threading.Lock()
@@ -95,39 +103,43 @@ class Recorder:
                                      latched=self._is_latched)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
-        self._subs = [session.declare_subscriber(e, self._on_sample) for e in config.keyexprs]
+        self._subs = [session.declare_subscriber(e, self._on_sample)
+                      for e in config.keyexprs]
         self._query_latched()
 
     # -- receive side (zenoh threads) ---------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        """The hot path: stamp, filter, copy the bytes, enqueue; everything else happens in the writer."""
         log_time_ns = self._clock_ns()
         key = str(sample.key_expr)
         accept = self._accept.get(key)
         if accept is None:
             accept = self._accept[key] = self._accepts(key)
-        if not accept or sample.kind != zenoh.SampleKind.PUT:
+        if not accept:
             return
         attachment = sample.attachment
-        attachment = attachment.to_bytes() if attachment is not None else None
-        replayed, original = unwrap_replayed(attachment)
-        if replayed:
-            if not self.config.record_replayed:
-                with self._lock:
-                    self.skipped_replayed += 1
-                return
-            attachment = original
+        if attachment is not None:
+            attachment = attachment.to_bytes()
+            if attachment[:4] == REPLAY_MAGIC:
+                if not self.config.record_replayed:
+                    with self._lock:
+                        self.skipped_replayed += 1
+                    return
+                attachment = unwrap_replayed(attachment)[1]
+        if sample.kind != _PUT:
+            return
         payload = sample.payload.to_bytes()
+        size = len(payload)
         with self._lock:
             self.received[key] += 1
             depth = len(self._queue)
-            if (depth >= self.config.queue_max_messages
-                    or self._bytes_in - self._bytes_out + len(payload) > self.config.queue_max_bytes
+            if (depth >= self._max_messages or self._bytes_in - self._bytes_out + size > self._max_bytes
                     or self._stopping.is_set()):
                 self.dropped_queue_full[key] += 1
                 return
-            self._bytes_in += len(payload)
+            self._bytes_in += size
             self._queue.append((log_time_ns, key, payload, sample.encoding, attachment, sample.timestamp))
-            if depth + 1 > self.queue_high_water:
+            if depth >= self.queue_high_water:
                 self.queue_high_water = depth + 1
 
     def _accepts(self, key: str) -> bool:
@@ -172,31 +184,46 @@ class Recorder:
                 if self._stopping.is_set() and not queue:
                     break
                 continue
-            try:
-                item = queue.popleft()
-            except IndexError:
-                if self._stopping.is_set() and self.error is None and not self._commands:
+            if not queue:
+                if self._stopping.is_set() and not self._commands:
                     break
-                if self.error is None:
-                    self._guard(lambda: w.flush_if_due(time.monotonic()))
+                self._guard(lambda: w.flush_if_due(time.monotonic()))
                 time.sleep(0.002)
                 continue
             if self.error is not None:
-                self._bytes_out += len(item[2])
+                self._discard(queue)
                 continue
-            self._guard(lambda: self._write(item))
-            if w.due_split():
-                self._guard(lambda: w.split(self.stats()))
-            self._guard(lambda: w.flush_if_due(time.monotonic()))
+            if len(queue) < _BATCH and not self._stopping.is_set():
+                time.sleep(_BATCH_WAIT_S)
+            self._guard(lambda: self._write_batch(queue))
 
-    def _write(self, item) -> None:
-        log_time_ns, key, payload, encoding, attachment, timestamp = item
-        self._bytes_out += len(payload)
-        publish_ns = timestamp.get_time_as_ntp64().as_nanos() if timestamp is not None else log_time_ns
-        try:
-            self._writer.write(Received(log_time_ns, key, payload, str(encoding), attachment, publish_ns))
-        except TypeChanged as exc:
-            log.warning("%s", exc)
+    def _write_batch(self, queue: deque, max_messages: int = 4 * _BATCH, max_bytes: int = 4 << 20) -> None:
+        """Write up to a batch from the queue, then do the time- and size-driven file work once."""
+        w = self._writer
+        write = w.write
+        written_bytes = 0
+        for _ in range(max_messages):
+            try:
+                log_time_ns, key, payload, encoding, attachment, timestamp = queue.popleft()
+            except IndexError:
+                break
+            written_bytes += len(payload)
+            publish_ns = timestamp.get_time_as_ntp64().as_nanos() if timestamp is not None else log_time_ns
+            try:
+                write(Received(log_time_ns, key, payload, str(encoding), attachment, publish_ns))
+            except TypeChanged as exc:
+                log.warning("%s", exc)
+            if written_bytes >= max_bytes:
+                break
+        self._bytes_out += written_bytes
+        if w.due_split():
+            w.split(self.stats())
+        w.flush_if_due(time.monotonic())
+
+    def _discard(self, queue: deque) -> None:
+        """After a write error nothing more can be written: account for what was queued."""
+        while queue:
+            self._bytes_out += len(queue.popleft()[2])
 
     def _guard(self, action) -> None:
         """Run a file operation; an OSError (disk full, unplugged disk) stops writing, keeps the process."""
@@ -217,7 +244,7 @@ class Recorder:
                 cmd.result = {"finished": [str(p) for p in w.files if p not in before]}
         elif cmd.verb == "stop":
             while self._queue and self.error is None:
-                self._guard(lambda: self._write(self._queue.popleft()))
+                self._guard(lambda: self._write_batch(self._queue))
             files: list[Path] = []
             try:
                 files = w.finish(self.stats())

@@ -15,6 +15,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from mcap.writer import CompressionType, Writer
 
@@ -54,9 +55,8 @@ class WriterConfig:
         return self.split_size_bytes is not None or self.split_duration_s is not None
 
 
-@dataclass(frozen=True)
-class Received:
-    """One Zenoh sample as the receive callback saw it (conversions done later, off the callback)."""
+class Received(NamedTuple):
+    """One Zenoh sample as the receive callback saw it (a tuple: built per message on the hot path)."""
 
     log_time_ns: int
     key: str
@@ -196,13 +196,14 @@ class SessionWriter:
         channel_id = f.channel_ids.get(rec.key)
         if channel_id is None:
             channel_id = self._register(f, spec)
+        own_seq = parse_seq(rec.attachment)
         if seq is None:
-            seq = parse_seq(rec.attachment)
+            seq = own_seq
         if seq is None:
             seq = self._channel_counters[rec.key] % SEQ_MODULO
             self._channel_counters[rec.key] += 1
-        rebuildable = (spec.attachment_layout == SEQ_LAYOUT and parse_seq(rec.attachment) is not None) or (
-            spec.attachment_layout == layout.ATTACHMENT_NONE and rec.attachment is None)
+        rebuildable = (own_seq is not None and spec.attachment_layout == SEQ_LAYOUT) or (
+            rec.attachment is None and spec.attachment_layout == layout.ATTACHMENT_NONE)
         if not rebuildable:
             companion_id = f.channel_ids.get(layout.companion_topic(rec.key))
             if companion_id is None:
