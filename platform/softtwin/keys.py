@@ -40,7 +40,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("mesh", "softtwin_msgs/msg/MeshVertices", 30.0, doc="skinned mesh vertices"),
     Stream("mesh/topology", "softtwin_msgs/msg/MeshTopology", 0.0, latched=True, doc="triangles and rest pose"),
     Stream("camera/image", "sensor_msgs/msg/CompressedImage", 30.0, doc="camera frames (JPEG)"),
-    Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 30.0, doc="markers extracted from footage or simulation"),
+    Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 100.0, doc="markers extracted from footage or simulation"),
+    Stream("truth/armature", "softtwin_msgs/msg/ArmaturePose", 100.0, doc="bone poses of the virtual actuator"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 _WINDOW_SAMPLES = 8192
+_RUN_SAMPLES = 100_000
 
 
 @dataclass
@@ -26,6 +28,7 @@ class StageCounters:
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _window_in: int = 0
     _window_out: int = 0
+    _run_step_us: deque = field(default_factory=lambda: deque(maxlen=_RUN_SAMPLES))
 
     def record_in(self) -> None:
         with self._lock:
@@ -36,6 +39,7 @@ class StageCounters:
         with self._lock:
             self.out_count += 1
             self._window_out += 1
+            self._run_step_us.append(step_us)
             if len(self._step_us) < _WINDOW_SAMPLES:
                 self._step_us.append(step_us)
                 if latency_us is not None:
@@ -45,6 +49,14 @@ class StageCounters:
         with self._lock:
             if len(self._step_us) < _WINDOW_SAMPLES:
                 self._step_us.append(step_us)
+
+    def run_summary(self) -> dict:
+        """Step-time percentiles over the whole run (the last 100 k outputs)."""
+        with self._lock:
+            steps = np.asarray(self._run_step_us) if self._run_step_us else None
+        return {"stage": self.stage, "in": self.in_count, "out": self.out_count, "dropped": self.dropped_count,
+                "decode_errors": self.decode_error_count, "step_errors": self.step_error_count,
+                "step_p50_us": _pct(steps, 50), "step_p99_us": _pct(steps, 99)}
 
     def record_drop(self) -> None:
         with self._lock:

@@ -18,6 +18,7 @@ import zenoh
 from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
+from softtwin.msgs import header
 
 log = logging.getLogger(__name__)
 
@@ -28,15 +29,22 @@ class StageCore(Protocol):
 
 @dataclass(frozen=True)
 class StageSpec:
-    """What a node wires: its name and the streams it reads and writes."""
+    """What a node wires: its name, the stream it reads and the streams it writes.
+
+    With one output stream `step` returns that message; with several it returns
+    a mapping stream -> message.
+    """
 
     name: str
     input_stream: str
-    output_stream: str
+    output_streams: tuple[str, ...]
 
     def __post_init__(self) -> None:
         keys.stream(self.input_stream)
-        keys.stream(self.output_stream)
+        if not self.output_streams:
+            raise ValueError(f"stage {self.name} has no output stream")
+        for out in self.output_streams:
+            keys.stream(out)
         keys.diag_key("check", self.name)
 
 
@@ -52,10 +60,11 @@ class StageNode:
         self._clock_ns = clock_ns
         self._diag_period_s = diag_period_s
         self.in_type = keys.stream(spec.input_stream).type_name
-        self.out_type = keys.stream(spec.output_stream).type_name
         self.counters = StageCounters(spec.name, robot)
         self._step_lock = threading.Lock()
-        self._out = StreamPublisher(session, keys.data_key(robot, spec.output_stream), self.out_type, registry)
+        self._outs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
+                      for name in spec.output_streams}
+        self._single = spec.output_streams[0] if len(spec.output_streams) == 1 else None
         self._diag = StreamPublisher(session, keys.diag_key(robot, spec.name), keys.DIAG_TYPE, registry)
         self._stop = threading.Event()
         self._diag_thread = threading.Thread(target=self._diag_loop, name=f"diag-{spec.name}", daemon=True)
@@ -82,13 +91,17 @@ class StageNode:
         if out is None:
             self.counters.record_no_output(step_us)
             return
-        try:
-            self._out.put(out)
-        except ValueError:
-            self.counters.record_step_error()
-            log.exception("%s: output does not encode as %s", self.spec.name, self.out_type)
-            return
-        self.counters.record_out(step_us, self._latency_us(out))
+        outputs = {self._single: out} if self._single is not None else out
+        last = None
+        for name, message in outputs.items():
+            try:
+                self._outs[name].put(message)
+                last = message
+            except (ValueError, KeyError):
+                self.counters.record_step_error()
+                log.exception("%s: output %s does not encode", self.spec.name, name)
+        if last is not None:
+            self.counters.record_out(step_us, self._latency_us(last))
 
     def _latency_us(self, out: dict) -> float | None:
         stamp = out.get("header", {}).get("stamp")
@@ -102,7 +115,7 @@ class StageNode:
             now = time.monotonic()
             body = self.counters.snapshot(now - last)
             last = now
-            body["header"] = {"stamp": _stamp(self._clock_ns()), "frame_id": self.robot}
+            body["header"] = header(self._clock_ns(), self.robot)
             try:
                 self._diag.put(body)
             except Exception:
@@ -112,9 +125,8 @@ class StageNode:
         self._stop.set()
         self._sub.undeclare()
         self._diag_thread.join(timeout=2)
-        self._out.close()
+        for pub in self._outs.values():
+            pub.close()
         self._diag.close()
 
 
-def _stamp(t_ns: int) -> dict:
-    return {"sec": t_ns // 1_000_000_000, "nanosec": t_ns % 1_000_000_000}

@@ -43,3 +43,30 @@ class StreamPublisher:
 
     def close(self) -> None:
         self._pub.undeclare()
+
+
+class LatchedPublisher(StreamPublisher):
+    """A publisher whose last sample is also served by a queryable on the same key.
+
+    Late joiners (a recorder starting, a headset connecting) `get()` the key
+    and receive the current state: rig, mesh topology, calibration.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, type_name: str, registry) -> None:
+        super().__init__(session, key, type_name, registry)
+        self._last: tuple[bytes, bytes] | None = None
+        self._queryable = session.declare_queryable(key, self._on_query)
+
+    def put_encoded(self, payload: bytes) -> int:
+        seq = super().put_encoded(payload)
+        self._last = (payload, seq_attachment(seq))
+        return seq
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        last = self._last
+        if last is not None:
+            query.reply(self.key, last[0], encoding=self._encoding, attachment=last[1])
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        super().close()

@@ -10,7 +10,7 @@ from softtwin.cli import common
 
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
-    from softtwin.cli import bench, record, replay
+    from softtwin.cli import bench, pipeline, record, replay
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
 
@@ -20,6 +20,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     commands = (
+        ("demo", pipeline.add_demo_arguments, pipeline.run_demo,
+         "the main job: virtual actuator -> calibrated network -> shape -> skin, recorded, with a summary"),
+        ("run", pipeline.add_run_arguments, pipeline.run, "run the source and every stage for one robot in one process"),
+        ("stage", pipeline.add_stage_arguments, pipeline.run_stage, "run one stage (or the source) alone, same keys"),
         ("record", record.add_arguments, record.run, "record Zenoh keys to MCAP (crash-safe, split, remote control)"),
         ("replay", replay.add_arguments, replay.run, "put a recording back on the bus (rate, seek, loop, remote control)"),
         ("info", info.add_arguments, info.run, "channels, counts, rates, duration, metadata and drops of a recording"),

@@ -30,6 +30,10 @@ class FfnnConfig:
     dims: int = 2
     frame_id: str = "base"
     source: str = "ffnn"
+    input_ranges: tuple[tuple[float, float], ...] | None = None
+    range_margin: float = 0.25
+    """Frames with a channel further than this fraction of its range outside it are outliers
+    (a spike or a dropped channel): the network would extrapolate, so they are dropped and counted."""
 
     @classmethod
     def from_profile(cls, profile, model_path: str | Path | None = None, **overrides) -> "FfnnConfig":
@@ -37,7 +41,8 @@ class FfnnConfig:
         if path is None:
             raise ModelLoadError(f"profile {profile.name!r} names no ffnn model and none was given")
         return cls(model_path=path, channel_names=tuple(profile.sensors.channel_names),
-                   marker_ids=tuple(range(profile.markers.count)), dims=profile.markers.dims, **overrides)
+                   marker_ids=tuple(range(profile.markers.count)), dims=profile.markers.dims,
+                   input_ranges=tuple(profile.sensors.range_counts), **overrides)
 
 
 @dataclass
@@ -47,6 +52,7 @@ class FfnnCounters:
     wrong_size: int = 0
     missing_channels: int = 0
     non_finite: int = 0
+    out_of_range: int = 0
     reordered: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -80,6 +86,12 @@ class FfnnCore:
         self._last_names: list | tuple | None = None
         self._order: np.ndarray | None = None
         self._n_in = self.runtime.n_in
+        self._lo = self._hi = None
+        if config.input_ranges is not None and len(config.input_ranges) == self._n_in:
+            r = np.asarray(config.input_ranges, dtype=np.float64)
+            span = r[:, 1] - r[:, 0]
+            self._lo = r[:, 0] - config.range_margin * span
+            self._hi = r[:, 1] + config.range_margin * span
 
     def _channel_order(self, names) -> np.ndarray | None | bool:
         """None: same order as the model; an index array: reorder; False: channels missing."""
@@ -117,6 +129,9 @@ class FfnnCore:
             return None
         if not np.isfinite(values).all():
             c.non_finite += 1
+            return None
+        if self._lo is not None and ((values < self._lo).any() or (values > self._hi).any()):
+            c.out_of_range += 1
             return None
         positions = self.runtime.run_one(values)
         c.out += 1

@@ -1,0 +1,156 @@
+"""`softtwin run`, `softtwin stage NAME` and `softtwin demo`: the reconstruction pipeline on the bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from softtwin import keys
+from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
+from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+from softtwin.ids import InvalidRobotId, validate_robot_id
+from softtwin.msgs import SchemaRegistry
+from softtwin.pipeline.runner import STAGES, Pipeline, PipelineConfig
+from softtwin.profiles import ProfileError, load_profile
+
+
+def _common(p: argparse.ArgumentParser, mesh_default: int | None) -> None:
+    p.add_argument("--profile", default="bellows-finger", help="built-in profile name or a TOML file")
+    p.add_argument("--robot", default=None, help="robot id (default: the profile's id)")
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the profile's [models] ffnn)")
+    p.add_argument("--mesh-vertices", type=int, default=mesh_default,
+                   help="procedural mesh density (default: the profile's)" if mesh_default is None
+                   else f"procedural mesh density (default {mesh_default})")
+    p.add_argument("--mesh-rate", type=float, default=30.0, metavar="HZ", help="maximum mesh rate (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the virtual actuator")
+    add_bus_arguments(p)
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--source", default="sim", help="sim (default), serial:PORT or replay:FILE")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="sensor rate (default: the profile's)")
+    p.add_argument("--camera-fps", type=float, default=30.0, help="virtual camera rate, 0 for none (sim source)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    _common(p, None)
+
+
+def add_stage_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", choices=tuple(STAGES) + ("source",), help="the stage to run alone")
+    p.add_argument("--source", default="sim", help="for `stage source`: sim or serial:PORT")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ")
+    p.add_argument("--camera-fps", type=float, default=0.0)
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    _common(p, None)
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="seconds to run (default 20)")
+    p.add_argument("-o", "--output", type=Path, default=None, help="recording (default recordings/demo-<UTC>.mcap)")
+    p.add_argument("--no-camera", action="store_true", help="no virtual camera frames")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _common(p, 10_000)
+
+
+def _setup(args, stages: tuple[str, ...], source: str, camera_fps: float):
+    profile = load_profile(args.profile)
+    robot = validate_robot_id(args.robot or profile.robot_id)
+    model = args.model or profile.model_path("ffnn")
+    config = PipelineConfig(source=source, model_path=model,
+                            mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
+                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None), stages=stages)
+    return profile, robot, config
+
+
+def _serve(pipeline: Pipeline, duration: float | None, replay_player=None) -> None:
+    stop = stop_event_on_signals()
+    deadline = None if duration is None else time.monotonic() + duration
+    pipeline.start()
+    if replay_player is not None:
+        threading.Thread(target=replay_player.run, daemon=True).start()
+    while not stop.wait(0.1):
+        if deadline is not None and time.monotonic() >= deadline:
+            break
+        if replay_player is not None and replay_player.finished.is_set():
+            break
+    if replay_player is not None:
+        replay_player.stop()
+
+
+def _replay_source(session, source: str, robot: str):
+    from softtwin.replay.player import Player, ReplayConfig
+    from softtwin.replay.timeline import Timeline
+
+    timeline = Timeline([Path(source[len("replay:"):])], include=(keys.data_key(robot, "sensors/raw"),))
+    return Player(session, timeline, ReplayConfig())
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        profile, robot, config = _setup(args, tuple(STAGES), "none" if args.source.startswith("replay:") else args.source,
+                                        args.camera_fps)
+        session = open_session(bus_config_from_args(args))
+    except (ProfileError, InvalidRobotId, BusConfigError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    try:
+        pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
+        player = _replay_source(session, args.source, robot) if args.source.startswith("replay:") else None
+    except Exception as exc:
+        session.close()
+        return fail(f"cannot start the pipeline: {exc}")
+    print(f"running {profile.name} as {robot}: source {args.source}, stages {', '.join(config.stages)}; "
+          f"keys softtwin/{robot}/...; Ctrl-C to stop", file=sys.stderr)
+    _serve(pipeline, args.duration, player)
+    summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
+    pipeline.close()
+    session.close()
+    print(json.dumps(summary))
+    return 0
+
+
+def run_stage(args: argparse.Namespace) -> int:
+    stages = () if args.name == "source" else (args.name,)
+    source = args.source if args.name == "source" else "none"
+    try:
+        profile, robot, config = _setup(args, stages, source, args.camera_fps)
+        session = open_session(bus_config_from_args(args))
+    except (ProfileError, InvalidRobotId, BusConfigError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    try:
+        pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
+    except Exception as exc:
+        session.close()
+        return fail(f"cannot start stage {args.name}: {exc}")
+    print(f"stage {args.name} for {robot} on softtwin/{robot}/...; Ctrl-C to stop", file=sys.stderr)
+    _serve(pipeline, args.duration)
+    summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
+    if pipeline.source is not None:
+        summary["source"] = pipeline.source.counters.run_summary()
+    pipeline.close()
+    session.close()
+    print(json.dumps(summary))
+    return 0
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from softtwin.pipeline.demo import DemoConfig, format_summary, run_demo_session
+
+    try:
+        profile, robot, config = _setup(args, tuple(STAGES), "sim", 0.0 if args.no_camera else 30.0)
+        output = args.output or Path("recordings") / f"demo-{datetime.now(timezone.utc):%Y%m%d-%H%M%S}.mcap"
+        demo = DemoConfig(duration_s=args.duration, output=output)
+        bus = bus_config_from_args(args)
+    except (ProfileError, InvalidRobotId, BusConfigError, ValueError) as exc:
+        return fail(str(exc))
+    meta = {**software_versions(), **host_metadata(), "command": " ".join(sys.argv)}
+    try:
+        summary = run_demo_session(profile, robot, config, demo, bus, meta,
+                                   say=lambda m: print(m, file=sys.stderr), stop=stop_event_on_signals())
+    except (BusConfigError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    return 0

@@ -1,0 +1,129 @@
+"""`softtwin demo`: virtual actuator -> (calibrate if needed) -> all stages -> recorded -> summary.
+
+Everything runs in one process on one Zenoh session (an embedded peer, so
+other softtwin commands on this machine see the same keys while it runs).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from softtwin import keys
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import SchemaRegistry
+from softtwin.pipeline.evaluation import TruthComparison
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.pipeline.runner import Pipeline, PipelineConfig
+from softtwin.profiles import RobotProfile
+from softtwin.record.recorder import Recorder, RecorderConfig
+from softtwin.record.writer import WriterConfig
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    duration_s: float = 20.0
+    output: Path = Path("recordings/demo.mcap")
+
+    def __post_init__(self) -> None:
+        if not 0 < self.duration_s <= 24 * 3600:
+            raise ValueError("--duration must be between 0 and 86400 s")
+
+
+def _attachments(profile: RobotProfile, model: Path, rig) -> list[tuple[str, str, bytes]]:
+    from softtwin.model.calibrate import card_path_for
+    from softtwin.skin.gltf import rig_to_glb_bytes
+
+    out = [(model.name, "application/onnx", model.read_bytes()),
+           (f"{profile.name}-rig.glb", "model/gltf-binary", rig_to_glb_bytes(rig))]
+    card = card_path_for(model)
+    if card.exists():
+        out.append((card.name, "application/json", card.read_bytes()))
+    if profile.source_path is not None and Path(profile.source_path).exists():
+        out.append((f"{profile.name}.toml", "application/toml", Path(profile.source_path).read_bytes()))
+    return out
+
+
+def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, demo: DemoConfig, bus: BusConfig,
+                     metadata: dict[str, str], say=print, stop: threading.Event | None = None) -> dict:
+    stop = stop or threading.Event()
+    model, card = ensure_model(profile, config.model_path, seed=config.seed, say=say)
+    registry = SchemaRegistry.default()
+    session = open_session(bus)
+    try:
+        pipeline = Pipeline(session, profile, robot, registry, config)
+        rig = pipeline.cores["skin"].rig
+        rec_config = RecorderConfig(writer=WriterConfig(output=demo.output), keyexprs=(keys.robot_keys(robot),))
+        recorder = Recorder(session, rec_config, registry,
+                            session_metadata={**metadata, "profile": profile.name, "robot": robot,
+                                              "pipeline": json.dumps({"source": config.source, "model": str(model),
+                                                                      "mesh_vertices": config.mesh_vertices})},
+                            attachments=_attachments(profile, model, rig))
+        evaluation = TruthComparison(session, robot, registry)
+        say(f"demo: {profile.name} as {robot}, {demo.duration_s:g} s, recording to {demo.output}")
+        t0 = time.monotonic()
+        pipeline.start()
+        tty = sys.stderr.isatty()
+        while not stop.wait(0.5):
+            elapsed = time.monotonic() - t0
+            if tty:
+                print(f"\r  {elapsed:5.1f} / {demo.duration_s:g} s  recorded {recorder.status()['written']} messages",
+                      end="", file=sys.stderr, flush=True)
+            if elapsed >= demo.duration_s:
+                break
+        if tty:
+            print(file=sys.stderr)
+        elapsed = time.monotonic() - t0
+        source_summary = pipeline.source.counters.run_summary() if pipeline.source else {}
+        pipeline.stop_source()
+        time.sleep(0.5)
+        stages = [{"stage": "source", **source_summary}] + [n.counters.run_summary() for n in pipeline.nodes]
+        ffnn = pipeline.cores.get("ffnn")
+        quality = evaluation.summary()
+        evaluation.close()
+        pipeline.close()
+        result = recorder.stop()
+        rec_stats = recorder.stats()
+    finally:
+        session.close()
+    for s in stages:
+        s["rate_hz"] = s.get("out", 0) / max(elapsed, 1e-9)
+    return {
+        "profile": profile.name, "robot": robot, "duration_s": elapsed, "stages": stages,
+        "ffnn_rejected": ffnn.counters.as_dict() if ffnn is not None else {},
+        "quality": quality, "model": str(model),
+        "model_card_test": card.get("errors", {}).get("test", {}) if card else {},
+        "recording": {"files": result.get("files", []), "written": int(rec_stats["written_total"]),
+                      "dropped": int(rec_stats["dropped_total"]), "error": result.get("error")},
+    }
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"softtwin demo: {s['profile']} as {s['robot']}, {s['duration_s']:.1f} s", "",
+             f"{'stage':<8} {'rate Hz':>8} {'in':>7} {'out':>7} {'dropped':>8} {'step p50':>10} {'step p99':>10}"]
+    for st in s["stages"]:
+        lines.append(f"{st['stage']:<8} {st['rate_hz']:>8.1f} {st.get('in', 0):>7} {st.get('out', 0):>7} "
+                     f"{st.get('dropped', 0) + st.get('decode_errors', 0):>8} {st.get('step_p50_us', 0):>8.1f}us "
+                     f"{st.get('step_p99_us', 0):>8.1f}us")
+    q = s["quality"]
+    lines.append("")
+    if "latency_p50_us" in q:
+        lines.append(f"sensor -> armature latency (one process): p50 {q['latency_p50_us']:.0f} us, "
+                     f"p99 {q['latency_p99_us']:.0f} us")
+    if "marker_rmse_mm" in q:
+        lines.append(f"marker error vs virtual truth ({q['pairs_markers']} frames): RMSE {q['marker_rmse_mm']:.3f} mm, "
+                     f"p95 {q['marker_p95_mm']:.3f} mm, tip RMSE {q['tip_rmse_mm']:.3f} mm")
+    if "bone_rmse_mm" in q:
+        lines.append(f"bone position error vs virtual truth: RMSE {q['bone_rmse_mm']:.3f} mm, p95 {q['bone_p95_mm']:.3f} mm")
+    rej = s.get("ffnn_rejected", {})
+    if rej.get("out_of_range"):
+        lines.append(f"sensor frames rejected as outliers by ffnn: {rej['out_of_range']}")
+    rec = s["recording"]
+    lines.append(f"recording: {', '.join(rec['files'])} ({rec['written']} messages, {rec['dropped']} dropped)"
+                 + (f"  ERROR {rec['error']}" if rec.get("error") else ""))
+    lines.append(f"model: {s['model']}")
+    return "\n".join(lines)

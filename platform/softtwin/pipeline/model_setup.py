@@ -1,0 +1,57 @@
+"""Getting a calibrated model for a profile: train it on the virtual actuator when none exists."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from softtwin.profiles import RobotProfile
+
+
+def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """(predicted markers (N, 2M), true bellow angles (N, n)) -> bone position errors (N, bones) in mm.
+
+    Predicted bones come from the shape stage on the predicted markers; true
+    bones from the virtual actuator's kinematics at the bones' rest arc lengths.
+    """
+    from softtwin.shape import ShapeCore
+    from softtwin.sim.kinematics import Kinematics
+
+    shape = ShapeCore(profile)
+    kin = Kinematics(profile)
+    rest_s = np.array([b.rest_s_mm for b in profile.bones])
+    dims = profile.markers.dims
+
+    def errors(pred: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        truth, _ = kin.positions_at(angles, rest_s)
+        out = np.empty((pred.shape[0], len(rest_s)))
+        for i, row in enumerate(pred):
+            bones = shape.solve(row.reshape(-1, dims)).bone_positions_mm[:, :2]
+            out[i] = np.linalg.norm(bones - truth[i], axis=1)
+        return out
+    return errors
+
+
+def ensure_model(profile: RobotProfile, model_path: Path, n: int = 1000, seed: int = 0,
+                 say: Callable[[str], None] = print) -> tuple[Path, dict]:
+    """The model at `model_path`; trained on a fresh virtual-actuator dataset first if missing."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, card_path_for, load_card, write_model
+    from softtwin.model.dataset import save_dataset
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    model_path = Path(model_path)
+    if model_path.exists():
+        card = card_path_for(model_path)
+        return model_path, (load_card(card) if card.exists() else {})
+    say(f"no model at {model_path}: generating {n} calibration samples on the virtual actuator ...")
+    ds = make_calibration_dataset(profile, n=n, seed=seed)
+    data_path = model_path.with_suffix(".dataset.npz")
+    save_dataset(data_path, ds)
+    say(f"training the {profile.sensors.n_inputs}-10-{ds.targets.shape[1]} network "
+        f"(Levenberg-Marquardt + Bayesian regularisation) ...")
+    result = calibrate(ds, CalibrationConfig(seed=seed), bone_error=bone_error_fn(profile), dataset_path=data_path)
+    model_path.parent.mkdir(parents=True, exist_ok=True)
+    model, card_path = write_model(result, model_path)
+    return model, load_card(card_path)

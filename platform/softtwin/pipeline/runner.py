@@ -1,0 +1,107 @@
+"""Wiring: a source and the stage nodes for one robot, in one process or one stage per process.
+
+The same keys either way, so `softtwin run` (all in one) and several
+`softtwin stage NAME` processes are interchangeable on the bus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from softtwin import keys
+from softtwin.bus.node import StageNode, StageSpec
+from softtwin.bus.publisher import LatchedPublisher
+from softtwin.msgs import header
+from softtwin.profiles import RobotProfile
+
+STAGES: dict[str, StageSpec] = {
+    "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
+    "shape": StageSpec("shape", "markers", ("spline", "armature")),
+    "skin": StageSpec("skin", "armature", ("mesh",)),
+}
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """What to run for one robot."""
+
+    source: str = "sim"
+    model_path: Path | None = None
+    mesh_vertices: int = 100_000
+    mesh_rate_hz: float = 30.0
+    camera_fps: float = 30.0
+    seed: int = 0
+    rate_hz: float | None = None
+    stages: tuple[str, ...] = ("ffnn", "shape", "skin")
+
+    def __post_init__(self) -> None:
+        if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
+            raise ValueError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
+        unknown = set(self.stages) - set(STAGES)
+        if unknown:
+            raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(STAGES)}")
+        if self.rate_hz is not None and self.rate_hz <= 0:
+            raise ValueError("rate must be positive")
+
+
+def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
+    """The pure core of a stage, configured from the profile."""
+    if name == "ffnn":
+        from softtwin.model.ffnn_stage import FfnnCore
+        return FfnnCore(profile, model_path=config.model_path)
+    if name == "shape":
+        from softtwin.pipeline.cores import ShapeStageCore
+        return ShapeStageCore(profile)
+    if name == "skin":
+        from softtwin.pipeline.cores import SkinConfig, SkinStageCore
+        return SkinStageCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz))
+    raise ValueError(f"unknown stage {name!r}")
+
+
+class Pipeline:
+    """A source (optional) and stage nodes for one robot on one session."""
+
+    def __init__(self, session, profile: RobotProfile, robot: str, registry, config: PipelineConfig,
+                 on_sim_sample=None) -> None:
+        self.profile = profile
+        self.robot = robot
+        self.config = config
+        self.nodes: list[StageNode] = []
+        self.cores: dict[str, object] = {}
+        self._latched: list[LatchedPublisher] = []
+        for name in config.stages:
+            core = make_core(name, profile, config)
+            self.cores[name] = core
+            self.nodes.append(StageNode(session, STAGES[name], core, robot, registry))
+            if name == "skin":
+                topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"), keys.stream("mesh/topology").type_name,
+                                        registry)
+                import time
+                topo.put(core.topology_message(header(time.time_ns(), "base")))
+                self._latched.append(topo)
+        self.source = None
+        if config.source == "sim":
+            from softtwin.pipeline.sources import SimSource
+            self.source = SimSource(session, profile, robot, registry, seed=config.seed, rate_hz=config.rate_hz,
+                                    camera_fps=config.camera_fps, on_sample=on_sim_sample)
+        elif config.source.startswith("serial:"):
+            from softtwin.pipeline.sources import SerialSource
+            self.source = SerialSource(session, profile, robot, registry, config.source[len("serial:"):],
+                                       rate_hz=config.rate_hz)
+
+    def start(self) -> None:
+        if self.source is not None:
+            self.source.start()
+
+    def stop_source(self) -> None:
+        if self.source is not None:
+            self.source.close()
+            self.source = None
+
+    def close(self) -> None:
+        self.stop_source()
+        for node in self.nodes:
+            node.close()
+        for pub in self._latched:
+            pub.close()

@@ -1,0 +1,177 @@
+"""Sources: the virtual actuator and the serial sensor board, publishing on the robot's keys.
+
+Each source stamps a sample with its acquisition time (CLOCK_REALTIME when
+the sample is taken) and every later stage keeps that stamp.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from softtwin import keys
+from softtwin.bus.diagnostics import StageCounters
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.msgs import header
+from softtwin.pipeline.cores import armature_message
+from softtwin.profiles import RobotProfile
+
+log = logging.getLogger(__name__)
+
+
+def sensor_frame(profile: RobotProfile, t_ns: int, index: int, values: np.ndarray, source: str) -> dict:
+    names = profile.sensors.channel_names
+    return {"header": header(t_ns, "base"), "source": source, "sample_index": index, "channel_names": names,
+            "units": ["count"] * len(names), "values": np.asarray(values, dtype=np.float64)}
+
+
+def truth_messages(profile: RobotProfile, sample) -> dict[str, dict]:
+    """Ground truth of a virtual-actuator sample: markers and bone poses in the base frame."""
+    hdr = header(sample.t_ns, "base")
+    markers = {"header": hdr, "source": "sim", "units": "mm", "dims": 2,
+               "ids": np.arange(profile.markers.count, dtype=np.uint32),
+               "positions": np.asarray(sample.markers_mm, dtype=np.float64).ravel(),
+               "confidence": np.zeros(0, dtype=np.float32)}
+    poses = np.asarray(sample.bone_poses, dtype=np.float64)
+    positions = np.column_stack([poses[:, 0], poses[:, 1], np.zeros(len(poses))])
+    half = poses[:, 2] / 2
+    quats = np.column_stack([np.zeros(len(poses)), np.zeros(len(poses)), np.sin(half), np.cos(half)])
+    return {"truth/markers": markers, "truth/armature": armature_message(hdr, profile, positions, quats)}
+
+
+class _Paced:
+    """A loop at a fixed rate on an absolute schedule (no drift), stoppable."""
+
+    def __init__(self, rate_hz: float, tick: Callable[[int], None], name: str) -> None:
+        self._period = 1.0 / rate_hz
+        self._tick = tick
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        t0 = time.perf_counter()
+        i = 0
+        while not self._stop.is_set():
+            try:
+                self._tick(i)
+            except Exception:
+                log.exception("source tick failed")
+            i += 1
+            delay = t0 + i * self._period - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -1.0:
+                t0 = time.perf_counter() - i * self._period
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+class SimSource:
+    """The virtual actuator at the profile's sensor rate, its ground truth, and camera frames."""
+
+    def __init__(self, session, profile: RobotProfile, robot: str, registry, seed: int = 0,
+                 rate_hz: float | None = None, camera_fps: float = 0.0,
+                 on_sample: Callable[[object], None] | None = None) -> None:
+        from softtwin.sim.actuator import VirtualActuator
+
+        self.profile = profile
+        self.rate_hz = rate_hz or profile.sensor_rate_hz
+        self.actuator = VirtualActuator(profile, seed=seed)
+        self.counters = StageCounters("source", robot)
+        self._on_sample = on_sample
+        self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
+                      for name in ("sensors/raw", "truth/markers", "truth/armature")}
+        self._camera = None
+        if camera_fps > 0:
+            from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
+
+            self._camera = CameraRenderer(seed=seed)
+            self._clock = FrameClock(camera_fps)
+            self._encode_jpeg = encode_jpeg
+            self._pubs["camera/image"] = StreamPublisher(session, keys.data_key(robot, "camera/image"),
+                                                         keys.stream("camera/image").type_name, registry)
+        self._loop = _Paced(self.rate_hz, self._tick, "sim-source")
+
+    def _tick(self, i: int) -> None:
+        t_ns = time.time_ns()
+        sample = self.actuator.step_auto(1.0 / self.rate_hz, t_ns=t_ns)
+        self.counters.record_in()
+        t0 = time.perf_counter_ns()
+        self._pubs["sensors/raw"].put(sensor_frame(self.profile, t_ns, i, sample.counts, "sim"))
+        for name, msg in truth_messages(self.profile, sample).items():
+            self._pubs[name].put(msg)
+        if self._camera is not None and self._clock.due(t_ns):
+            frame = self._camera.render_sample(sample)
+            self._pubs["camera/image"].put({"header": header(t_ns, "camera"), "format": "jpeg",
+                                            "data": self._encode_jpeg(frame.image, 90)})
+        self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+        if self._on_sample is not None:
+            self._on_sample(sample)
+
+    def start(self) -> None:
+        self._loop.start()
+
+    def close(self) -> None:
+        self._loop.stop()
+        for pub in self._pubs.values():
+            pub.close()
+
+
+class SerialSource:
+    """The 2018 sensor board over serial: request, read, publish; bad frames counted and dropped."""
+
+    def __init__(self, session, profile: RobotProfile, robot: str, registry, url: str,
+                 rate_hz: float | None = None) -> None:
+        from softtwin.acquisition.board import SensorBoard
+        from softtwin.acquisition.board_protocol import Frame
+
+        self.profile = profile
+        self.url = url
+        self._frame_type = Frame
+        self.board = SensorBoard.from_profile(url, profile)
+        self.counters = StageCounters("source", robot)
+        self._pub = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), keys.stream("sensors/raw").type_name,
+                                    registry)
+        self._index = 0
+        self._stop = threading.Event()
+        self._period = 1.0 / rate_hz if rate_hz else 0.0
+        self._thread = threading.Thread(target=self._run, name="serial-source", daemon=True)
+
+    def _run(self) -> None:
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            t_ns = time.time_ns()
+            result = self.board.read_frame()
+            self.counters.record_in()
+            if isinstance(result, self._frame_type):
+                t0 = time.perf_counter_ns()
+                self._pub.put(sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}"))
+                self._index += 1
+                self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+            else:
+                self.counters.record_drop()
+            if self._period:
+                next_t += self._period
+                delay = next_t - time.perf_counter()
+                if delay > 0:
+                    self._stop.wait(delay)
+                else:
+                    next_t = time.perf_counter()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self.board.close()
+        self._thread.join(timeout=5)
+        self._pub.close()
