@@ -15,6 +15,10 @@ channel for exact first and last times): no full read. A file without a usable s
 The recorder writes its session counters so far into ``softtwin.stats`` of every file of
 a session: within one session (same ``session_id``) the last file's record is the total
 (``*_in_file`` counters are summed); records of different sessions are summed.
+
+The data model is in :mod:`.info_model`, the per-file readers in :mod:`.info_readers`, the
+stats merging in :mod:`.info_stats` and the renderers in :mod:`.info_format`; this module
+merges the files into one timeline, offers the command line and is the import point.
 """
 
 from __future__ import annotations
@@ -22,31 +26,27 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass, field
-from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Iterable
 
-from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
-
-from .mcap_files import (
-    ATTACHMENT_TOPIC_PREFIX,
-    MAGIC,
-    CorruptRecord,
-    MessageHead,
-    RecordingError,
-    RecordScanner,
-    decode_chunk,
-    open_mcap,
-    opcode_name,
-    parse_chunk,
-    parse_record,
-    read_message_index,
-    read_record_at,
-    read_summary,
-    session_files,
+from .info_format import format_info, info_as_dict
+from .info_model import (
+    NOT_FINALIZED,
+    SESSION_METADATA,
+    STATS_METADATA,
+    AttachmentInfo,
+    ChannelInfo,
+    DropInfo,
+    FileInfo,
+    MetadataInfo,
+    RecordingInfo,
 )
+from .info_readers import inspect_file
+from .info_stats import collect_drops, merge_stats
+from .mcap_files import RecordingError, session_files
+
+# Moved with the renderers, still importable from here.
+from .info_format import iso_utc  # noqa: F401
 
 __all__ = [
     "RecordingInfo",
@@ -62,388 +62,6 @@ __all__ = [
     "run",
     "NOT_FINALIZED",
 ]
-
-NOT_FINALIZED = "not finalized: run softtwin recover"
-SESSION_METADATA = "softtwin.session"
-STATS_METADATA = "softtwin.stats"
-
-
-# --------------------------------------------------------------------------- data
-
-
-@dataclass
-class FileInfo:
-    path: Path
-    size: int
-    #: the file ends with a footer and the closing magic
-    finalized: bool
-    #: described from the summary section (no full read)
-    indexed: bool
-    messages: int = 0
-    chunks: int = 0
-    chunks_bad: int = 0
-    start_ns: int | None = None
-    end_ns: int | None = None
-    profile: str = ""
-    library: str = ""
-    compression: list[str] = field(default_factory=list)
-    #: bytes at the end that could not be read (scanned files only)
-    unreadable_bytes: int = 0
-    #: why the scan stopped (scanned files only)
-    stop_reason: str = ""
-    notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class ChannelInfo:
-    topic: str
-    schema_name: str
-    schema_encoding: str
-    message_encoding: str
-    count: int
-    first_ns: int | None
-    last_ns: int | None
-    metadata: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def is_attachment_channel(self) -> bool:
-        return self.topic.startswith(ATTACHMENT_TOPIC_PREFIX)
-
-    @property
-    def payload(self) -> str:
-        return self.metadata.get("softtwin.payload", "")
-
-    @property
-    def rate_hz(self) -> float | None:
-        """Mean rate: (count - 1) / (last - first); None for fewer than 2 messages."""
-        if self.count < 2 or self.first_ns is None or self.last_ns is None or self.last_ns <= self.first_ns:
-            return None
-        return (self.count - 1) / ((self.last_ns - self.first_ns) / 1e9)
-
-
-@dataclass
-class MetadataInfo:
-    name: str
-    file: str
-    data: dict[str, str]
-
-
-@dataclass
-class AttachmentInfo:
-    name: str
-    media_type: str
-    size: int
-    log_time_ns: int
-    create_time_ns: int
-    file: str
-
-
-@dataclass
-class DropInfo:
-    """Drops reported in ``softtwin.stats``."""
-
-    total: int = 0
-    #: dropped_<reason> counters (queue_full, type_change, ...), without the prefix
-    by_reason: dict[str, int] = field(default_factory=dict)
-    #: per key drops (dropped.<key> + type_change.<key>) that are not zero
-    by_key: dict[str, int] = field(default_factory=dict)
-    decode_errors: int = 0
-
-
-@dataclass
-class RecordingInfo:
-    files: list[FileInfo]
-    #: data channels (companion ``softtwin.attachment/...`` channels are in attachment_channels)
-    channels: list[ChannelInfo]
-    attachment_channels: list[ChannelInfo]
-    metadata: list[MetadataInfo]
-    attachments: list[AttachmentInfo]
-    start_ns: int | None
-    end_ns: int | None
-    #: fields of the first ``softtwin.session`` record ({} if none)
-    session: dict[str, str]
-    #: ``softtwin.stats`` merged over the files (numbers as int), {} if none
-    stats: dict[str, int | str]
-    drops: DropInfo | None
-    notes: list[str]
-
-    @property
-    def finalized(self) -> bool:
-        return all(f.finalized for f in self.files)
-
-    @property
-    def message_count(self) -> int:
-        """Messages on data channels (not counting attachment side channels)."""
-        return sum(c.count for c in self.channels)
-
-    @property
-    def duration_s(self) -> float:
-        if self.start_ns is None or self.end_ns is None:
-            return 0.0
-        return (self.end_ns - self.start_ns) / 1e9
-
-    @property
-    def size(self) -> int:
-        return sum(f.size for f in self.files)
-
-
-# --------------------------------------------------------------------------- one file
-
-
-@dataclass
-class _Chan:
-    channel: Channel
-    schema: Schema | None
-    count: int = 0
-    first: int | None = None
-    last: int | None = None
-
-
-@dataclass
-class _FileData:
-    info: FileInfo
-    channels: list[_Chan]
-    metadata: list[Metadata]
-    attachments: list[AttachmentInfo]
-
-
-class _NeedScan(Exception):
-    """The summary is not enough: scan the file."""
-
-
-def _from_summary(f, size: int, summary, info: FileInfo) -> _FileData:
-    stats = summary.statistics
-    if stats is None:
-        raise _NeedScan("the summary has no statistics")
-    if stats.message_count and not summary.chunk_indexes:
-        raise _NeedScan("the summary has no chunk index")
-    chans: list[_Chan] = []
-    for cid in sorted(summary.channels):
-        ch = summary.channels[cid]
-        schema = summary.schemas.get(ch.schema_id) if ch.schema_id else None
-        c = _Chan(ch, schema, count=stats.channel_message_counts.get(cid, 0))
-        if c.count:
-            with_ch = [ci for ci in summary.chunk_indexes if cid in ci.message_index_offsets]
-            if not with_ch:
-                raise _NeedScan(f"no message index for channel {ch.topic}")
-            try:
-                for ci in sorted(with_ch, key=lambda ci: ci.message_start_time):
-                    if c.first is not None and ci.message_start_time >= c.first:
-                        break
-                    mi = read_message_index(f, ci.message_index_offsets[cid], size)
-                    if mi.records:
-                        t = min(t for t, _ in mi.records)
-                        c.first = t if c.first is None else min(c.first, t)
-                for ci in sorted(with_ch, key=lambda ci: ci.message_end_time, reverse=True):
-                    if c.last is not None and ci.message_end_time <= c.last:
-                        break
-                    mi = read_message_index(f, ci.message_index_offsets[cid], size)
-                    if mi.records:
-                        t = max(t for t, _ in mi.records)
-                        c.last = t if c.last is None else max(c.last, t)
-            except CorruptRecord as e:
-                raise _NeedScan(f"a message index is unreadable ({e})") from None
-        chans.append(c)
-    if stats.metadata_count > len(summary.metadata_indexes) or stats.attachment_count > len(summary.attachment_indexes):
-        raise _NeedScan("the summary does not index every metadata record or attachment")
-    metadata: list[Metadata] = []
-    try:
-        for mi in summary.metadata_indexes:
-            metadata.append(read_record_at(f, mi.offset, size, Opcode.METADATA))
-    except CorruptRecord as e:
-        raise _NeedScan(f"a metadata record is unreadable ({e})") from None
-    attachments = [
-        AttachmentInfo(a.name, a.media_type, a.data_size, a.log_time, a.create_time, info.path.name)
-        for a in summary.attachment_indexes
-    ]
-    info.indexed = True
-    info.messages = stats.message_count
-    info.chunks = len(summary.chunk_indexes)
-    info.compression = sorted({ci.compression or "none" for ci in summary.chunk_indexes})
-    if stats.message_count:
-        info.start_ns, info.end_ns = stats.message_start_time, stats.message_end_time
-    return _FileData(info, chans, metadata, attachments)
-
-
-def _scan(f, size: int, info: FileInfo) -> _FileData:
-    scanner = RecordScanner(f, size)
-    schemas: dict[int, Schema] = {}
-    chans: dict[int, _Chan] = {}
-    metadata: list[Metadata] = []
-    attachments: list[AttachmentInfo] = []
-    compression: set[str] = set()
-    unknown_channels = 0
-
-    def define(rec) -> None:
-        if isinstance(rec, Schema):
-            schemas.setdefault(rec.id, rec)
-        elif isinstance(rec, Channel) and rec.id not in chans:
-            chans[rec.id] = _Chan(rec, schemas.get(rec.schema_id) if rec.schema_id else None)
-
-    def count(msg: Message | MessageHead) -> None:
-        nonlocal unknown_channels
-        c = chans.get(msg.channel_id)
-        if c is None:
-            unknown_channels += 1
-            c = chans[msg.channel_id] = _Chan(
-                Channel(id=msg.channel_id, topic=f"(unknown channel {msg.channel_id})", message_encoding="",
-                        schema_id=0, metadata={}),
-                None,
-            )
-        c.count += 1
-        t = msg.log_time
-        c.first = t if c.first is None else min(c.first, t)
-        c.last = t if c.last is None else max(c.last, t)
-        info.start_ns = t if info.start_ns is None else min(info.start_ns, t)
-        info.end_ns = t if info.end_ns is None else max(info.end_ns, t)
-        info.messages += 1
-
-    for raw in scanner:
-        op = raw.opcode
-        if op == Opcode.DATA_END:
-            break
-        try:
-            if op == Opcode.CHUNK:
-                chunk = parse_chunk(raw.body)
-                records = decode_chunk(chunk).records
-                info.chunks += 1
-                compression.add(chunk.compression or "none")
-                for _, rec in records:
-                    if isinstance(rec, MessageHead):
-                        count(rec)
-                    else:
-                        define(rec)
-                continue
-            rec = parse_record(op, raw.body)
-        except CorruptRecord as e:
-            if op == Opcode.CHUNK:
-                info.chunks_bad += 1
-            info.notes.append(f"corrupt {opcode_name(op)} record at offset {raw.offset} skipped: {e}")
-            continue
-        if isinstance(rec, Message):
-            count(rec)
-        elif isinstance(rec, (Schema, Channel)):
-            define(rec)
-        elif isinstance(rec, Metadata):
-            metadata.append(rec)
-        elif isinstance(rec, Attachment):
-            attachments.append(
-                AttachmentInfo(rec.name, rec.media_type, len(rec.data), rec.log_time, rec.create_time, info.path.name)
-            )
-    else:
-        if not scanner.complete:
-            info.unreadable_bytes = size - scanner.stop_offset
-            info.stop_reason = scanner.stop_reason
-    # Channels defined after their messages (not in a valid file) still get their schema.
-    for c in chans.values():
-        if c.schema is None and c.channel.schema_id:
-            c.schema = schemas.get(c.channel.schema_id)
-    if unknown_channels:
-        info.notes.append(f"{unknown_channels} messages on channels whose definition is missing")
-    info.compression = sorted(compression)
-    return _FileData(info, list(chans.values()), metadata, attachments)
-
-
-def _inspect_file(path: Path) -> _FileData:
-    f, size = open_mcap(path)
-    with f:
-        found = read_summary(f, size)
-        info = FileInfo(path=path, size=size, finalized=found.finalized, indexed=False)
-        # the header: the first record
-        f.seek(len(MAGIC))
-        scanner = RecordScanner(f, size)
-        first = next(iter(scanner), None)
-        if first is None:
-            if size == len(MAGIC):
-                info.notes.append("no records: the file holds only the MCAP magic")
-            else:
-                info.notes.append(f"no complete record: {scanner.stop_reason}")
-            info.unreadable_bytes = size - scanner.stop_offset
-            info.stop_reason = scanner.stop_reason
-            return _FileData(info, [], [], [])
-        if first.opcode != Opcode.HEADER:
-            raise RecordingError(
-                f"{path}: not a valid MCAP file: the first record is a {opcode_name(first.opcode)}, not a Header"
-            )
-        try:
-            header = parse_record(first.opcode, first.body)
-        except CorruptRecord as e:
-            raise RecordingError(f"{path}: corrupt MCAP header record ({e})") from None
-        info.profile, info.library = header.profile, header.library
-        if path.name.endswith(".active") and found.finalized:
-            info.notes.append("finalized but still named .active (the writer stopped before renaming it)")
-        if found.summary is not None:
-            try:
-                return _from_summary(f, size, found.summary, info)
-            except _NeedScan as e:
-                info.notes.append(f"summary not usable ({e}): scanned the whole file")
-        elif found.finalized:
-            info.notes.append(f"{found.reason}: scanned the whole file")
-        info = FileInfo(path=path, size=size, finalized=found.finalized, indexed=False, notes=info.notes,
-                        profile=header.profile, library=header.library)
-        return _scan(f, size, info)
-
-
-# --------------------------------------------------------------------------- recording
-
-
-def _to_int(v: str) -> int | str:
-    try:
-        return int(v)
-    except (TypeError, ValueError):
-        try:
-            x = float(v)
-            return int(x) if x.is_integer() else v
-        except (TypeError, ValueError):
-            return v
-
-
-def _merge_stats(records: list[MetadataInfo], session_of: dict[str, str]) -> dict[str, int | str]:
-    """Merge the ``softtwin.stats`` records of the files, in timeline order.
-
-    The recorder writes its session counters so far into every file of a session, so
-    within one session (same ``session_id``) the last file's record wins, except the
-    per-file counters (``*_in_file``) which are summed. Records of different sessions
-    (or of files without a session record) are summed.
-    """
-    per_session: dict[str, dict[str, int | str]] = {}
-    for md in records:
-        data = {k: _to_int(v) for k, v in md.data.items()}
-        sid = session_of.get(md.file) or f"file:{md.file}"
-        old = per_session.get(sid)
-        if old is not None:
-            for k, v in old.items():
-                if k.endswith("_in_file") and isinstance(v, int) and isinstance(data.get(k), int):
-                    data[k] = v + data[k]
-        per_session[sid] = data
-    merged: dict[str, int | str] = {}
-    for data in per_session.values():
-        for k, v in data.items():
-            old = merged.get(k)
-            if isinstance(v, int) and isinstance(old, int):
-                merged[k] = old + v
-            else:
-                merged[k] = v  # first value, or a non-numeric one: the last wins
-    return merged
-
-
-def _drops(stats: dict[str, int | str]) -> DropInfo:
-    d = DropInfo()
-    for k, v in stats.items():
-        if not isinstance(v, int):
-            continue
-        if k == "dropped_total":
-            d.total = v
-        elif k.startswith("dropped_"):
-            d.by_reason[k[len("dropped_"):]] = v
-        elif k.startswith(("dropped.", "type_change.")) and v:
-            key = k.split(".", 1)[1]
-            d.by_key[key] = d.by_key.get(key, 0) + v
-        elif k == "decode_errors":
-            d.decode_errors = v
-    if "dropped_total" not in stats:
-        d.total = sum(d.by_reason.values()) or sum(d.by_key.values())
-    return d
 
 
 def _as_paths(paths) -> list[Path]:
@@ -470,7 +88,7 @@ def inspect_recording(paths: str | Path | Iterable[str | Path]) -> RecordingInfo
                 files.append(fp)
     if not files:
         raise RecordingError("no recording given")
-    datas = [_inspect_file(fp) for fp in files]
+    datas = [inspect_file(fp) for fp in files]
 
     merged: dict[tuple[str, str, str, str], ChannelInfo] = {}
     for d in datas:
@@ -503,8 +121,8 @@ def inspect_recording(paths: str | Path | Iterable[str | Path]) -> RecordingInfo
     session = dict(session_records[0].data) if session_records else {}
     stats_records = [m for m in metadata if m.name == STATS_METADATA]
     session_of = {m.file: m.data.get("session_id", "") for m in session_records}
-    stats = _merge_stats(stats_records, session_of)
-    drops = _drops(stats) if stats_records else None
+    stats = merge_stats(stats_records, session_of)
+    drops = collect_drops(stats) if stats_records else None
 
     notes: list[str] = []
     unfinished = [d.info for d in datas if not d.info.finalized]
@@ -536,216 +154,6 @@ def inspect_recording(paths: str | Path | Iterable[str | Path]) -> RecordingInfo
         drops=drops,
         notes=notes,
     )
-
-
-# --------------------------------------------------------------------------- output
-
-_EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
-
-
-def iso_utc(ns: int | None) -> str | None:
-    """Nanoseconds since the Unix epoch as ``YYYY-MM-DDTHH:MM:SS.ffffffZ``."""
-    if ns is None:
-        return None
-    try:
-        return (_EPOCH + timedelta(microseconds=ns // 1000)).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-    except OverflowError:
-        return f"{ns} ns"
-
-
-def _size(n: int) -> str:
-    x = float(n)
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if x < 1024 or unit == "GiB":
-            return f"{int(x)} {unit}" if unit == "B" else f"{x:.1f} {unit}"
-        x /= 1024
-    return f"{n} B"
-
-
-def _table(headers: list[str], rows: list[list[str]], right: set[int] = frozenset()) -> list[str]:
-    widths = [len(h) for h in headers]
-    for r in rows:
-        for i, cell in enumerate(r):
-            widths[i] = max(widths[i], len(cell))
-
-    def line(cells: list[str]) -> str:
-        out = [c.rjust(widths[i]) if i in right else c.ljust(widths[i]) for i, c in enumerate(cells)]
-        return ("  " + "  ".join(out)).rstrip()
-
-    return [line(headers)] + [line(r) for r in rows]
-
-
-def _short(v: str, n: int = 72) -> str:
-    v = v.replace("\n", " ")
-    return v if len(v) <= n else v[: n - 1] + f"… ({len(v)} chars)"
-
-
-def _rel(ns: int | None, start: int | None) -> str:
-    if ns is None or start is None:
-        return "-"
-    return f"+{(ns - start) / 1e9:.3f} s"
-
-
-def format_info(info: RecordingInfo) -> str:
-    """A readable multi-line description for the terminal."""
-    out: list[str] = []
-    state = "finalized" if info.finalized else NOT_FINALIZED.upper()
-    out.append(f"Recording: {len(info.files)} file{'s' if len(info.files) != 1 else ''}, {_size(info.size)}, {state}")
-    rows = []
-    for fi in info.files:
-        if fi.finalized:
-            st = "finalized" + ("" if fi.indexed else " (scanned)")
-        else:
-            st = NOT_FINALIZED
-            if fi.unreadable_bytes:
-                st += f" ({fi.unreadable_bytes} bytes unreadable: {fi.stop_reason})"
-        if fi.chunks_bad:
-            st += f", {fi.chunks_bad} corrupt chunks"
-        rows.append([str(fi.path), _size(fi.size), str(fi.messages), st])
-    out += _table(["file", "size", "messages", "state"], rows, right={1, 2})
-    out.append("")
-    out.append(f"Start:     {iso_utc(info.start_ns) or '-'}")
-    out.append(f"End:       {iso_utc(info.end_ns) or '-'}")
-    out.append(f"Duration:  {info.duration_s:.3f} s")
-    msg = f"Messages:  {info.message_count} on {len(info.channels)} channel{'s' if len(info.channels) != 1 else ''}"
-    if info.attachment_channels:
-        n = sum(c.count for c in info.attachment_channels)
-        k = len(info.attachment_channels)
-        msg += f" (+ {n} per-message attachments on {k} side channel{'s' if k != 1 else ''})"
-    out.append(msg)
-
-    if info.channels:
-        out.append("")
-        out.append("Channels")
-        rows = []
-        for c in info.channels:
-            rate = c.rate_hz
-            schema = c.schema_name or ("(no schema)" if not c.payload else f"(no schema, {c.payload})")
-            rows.append([c.topic, schema, c.message_encoding, str(c.count),
-                         "-" if rate is None else f"{rate:.2f}", _rel(c.first_ns, info.start_ns), _rel(c.last_ns, info.start_ns)])
-        out += _table(["topic", "schema", "encoding", "count", "rate Hz", "first", "last"], rows, right={3, 4, 5, 6})
-    if info.attachment_channels:
-        out.append("")
-        out.append("Attachment side channels (per-message attachments that differ from the channel default)")
-        rows = [[c.topic, str(c.count)] for c in info.attachment_channels]
-        out += _table(["topic", "count"], rows, right={1})
-
-    if info.session:
-        out.append("")
-        out.append(f"Session ({SESSION_METADATA})")
-        splits = [m.data.get("split_index") for m in info.metadata if m.name == SESSION_METADATA]
-        rows = [[k, _short(v)] for k, v in info.session.items() if not (k == "split_index" and len(splits) > 1)]
-        out += _table(["field", "value"], rows)
-        if len(splits) > 1:
-            out.append(f"  split files: {len(splits)} (split_index {', '.join(str(s) for s in splits)})")
-
-    if info.drops is not None:
-        d, s = info.drops, info.stats
-        out.append("")
-        out.append(f"Stats ({STATS_METADATA})")
-        parts = [f"{k} {s[k]}" for k in ("received_total", "written_total") if k in s]
-        if d.total:
-            reasons = ", ".join(f"{k} {v}" for k, v in d.by_reason.items() if v)
-            parts.append(f"!! DROPPED {d.total}" + (f" ({reasons})" if reasons else ""))
-        else:
-            parts.append("dropped 0")
-        if d.decode_errors:
-            parts.append(f"!! decode errors {d.decode_errors}")
-        if "error" in s:
-            parts.append(f"!! recorder error: {_short(str(s['error']), 80)}")
-        out.append("  " + ", ".join(parts))
-        if d.by_key:
-            out.append("  drops per key:")
-            out += _table(["key", "dropped", "received"],
-                          [[k, str(v), str(s.get(f"received.{k}", "-"))] for k, v in sorted(d.by_key.items(), key=lambda kv: -kv[1])],
-                          right={1, 2})
-
-    others = [m for m in info.metadata if m.name not in (SESSION_METADATA, STATS_METADATA)]
-    if others:
-        out.append("")
-        out.append("Other metadata")
-        for m in others:
-            fields = ", ".join(f"{k}={_short(v, 40)}" for k, v in m.data.items())
-            out.append(f"  {m.name} [{m.file}]: {_short(fields, 110)}")
-
-    if info.attachments:
-        out.append("")
-        out.append("Attachments")
-        rows = [[a.name, a.media_type, _size(a.size), a.file] for a in info.attachments]
-        out += _table(["name", "media type", "size", "file"], rows, right={2})
-
-    if info.notes:
-        out.append("")
-        out.append("Notes")
-        out += [f"  - {n}" for n in info.notes]
-    return "\n".join(out) + "\n"
-
-
-def info_as_dict(info: RecordingInfo) -> dict:
-    """A JSON-serializable dict of everything in :class:`RecordingInfo`."""
-
-    def chan(c: ChannelInfo) -> dict:
-        return {
-            "topic": c.topic,
-            "schema_name": c.schema_name,
-            "schema_encoding": c.schema_encoding,
-            "message_encoding": c.message_encoding,
-            "count": c.count,
-            "rate_hz": c.rate_hz,
-            "first_ns": c.first_ns,
-            "last_ns": c.last_ns,
-            "first": iso_utc(c.first_ns),
-            "last": iso_utc(c.last_ns),
-            "metadata": dict(c.metadata),
-        }
-
-    return {
-        "finalized": info.finalized,
-        "files": [
-            {
-                "path": str(f.path),
-                "size": f.size,
-                "finalized": f.finalized,
-                "indexed": f.indexed,
-                "messages": f.messages,
-                "chunks": f.chunks,
-                "chunks_bad": f.chunks_bad,
-                "compression": f.compression,
-                "start_ns": f.start_ns,
-                "end_ns": f.end_ns,
-                "profile": f.profile,
-                "library": f.library,
-                "unreadable_bytes": f.unreadable_bytes,
-                "stop_reason": f.stop_reason,
-                "notes": list(f.notes),
-            }
-            for f in info.files
-        ],
-        "size": info.size,
-        "start_ns": info.start_ns,
-        "end_ns": info.end_ns,
-        "start": iso_utc(info.start_ns),
-        "end": iso_utc(info.end_ns),
-        "duration_s": info.duration_s,
-        "message_count": info.message_count,
-        "channels": [chan(c) for c in info.channels],
-        "attachment_channels": [chan(c) for c in info.attachment_channels],
-        "session": dict(info.session),
-        "stats": dict(info.stats),
-        "drops": None if info.drops is None else {
-            "total": info.drops.total,
-            "by_reason": dict(info.drops.by_reason),
-            "by_key": dict(info.drops.by_key),
-            "decode_errors": info.drops.decode_errors,
-        },
-        "metadata": [{"name": m.name, "file": m.file, "data": dict(m.data)} for m in info.metadata],
-        "attachments": [
-            {"name": a.name, "media_type": a.media_type, "size": a.size, "log_time_ns": a.log_time_ns,
-             "create_time_ns": a.create_time_ns, "file": a.file}
-            for a in info.attachments
-        ],
-        "notes": list(info.notes),
-    }
 
 
 # --------------------------------------------------------------------------- CLI
