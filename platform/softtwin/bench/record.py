@@ -36,12 +36,32 @@ def bare_mcap(path: Path, count: int, size: int, compression: str) -> dict:
     return {"msg_per_s": count / dt, "mb_per_s": count * size / dt / 1e6}
 
 
-def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str) -> dict:
+def disk_write_fsync(path: Path, total_bytes: int) -> dict:
+    """What the disk takes: sequential 1 MiB writes, fsynced once a second like the recorder."""
+    block = np.random.default_rng(1).bytes(1 << 20)
+    t0 = last = time.perf_counter()
+    with open(path, "wb") as f:
+        for _ in range(max(1, total_bytes >> 20)):
+            f.write(block)
+            if time.perf_counter() - last >= 1.0:
+                f.flush()
+                os.fsync(f.fileno())
+                last = time.perf_counter()
+        f.flush()
+        os.fsync(f.fileno())
+    dt = time.perf_counter() - t0
+    path.unlink()
+    return {"mb_per_s": total_bytes / dt / 1e6}
+
+
+def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, fsync: bool = True) -> dict:
     """`Recorder` in this process, fed by a publisher process over loopback TCP."""
+    os.sync()
     port = free_port()
     session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
     out = folder / f"bench-{size}-{compression}.mcap"
-    cfg = RecorderConfig(writer=WriterConfig(output=out, compression=compression),
+    out = out.with_name(out.stem + ("" if fsync else "-nofsync") + ".mcap")
+    cfg = RecorderConfig(writer=WriterConfig(output=out, compression=compression, fsync=fsync),
                          keyexprs=("softtwin/bench/**",), query_latched_timeout_s=0.05)
     rec = Recorder(session, cfg, SchemaRegistry.default())
     env = dict(os.environ)
@@ -143,13 +163,17 @@ def run_record_bench(small_count: int = 300_000, big_count: int = 400, seek_gb: 
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         tmp = Path(tmp)
         results: dict = {}
-        for label, count, size, comp in (("64B zstd", small_count, 64, "zstd"),
-                                         ("1MiB zstd", big_count, 1 << 20, "zstd"),
-                                         ("1MiB none", big_count, 1 << 20, "none")):
+        progress("disk: sequential writes with fsync once a second ...")
+        results["disk_fsync"] = disk_write_fsync(tmp / "disk.bin", big_count << 20)
+        for label, count, size, comp, fsync in (("64B zstd", small_count, 64, "zstd", True),
+                                                ("1MiB zstd", big_count, 1 << 20, "zstd", True),
+                                                ("1MiB none", big_count, 1 << 20, "none", True),
+                                                ("1MiB zstd no-fsync", big_count, 1 << 20, "zstd", False)):
             progress(f"record {label}: bare mcap writer ...")
             bare = bare_mcap(tmp / "bare.mcap", count, size, comp)
+            (tmp / "bare.mcap").unlink()
             progress(f"record {label}: recorder over Zenoh from another process ...")
-            rec = recorder_over_zenoh(tmp, count, size, comp)
+            rec = recorder_over_zenoh(tmp, count, size, comp, fsync)
             results[label] = {"bare_mcap": bare, "recorder": rec, "ratio": rec["msg_per_s"] / bare["msg_per_s"]}
         progress("replay lateness at 1 kHz ...")
         results["replay_1khz"] = replay_lateness(tmp)

@@ -69,6 +69,8 @@ def format_results(results: dict) -> str:
             lines.append(f"{label:>10}: recorder {rec['msg_per_s']:>10.0f} msg/s {rec['mb_per_s']:>7.1f} MB/s "
                          f"(drops {rec['dropped']}, written {rec['written']}/{rec['sent']}) | bare mcap "
                          f"{b['msg_per_s']:>10.0f} msg/s {b['mb_per_s']:>7.1f} MB/s | ratio {r['ratio']:.2f}")
+    if "disk_fsync" in results:
+        lines.append(f"disk: {results['disk_fsync']['mb_per_s']:.0f} MB/s sequential with fsync once a second")
     if "replay_1khz" in results:
         r = results["replay_1khz"]
         lines.append(f"replay 1 kHz: lateness p50 {r['lateness_p50_us']:.0f} us, p99 {r['lateness_p99_us']:.0f} us, "
