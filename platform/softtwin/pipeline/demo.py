@@ -97,6 +97,7 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
         "ffnn_rejected": ffnn.counters.as_dict() if ffnn is not None else {},
         "quality": quality, "model": str(model),
         "model_card_test": card.get("errors", {}).get("test", {}) if card else {},
+        "model_card_holdout": card.get("holdout", {}) if card else {},
         "recording": {"files": result.get("files", []), "written": int(rec_stats["written_total"]),
                       "dropped": int(rec_stats["dropped_total"]), "error": result.get("error")},
     }
@@ -125,5 +126,11 @@ def format_summary(s: dict) -> str:
     rec = s["recording"]
     lines.append(f"recording: {', '.join(rec['files'])} ({rec['written']} messages, {rec['dropped']} dropped)"
                  + (f"  ERROR {rec['error']}" if rec.get("error") else ""))
+    hold = s.get("model_card_holdout", {}).get("all", {})
+    if hold:
+        lines.append(f"model card, {s['model_card_holdout'].get('n')} held-out configurations "
+                     f"({s['model_card_holdout'].get('contact_samples')} in contact): marker RMSE "
+                     f"{hold.get('marker_rmse_mm_overall', float('nan')):.3f} mm, bone RMSE "
+                     f"{hold.get('bone_rmse_mm_overall', float('nan')):.3f} mm")
     lines.append(f"model: {s['model']}")
     return "\n".join(lines)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Callable
 
@@ -54,4 +55,24 @@ def ensure_model(profile: RobotProfile, model_path: Path, n: int = 1000, seed: i
     result = calibrate(ds, CalibrationConfig(seed=seed), bone_error=bone_error_fn(profile), dataset_path=data_path)
     model_path.parent.mkdir(parents=True, exist_ok=True)
     model, card_path = write_model(result, model_path)
-    return model, load_card(card_path)
+    card = load_card(card_path)
+    say(f"evaluating on {HOLDOUT_N} fresh configurations (seed {seed + 1}, with obstacle contact) ...")
+    card["holdout"] = holdout_errors(profile, result.network, seed + 1)
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    return model, card
+
+
+HOLDOUT_N = 200
+
+
+def holdout_errors(profile: RobotProfile, network, seed: int, n: int = HOLDOUT_N) -> dict:
+    """Marker and bone errors on configurations the network never saw, split by obstacle contact."""
+    from softtwin.model.calibrate import evaluate_dataset
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    ds = make_calibration_dataset(profile, n=n, seed=seed)
+    res = evaluate_dataset(network, ds, bone_error=bone_error_fn(profile))
+    res["n"] = n
+    res["seed"] = seed
+    res["contact_samples"] = int(ds.contact.sum()) if ds.contact is not None else 0
+    return res
