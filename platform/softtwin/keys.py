@@ -76,6 +76,19 @@ def custom_data_key(robot: str, stream_name: str) -> str:
     return f"{ROOT}/{robot}/{stream_name}"
 
 
+REPROCESSED = "reprocessed"
+
+
+def reprocessed_key(robot: str, stream_name: str) -> str:
+    """`softtwin/<robot>/reprocessed/<stream>`: a stream of the table recomputed offline by
+    `softtwin reprocess`, written beside the original stream without colliding with it."""
+    validate_robot_id(robot)
+    row = stream(stream_name)
+    if row.type_name == DIAG_TYPE:
+        raise InvalidKey(f"diagnostics stream {stream_name!r} is not reprocessed")
+    return f"{ROOT}/{robot}/{REPROCESSED}/{stream_name}"
+
+
 def diag_key(robot: str, stage: str) -> str:
     return data_key(robot, f"diag/{_service(stage)}")
 

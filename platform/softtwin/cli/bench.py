@@ -24,6 +24,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
     skin.add_argument("--max-vertices", type=int, default=1_000_000)
     skin.add_argument("--json", action="store_true")
+    pipe = sub.add_parser("pipeline", help="stage steps, sensor -> armature in one process and over Zenoh "
+                          "(process per stage, 1 kHz), many robots; beside the paper's figures")
+    pipe.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    pipe.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
+    pipe.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
+    pipe.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
+    pipe.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
+    pipe.add_argument("--skin-vertices", type=int, default=100_000)
+    pipe.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,6 +56,13 @@ def run(args: argparse.Namespace) -> int:
             print(skinning_table(results))
             print(f"shape (spline + bones): {json.dumps(shape)}")
             print(f"plot: {args.plot}")
+        return 0
+    elif args.bench == "pipeline":
+        from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench
+        results = run_pipeline_bench(args.model, seconds=args.seconds, rate_hz=args.rate, robots=args.robots,
+                                     robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
+                                     skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
         return 0
     else:
         from softtwin.bench.codec import run_codec_bench

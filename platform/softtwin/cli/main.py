@@ -10,7 +10,7 @@ from softtwin.cli import common
 
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
-    from softtwin.cli import bench, pipeline, record, replay
+    from softtwin.cli import bench, pipeline, record, replay, reprocess
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
 
@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("replay", replay.add_arguments, replay.run, "put a recording back on the bus (rate, seek, loop, remote control)"),
         ("info", info.add_arguments, info.run, "channels, counts, rates, duration, metadata and drops of a recording"),
         ("recover", recover.add_arguments, recover.run, "finalize a truncated or .active recording into an indexed copy"),
+        ("reprocess", reprocess.add_arguments, reprocess.run, "rerun the stage cores over a recording (new model), no bus"),
         ("calibrate", calibrate.add_calibrate_arguments, calibrate.run_calibrate,
          "train the sensor-to-marker network (LM + Bayesian regularisation) and export ONNX"),
         ("import-matlab", calibrate.add_import_arguments, calibrate.run_import,

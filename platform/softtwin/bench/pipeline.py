@@ -1,0 +1,547 @@
+"""`softtwin bench pipeline`: the reconstruction pipeline's latency and throughput, beside the paper's figures.
+
+Measured in one run (`run_pipeline_bench`):
+
+a. **steps**: the stage cores' `step` per call on realistic messages (virtual-actuator frames,
+   the network's markers, the shape stage's armature): ffnn, shape, skin at `skin_vertices`
+   (100 k by default), and the holistic variant (a 16-10-F network straight to the free pose
+   parameters, then forward kinematics to the bone poses); median and p99 in us.
+b. **in_process**: sensor to armature in one process, by calling the cores directly: decode the
+   SensorFrame bytes -> ffnn -> shape -> encode the ArmaturePose (and, as the live nodes do,
+   also encoding markers and spline); p50/p99 in us.
+c. **zenoh**: one process per stage over Zenoh on loopback: `softtwin stage ffnn` and
+   `softtwin stage shape` as subprocesses (no multicast, explicit TCP endpoints in a full mesh,
+   `OPENBLAS_NUM_THREADS=1`), SensorFrames fed from this process at `rate_hz` (stamp = send
+   time, taken before encoding, as the sources do), the armature subscribed here; latency from
+   the header stamp to receipt, p50/p99, and drops (sent vs received).
+d. **robots**: `robots` robots at `robots_rate_hz` each, one `softtwin stage ffnn` and one
+   `softtwin stage shape` process per robot (a stage process serves one robot), sends staggered
+   so the aggregate is an even `robots * robots_rate_hz`; drops and latency over all robots.
+
+The frames fed in (c) and (d) are ones the ffnn stage accepts (the virtual actuator's rare
+spikes, which ffnn refuses by design, are left out), so every missing armature is a real drop.
+The skin stage is not in (c) and (d): its cost is measured in (a); the paper's 66 FPS is the
+HoloLens render rate, which has no counterpart here (the skin step bounds the mesh rate).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
+TARGETS = {"network_us": 20.0, "spline_bones_us": 50.0, "in_process_p50_us": 100.0, "zenoh_p50_us": 1000.0,
+           "zenoh_p99_us": 3000.0, "skin_100k_us": 1000.0}
+_STAMP = struct.Struct("<iI")  # CDR: 4-byte encapsulation header, then Header.stamp (int32 sec, uint32 nanosec)
+
+
+def _pcts(values_ns) -> dict:
+    v = np.asarray(values_ns, dtype=np.float64) / 1e3
+    if v.size == 0:
+        return {"n": 0, "p50_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan")}
+    return {"n": int(v.size), "p50_us": float(np.percentile(v, 50)), "p99_us": float(np.percentile(v, 99)),
+            "max_us": float(v.max()), "mean_us": float(v.mean())}
+
+
+def stamp_ns_of(payload: bytes) -> int:
+    """The header stamp of a CDR softtwin message, read straight from the bytes (every type starts with a Header)."""
+    sec, nanosec = _STAMP.unpack_from(payload, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+class _Inputs:
+    """Realistic messages for every stage, and the model, prepared once."""
+
+    def __init__(self, profile, model: Path, n: int, seed: int = 0) -> None:
+        from softtwin.model.ffnn_stage import FfnnCore
+        from softtwin.msgs import SENSOR_FRAME, SchemaRegistry
+        from softtwin.pipeline.cores import ShapeStageCore
+        from softtwin.pipeline.sources import sensor_frame
+        from softtwin.sim.actuator import VirtualActuator
+
+        self.registry = reg = SchemaRegistry.default()
+        self.ffnn = FfnnCore(profile, model_path=model)
+        self.shape = ShapeStageCore(profile)
+        act = VirtualActuator(profile, seed=seed)
+        self.counts: list[np.ndarray] = []
+        self.frames: list[dict] = []
+        self.frame_bytes: list[bytes] = []
+        self.markers: list[dict] = []
+        self.armatures: list[dict] = []
+        t = 1_760_000_000_000_000_000
+        i = 0
+        while len(self.frames) < n:
+            if i > 20 * n + 100:
+                raise RuntimeError(f"the model's markers are refused by the shape stage ({len(self.frames)} of {i} "
+                                   f"frames usable): is {model} a model of this profile?")
+            sample = act.step_auto(0.01, t_ns=t + i * 10_000_000)
+            data = reg.encode(SENSOR_FRAME, sensor_frame(profile, sample.t_ns, i, sample.counts, "sim"))
+            msg = reg.decode(SENSOR_FRAME, data)
+            i += 1
+            markers = self.ffnn.step(msg)
+            if markers is None:  # a simulated spike: refused by ffnn by design, not fed to the benchmarks
+                continue
+            out = self.shape.step(markers)
+            if out is None:
+                continue
+            self.counts.append(np.asarray(sample.counts, dtype=np.float64))
+            self.frames.append(msg)
+            self.frame_bytes.append(data)
+            self.markers.append(markers)
+            self.armatures.append(out["armature"])
+
+
+def _per_call(fn, items: list, calls: int, warmup: int = 200) -> list[int]:
+    for k in range(min(warmup, calls)):
+        fn(items[k % len(items)])
+    out = []
+    clock = time.perf_counter_ns
+    for k in range(calls):
+        item = items[k % len(items)]
+        t0 = clock()
+        fn(item)
+        out.append(clock() - t0)
+    return out
+
+
+def _holistic(profile, inputs: _Inputs, calls: int, workdir: Path) -> dict:
+    """A 16-10-F network to the free pose parameters (random weights: the cost does not depend on them),
+    then forward kinematics to the bone poses."""
+    from softtwin.model.network import MinMaxScaling, MlpNetwork
+    from softtwin.model.onnx_export import export_onnx
+    from softtwin.model.runtime import NetworkRuntime
+    from softtwin.shape import ShapeCore
+
+    shape = ShapeCore(profile)
+    n_free = len(shape.layout.free_names)
+    r = np.asarray(profile.sensors.range_counts, dtype=np.float64)
+    rng = np.random.default_rng(0)
+    net = MlpNetwork(MinMaxScaling(r[:, 0], 2.0 / (r[:, 1] - r[:, 0])), rng.normal(0, 0.3, (10, r.shape[0])),
+                     rng.normal(0, 0.3, 10), rng.normal(0, 0.1, (n_free, 10)), rng.normal(0, 0.1, n_free),
+                     MinMaxScaling(np.full(n_free, -0.5), np.full(n_free, 2.0)))
+    path = workdir / "holistic.onnx"
+    export_onnx(net, path)
+    rt = NetworkRuntime(path, n_inputs=r.shape[0], n_outputs=n_free)
+
+    def step(x):
+        free = rt.run_one(x)
+        return shape.pose_from_free(free)
+
+    return {"free_parameters": n_free, **_pcts(_per_call(step, inputs.counts, calls))}
+
+
+def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, workdir: Path) -> dict:
+    from softtwin.pipeline.cores import SkinConfig, SkinStageCore
+
+    res = {"ffnn": _pcts(_per_call(inputs.ffnn.step, inputs.frames, calls)),
+           "shape": _pcts(_per_call(inputs.shape.step, inputs.markers, calls))}
+    skin = SkinStageCore(profile, SkinConfig(skin_vertices, max_rate_hz=1e6))
+    arm = []
+    for k, a in enumerate(inputs.armatures[:max(skin_calls, 1)]):  # increasing stamps: the rate limit never skips
+        arm.append(dict(a, header={"stamp": {"sec": 1_800_000_000 + k, "nanosec": 0}, "frame_id": "base"}))
+    res["skin"] = {"vertices": int(skin.rig.rest_positions_mm.shape[0]), "influences": 4,
+                   **_pcts(_per_call(skin.step, arm, len(arm), warmup=min(10, len(arm))))}
+    if skin.skipped:
+        raise RuntimeError("skin benchmark frames were rate limited")
+    res["holistic"] = _holistic(profile, inputs, calls, workdir)
+    return res
+
+
+def _in_process(inputs: _Inputs, calls: int) -> dict:
+    from softtwin.msgs import ARMATURE_POSE, MARKER_SET, SENSOR_FRAME, SPLINE
+
+    reg, ffnn, shape = inputs.registry, inputs.ffnn, inputs.shape
+    decode_frame = reg.codec(SENSOR_FRAME).decode
+    enc_arm, enc_mk, enc_sp = reg.codec(ARMATURE_POSE).encode, reg.codec(MARKER_SET).encode, reg.codec(SPLINE).encode
+
+    def to_armature(data: bytes) -> bytes:
+        return enc_arm(shape.step(ffnn.step(decode_frame(data)))["armature"])
+
+    def all_outputs(data: bytes) -> bytes:
+        markers = ffnn.step(decode_frame(data))
+        enc_mk(markers)
+        out = shape.step(markers)
+        enc_sp(out["spline"])
+        return enc_arm(out["armature"])
+
+    return {"sensor_to_armature": _pcts(_per_call(to_armature, inputs.frame_bytes, calls)),
+            "sensor_to_armature_all_outputs": _pcts(_per_call(all_outputs, inputs.frame_bytes, calls)),
+            "decode_sensor_frame": _pcts(_per_call(decode_frame, inputs.frame_bytes, calls)),
+            "encode_armature": _pcts(_per_call(enc_arm, inputs.armatures, calls))}
+
+
+# ---------------------------------------------------------------------------------------------- over Zenoh
+class _StageProcs:
+    """`softtwin stage` subprocesses, started and stopped by this object only (by their pids)."""
+
+    def __init__(self) -> None:
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, label: str, args: list[str]) -> None:
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env)
+        self.procs.append((label, p))
+
+    def check_alive(self) -> None:
+        for label, p in self.procs:
+            if p.poll() is not None:
+                err = p.stderr.read() if p.stderr else ""
+                raise RuntimeError(f"stage process {label} exited with {p.returncode}: {err.strip()[-400:]}")
+
+    def stop(self) -> dict[str, dict]:
+        """SIGINT (the stages finalize and print their counters), then collect; kill what hangs."""
+        for _label, p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        summaries: dict[str, dict] = {}
+        for label, p in self.procs:
+            try:
+                out, _err = p.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _err = p.communicate()
+            try:
+                summaries[label] = next(iter(json.loads(out.strip().splitlines()[-1]).values()))
+            except (ValueError, IndexError, StopIteration, AttributeError):
+                summaries[label] = {"error": f"exit {p.returncode}, no summary"}
+        self.procs.clear()
+        return summaries
+
+
+def _endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def _listen_ports(n: int) -> list[int]:
+    """`n` free loopback ports below the kernel's ephemeral range, so that no outgoing connection (of the
+    stage processes' own sessions) can take one between the check here and the process binding it."""
+    import random
+    import socket
+
+    try:
+        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768
+    rng = random.Random()
+    ports: list[int] = []
+    while len(ports) < n:
+        port = rng.randrange(max(1024, low - 12_000), low)
+        if port in ports:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        ports.append(port)
+    return ports
+
+
+class _Feeder:
+    """This process's side: publishers of sensor frames, one subscriber of every robot's armature."""
+
+    def __init__(self, session, robots: list[str], profile, registry) -> None:
+        from softtwin import keys
+        from softtwin.bus.publisher import StreamPublisher
+        from softtwin.msgs import SENSOR_FRAME
+
+        self.registry = registry
+        self.profile = profile
+        self.pubs = {r: StreamPublisher(session, keys.data_key(r, "sensors/raw"), SENSOR_FRAME, registry)
+                     for r in robots}
+        self.codec = registry.codec(SENSOR_FRAME)
+        self.names = profile.sensors.channel_names
+        self._lock = threading.Lock()
+        self.received: dict[str, list[tuple[int, int]]] = {r: [] for r in robots}
+        self._arm_keys = {keys.data_key(r, "armature"): r for r in robots}
+        self._sub = session.declare_subscriber(f"{keys.ROOT}/*/armature", self._on_armature)
+        self._last_stamp = 0
+
+    def _on_armature(self, sample) -> None:
+        t = time.time_ns()
+        robot = self._arm_keys.get(str(sample.key_expr))
+        if robot is None:
+            return
+        stamp = stamp_ns_of(sample.payload.to_bytes())
+        with self._lock:
+            self.received[robot].append((stamp, t))
+
+    def send(self, robot: str, index: int, counts: np.ndarray) -> int:
+        """Stamp (now, unique), encode, put: as a source does. Returns the stamp."""
+        from softtwin.msgs import header
+
+        t = time.time_ns()
+        if t <= self._last_stamp:
+            t = self._last_stamp + 1
+        self._last_stamp = t
+        self.pubs[robot].put_encoded(self.codec.encode({
+            "header": header(t, "base"), "source": "bench", "sample_index": index, "channel_names": self.names,
+            "units": ["count"] * len(self.names), "values": counts}))
+        return t
+
+    def reset(self) -> None:
+        with self._lock:
+            for v in self.received.values():
+                v.clear()
+
+    def count(self, robot: str) -> int:
+        with self._lock:
+            return len(self.received[robot])
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        for p in self.pubs.values():
+            p.close()
+
+
+def _wait_ready(feeder: _Feeder, robots: list[str], counts: list[np.ndarray], procs: _StageProcs,
+                timeout_s: float) -> None:
+    """Send warm-up frames until every robot's armature comes back, then a burst to warm the paths."""
+    deadline = time.monotonic() + timeout_s
+    pending = set(robots)
+    k = 0
+    while pending:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"no armature from the stage processes of {', '.join(sorted(pending))} "
+                               f"within {timeout_s:.0f} s")
+        procs.check_alive()
+        for r in list(pending):
+            feeder.send(r, k, counts[k % len(counts)])
+        k += 1
+        time.sleep(0.05)
+        pending = {r for r in pending if feeder.count(r) == 0}
+    for _ in range(100):
+        for r in robots:
+            feeder.send(r, k, counts[k % len(counts)])
+        k += 1
+        time.sleep(0.002)
+    time.sleep(0.3)
+    feeder.reset()
+
+
+def _paced_run(feeder: _Feeder, robots: list[str], counts: list[np.ndarray], rate_hz: float, seconds: float,
+               drain_s: float = 2.0) -> dict:
+    """Each robot at `rate_hz`, staggered evenly; returns sent/received/drops and the latency percentiles."""
+    n_per = max(1, int(round(rate_hz * seconds)))
+    period = 1.0 / (rate_hz * len(robots))
+    sent: dict[str, set[int]] = {r: set() for r in robots}
+    lateness = []
+    t0 = time.perf_counter()
+    k = 0
+    for i in range(n_per):
+        for r in robots:
+            due = t0 + k * period
+            delay = due - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                lateness.append(-delay)
+            sent[r].add(feeder.send(r, i, counts[(i * 7 + k) % len(counts)]))
+            k += 1
+    send_s = time.perf_counter() - t0
+    total = sum(len(s) for s in sent.values())
+    deadline = time.monotonic() + drain_s
+    last, last_change = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        got = sum(feeder.count(r) for r in robots)
+        if got >= total:
+            break
+        if got != last:
+            last, last_change = got, time.monotonic()
+        elif time.monotonic() - last_change > 1.0:
+            break
+        time.sleep(0.02)
+    with feeder._lock:
+        received = {r: list(v) for r, v in feeder.received.items()}
+    lat, per_robot = [], {}
+    for r in robots:
+        rows = [(s, t) for s, t in received[r] if s in sent[r]]
+        got = {s for s, _ in rows}
+        per_robot[r] = {"sent": len(sent[r]), "received": len(got), "dropped": len(sent[r] - got),
+                        "duplicates": len(rows) - len(got)}
+        lat.extend(t - s for s, t in rows)
+    dropped = sum(v["dropped"] for v in per_robot.values())
+    return {"robots": len(robots), "rate_hz_per_robot": rate_hz, "seconds": seconds,
+            "achieved_send_rate_hz": total / send_s if send_s > 0 else 0.0,
+            "sender_late_p99_us": float(np.percentile(lateness, 99) * 1e6) if lateness else 0.0,
+            "sent": total, "received": total - dropped, "dropped": dropped,
+            "latency": _pcts(lat), "per_robot": per_robot}
+
+
+def _zenoh_run(profile, model: Path, counts: list[np.ndarray], robots: list[str], rate_hz: float,
+               seconds: float, startup_timeout_s: float) -> dict:
+    from softtwin.bus.session import BusConfig, open_session
+    from softtwin.msgs import SchemaRegistry
+
+    ports = _listen_ports(1 + 2 * len(robots))
+    p0 = ports[0]
+    session = open_session(BusConfig(listen=(_endpoint(p0),), multicast=False))
+    procs = _StageProcs()
+    feeder = None
+    try:
+        feeder = _Feeder(session, robots, profile, SchemaRegistry.default())
+        for k, r in enumerate(robots):
+            p_ffnn, p_shape = ports[1 + 2 * k], ports[2 + 2 * k]
+            procs.start(f"{r}/ffnn", ["ffnn", "--robot", r, "--profile", profile_arg(profile), "--model", str(model),
+                                      "--no-multicast", "--listen", _endpoint(p_ffnn), "--connect", _endpoint(p0)])
+            procs.start(f"{r}/shape", ["shape", "--robot", r, "--profile", profile_arg(profile), "--no-multicast",
+                                       "--listen", _endpoint(p_shape), "--connect", _endpoint(p0),
+                                       "--connect", _endpoint(p_ffnn)])
+        t_start = time.monotonic()
+        _wait_ready(feeder, robots, counts, procs, startup_timeout_s)
+        startup_s = time.monotonic() - t_start
+        result = _paced_run(feeder, robots, counts, rate_hz, seconds)
+        result["processes"] = len(procs.procs)
+        result["startup_s"] = startup_s
+    finally:
+        if feeder is not None:
+            feeder.close()
+        summaries = procs.stop()
+        session.close()
+    result["stages"] = summaries
+    return result
+
+
+def profile_arg(profile) -> str:
+    return str(profile.source_path) if profile.source_path and not getattr(profile, "builtin", False) else profile.name
+
+
+def _guarded(fn, say) -> dict:
+    """A Zenoh run that fails (a stage process that does not start, ...) is reported, not fatal."""
+    try:
+        return fn()
+    except RuntimeError as exc:
+        say(f"  failed: {exc}")
+        return {"error": str(exc)}
+
+
+# ---------------------------------------------------------------------------------------------- entry point
+def run_pipeline_bench(model: Path | None = None, *, profile: str = "bellows-finger", calls: int = 2000,
+                       skin_vertices: int = 100_000, skin_calls: int = 200, rate_hz: float = 1000.0,
+                       seconds: float = 3.0, robots: int = 10, robots_rate_hz: float = 100.0,
+                       robots_seconds: float = 3.0, train_samples: int = 300, startup_timeout_s: float = 90.0,
+                       parts: tuple[str, ...] = ("steps", "in_process", "zenoh", "robots"),
+                       say: Callable[[str], None] = lambda _m: None) -> dict:
+    """All four measurements (or `parts` of them) in one run; see the module docstring."""
+    import platform as _platform
+
+    from softtwin.pipeline.model_setup import ensure_model
+    from softtwin.profiles import load_profile
+
+    prof = load_profile(profile)
+    unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+    if unknown:
+        raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
+    with tempfile.TemporaryDirectory(prefix="softtwin-bench-") as tmp:
+        work = Path(tmp)
+        if model is None:
+            say(f"training a model on {train_samples} virtual-actuator samples (once, into {work}) ...")
+            model, _ = ensure_model(prof, work / "bench.onnx", n=train_samples, say=lambda _m: None)
+        model = Path(model)
+        say("preparing frames ...")
+        inputs = _Inputs(prof, model, n=max(calls, skin_calls, 500))
+        result: dict = {"machine": {"cpus": os.cpu_count(), "python": _platform.python_version(),
+                                    "platform": _platform.platform()},
+                        "profile": prof.name, "model": str(model), "paper": dict(PAPER), "targets": dict(TARGETS)}
+        if "steps" in parts:
+            say(f"(a) stage steps: {calls} calls each, skin at {skin_vertices} vertices ...")
+            result["steps"] = _steps(prof, inputs, calls, skin_vertices, skin_calls, work)
+        if "in_process" in parts:
+            say("(b) sensor -> armature in one process ...")
+            result["in_process"] = _in_process(inputs, calls)
+        pid = os.getpid() % 100_000
+        if "zenoh" in parts:
+            say(f"(c) one process per stage over Zenoh: 1 robot at {rate_hz:g} Hz for {seconds:g} s ...")
+            result["zenoh"] = _guarded(lambda: _zenoh_run(prof, model, inputs.counts, [f"bench{pid}-solo"],
+                                                          rate_hz, seconds, startup_timeout_s), say)
+        if "robots" in parts:
+            say(f"(d) {robots} robots at {robots_rate_hz:g} Hz each for {robots_seconds:g} s "
+                f"({2 * robots} stage processes) ...")
+            names = [f"bench{pid}-r{k:02d}" for k in range(robots)]
+            result["robots"] = _guarded(lambda: _zenoh_run(prof, model, inputs.counts, names, robots_rate_hz,
+                                                           robots_seconds, startup_timeout_s), say)
+        result["model"] = str(model) if Path(model).parent != work else "trained for the run (temporary)"
+    return result
+
+
+def _us(v: float) -> str:
+    if v != v:
+        return "-"
+    return f"{v / 1e3:.2f} ms" if v >= 1000 else f"{v:.1f} us"
+
+
+def format_pipeline_bench(r: dict) -> str:
+    """The table: ours beside the paper's, with the targets."""
+    paper = r["paper"]
+    rows: list[tuple[str, str, str, str]] = []
+    s = r.get("steps")
+    if s:
+        rows.append(("network (ffnn step)", f"{paper['network_ms']:.2f} ms",
+                     f"{_us(s['ffnn']['p50_us'])} / {_us(s['ffnn']['p99_us'])}", "< 20 us"))
+        rows.append(("spline + bones (shape step)", f"{paper['spline_bones_ms']:.2f} ms",
+                     f"{_us(s['shape']['p50_us'])} / {_us(s['shape']['p99_us'])}", "< 50 us"))
+        h = s["holistic"]
+        rows.append((f"holistic network (16-10-{h['free_parameters']} + FK)", f"{paper['holistic_ms']:.2f} ms",
+                     f"{_us(h['p50_us'])} / {_us(h['p99_us'])}", ""))
+        k = s["skin"]
+        rows.append((f"skin step ({k['vertices'] // 1000} k vertices x 4)", "-",
+                     f"{_us(k['p50_us'])} / {_us(k['p99_us'])}", "< 1 ms"))
+    ip = r.get("in_process")
+    if ip:
+        a, b = ip["sensor_to_armature"], ip["sensor_to_armature_all_outputs"]
+        rows.append(("sensor -> armature, one process (decode..encode)", "-",
+                     f"{_us(a['p50_us'])} / {_us(a['p99_us'])}", "p50 < 100 us"))
+        rows.append(("  same, markers + spline encoded too", "-", f"{_us(b['p50_us'])} / {_us(b['p99_us'])}", ""))
+        d, e = ip["decode_sensor_frame"], ip["encode_armature"]
+        rows.append(("  of which decode SensorFrame / encode ArmaturePose", "-",
+                     f"{_us(d['p50_us'])} / {_us(e['p50_us'])} (p50)", ""))
+    z = r.get("zenoh")
+    failed = [(label, part["error"]) for label, part in (("zenoh", z), ("robots", r.get("robots")))
+              if part and "error" in part]
+    if z and "error" in z:
+        z = None
+    if z:
+        lat = z["latency"]
+        rows.append((f"sensor -> armature, process per stage, Zenoh, {z['rate_hz_per_robot']:g} Hz",
+                     f"{paper['sensor_to_unity_ms']:.2f} ms (to Unity)",
+                     f"{_us(lat['p50_us'])} / {_us(lat['p99_us'])}", "p50 < 1 ms, p99 < 3 ms"))
+        rows.append((f"  drops at {z['rate_hz_per_robot']:g} Hz (sent -> received)", "-",
+                     f"{z['dropped']} ({z['sent']} -> {z['received']})", "0"))
+    m = r.get("robots")
+    if m and "error" not in m:
+        lat = m["latency"]
+        rows.append((f"{m['robots']} robots x {m['rate_hz_per_robot']:g} Hz, {m['processes']} stage processes", "-",
+                     f"{_us(lat['p50_us'])} / {_us(lat['p99_us'])}, {m['dropped']} dropped of {m['sent']}",
+                     "0 drops"))
+    if s:
+        rows.append(("frame rate", f"{paper['fps']:.0f} FPS (HoloLens render)",
+                     f"skin step bound {1e6 / s['skin']['p50_us']:.0f} FPS at {s['skin']['vertices'] // 1000} k"
+                     + (f"; {z['rate_hz_per_robot']:g} Hz sensor rate with {z['dropped']} drops" if z else ""), ""))
+    w = [max(len(x[i]) for x in rows + [("measure", "paper", "ours (p50 / p99)", "target")]) for i in range(4)]
+    head = ("measure", "paper", "ours (p50 / p99)", "target")
+    lines = [f"softtwin bench pipeline ({r['machine']['cpus']} CPUs, Python {r['machine']['python']}; "
+             f"model: {r['model']})", "",
+             "  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * n for n in w)]
+    lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in rows]
+    for label in ("zenoh", "robots"):
+        part = r.get(label)
+        if part and "error" not in part:
+            st = part.get("stages", {})
+            steps = ", ".join(f"{k} step p50 {v.get('step_p50_us', 0):.0f} us" for k, v in list(st.items())[:2])
+            lines.append(f"{label}: send rate achieved {part['achieved_send_rate_hz']:.0f} Hz, startup "
+                         f"{part['startup_s']:.1f} s; {steps}")
+    lines += [f"{label}: FAILED: {error}" for label, error in failed]
+    return "\n".join(lines)

@@ -1,0 +1,57 @@
+"""`softtwin bench pipeline`, a tiny run (1 s, 2 robots): the structure of the result, no timing assertions."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
+from softtwin.profiles import load_profile
+
+@pytest.fixture(scope="module")
+def quick_model(tmp_path_factory):
+    """A briefly trained model (timing does not depend on its accuracy)."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    profile = load_profile("bellows-finger")
+    result = calibrate(make_calibration_dataset(profile, n=120, seed=0), CalibrationConfig(restarts=1, epochs=40))
+    path, _ = write_model(result, tmp_path_factory.mktemp("bench-model") / "quick.onnx")
+    return path
+
+
+def test_stamp_is_read_from_the_cdr_bytes(registry):
+    from softtwin.msgs import ARMATURE_POSE, header
+
+    data = registry.encode(ARMATURE_POSE, {"header": header(1_760_000_000_123_456_789, "base")})
+    assert stamp_ns_of(data) == 1_760_000_000_123_456_789
+
+
+@pytest.mark.e2e  # stage subprocesses over Zenoh on loopback
+def test_tiny_pipeline_bench_has_every_figure(quick_model):
+    r = run_pipeline_bench(quick_model, calls=200, skin_vertices=2000, skin_calls=20, rate_hz=200.0, seconds=1.0,
+                           robots=2, robots_rate_hz=50.0, robots_seconds=1.0, startup_timeout_s=60.0)
+    json.dumps(r)  # --json must work
+    assert set(r["paper"]) == {"network_ms", "spline_bones_ms", "holistic_ms", "sensor_to_unity_ms", "fps"}
+    for name in ("ffnn", "shape", "skin", "holistic"):
+        part = r["steps"][name]
+        assert part["n"] > 0 and math.isfinite(part["p50_us"]) and part["p99_us"] >= part["p50_us"] > 0, name
+    assert r["steps"]["skin"]["vertices"] > 1000
+    for name in ("sensor_to_armature", "sensor_to_armature_all_outputs", "decode_sensor_frame", "encode_armature"):
+        assert r["in_process"][name]["n"] == 200
+    z = r["zenoh"]
+    assert "error" not in z, z.get("error")
+    assert z["robots"] == 1 and z["processes"] == 2 and z["sent"] == 200
+    assert z["sent"] == z["received"] + z["dropped"] and z["received"] > 0
+    assert z["latency"]["n"] == z["received"] and z["latency"]["p50_us"] > 0
+    assert set(z["stages"]) == {f"{robot}/{stage}" for robot in z["per_robot"] for stage in ("ffnn", "shape")}
+    assert all("in" in s for s in z["stages"].values()), z["stages"]
+    m = r["robots"]
+    assert "error" not in m, m.get("error")
+    assert m["robots"] == 2 and m["processes"] == 4 and len(m["per_robot"]) == 2
+    assert m["sent"] == 100 and m["sent"] == m["received"] + m["dropped"]
+    text = format_pipeline_bench(r)
+    for label in ("paper", "network (ffnn step)", "spline + bones", "holistic", "sensor -> armature", "2 robots"):
+        assert label in text, label
