@@ -44,14 +44,33 @@ def encode_string_op(f: Field):
     return op
 
 
+_CACHE_MIN = 4
+
+
 def encode_string_array_op(f: Field):
     name, kind, size, bound = f.name, f.type.array, f.type.array_size, f.type.string_bound
     default = tuple(f.default) if f.default is not None else ("",) * size if kind == "fixed" else ()
     fixed = kind == "fixed"
     checked = kind != "unbounded"
+    # Name arrays (bone names, channel names, parameter layouts) repeat in every message of a
+    # stream: the bytes of the last value are kept per start alignment and reused when equal.
+    last: dict[int, tuple[object, bytes, int]] = {}
 
     def op(parts, msg, pos):
         v = msg.get(name)
+        tv = type(v)
+        if (tv is list or tv is tuple) and len(v) >= _CACHE_MIN:
+            hit = last.get(pos & 3)
+            if hit is not None and tv is type(hit[0]) and v == hit[0]:
+                parts.append(hit[1])
+                return pos + hit[2]
+            start, first = len(parts), pos
+            pos = encode(parts, v, pos)
+            last[first & 3] = (list(v) if tv is list else v, b"".join(parts[start:]), pos - first)
+            return pos
+        return encode(parts, v, pos)
+
+    def encode(parts, v, pos):
         if v is None:
             if not default:
                 pad = -pos & 3
@@ -136,9 +155,22 @@ def decode_string_array_op(f: Field, u32):
 
     unpack = u32.unpack_from
     simple = bound is None
+    # The decoding twin of the encoder's cache: a byte-identical region parses to the same names.
+    last: list = [None]
 
     def op(data, off, out):
         off += -off & 3
+        hit = last[0]
+        if hit is not None and (off & 3) == hit[0] and data[off:off + len(hit[1])] == hit[1]:
+            out[name] = list(hit[2])
+            return off + len(hit[1])
+        start = off
+        end = parse(data, off, out)
+        if len(out[name]) >= _CACHE_MIN:
+            last[0] = (start & 3, bytes(data[start:end]), tuple(out[name]))
+        return end
+
+    def parse(data, off, out):
         if kind == "fixed":
             n = size
         else:
