@@ -46,7 +46,11 @@ class ShapeStageCore:
         if dims != self.dims or pos.size != self.profile.markers.count * dims or not np.isfinite(pos).all():
             self.rejected += 1
             return None
-        result = self.core.solve(pos.reshape(-1, dims))
+        try:
+            result = self.core.solve(pos.reshape(-1, dims))
+        except ValueError:  # SplineError: coincident or degenerate markers from a bad network output
+            self.rejected += 1
+            return None
         header = message["header"]
         spline = {"header": header, "parameterisation": "arc_length", "dims": dims,
                   "length_mm": float(result.length_mm), "knot_s_mm": result.knot_s_mm,
@@ -84,6 +88,7 @@ class SkinStageCore:
         self._last_ns: int | None = None
         self._out = np.empty((self.rig.rest_positions_mm.shape[0], 3), dtype=np.float32)
         self.skipped = 0
+        self.rejected = 0
 
     def topology_message(self, header: dict) -> dict:
         rest = self.rig.rest_positions_mm
@@ -92,15 +97,17 @@ class SkinStageCore:
                 "rest_positions_mm": rest.astype(np.float32).ravel()}
 
     def step(self, message: dict) -> dict | None:
+        n_bones = len(self.profile.bones)
+        pos = np.asarray(message["positions_mm"], dtype=np.float64)
+        quat = np.asarray(message["orientations_xyzw"], dtype=np.float64)
+        if pos.size != n_bones * 3 or quat.size != n_bones * 4 or not (np.isfinite(pos).all()
+                                                                       and np.isfinite(quat).all()):
+            self.rejected += 1  # wrong bone count or NaN: counted, never raised
+            return None
+        pos, quat = pos.reshape(n_bones, 3), quat.reshape(n_bones, 4)
         stamp = message["header"]["stamp"]
         t_ns = int(stamp["sec"]) * 1_000_000_000 + int(stamp["nanosec"])
         if self._last_ns is not None and 0 <= t_ns - self._last_ns < self._period_ns:
-            self.skipped += 1
-            return None
-        n_bones = len(self.profile.bones)
-        pos = np.asarray(message["positions_mm"], dtype=np.float64).reshape(-1, 3)
-        quat = np.asarray(message["orientations_xyzw"], dtype=np.float64).reshape(-1, 4)
-        if pos.shape[0] != n_bones or quat.shape[0] != n_bones:
             self.skipped += 1
             return None
         self._last_ns = t_ns
