@@ -31,8 +31,8 @@ _PUT = zenoh.SampleKind.PUT
 # The writer lets a batch build up before taking the GIL: writing one message per
 # callback makes the GIL bounce between the Zenoh thread and the writer (measured:
 # 85 k msg/s of 64 B with a busy writer; see README figures for the batched rate).
-_BATCH = 256
-_BATCH_WAIT_S = 0.001
+_BATCH = 1024
+_BATCH_WAIT_S = 0.003
 
 
 @dataclass(frozen=True)

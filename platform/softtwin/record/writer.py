@@ -97,7 +97,8 @@ class SessionWriter:
         self._is_latched = latched
         self._channels: dict[str, layout.ChannelSpec] = {}
         self._channel_counters: Counter[str] = Counter()
-        self._latched_last: dict[str, Received] = {}
+        self._latched_last: dict[str, tuple[Received, int]] = {}
+        self._latched_keys: dict[str, bool] = {}
         self.written: Counter[str] = Counter()
         self.type_changes: Counter[str] = Counter()
         self.written_total = 0
@@ -174,43 +175,49 @@ class SessionWriter:
     # -- messages ----------------------------------------------------------
     def write(self, rec: Received) -> None:
         """Write one sample; raises TypeChanged if its encoding differs from its channel's."""
-        spec = self._channels.get(rec.key)
+        key = rec.key
+        spec = self._channels.get(key)
         if spec is None:
             layout_name = layout.attachment_layout_of(rec.attachment, parse_seq)
-            spec = layout.resolve_channel(rec.key, rec.encoding, layout_name, self._registry)
-            self._channels[rec.key] = spec
+            spec = layout.resolve_channel(key, rec.encoding, layout_name, self._registry)
+            self._channels[key] = spec
+            self._latched_keys[key] = self._is_latched(key)
         elif spec.zenoh_encoding != rec.encoding:
-            self.type_changes[rec.key] += 1
+            self.type_changes[key] += 1
             self.type_changes_total += 1
-            raise TypeChanged(f"{rec.key}: encoding {rec.encoding!r} differs from the channel's "
+            raise TypeChanged(f"{key}: encoding {rec.encoding!r} differs from the channel's "
                               f"{spec.zenoh_encoding!r}; sample refused")
         seq = self._write_message(rec)
-        if self._is_latched(rec.key):
-            self._latched_last[rec.key] = (rec, seq)
-        self.written[rec.key] += 1
+        if self._latched_keys[key]:
+            self._latched_last[key] = (rec, seq)
+        self.written[key] += 1
         self.written_total += 1
 
     def _write_message(self, rec: Received, seq: int | None = None) -> int:
+        """The hot path of the writer thread (about 4 us, mostly the mcap library's add_message)."""
         f = self._file
-        spec = self._channels[rec.key]
-        channel_id = f.channel_ids.get(rec.key)
+        key, att = rec.key, rec.attachment
+        spec = self._channels[key]
+        channel_id = f.channel_ids.get(key)
         if channel_id is None:
             channel_id = self._register(f, spec)
-        own_seq = parse_seq(rec.attachment)
+        own_seq = parse_seq(att) if att is not None else None
         if seq is None:
             seq = own_seq
         if seq is None:
-            seq = self._channel_counters[rec.key] % SEQ_MODULO
-            self._channel_counters[rec.key] += 1
-        rebuildable = (own_seq is not None and spec.attachment_layout == SEQ_LAYOUT) or (
-            rec.attachment is None and spec.attachment_layout == layout.ATTACHMENT_NONE)
+            seq = self._channel_counters[key] % SEQ_MODULO
+            self._channel_counters[key] += 1
+        if own_seq is not None:
+            rebuildable = spec.attachment_layout == SEQ_LAYOUT
+        else:
+            rebuildable = att is None and spec.attachment_layout == layout.ATTACHMENT_NONE
         if not rebuildable:
-            companion_id = f.channel_ids.get(layout.companion_topic(rec.key))
+            companion = layout.companion_topic(key)
+            companion_id = f.channel_ids.get(companion)
             if companion_id is None:
-                companion_id = f.writer.register_channel(layout.companion_topic(rec.key),
-                                                         layout.COMPANION_ENCODING, 0)
-                f.channel_ids[layout.companion_topic(rec.key)] = companion_id
-            f.writer.add_message(companion_id, rec.log_time_ns, layout.encode_companion(rec.attachment),
+                companion_id = f.writer.register_channel(companion, layout.COMPANION_ENCODING, 0)
+                f.channel_ids[companion] = companion_id
+            f.writer.add_message(companion_id, rec.log_time_ns, layout.encode_companion(att),
                                  rec.publish_time_ns, seq)
         f.writer.add_message(channel_id, rec.log_time_ns, rec.payload, rec.publish_time_ns, seq)
         f.messages += 1
