@@ -408,7 +408,39 @@ def test_node_counts_a_raising_core_as_step_error_and_keeps_going(zenoh_pair, pr
         assert (c.in_count, c.step_error_count, c.decode_error_count) == (5, 2, 0), c
         assert [msgs.stamp_to_ns(m["header"]["stamp"]) for m in got] == [T0 + 1, T0 + 3, T0 + 4, T0 + 5]
         assert [msgs.stamp_to_ns(m["header"]["stamp"]) for m in spline.wait_for(3)] == [T0 + 1, T0 + 4, T0 + 5]
-        assert c.out_count == 4
+        assert wait_until(lambda: c.out_count == 4), c     # counted just after the last put
         assert wait_until(lambda: any(m["step_error_count"] == 2 for m in diag.messages), timeout=5), diag.messages[-1:]
     finally:
         node.close()
+
+
+class SlowCore:
+    """The real shape core behind a slow step, so a sample is in flight when the node closes."""
+
+    def __init__(self, profile, delay_s: float) -> None:
+        self.core = ShapeStageCore(profile)
+        self.delay_s = delay_s
+        self.entered = threading.Event()
+
+    def step(self, message: dict):
+        self.entered.set()
+        time.sleep(self.delay_s)
+        return self.core.step(message)
+
+
+def test_node_close_while_a_sample_is_in_flight_waits_for_it_and_does_not_raise(zenoh_pair, profile, reg):
+    a, b, _ = zenoh_pair
+    core = SlowCore(profile, delay_s=0.4)
+    node = StageNode(a, STAGES["shape"], core, ROBOT, reg)
+    arm = Collector(b, keys.data_key(ROBOT, "armature"), reg, msgs.ARMATURE_POSE)
+    pub = StreamPublisher(b, keys.data_key(ROBOT, "markers"), msgs.MARKER_SET, reg)
+    assert wait_until(lambda: pub.matched)
+    pub.put(marker_msg(arc(profile, 60.0), t_ns=T0 + 1))
+    assert core.entered.wait(5.0)
+    node.close()                       # the step is still sleeping: close must not pull the publishers away
+    c = node.counters
+    assert (c.in_count, c.out_count, c.step_error_count) == (1, 1, 0), c
+    assert len(arm.wait_for(1, timeout=3.0)) == 1
+    pub.put(marker_msg(arc(profile, 60.0), t_ns=T0 + 2))    # after close: ignored, nothing raised
+    time.sleep(0.3)
+    assert c.out_count == 1 and c.step_error_count == 0

@@ -69,9 +69,16 @@ class StageNode:
         self._stop = threading.Event()
         self._diag_thread = threading.Thread(target=self._diag_loop, name=f"diag-{spec.name}", daemon=True)
         self._diag_thread.start()
+        self._closed = False
         self._sub = session.declare_subscriber(keys.data_key(robot, spec.input_stream), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._step_lock:  # one sample at a time, outputs in order; close() waits for an in-flight one
+            if self._closed:
+                return
+            self._handle(sample)
+
+    def _handle(self, sample: zenoh.Sample) -> None:
         self.counters.record_in()
         try:
             message = self._registry.decode(self.in_type, sample.payload.to_bytes())
@@ -81,8 +88,7 @@ class StageNode:
             return
         t0 = time.perf_counter_ns()
         try:
-            with self._step_lock:
-                out = self._core.step(message)
+            out = self._core.step(message)
         except Exception:
             self.counters.record_step_error()
             log.exception("%s: step failed", self.spec.name)
@@ -124,6 +130,8 @@ class StageNode:
     def close(self) -> None:
         self._stop.set()
         self._sub.undeclare()
+        with self._step_lock:  # a sample still in step() publishes before its publishers go away
+            self._closed = True
         self._diag_thread.join(timeout=2)
         for pub in self._outs.values():
             pub.close()
