@@ -10,7 +10,7 @@ from softtwin.cli import common
 
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
-    from softtwin.cli import bench, pipeline, record, replay, reprocess
+    from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
 
@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("info", info.add_arguments, info.run, "channels, counts, rates, duration, metadata and drops of a recording"),
         ("recover", recover.add_arguments, recover.run, "finalize a truncated or .active recording into an indexed copy"),
         ("reprocess", reprocess.add_arguments, reprocess.run, "rerun the stage cores over a recording (new model), no bus"),
+        ("dataset", dataset.add_arguments, dataset.run,
+         "write a calibration dataset from the virtual actuator (sensor counts + true markers and pose)"),
         ("calibrate", calibrate.add_calibrate_arguments, calibrate.run_calibrate,
          "train the sensor-to-marker network (LM + Bayesian regularisation) and export ONNX"),
         ("import-matlab", calibrate.add_import_arguments, calibrate.run_import,
