@@ -70,7 +70,10 @@ class StageNode:
         self._diag_thread = threading.Thread(target=self._diag_loop, name=f"diag-{spec.name}", daemon=True)
         self._diag_thread.start()
         self._closed = False
-        self._sub = session.declare_subscriber(keys.data_key(robot, spec.input_stream), self._on_sample)
+        # indirect=False: step in Zenoh's receive thread, no hop through a Python thread. Measured with
+        # `softtwin bench pipeline`: process-per-stage latency p50 1.06 -> 0.89-0.92 ms, p99 3.4 -> 2.3-2.7 ms.
+        self._sub = session.declare_subscriber(keys.data_key(robot, spec.input_stream),
+                                               zenoh.handlers.Callback(self._on_sample, indirect=False))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         with self._step_lock:  # one sample at a time, outputs in order; close() waits for an in-flight one
