@@ -3,7 +3,7 @@ import time
 
 import pytest
 
-from softtwin.bus.session import BusConfig, BusConfigError, open_session
+from softtwin.bus.session import BusConfig, BusConfigError
 
 
 def test_flags_validated():

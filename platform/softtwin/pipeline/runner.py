@@ -6,6 +6,7 @@ The same keys either way, so `softtwin run` (all in one) and several
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,7 +78,6 @@ class Pipeline:
             if name == "skin":
                 topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"), keys.stream("mesh/topology").type_name,
                                         registry)
-                import time
                 topo.put(core.topology_message(header(time.time_ns(), "base")))
                 self._latched.append(topo)
         self.source = None

@@ -14,7 +14,6 @@ import re
 import threading
 import time
 from dataclasses import replace
-from pathlib import Path
 from typing import Callable
 
 import zenoh

@@ -27,7 +27,7 @@ obstacle (vectorised grid search, refined three times) and cached. The state is 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
