@@ -10,6 +10,7 @@ from softtwin.cli import common
 
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
+    from softtwin.camera import cli as camera_cli
     from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
          "convert a MATLAB-exported network (JSON) to ONNX"),
         ("emulate-board", emulator.add_arguments, emulator.run,
          "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
+        ("camera", camera_cli.add_arguments, camera_cli.run,
+         "camera tools: calibrate intrinsics and distortion from checkerboard images"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:
