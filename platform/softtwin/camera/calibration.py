@@ -67,8 +67,10 @@ class BoardSpec:
 def load_image(path: str | Path) -> np.ndarray:
     """Grey-level image from a file; CalibrationError if missing or undecodable."""
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise CalibrationError(f"{p}: no such file")
+    if not p.is_file():
+        raise CalibrationError(f"{p}: not a file")
     data = np.fromfile(str(p), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if img is None:
@@ -104,7 +106,7 @@ class CameraCalibration:
     camera_matrix: np.ndarray
     """3x3 intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
     dist_coeffs: np.ndarray
-    """(5,) OpenCV order (k1, k2, p1, p2, k3)."""
+    """OpenCV order (k1, k2, p1, p2, k3[, ...]); 5 values unless a rational/thin-prism model was asked for."""
     image_size: tuple[int, int]
     """(width, height) in pixels."""
     rms_px: float
@@ -249,7 +251,7 @@ def calibrate(corners: Sequence[np.ndarray], image_size: tuple[int, int], board:
         proj, _ = cv2.projectPoints(obj, r, t, k, d)
         per_image.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - c.reshape(-1, 2)) ** 2, axis=1)))))
     return CameraCalibration(
-        camera_matrix=k, dist_coeffs=d[:5] if d.size >= 5 else d, image_size=tuple(image_size), rms_px=float(rms),
+        camera_matrix=k, dist_coeffs=d, image_size=tuple(image_size), rms_px=float(rms),
         per_image_rms_px=tuple(per_image), images=names,
         rvecs=tuple(tuple(float(v) for v in np.ravel(r)) for r in rvecs),
         tvecs=tuple(tuple(float(v) for v in np.ravel(t)) for t in tvecs),
