@@ -14,6 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
     from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
+    from softtwin.view import cli as view
 
     parser = argparse.ArgumentParser(
         prog="softtwin", description="Live, recordable and replayable 3D twins of sensorized soft robots.")
@@ -40,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
          "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
         ("camera", camera_cli.add_arguments, camera_cli.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),
+        ("view", view.add_arguments, view.run, "a recording in Rerun: --save an .rrd with the blueprint, or spawn a viewer"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:

@@ -1,0 +1,261 @@
+"""A recording into Rerun calls: one Rerun sample per recorded message and entity.
+
+`convert(timeline, rec)` walks a :class:`softtwin.replay.timeline.Timeline` (one or more
+files, a split session as one timeline), decodes each softtwin message with the schema
+registry and logs it on the given ``rr.RecordingStream``; where the stream goes (an .rrd
+file, a spawned viewer) is the caller's business.
+
+Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
+``reprocessed/`` infix):
+
+- ``/world/<r>/mesh``: Mesh3D, topology (triangles, rest pose) static, vertex positions per message
+- ``/world/<r>/armature/joints`` + ``/bones`` and ``/world/<r>/truth/armature/...``: Points3D + LineStrips3D
+- ``/world/<r>/markers`` (predicted, orange) and ``/world/<r>/truth/markers`` (green): Points3D
+- ``/world/<r>/spline``: LineStrips3D
+- ``/camera/<r>/image``: EncodedImage (the JPEG bytes as recorded)
+- ``/signals/sensors/<r>``: Scalars, one series per sensor channel
+- ``/signals/error/<r>/markers``: Scalars, per-marker distance (mm) between prediction and
+  truth of the same header stamp, logged when the second of the pair arrives
+- ``/signals/diag/<r>/<stage>/step_time_us`` and ``/latency_us``: Scalars (p50, p99)
+
+Timelines: ``log_time`` and ``publish_time`` (timestamps, from the MCAP record) and
+``message`` (the index of the message in the recording).
+"""
+
+from __future__ import annotations
+
+from collections import Counter, OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+import rerun as rr
+
+from softtwin.keys import REPROCESSED, parse_data_key
+from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+
+PREDICTED_COLOR = (255, 140, 0)
+TRUTH_COLOR = (40, 200, 80)
+BONE_COLOR = (230, 230, 230)
+TRUTH_BONE_COLOR = (40, 200, 80, 160)
+SPLINE_COLOR = (80, 160, 255)
+MESH_COLOR = (200, 170, 150)
+PAIR_WINDOW = 1000  # unmatched prediction/truth stamps kept for the error series
+
+
+@dataclass
+class ConvertStats:
+    messages: int = 0                       # softtwin messages read
+    logged: Counter = field(default_factory=Counter)   # entity path -> samples logged (non-static)
+    static: Counter = field(default_factory=Counter)   # entity path -> static logs
+    skipped: Counter = field(default_factory=Counter)  # reason -> count
+    wall_s: float = 0.0
+
+
+def softtwin_topics(topics: Iterable[str]) -> list[str]:
+    return [t for t in topics if parse_data_key(t) is not None]
+
+
+def _xyz(flat: np.ndarray, dims: int) -> np.ndarray:
+    a = np.asarray(flat, dtype=np.float64)
+    dims = int(dims) if dims else 3
+    if dims not in (2, 3) or a.size % dims:
+        raise ValueError(f"bad point array: {a.size} values, dims {dims}")
+    a = a.reshape(-1, dims)
+    if dims == 2:
+        a = np.column_stack([a, np.zeros(len(a))])
+    return a
+
+
+def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def bone_positions(msg: dict) -> tuple[np.ndarray, np.ndarray]:
+    """World (base-frame) bone heads and parent indices of an ArmaturePose."""
+    pos = np.asarray(msg["positions_mm"], dtype=np.float64).reshape(-1, 3)
+    parents = np.asarray(msg["parent_indices"], dtype=np.int64)
+    if len(parents) != len(pos):
+        raise ValueError("parent_indices and positions_mm disagree")
+    if not msg.get("relative_to_parent"):
+        return pos, parents
+    quats = np.asarray(msg["orientations_xyzw"], dtype=np.float64).reshape(-1, 4)
+    world = np.zeros_like(pos)
+    world_q = np.zeros((len(pos), 4))
+    for i in range(len(pos)):  # parents come before children in the bone table
+        p = parents[i]
+        if p < 0:
+            world[i], world_q[i] = pos[i], quats[i]
+        else:
+            world[i] = world[p] + _quat_rotate(world_q[p], pos[i])
+            world_q[i] = _quat_mul(world_q[p], quats[i])
+    return world, parents
+
+
+class Converter:
+    """Stateful: pairs predictions with truth and logs static parts once."""
+
+    def __init__(self, rec: rr.RecordingStream, registry: SchemaRegistry | None = None) -> None:
+        self.rec = rec
+        self.reg = registry or SchemaRegistry.default()
+        self.stats = ConvertStats()
+        self._names_logged: set[str] = set()
+        self._pending: dict[tuple[str, str], OrderedDict] = {}
+        self._handlers: dict[str, Callable] = {
+            "sensors/raw": self._sensors, "markers": self._markers, "truth/markers": self._markers,
+            "spline": self._spline, "armature": self._armature, "truth/armature": self._armature,
+            "mesh": self._mesh, "mesh/topology": self._topology, "camera/image": self._camera,
+        }
+        self._coords_logged = False
+
+    # -- logging helpers -------------------------------------------------------------------
+    def _log(self, path: str, *archetypes, static: bool = False) -> None:
+        self.rec.log(path, *archetypes, static=static)
+        (self.stats.static if static else self.stats.logged)[path] += 1
+
+    def _series_names(self, path: str, names: list[str], colors=None) -> None:
+        if path not in self._names_logged:
+            self._names_logged.add(path)
+            self._log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+
+    # -- per message -----------------------------------------------------------------------
+    def add(self, index: int, sample) -> None:
+        parsed = parse_data_key(sample.key)
+        if parsed is None:
+            self.stats.skipped["not a softtwin key"] += 1
+            return
+        robot, stream = parsed
+        infix = ""
+        if stream.startswith(REPROCESSED + "/"):
+            stream, infix = stream[len(REPROCESSED) + 1:], REPROCESSED + "/"
+        handler = self._handlers.get(stream)
+        if handler is None and stream.startswith("diag/"):
+            handler = self._diag
+        if handler is None:
+            self.stats.skipped[f"no view for stream {stream}"] += 1
+            return
+        type_name = type_from_encoding(sample.encoding)
+        if type_name is None:
+            self.stats.skipped[f"not CDR ({sample.encoding})"] += 1
+            return
+        try:
+            msg = self.reg.decode(type_name, sample.payload)
+        except Exception:
+            self.stats.skipped[f"undecodable {stream}"] += 1
+            return
+        self.stats.messages += 1
+        if not self._coords_logged:
+            self._coords_logged = True
+            self._log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec = self.rec
+        rec.set_time("message", sequence=index)
+        rec.set_time("log_time", timestamp=np.datetime64(int(sample.log_time_ns), "ns"))
+        rec.set_time("publish_time", timestamp=np.datetime64(int(sample.publish_time_ns), "ns"))
+        try:
+            handler(robot, infix, stream, msg)
+        except (ValueError, KeyError, IndexError):
+            self.stats.skipped[f"malformed {stream}"] += 1
+
+    def _sensors(self, robot, infix, stream, msg) -> None:
+        path = f"/signals/sensors/{robot}" + (f"/{infix[:-1]}" if infix else "")
+        self._series_names(path, list(msg["channel_names"]))
+        self._log(path, rr.Scalars(np.asarray(msg["values"], dtype=np.float64)))
+
+    def _markers(self, robot, infix, stream, msg) -> None:
+        truth = stream.startswith("truth/")
+        pts = _xyz(msg["positions"], msg["dims"])
+        ids = np.asarray(msg["ids"], dtype=np.int64)
+        if len(ids) != len(pts):
+            ids = np.arange(len(pts))
+        self._log(f"/world/{robot}/{infix}{stream}",
+                  rr.Points3D(pts, colors=TRUTH_COLOR if truth else PREDICTED_COLOR, radii=1.5,
+                              labels=[str(i) for i in ids] if truth else None))
+        self._pair(robot, infix, "truth" if truth else "pred", stamp_to_ns(msg["header"]["stamp"]), ids, pts)
+
+    def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
+        pend = self._pending.setdefault((robot, infix), OrderedDict())
+        other = "pred" if side == "truth" else "truth"
+        entry = pend.get(stamp)
+        if entry is not None and other in entry:
+            o_ids, o_pts = entry.pop(other)
+            del pend[stamp]
+            common, ia, ib = np.intersect1d(ids, o_ids, return_indices=True)
+            if len(common) == 0:
+                return
+            err = np.linalg.norm(pts[ia] - o_pts[ib], axis=1)
+            path = f"/signals/error/{robot}/{infix}markers"
+            self._series_names(path, [f"marker {i}" for i in common])
+            self._log(path, rr.Scalars(err))
+            return
+        pend.setdefault(stamp, {})[side] = (ids, pts)
+        while len(pend) > PAIR_WINDOW:
+            pend.popitem(last=False)
+
+    def _spline(self, robot, infix, stream, msg) -> None:
+        pts = _xyz(msg["points_mm"], msg["dims"])
+        self._log(f"/world/{robot}/{infix}spline", rr.LineStrips3D([pts], colors=SPLINE_COLOR, radii=0.5))
+
+    def _armature(self, robot, infix, stream, msg) -> None:
+        pos, parents = bone_positions(msg)
+        truth = stream.startswith("truth/")
+        base = f"/world/{robot}/{infix}{stream}"
+        color = TRUTH_BONE_COLOR if truth else BONE_COLOR
+        self._log(f"{base}/joints", rr.Points3D(pos, colors=color, radii=1.0,
+                                                labels=None if truth else list(msg["bone_names"])))
+        segs = [np.stack([pos[p], pos[i]]) for i, p in enumerate(parents) if 0 <= p < len(pos)]
+        self._log(f"{base}/bones", rr.LineStrips3D(segs, colors=color, radii=0.6))
+
+    def _topology(self, robot, infix, stream, msg) -> None:
+        tri = np.asarray(msg["triangle_indices"], dtype=np.uint32).reshape(-1, 3)
+        rest = np.asarray(msg["rest_positions_mm"], dtype=np.float32).reshape(-1, 3)
+        self._log(f"/world/{robot}/{infix}mesh",
+                  rr.Mesh3D(vertex_positions=rest, triangle_indices=tri, albedo_factor=MESH_COLOR), static=True)
+
+    def _mesh(self, robot, infix, stream, msg) -> None:
+        v = np.asarray(msg["positions_mm"], dtype=np.float32).reshape(-1, 3)
+        self._log(f"/world/{robot}/{infix}mesh", rr.Mesh3D.from_fields(vertex_positions=v))
+
+    def _camera(self, robot, infix, stream, msg) -> None:
+        fmt = str(msg.get("format", "")).lower()
+        media = "image/png" if "png" in fmt else "image/jpeg"
+        data = msg["data"]
+        self._log(f"/camera/{robot}/{infix}image",
+                  rr.EncodedImage(contents=data.tobytes() if hasattr(data, "tobytes") else bytes(data),
+                                  media_type=media))
+
+    def _diag(self, robot, infix, stream, msg) -> None:
+        stage = stream[len("diag/"):]
+        base = f"/signals/diag/{robot}/{stage}"
+        for name, keys in (("step_time_us", ("step_time_p50_us", "step_time_p99_us")),
+                           ("latency_us", ("latency_p50_us", "latency_p99_us"))):
+            self._series_names(f"{base}/{name}", [f"{stage} {name[:-3]} p50", f"{stage} {name[:-3]} p99"])
+            self._log(f"{base}/{name}", rr.Scalars([float(msg[k]) for k in keys]))
+
+
+def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None) -> ConvertStats:
+    """Log every softtwin message of `timeline` on `rec`; returns what was logged."""
+    import time
+
+    from tqdm import tqdm
+
+    conv = Converter(rec)
+    t0 = time.perf_counter()
+    bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
+               leave=False, mininterval=0.5)
+    try:
+        for i, sample in enumerate(timeline.samples()):
+            conv.add(i, sample)
+            bar.update(1)
+    finally:
+        bar.close()
+    conv.stats.wall_s = time.perf_counter() - t0
+    return conv.stats

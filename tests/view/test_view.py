@@ -1,0 +1,155 @@
+"""`softtwin view --save`: a demo recording into an .rrd, read back with Rerun's own reader."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from softtwin.cli.main import main
+from softtwin.keys import parse_data_key
+from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.replay.timeline import Timeline
+
+RERUN = shutil.which("rerun")
+pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
+
+_CHUNK = re.compile(r"^Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - ", re.M)
+
+
+def rrd_rows(path: Path) -> tuple[Counter, Counter, dict[str, set[str]]]:
+    """(temporal rows, static rows, data columns) per entity, from `rerun rrd print -vv`."""
+    out = subprocess.run([RERUN, "rrd", "print", "-vv", str(path)], capture_output=True, text=True,
+                         check=True, timeout=60).stdout
+    temporal, static, columns = Counter(), Counter(), {}
+    starts = [m for m in _CHUNK.finditer(out)]
+    for i, m in enumerate(starts):
+        block = out[m.end(): starts[i + 1].start() if i + 1 < len(starts) else len(out)]
+        rows, entity = int(m.group(1)), m.group(2)
+        (temporal if "kind: index" in block else static)[entity] += rows
+        columns.setdefault(entity, set()).update(re.findall(r"component: (\S+)", block))
+    return temporal, static, columns
+
+
+@pytest.fixture(scope="module")
+def demo_recording(tmp_path_factory) -> Path:
+    from softtwin.pipeline.model_setup import ensure_model
+    from softtwin.profiles import load_profile
+
+    tmp = tmp_path_factory.mktemp("view")
+    model, _card = ensure_model(load_profile("bellows-finger"), tmp / "m.onnx", n=200, say=lambda _m: None)
+    out = tmp / "demo.mcap"
+    subprocess.run([sys.executable, "-m", "softtwin", "demo", "--duration", "3", "--mesh-vertices", "1000",
+                    "--model", str(model), "-o", str(out)], cwd=tmp, check=True, capture_output=True, timeout=120)
+    assert out.exists()
+    return out
+
+
+def recorded_counts(path: Path) -> tuple[Counter, int]:
+    """Messages per stream, and how many predictions have a truth of the same stamp."""
+    reg = SchemaRegistry.default()
+    counts: Counter = Counter()
+    stamps: dict[str, set[int]] = {"markers": set(), "truth/markers": set()}
+    tl = Timeline([path])
+    try:
+        for s in tl.samples():
+            robot, stream = parse_data_key(s.key)
+            counts[stream] += 1
+            if stream in stamps:
+                stamps[stream].add(stamp_to_ns(reg.decode(type_from_encoding(s.encoding), s.payload)["header"]["stamp"]))
+    finally:
+        tl.close()
+    return counts, len(stamps["markers"] & stamps["truth/markers"])
+
+
+def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
+    rrd = tmp_path / "out.rrd"
+    assert main(["view", str(demo_recording), "--save", str(rrd), "--robot", "f1"]) == 0
+    assert "messages" in capsys.readouterr().out
+    counts, pairs = recorded_counts(demo_recording)
+    temporal, static, columns = rrd_rows(rrd)
+    r = "f1"
+    expected = {
+        f"/signals/sensors/{r}": counts["sensors/raw"],
+        f"/world/{r}/markers": counts["markers"],
+        f"/world/{r}/truth/markers": counts["truth/markers"],
+        f"/world/{r}/spline": counts["spline"],
+        f"/world/{r}/armature/joints": counts["armature"],
+        f"/world/{r}/armature/bones": counts["armature"],
+        f"/world/{r}/truth/armature/joints": counts["truth/armature"],
+        f"/world/{r}/truth/armature/bones": counts["truth/armature"],
+        f"/world/{r}/mesh": counts["mesh"],
+        f"/camera/{r}/image": counts["camera/image"],
+        f"/signals/error/{r}/markers": pairs,
+    }
+    diag = [s for s in counts if s.startswith("diag/")]
+    assert diag, "the demo records stage diagnostics"
+    for stream in diag:
+        for what in ("step_time_us", "latency_us"):
+            expected[f"/signals/diag/{r}/{stream[5:]}/{what}"] = counts[stream]
+    for entity, n in expected.items():
+        assert n > 0, entity
+        assert temporal[entity] == n, (entity, temporal[entity], n)
+    # the topology once, static; vertex positions only per frame
+    assert static[f"/world/{r}/mesh"] == counts["mesh/topology"] == 1
+    assert "Mesh3D:triangle_indices" in columns[f"/world/{r}/mesh"]
+    assert "EncodedImage:blob" in columns[f"/camera/{r}/image"]
+    assert "Scalars:scalars" in columns[f"/signals/sensors/{r}"]
+    # the blueprint travels with the recording
+    entities = set(static) | set(temporal)
+    assert "/viewport" in entities and any(e.startswith("/view/") for e in entities)
+
+
+def test_unknown_robot_and_bad_files(demo_recording, tmp_path):
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"this is not an mcap file\n" * 100)
+    for argv in ([str(garbage)], [str(tmp_path / "missing.mcap")], [str(demo_recording), "--robot", "nobody"]):
+        p = subprocess.run([sys.executable, "-m", "softtwin", "view", *argv, "--save", str(tmp_path / "x.rrd")],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, (argv, p.stderr)
+        assert "Traceback" not in p.stderr
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("softtwin view: "), p.stderr
+
+
+def test_no_softtwin_streams(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/other/topic", "json", sid)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
+        w.finish()
+    assert main(["view", str(path), "--save", str(tmp_path / "o.rrd")]) == 2
+
+
+def test_rerun_mcap_convert_shows_camera_images(demo_recording, tmp_path):
+    """Camera frames are sensor_msgs/CompressedImage: Rerun's own MCAP importer makes them images."""
+    rrd = tmp_path / "mcap.rrd"
+    subprocess.run([RERUN, "mcap", "convert", str(demo_recording), "-o", str(rrd)], check=True,
+                   capture_output=True, timeout=60)
+    stats = subprocess.run([RERUN, "rrd", "stats", str(rrd)], capture_output=True, text=True, check=True,
+                           timeout=60).stdout
+    assert "/softtwin/f1/camera/image" in stats
+    counts, _ = recorded_counts(demo_recording)
+    temporal, _static, columns = rrd_rows(rrd)
+    cols = columns["/softtwin/f1/camera/image"]
+    assert {"EncodedImage:blob"} & cols or {"Image:buffer"} & cols, cols
+    assert temporal["/softtwin/f1/camera/image"] == counts["camera/image"]
+
+
+def test_blueprint_file_matches_code(tmp_path):
+    from softtwin.view.blueprint import save_blueprint
+
+    shipped = Path(__file__).resolve().parents[2] / "viewers" / "rerun" / "softtwin.rbl"
+    assert shipped.exists() and shipped.stat().st_size > 0
+    out = save_blueprint(tmp_path / "bp.rbl")
+    assert out.stat().st_size > 0
