@@ -105,6 +105,42 @@ def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
     assert "/viewport" in entities and any(e.startswith("/view/") for e in entities)
 
 
+def test_timelines_are_recording_times(demo_recording, tmp_path):
+    """message_log_time / message_publish_time carry the MCAP record times, not the conversion's clock."""
+    import numpy as np
+
+    rrd = tmp_path / "t.rrd"
+    assert main(["view", str(demo_recording), "--save", str(rrd), "--no-progress"]) == 0
+    recorded = set()
+    tl = Timeline([demo_recording])
+    try:
+        for s in tl.samples():
+            if s.key == "softtwin/f1/diag/ffnn":
+                recorded.add((s.log_time_ns, s.publish_time_ns))
+    finally:
+        tl.close()
+    out = subprocess.run([RERUN, "rrd", "print", "-vvv", str(rrd)], capture_output=True, text=True,
+                         check=True, timeout=60).stdout
+    starts = list(_CHUNK.finditer(out))
+    header = re.compile(r"index_name: (\w+)")
+    seen = set()
+    for i, m in enumerate(starts):
+        if m.group(2) != "/signals/diag/f1/ffnn/latency_us":
+            continue
+        block = out[m.end(): starts[i + 1].start() if i + 1 < len(starts) else len(out)]
+        if "kind: index" not in block:
+            continue
+        names = header.findall(block)
+        for line in block.splitlines():
+            cells = [c.strip(" │") for c in line.split("┆")]
+            if not cells or not cells[0].startswith("row_"):
+                continue
+            row = dict(zip(names, cells[1:1 + len(names)]))
+            seen.add((int(np.datetime64(row["message_log_time"], "ns").astype(np.int64)),
+                      int(np.datetime64(row["message_publish_time"], "ns").astype(np.int64))))
+    assert recorded and seen == recorded
+
+
 def test_unknown_robot_and_bad_files(demo_recording, tmp_path):
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"this is not an mcap file\n" * 100)

@@ -29,7 +29,7 @@ def build_blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline="log_time"),
+        rrb.TimePanel(timeline="message_log_time"),
         collapse_panels=False,
     )
 

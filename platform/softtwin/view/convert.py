@@ -18,7 +18,9 @@ Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
   truth of the same header stamp, logged when the second of the pair arrives
 - ``/signals/diag/<r>/<stage>/step_time_us`` and ``/latency_us``: Scalars (p50, p99)
 
-Timelines: ``log_time`` and ``publish_time`` (timestamps, from the MCAP record) and
+Timelines: ``message_log_time`` and ``message_publish_time`` (timestamps, the MCAP record's
+log and publish times; the names `rerun mcap convert` uses, and ``log_time`` itself is
+reserved: the Rerun SDK overwrites it with the wall clock of the logging call) and
 ``message`` (the index of the message in the recording).
 """
 
@@ -158,8 +160,8 @@ class Converter:
             self._log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec = self.rec
         rec.set_time("message", sequence=index)
-        rec.set_time("log_time", timestamp=np.datetime64(int(sample.log_time_ns), "ns"))
-        rec.set_time("publish_time", timestamp=np.datetime64(int(sample.publish_time_ns), "ns"))
+        rec.set_time("message_log_time", timestamp=np.datetime64(int(sample.log_time_ns), "ns"))
+        rec.set_time("message_publish_time", timestamp=np.datetime64(int(sample.publish_time_ns), "ns"))
         try:
             handler(robot, infix, stream, msg)
         except (ValueError, KeyError, IndexError):
