@@ -144,7 +144,8 @@ def test_timelines_are_recording_times(demo_recording, tmp_path):
 def test_unknown_robot_and_bad_files(demo_recording, tmp_path):
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"this is not an mcap file\n" * 100)
-    for argv in ([str(garbage)], [str(tmp_path / "missing.mcap")], [str(demo_recording), "--robot", "nobody"]):
+    for argv in ([str(garbage)], [str(tmp_path / "missing.mcap")], [str(demo_recording), "--robot", "nobody"],
+                 [str(demo_recording), "--live"]):
         p = subprocess.run([sys.executable, "-m", "softtwin", "view", *argv, "--save", str(tmp_path / "x.rrd")],
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 2, (argv, p.stderr)

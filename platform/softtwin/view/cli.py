@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", help="only this robot's streams (default: every robot in the recording)")
     p.add_argument("--save", type=Path, metavar="OUT.rrd", help="write an .rrd (headless) instead of spawning a viewer")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--live", action="store_true", help="(not implemented yet) live from Zenoh")
+    p.add_argument("--serve", action="store_true", help="(not implemented yet) serve the web viewer on loopback")
 
 
 def _fail(msg: str) -> int:
@@ -36,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
     from softtwin.view.blueprint import APP_ID, build_blueprint
     from softtwin.view.convert import convert, softtwin_topics
 
+    if args.live or args.serve:
+        return _fail("--live and --serve are not implemented yet; use --save OUT.rrd (then `rerun OUT.rrd`)")
     include: tuple[str, ...] = ("softtwin/**",)
     if args.robot is not None:
         try:
@@ -43,9 +47,15 @@ def run(args: argparse.Namespace) -> int:
         except Exception as exc:
             return _fail(f"invalid --robot {args.robot!r}: {exc}")
         include = (f"softtwin/{args.robot}/**",)
+    from softtwin.tools.mcap_files import MAGIC, MANIFEST_SUFFIX
+
     for f in args.files:
         if not f.exists():
             return _fail(f"{f}: no such file")
+        if f.is_file() and not f.name.endswith(MANIFEST_SUFFIX):
+            with open(f, "rb") as fh:
+                if fh.read(len(MAGIC)) != MAGIC:
+                    return _fail(f"{f}: not an MCAP file")
     try:
         timeline = Timeline(list(args.files), include=include)
     except RecordingError as exc:
