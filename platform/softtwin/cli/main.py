@@ -12,6 +12,7 @@ def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
     from softtwin.camera import cli as camera_cli
     from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
+    from softtwin.footage import cli as footage
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
     from softtwin.view import cli as view
@@ -42,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("camera", camera_cli.add_arguments, camera_cli.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),
         ("view", view.add_arguments, view.run, "a recording in Rerun: --save an .rrd with the blueprint, or spawn a viewer"),
+        ("footage", footage.add_arguments, footage.run,
+         "ground truth from footage: red marker centres of still images (pixels, ordered along the strip)"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:
