@@ -151,3 +151,25 @@ def test_float_image_accepted(virtual_frames):
     frame = virtual_frames[0][0]
     det = extract_markers(frame.image.astype(np.float32) / 255.0)
     assert len(det) == 6
+
+
+def test_virtual_frame_with_distractors(virtual_frames):
+    """Orange print (a date stamp, round digits), a skin-coloured finger touching the tip
+    marker and a shadow over the base half: the six markers still found, in order, accurate."""
+    frame, base_px = virtual_frames[3]
+    img = frame.image.copy()
+    gt = frame.markers_px
+    cv2.putText(img, "27/02/2018", (420, 450), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (30, 140, 240), 2, cv2.LINE_AA)
+    cv2.putText(img, "0 8 0", (40, 60), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (30, 140, 240), 3, cv2.LINE_AA)
+    tip = gt[-1]
+    direction = (gt[-1] - gt[-2]) / np.linalg.norm(gt[-1] - gt[-2])
+    c = tip + 52 * direction
+    cv2.ellipse(img, (int(c[0]), int(c[1])), (45, 22), float(np.degrees(np.arctan2(direction[1], direction[0]))),
+                0, 360, (120, 150, 205), -1, cv2.LINE_AA)
+    shade = img.copy()
+    cv2.rectangle(shade, (0, 0), (int(gt[2][0]), img.shape[0]), (0, 0, 0), -1)
+    img = cv2.addWeighted(img, 0.6, shade, 0.4, 0)
+    det = extract_markers(img, MarkerConfig(start_hint_px=tuple(base_px)))
+    assert len(det) == 6, det.markers_px
+    e = np.linalg.norm(det.markers_px - gt, axis=1)
+    assert e.mean() < 0.5 and e.max() < 1.5, e

@@ -2,25 +2,33 @@
 
 Steps of `extract_markers`:
 
-1. Colour segmentation in HSV: red wraps around hue 0, so two hue ranges
-   (`0..hue_low_max` and `hue_high_min..179`), with minimum saturation and value. Skin and the
-   orange date stamp of the 2018 footage sit at hue 7..15 with lower saturation; shadows have a
-   low value; both are refused by the thresholds and by the per-blob checks below.
-2. Morphological opening (speckle) and closing (specular highlights on the bead markers).
-3. Connected components; every blob is checked for area (absolute and as a fraction of the
-   frame), bounding-box aspect, fill of its box (a disc fills pi/4), and its median
-   saturation/hue. Blobs whose area is far from the median of the survivors are dropped too
-   (markers on one strip have about the same size).
-4. Sub-pixel centre: intensity-weighted centroid of the "red-ness" `R - max(G, B)` over the
-   blob's dilated box (anti-aliased edges weigh in proportionally, no threshold bias).
-5. Ordering along the strip: the minimum spanning tree of the centres; its longest path (the
+1. Colour segmentation: a red gate in HSV with both hue ranges (red wraps around 0:
+   `0..hue_low_max` and `hue_high_min..179`) and minimum saturation and value (refuses dark
+   shadows and pale pixels), intersected with thresholds on the red-ness `R - max(G, B)` at
+   several levels (`red_levels`, loosest first). Skin and orange print of the 2018 footage
+   reach a red-ness of about 70..95, the markers 110..180. The loosest level is segmented on
+   the whole frame; the stricter ones only inside its components, so a marker that touches a
+   finger (one blob at a loose level) comes apart from it at a stricter one.
+2. Morphological opening (speckle) and closing (small gaps) of every mask.
+3. Connected components; a blob must pass area (absolute and as a fraction of the frame:
+   fingers are refused), bounding-box aspect and fill of its box (a disc fills pi/4; text
+   strokes, slivers and merged blobs fill less). Where blobs of several levels overlap, the
+   one with the best fill^2 * sqrt(area) is kept.
+4. Markers of one strip look alike: the group of blobs compatible with a reference blob (area
+   within `area_ratio`, median hue within `hue_tol`, median saturation at least the
+   reference's minus `sat_tol`) with the largest total area is kept; everything else (skin
+   specks, date-stamp digits, shadowed print) is counted in `rejected`.
+5. Sub-pixel centre: intensity-weighted centroid of the red-ness `R - B` over the blob grown by
+   about 0.8 of its radius, gated to red hues (takes in a bead's pale specular highlight and the
+   anti-aliased edge, which weigh in proportionally; no threshold bias).
+6. Ordering along the strip: the minimum spanning tree of the centres; its longest path (the
    diameter) is the chain; off-chain points are inserted where they lengthen it least. The chain
-   starts at the end nearest `start_hint_px` when given (e.g. the projected base marker), else at
-   the end with the smaller x (leftmost end; ties: smaller y), i.e. "left to right" like the
-   original marker file of the 2018 project.
+   starts at the end nearest `start_hint_px` when given (e.g. the projected base marker: then the
+   order is base to tip), else at the end with the smaller x (the leftmost end; ties: smaller y),
+   i.e. "left to right" like the marker file of the 2018 project.
 
 `MarkerTracker` keeps marker ids stable between frames by gated nearest-neighbour assignment
-(Hungarian on pixel distances).
+(Hungarian on pixel distances); on its first frame the ids follow the strip order.
 """
 
 from __future__ import annotations
