@@ -86,6 +86,10 @@ def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
         f"/world/{r}/mesh": counts["mesh"],
         f"/camera/{r}/image": counts["camera/image"],
         f"/signals/error/{r}/markers": pairs,
+        # a virtual-actuator session: its camera model is known, markers and spline drawn over the frame
+        f"/camera/{r}/markers": counts["markers"],
+        f"/camera/{r}/truth/markers": counts["truth/markers"],
+        f"/camera/{r}/spline": counts["spline"],
     }
     diag = [s for s in counts if s.startswith("diag/")]
     assert diag, "the demo records stage diagnostics"
@@ -100,6 +104,7 @@ def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
     assert "Mesh3D:triangle_indices" in columns[f"/world/{r}/mesh"]
     assert "EncodedImage:blob" in columns[f"/camera/{r}/image"]
     assert "Scalars:scalars" in columns[f"/signals/sensors/{r}"]
+    assert "Points2D:positions" in columns[f"/camera/{r}/truth/markers"]
     # the blueprint travels with the recording
     entities = set(static) | set(temporal)
     assert "/viewport" in entities and any(e.startswith("/view/") for e in entities)
@@ -139,6 +144,28 @@ def test_timelines_are_recording_times(demo_recording, tmp_path):
             seen.add((int(np.datetime64(row["message_log_time"], "ns").astype(np.int64)),
                       int(np.datetime64(row["message_publish_time"], "ns").astype(np.int64))))
     assert recorded and seen == recorded
+
+
+def test_overlay_lands_on_the_rendered_markers(demo_recording):
+    """The 2D overlay uses the renderer's own camera model: truth markers project where the renderer drew them."""
+    import numpy as np
+
+    from softtwin.sim.camera import CameraRenderer
+    from softtwin.view.convert import _xyz, camera_projector
+
+    reg = SchemaRegistry.default()
+    tl = Timeline([demo_recording])
+    try:
+        project = camera_projector(tl)
+        assert project is not None
+        for s in tl.samples():
+            if s.key == "softtwin/f1/truth/markers":
+                m = reg.decode(type_from_encoding(s.encoding), s.payload)
+                pts = _xyz(m["positions"], m["dims"])
+                break
+    finally:
+        tl.close()
+    assert np.allclose(project(pts), CameraRenderer().project(pts), atol=1e-9)
 
 
 def test_unknown_robot_and_bad_files(demo_recording, tmp_path):

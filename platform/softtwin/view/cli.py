@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from softtwin.replay.timeline import Timeline
     from softtwin.tools.mcap_files import RecordingError
     from softtwin.view.blueprint import APP_ID, build_blueprint
-    from softtwin.view.convert import convert, softtwin_topics
+    from softtwin.view.convert import camera_projector, convert, softtwin_topics
 
     if args.live or args.serve:
         return _fail("--live and --serve are not implemented yet; use --save OUT.rrd (then `rerun OUT.rrd`)")
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
             rec.spawn(default_blueprint=blueprint)
         t0 = time.perf_counter()
         try:
-            stats = convert(timeline, rec, progress=not args.no_progress)
+            stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))
         except Exception as exc:
             return _fail(f"conversion failed: {type(exc).__name__}: {exc}")
         finally:

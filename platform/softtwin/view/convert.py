@@ -12,7 +12,10 @@ Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 - ``/world/<r>/armature/joints`` + ``/bones`` and ``/world/<r>/truth/armature/...``: Points3D + LineStrips3D
 - ``/world/<r>/markers`` (predicted, orange) and ``/world/<r>/truth/markers`` (green): Points3D
 - ``/world/<r>/spline``: LineStrips3D
-- ``/camera/<r>/image``: EncodedImage (the JPEG bytes as recorded)
+- ``/camera/<r>/image``: EncodedImage (the JPEG bytes as recorded); when the camera model is
+  known (a virtual-actuator session: the renderer's pinhole + distortion), the predicted and
+  true markers and the spline projected over it: ``/camera/<r>/markers``,
+  ``/camera/<r>/truth/markers``, ``/camera/<r>/spline`` (Points2D / LineStrips2D, pixels)
 - ``/signals/sensors/<r>``: Scalars, one series per sensor channel
 - ``/signals/error/<r>/markers``: Scalars, per-marker distance (mm) between prediction and
   truth of the same header stamp, logged when the second of the pair arrives
@@ -106,8 +109,10 @@ def bone_positions(msg: dict) -> tuple[np.ndarray, np.ndarray]:
 class Converter:
     """Stateful: pairs predictions with truth and logs static parts once."""
 
-    def __init__(self, rec: rr.RecordingStream, registry: SchemaRegistry | None = None) -> None:
+    def __init__(self, rec: rr.RecordingStream, registry: SchemaRegistry | None = None,
+                 project: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.rec = rec
+        self.project = project  # base-frame mm (N, 3) -> camera pixels (N, 2), or None: no overlay
         self.reg = registry or SchemaRegistry.default()
         self.stats = ConvertStats()
         self._names_logged: set[str] = set()
@@ -181,6 +186,10 @@ class Converter:
         self._log(f"/world/{robot}/{infix}{stream}",
                   rr.Points3D(pts, colors=TRUTH_COLOR if truth else PREDICTED_COLOR, radii=1.5,
                               labels=[str(i) for i in ids] if truth else None))
+        if self.project is not None and msg.get("units", "mm") == "mm":
+            self._log(f"/camera/{robot}/{infix}{stream}",
+                      rr.Points2D(self.project(pts), colors=TRUTH_COLOR if truth else PREDICTED_COLOR,
+                                  radii=4.0 if truth else 2.5))
         self._pair(robot, infix, "truth" if truth else "pred", stamp_to_ns(msg["header"]["stamp"]), ids, pts)
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
@@ -205,6 +214,9 @@ class Converter:
     def _spline(self, robot, infix, stream, msg) -> None:
         pts = _xyz(msg["points_mm"], msg["dims"])
         self._log(f"/world/{robot}/{infix}spline", rr.LineStrips3D([pts], colors=SPLINE_COLOR, radii=0.5))
+        if self.project is not None:
+            self._log(f"/camera/{robot}/{infix}spline",
+                      rr.LineStrips2D([self.project(pts)], colors=SPLINE_COLOR, radii=1.0))
 
     def _armature(self, robot, infix, stream, msg) -> None:
         pos, parents = bone_positions(msg)
@@ -243,13 +255,54 @@ class Converter:
             self._log(f"{base}/{name}", rr.Scalars([float(msg[k]) for k in keys]))
 
 
-def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None) -> ConvertStats:
-    """Log every softtwin message of `timeline` on `rec`; returns what was logged."""
+def session_metadata(timeline) -> dict[str, str]:
+    """The `softtwin.session` metadata record of the recording's first file ({} if none)."""
+    for f in timeline.files:
+        try:
+            for record in f.reader.iter_metadata():
+                if record.name == "softtwin.session":
+                    return dict(record.metadata)
+        except Exception:
+            return {}
+    return {}
+
+
+def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The camera model of the footage when it is known: the virtual actuator's renderer for a
+    session whose source is `sim` (the demo renders with the default camera); None otherwise."""
+    import json
+
+    try:
+        pipeline = json.loads(session_metadata(timeline).get("pipeline", "{}"))
+    except ValueError:
+        return None
+    if not isinstance(pipeline, dict) or pipeline.get("source") != "sim":
+        return None
+    from softtwin.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    r, t = cfg.pose()
+
+    def project(points_mm: np.ndarray) -> np.ndarray:
+        c = np.asarray(points_mm, dtype=np.float64) @ r.T + t
+        x, y = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
+        r2 = x * x + y * y
+        k = 1.0 + cfg.k1 * r2 + cfg.k2 * r2 * r2
+        return np.column_stack([cfg.fx * x * k + cfg.cx, cfg.fy * y * k + cfg.cy])
+
+    return project
+
+
+def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
+            project: Callable[[np.ndarray], np.ndarray] | None = None) -> ConvertStats:
+    """Log every softtwin message of `timeline` on `rec`; returns what was logged.
+
+    `project` maps base-frame mm to camera pixels for the 2D overlay (see `camera_projector`)."""
     import time
 
     from tqdm import tqdm
 
-    conv = Converter(rec)
+    conv = Converter(rec, project=project)
     t0 = time.perf_counter()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
                leave=False, mininterval=0.5)
