@@ -19,8 +19,9 @@ Steps of `extract_markers`:
    reference's minus `sat_tol`) with the largest total area is kept; everything else (skin
    specks, date-stamp digits, shadowed print) is counted in `rejected`.
 5. Sub-pixel centre: intensity-weighted centroid of the red-ness `R - B` over the blob grown by
-   about 0.8 of its radius, gated to red hues (takes in a bead's pale specular highlight and the
-   anti-aliased edge, which weigh in proportionally; no threshold bias).
+   about its radius, gated to red hues and to pixels as red as the blob or unsaturated (takes in
+   a bead's pale specular highlight and the anti-aliased edge, which weigh in proportionally, but
+   not a touching finger; no threshold bias).
 6. Ordering along the strip: the minimum spanning tree of the centres; its longest path (the
    diameter) is the chain; off-chain points are inserted where they lengthen it least. The chain
    starts at the end nearest `start_hint_px` when given (e.g. the projected base marker: then the
@@ -185,7 +186,7 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
         px = hsv[y:y + bh, x:x + bw][sel]
         hue = px[:, 0].astype(np.int32)
         hue = np.where(hue >= 90, hue - 180, hue)          # red wraps: 175 -> -5
-        ux, uy = _weighted_centre(img, hsv, sel, x, y, cfg.hue_low_max, cfg.hue_high_min)
+        ux, uy = _weighted_centre(img, hsv, redness, sel, x, y, cfg)
         cands.append((ux, uy, float(area), float(np.median(hue)), float(np.median(px[:, 1]))))
         boxes.append((x, y, bw, bh))
         centres_taken.append((cx, cy))
@@ -204,25 +205,30 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
     return MarkerDetection(centres[order], area[keep][order], rejected=considered - len(keep))
 
 
-def _weighted_centre(img: np.ndarray, hsv: np.ndarray, sel: np.ndarray, x: int, y: int,
-                     hue_max: float, hue_high_min: int) -> tuple[float, float]:
-    """Centroid of red-ness R - B over the blob grown by about 0.8 of its radius (`sel`: the
-    blob's mask in its box at (x, y)), counting only pixels of red hue (<= `hue_max` or
-    >= `hue_high_min`). The growth takes in the pale specular highlight of a bead (refused by
-    the saturation threshold) and anti-aliased or blurred edges, which weigh in proportionally."""
+def _weighted_centre(img: np.ndarray, hsv: np.ndarray, redness: np.ndarray, sel: np.ndarray, x: int, y: int,
+                     cfg: MarkerConfig) -> tuple[float, float]:
+    """Centroid of red-ness R - B over the blob grown by about its radius (`sel`: the blob's mask
+    in its box at (x, y)). Counted: pixels of red hue that are either about as red as the blob
+    (R - max(G, B) at least half the blob's median; refuses a touching finger) or unsaturated
+    (a bead's pale specular highlight, refused by the segmentation). Anti-aliased or blurred
+    edges weigh in proportionally, so there is no threshold bias."""
     bh, bw = sel.shape
-    g = max(2, int(round(0.8 * np.sqrt(np.count_nonzero(sel) / np.pi))))
+    g = max(2, int(round(1.0 * np.sqrt(np.count_nonzero(sel) / np.pi))))
     x0, y0 = max(x - g, 0), max(y - g, 0)
     x1, y1 = min(x + bw + g, img.shape[1]), min(y + bh + g, img.shape[0])
     near = np.zeros((y1 - y0, x1 - x0), np.uint8)
     near[y - y0:y - y0 + bh, x - x0:x - x0 + bw] = sel
     near = cv2.dilate(near, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * g + 1, 2 * g + 1)))
-    hue = hsv[y0:y1, x0:x1, 0]
-    near &= ((hue <= hue_max) | (hue >= hue_high_min)).astype(np.uint8)
+    hsv_roi = hsv[y0:y1, x0:x1]
+    hue = hsv_roi[..., 0]
+    red_roi = redness[y0:y1, x0:x1]
+    med = float(np.median(redness[y:y + bh, x:x + bw][sel]))
+    ok = ((hue <= cfg.hue_low_max) | (hue >= cfg.hue_high_min)) & ((red_roi >= 0.5 * med) | (hsv_roi[..., 1] < cfg.sat_min))
+    near &= ok.astype(np.uint8)
     roi = img[y0:y1, x0:x1].astype(np.float32)
     red = np.where(near > 0, roi[..., 2] - roi[..., 0], 0.0)
     peak = float(red.max()) if red.size else 0.0
-    wgt = np.clip(red - 0.1 * peak, 0.0, None)
+    wgt = np.clip(red - 0.05 * peak, 0.0, None)
     s = float(wgt.sum())
     if s <= 0:
         return (x + (bw - 1) / 2.0, y + (bh - 1) / 2.0)
