@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     codec.add_argument("--json", action="store_true")
     net = sub.add_parser("network", help="the 16-10-12 network: numpy, ONNX Runtime single sample and batch")
     net.add_argument("--json", action="store_true")
+    foot = sub.add_parser("footage", help="marker extraction frames/s at 640x480 and 1280x720 on one core")
+    foot.add_argument("--seconds", type=float, default=2.0)
+    foot.add_argument("--json", action="store_true")
     skin = sub.add_parser("skinning", help="skinning cost against vertex count and influences (table and plot)")
     skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
     skin.add_argument("--max-vertices", type=int, default=1_000_000)
@@ -43,6 +46,17 @@ def run(args: argparse.Namespace) -> int:
         from softtwin.bench.network import format_network_bench, run_network_bench
         results = run_network_bench()
         print(json.dumps(results, indent=2) if args.json else format_network_bench(results))
+        return 0
+    elif args.bench == "footage":
+        from softtwin.footage.bench import run_footage_bench
+        results = run_footage_bench(args.seconds)
+        if args.json:
+            print(json.dumps(results, indent=2))
+        else:
+            for size in ("640x480", "1280x720"):
+                r = results[size]
+                print(f"footage markers {size}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms, "
+                      f"target {r['target_fps']:.0f}) on one thread")
         return 0
     elif args.bench == "skinning":
         from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
