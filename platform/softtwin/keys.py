@@ -42,6 +42,7 @@ STREAMS: tuple[Stream, ...] = (
     Stream("camera/image", "sensor_msgs/msg/CompressedImage", 30.0, doc="camera frames (JPEG)"),
     Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 100.0, doc="markers extracted from footage or simulation"),
     Stream("truth/armature", "softtwin_msgs/msg/ArmaturePose", 100.0, doc="bone poses of the virtual actuator"),
+    Stream("footage/markers", "softtwin_msgs/msg/MarkerSet", 30.0, doc="markers extracted from camera frames (px)"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

@@ -38,6 +38,9 @@ class StageSpec:
     name: str
     input_stream: str
     output_streams: tuple[str, ...]
+    in_receive_thread: bool = True
+    """Step in Zenoh's receive thread (lowest latency; in one process the publisher's put runs the
+    step). Slow stages (image processing) set False and step in a Python callback thread instead."""
 
     def __post_init__(self) -> None:
         keys.stream(self.input_stream)
@@ -72,8 +75,9 @@ class StageNode:
         self._closed = False
         # indirect=False: step in Zenoh's receive thread, no hop through a Python thread. Measured with
         # `softtwin bench pipeline`: process-per-stage latency p50 1.06 -> 0.89-0.92 ms, p99 3.4 -> 2.3-2.7 ms.
-        self._sub = session.declare_subscriber(keys.data_key(robot, spec.input_stream),
-                                               zenoh.handlers.Callback(self._on_sample, indirect=False))
+        self._sub = session.declare_subscriber(
+            keys.data_key(robot, spec.input_stream),
+            zenoh.handlers.Callback(self._on_sample, indirect=not spec.in_receive_thread))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         with self._step_lock:  # one sample at a time, outputs in order; close() waits for an in-flight one

@@ -20,6 +20,7 @@ STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
+    "footage": StageSpec("footage", "camera/image", ("footage/markers",), in_receive_thread=False),
 }
 
 
@@ -57,6 +58,9 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
     if name == "skin":
         from softtwin.pipeline.cores import SkinConfig, SkinStageCore
         return SkinStageCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz))
+    if name == "footage":
+        from softtwin.footage.stage import FootageCore
+        return FootageCore()
     raise ValueError(f"unknown stage {name!r}")
 
 
