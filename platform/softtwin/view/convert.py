@@ -129,6 +129,12 @@ class Converter:
         self.rec.log(path, *archetypes, static=static)
         (self.stats.static if static else self.stats.logged)[path] += 1
 
+    def _style(self, path: str, archetype) -> None:
+        """Colours, radii, labels: logged once per entity as static, positions per message."""
+        if path not in self._names_logged:
+            self._names_logged.add(path)
+            self._log(path, archetype, static=True)
+
     def _series_names(self, path: str, names: list[str], colors=None) -> None:
         if path not in self._names_logged:
             self._names_logged.add(path)
@@ -183,13 +189,14 @@ class Converter:
         ids = np.asarray(msg["ids"], dtype=np.int64)
         if len(ids) != len(pts):
             ids = np.arange(len(pts))
-        self._log(f"/world/{robot}/{infix}{stream}",
-                  rr.Points3D(pts, colors=TRUTH_COLOR if truth else PREDICTED_COLOR, radii=1.5,
-                              labels=[str(i) for i in ids] if truth else None))
+        color = TRUTH_COLOR if truth else PREDICTED_COLOR
+        path = f"/world/{robot}/{infix}{stream}"
+        self._style(path, rr.Points3D.from_fields(colors=color, radii=1.5))
+        self._log(path, rr.Points3D(pts, labels=[str(i) for i in ids] if truth else None))
         if self.project is not None and msg.get("units", "mm") == "mm":
-            self._log(f"/camera/{robot}/{infix}{stream}",
-                      rr.Points2D(self.project(pts), colors=TRUTH_COLOR if truth else PREDICTED_COLOR,
-                                  radii=4.0 if truth else 2.5))
+            path = f"/camera/{robot}/{infix}{stream}"
+            self._style(path, rr.Points2D.from_fields(colors=color, radii=4.0 if truth else 2.5))
+            self._log(path, rr.Points2D(self.project(pts)))
         self._pair(robot, infix, "truth" if truth else "pred", stamp_to_ns(msg["header"]["stamp"]), ids, pts)
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
@@ -213,20 +220,24 @@ class Converter:
 
     def _spline(self, robot, infix, stream, msg) -> None:
         pts = _xyz(msg["points_mm"], msg["dims"])
-        self._log(f"/world/{robot}/{infix}spline", rr.LineStrips3D([pts], colors=SPLINE_COLOR, radii=0.5))
+        path = f"/world/{robot}/{infix}spline"
+        self._style(path, rr.LineStrips3D.from_fields(colors=SPLINE_COLOR, radii=0.5))
+        self._log(path, rr.LineStrips3D([pts]))
         if self.project is not None:
-            self._log(f"/camera/{robot}/{infix}spline",
-                      rr.LineStrips2D([self.project(pts)], colors=SPLINE_COLOR, radii=1.0))
+            path = f"/camera/{robot}/{infix}spline"
+            self._style(path, rr.LineStrips2D.from_fields(colors=SPLINE_COLOR, radii=1.0))
+            self._log(path, rr.LineStrips2D([self.project(pts)]))
 
     def _armature(self, robot, infix, stream, msg) -> None:
         pos, parents = bone_positions(msg)
         truth = stream.startswith("truth/")
         base = f"/world/{robot}/{infix}{stream}"
         color = TRUTH_BONE_COLOR if truth else BONE_COLOR
-        self._log(f"{base}/joints", rr.Points3D(pos, colors=color, radii=1.0,
-                                                labels=None if truth else list(msg["bone_names"])))
+        self._style(f"{base}/joints", rr.Points3D.from_fields(colors=color, radii=1.0))
+        self._log(f"{base}/joints", rr.Points3D(pos, labels=None if truth else list(msg["bone_names"])))
         segs = [np.stack([pos[p], pos[i]]) for i, p in enumerate(parents) if 0 <= p < len(pos)]
-        self._log(f"{base}/bones", rr.LineStrips3D(segs, colors=color, radii=0.6))
+        self._style(f"{base}/bones", rr.LineStrips3D.from_fields(colors=color, radii=0.6))
+        self._log(f"{base}/bones", rr.LineStrips3D(segs))
 
     def _topology(self, robot, infix, stream, msg) -> None:
         tri = np.asarray(msg["triangle_indices"], dtype=np.uint32).reshape(-1, 3)
