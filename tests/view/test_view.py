@@ -217,3 +217,27 @@ def test_blueprint_file_matches_code(tmp_path):
     assert shipped.exists() and shipped.stat().st_size > 0
     out = save_blueprint(tmp_path / "bp.rbl")
     assert out.stat().st_size > 0
+
+
+def test_footage_markers_drawn_in_pixels(tmp_path):
+    """`footage/markers` (pixels) go over the camera frame as they are; a malformed one is skipped, not fatal."""
+    import numpy as np
+    import rerun as rr
+
+    from softtwin.msgs import header, zenoh_encoding
+    from softtwin.replay.timeline import ReplaySample
+    from softtwin.view.convert import Converter
+
+    reg = SchemaRegistry.default()
+    t = "softtwin_msgs/msg/MarkerSet"
+    good = dict(reg.defaults(t), header=header(1, "camera"), units="px", dims=2, source="footage",
+                ids=np.arange(3, dtype=np.uint32), positions=np.arange(6.0))
+    bad = dict(good, units="mm")
+    rec = rr.RecordingStream("test")
+    rec.save(str(tmp_path / "f.rrd"))
+    conv = Converter(rec)
+    for i, m in enumerate((good, bad)):
+        conv.add(i, ReplaySample(i + 1, i + 1, "softtwin/f1/footage/markers", reg.encode(t, m), zenoh_encoding(t), None))
+    rec.flush()
+    assert conv.stats.logged["/camera/f1/footage/markers"] == 1
+    assert conv.stats.skipped["malformed footage/markers"] == 1

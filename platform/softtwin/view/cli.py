@@ -70,10 +70,14 @@ def run(args: argparse.Namespace) -> int:
             return _fail(f"{args.save.parent}: no such directory")
         rec = rr.RecordingStream(APP_ID)
         blueprint = build_blueprint()
-        if args.save is not None:
-            rec.save(str(args.save), default_blueprint=blueprint)
-        else:
-            rec.spawn(default_blueprint=blueprint)
+        try:
+            if args.save is not None:
+                rec.save(str(args.save), default_blueprint=blueprint)
+            else:
+                rec.spawn(default_blueprint=blueprint)
+        except Exception as exc:
+            where = f"cannot write {args.save}" if args.save is not None else "cannot spawn the Rerun viewer"
+            return _fail(f"{where}: {exc}")
         t0 = time.perf_counter()
         try:
             stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))

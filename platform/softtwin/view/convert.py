@@ -16,6 +16,7 @@ Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
   known (a virtual-actuator session: the renderer's pinhole + distortion), the predicted and
   true markers and the spline projected over it: ``/camera/<r>/markers``,
   ``/camera/<r>/truth/markers``, ``/camera/<r>/spline`` (Points2D / LineStrips2D, pixels)
+- ``/camera/<r>/footage/markers``: Points2D, markers extracted from the frames (pixels)
 - ``/signals/sensors/<r>``: Scalars, one series per sensor channel
 - ``/signals/error/<r>/markers``: Scalars, per-marker distance (mm) between prediction and
   truth of the same header stamp, logged when the second of the pair arrives
@@ -44,6 +45,7 @@ TRUTH_COLOR = (40, 200, 80)
 BONE_COLOR = (230, 230, 230)
 TRUTH_BONE_COLOR = (40, 200, 80, 160)
 SPLINE_COLOR = (80, 160, 255)
+FOOTAGE_COLOR = (255, 60, 200)
 MESH_COLOR = (200, 170, 150)
 PAIR_WINDOW = 1000  # unmatched prediction/truth stamps kept for the error series
 
@@ -121,6 +123,7 @@ class Converter:
             "sensors/raw": self._sensors, "markers": self._markers, "truth/markers": self._markers,
             "spline": self._spline, "armature": self._armature, "truth/armature": self._armature,
             "mesh": self._mesh, "mesh/topology": self._topology, "camera/image": self._camera,
+            "footage/markers": self._footage,
         }
         self._coords_logged = False
 
@@ -198,6 +201,16 @@ class Converter:
             self._style(path, rr.Points2D.from_fields(colors=color, radii=4.0 if truth else 2.5))
             self._log(path, rr.Points2D(self.project(pts)))
         self._pair(robot, infix, "truth" if truth else "pred", stamp_to_ns(msg["header"]["stamp"]), ids, pts)
+
+    def _footage(self, robot, infix, stream, msg) -> None:
+        """Markers extracted from the frames, already in pixels: drawn over the camera image."""
+        if msg.get("units") != "px" or int(msg["dims"]) != 2:
+            raise ValueError("footage markers must be 2D pixels")
+        pts = np.asarray(msg["positions"], dtype=np.float64).reshape(-1, 2)
+        path = f"/camera/{robot}/{infix}footage/markers"
+        self._style(path, rr.Points2D.from_fields(colors=FOOTAGE_COLOR, radii=3.0))
+        self._log(path, rr.Points2D(pts, labels=[str(i) for i in np.asarray(msg["ids"])]
+                                    if len(msg["ids"]) == len(pts) else None))
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
         pend = self._pending.setdefault((robot, infix), OrderedDict())
