@@ -13,6 +13,7 @@ import pytest
 
 from softtwin.cli.main import main
 from softtwin.keys import parse_data_key
+from softtwin.bench.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
 
@@ -45,7 +46,8 @@ def demo_recording(tmp_path_factory) -> Path:
     model, _card = ensure_model(load_profile("bellows-finger"), tmp / "m.onnx", n=200, say=lambda _m: None)
     out = tmp / "demo.mcap"
     subprocess.run([sys.executable, "-m", "softtwin", "demo", "--duration", "3", "--mesh-vertices", "1000",
-                    "--model", str(model), "-o", str(out)], cwd=tmp, check=True, capture_output=True, timeout=120)
+                    "--model", str(model), "-o", str(out), "--no-multicast",
+                    "--listen", f"tcp/127.0.0.1:{free_port()}"], cwd=tmp, check=True, capture_output=True, timeout=120)
     assert out.exists()
     return out
 
