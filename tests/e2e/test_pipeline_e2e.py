@@ -232,7 +232,7 @@ def test_demo_in_an_empty_folder_accuracy_and_recording(tmp_path, model):
     assert rec["dropped"] == 0 and rec["error"] is None and rec["files"] == [str(out)], rec
     assert rec["written"] > 1000
     stages = {s["stage"]: s for s in summary["stages"]}
-    assert set(stages) == {"source", "ffnn", "shape", "skin"}
+    assert set(stages) == {"source", "ffnn", "shape", "skin", "footage"}
     assert stages["source"]["out"] >= 0.8 * 100 * 6, stages["source"]
     assert stages["shape"]["out"] == stages["ffnn"]["out"] > 0
     assert all(s.get("decode_errors", 0) == 0 and s.get("step_errors", 0) == 0 for s in stages.values())
