@@ -20,12 +20,12 @@ from .mcap_files import (
     MAGIC,
     CorruptRecord,
     MessageHead,
-    RecordingError,
     RecordScanner,
     decode_chunk,
     open_mcap,
     opcode_name,
     parse_chunk,
+    parse_header,
     parse_record,
     read_message_index,
     read_record_at,
@@ -204,14 +204,7 @@ def inspect_file(path: Path) -> _FileData:
             info.unreadable_bytes = size - scanner.stop_offset
             info.stop_reason = scanner.stop_reason
             return _FileData(info, [], [], [])
-        if first.opcode != Opcode.HEADER:
-            raise RecordingError(
-                f"{path}: not a valid MCAP file: the first record is a {opcode_name(first.opcode)}, not a Header"
-            )
-        try:
-            header = parse_record(first.opcode, first.body)
-        except CorruptRecord as e:
-            raise RecordingError(f"{path}: corrupt MCAP header record ({e})") from None
+        header = parse_header(first, path)
         info.profile, info.library = header.profile, header.library
         if path.name.endswith(".active") and found.finalized:
             info.notes.append("finalized but still named .active (the writer stopped before renaming it)")

@@ -34,7 +34,7 @@ from .mcap_format import (
     RecordingError,
     opcode_name,
 )
-from .mcap_parse import parse_chunk, parse_record
+from .mcap_parse import parse_chunk, parse_header, parse_record
 from .mcap_scan import RawRecord, RecordScanner, open_mcap
 from .mcap_summary import SummaryResult, read_message_index, read_record_at, read_summary
 from .sessions import ACTIVE_SUFFIX, MANIFEST_SUFFIX, session_files
@@ -50,6 +50,7 @@ __all__ = [
     "RecordScanner",
     "session_files",
     "open_mcap",
+    "parse_header",
     "parse_record",
     "parse_chunk",
     "decode_chunk",

@@ -31,7 +31,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from .mcap_format import CorruptRecord, opcode_name
+from .mcap_format import CorruptRecord, RecordingError, opcode_name
 
 
 class _StrictBytes(io.BytesIO):
@@ -130,3 +130,15 @@ def parse_chunk(body: bytes) -> Chunk:
         compression=compression,
         data=data,
     )
+
+
+def parse_header(first, where) -> Header:
+    """The Header record a file must start with, or a RecordingError saying what is there instead."""
+    if first.opcode != Opcode.HEADER:
+        raise RecordingError(
+            f"{where}: not a valid MCAP file: the first record is a {opcode_name(first.opcode)}, not a Header"
+        )
+    try:
+        return parse_record(first.opcode, first.body)
+    except CorruptRecord as e:
+        raise RecordingError(f"{where}: corrupt MCAP header record ({e})") from None

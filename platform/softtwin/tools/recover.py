@@ -41,8 +41,8 @@ from .mcap_files import (
     RecordScanner,
     decode_chunk,
     open_mcap,
-    opcode_name,
     parse_chunk,
+    parse_header,
     parse_record,
     read_summary,
 )
@@ -115,14 +115,7 @@ def recover(src: str | Path, dst: str | Path | None = None, progress: bool = Fal
             if size == len(MAGIC):
                 raise RecordingError(f"{src}: holds only the MCAP magic, no records: nothing to recover")
             raise RecordingError(f"{src}: nothing to recover: {scanner.stop_reason}")
-        if first.opcode != Opcode.HEADER:
-            raise RecordingError(
-                f"{src}: not a valid MCAP file: the first record is a {opcode_name(first.opcode)}, not a Header"
-            )
-        try:
-            header = parse_record(first.opcode, first.body)
-        except CorruptRecord as e:
-            raise RecordingError(f"{src}: corrupt MCAP header record ({e})") from None
+        header = parse_header(first, src)
 
         # Definitions lost in a corrupt chunk can come back from the source's summary.
         found = read_summary(f, size)
