@@ -90,31 +90,22 @@ def _replay_source(session, source: str, robot: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        profile, robot, config = _setup(args, tuple(STAGES), "none" if args.source.startswith("replay:") else args.source,
-                                        args.camera_fps)
-        session = open_session(bus_config_from_args(args))
-    except (ProfileError, InvalidRobotId, BusConfigError, ValueError, OSError) as exc:
-        return fail(str(exc))
-    try:
-        pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
-        player = _replay_source(session, args.source, robot) if args.source.startswith("replay:") else None
-    except Exception as exc:
-        session.close()
-        return fail(f"cannot start the pipeline: {exc}")
-    print(f"running {profile.name} as {robot}: source {args.source}, stages {', '.join(config.stages)}; "
-          f"keys softtwin/{robot}/...; Ctrl-C to stop", file=sys.stderr)
-    _serve(pipeline, args.duration, player)
-    summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
-    pipeline.close()
-    session.close()
-    print(json.dumps(summary))
-    return 0
+    replay = args.source.startswith("replay:")
+    return _run_pipeline(args, tuple(STAGES), "none" if replay else args.source, replay, "the pipeline",
+                         lambda profile, robot, config: f"running {profile.name} as {robot}: source {args.source}, "
+                         f"stages {', '.join(config.stages)}; keys softtwin/{robot}/...; Ctrl-C to stop")
 
 
 def run_stage(args: argparse.Namespace) -> int:
-    stages = () if args.name == "source" else (args.name,)
-    source = args.source if args.name == "source" else "none"
+    alone = args.name == "source"
+    return _run_pipeline(args, () if alone else (args.name,), args.source if alone else "none", False,
+                         f"stage {args.name}",
+                         lambda profile, robot, config: f"stage {args.name} for {robot} on softtwin/{robot}/...; "
+                         f"Ctrl-C to stop")
+
+
+def _run_pipeline(args, stages: tuple[str, ...], source: str, replay: bool, what: str, banner) -> int:
+    """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
         session = open_session(bus_config_from_args(args))
@@ -122,11 +113,12 @@ def run_stage(args: argparse.Namespace) -> int:
         return fail(str(exc))
     try:
         pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
+        player = _replay_source(session, args.source, robot) if replay else None
     except Exception as exc:
         session.close()
-        return fail(f"cannot start stage {args.name}: {exc}")
-    print(f"stage {args.name} for {robot} on softtwin/{robot}/...; Ctrl-C to stop", file=sys.stderr)
-    _serve(pipeline, args.duration)
+        return fail(f"cannot start {what}: {exc}")
+    print(banner(profile, robot, config), file=sys.stderr)
+    _serve(pipeline, args.duration, player)
     summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
     if pipeline.source is not None:
         summary["source"] = pipeline.source.counters.run_summary()
