@@ -198,6 +198,10 @@ def load_profile(name_or_path: str | Path) -> RobotProfile:
         raise ProfileError(f"profile file {path} not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ProfileError(f"{path}: invalid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ProfileError(f"{path}: not a text file (a profile is UTF-8 TOML)") from None
+    except OSError as exc:
+        raise ProfileError(f"cannot read profile {path}: {exc.strerror or exc}") from None
     profile = profile_from_dict(data, path)
     return replace(profile, builtin=builtin) if builtin else profile
 
