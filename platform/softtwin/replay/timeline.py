@@ -66,6 +66,8 @@ class _File:
             summary = self.reader.get_summary()
         except Exception as exc:
             self.handle.close()
+            if type(exc).__name__ == "InvalidMagic":
+                raise RecordingError(f"{path}: not an MCAP file (wrong magic bytes)") from None
             raise RecordingError(f"{path}: cannot read the index ({type(exc).__name__}); "
                                  f"if the recorder was killed, run `softtwin recover {path}` first") from None
         if summary is None or summary.statistics is None:
