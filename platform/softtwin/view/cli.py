@@ -1,28 +1,39 @@
-"""`softtwin view FILE.mcap... [--robot R] [--save out.rrd]`: a recording in Rerun.
+"""`softtwin view [FILE.mcap...] [--live] [--robot R] [--save out.rrd] [--serve]`: softtwin in Rerun.
 
-With ``--save`` the recording is converted headless into an .rrd carrying the default
-blueprint; without it a native Rerun viewer is spawned and the data streamed to it.
-(``--live`` from Zenoh and ``--serve`` of the web viewer are not implemented yet.)
+From recordings (a split session is one timeline) or live from Zenoh (`softtwin.view.live`),
+through the same `Converter`, with the default blueprint. `--save` writes an .rrd headless;
+`--serve` serves the web viewer on 127.0.0.1 (`softtwin.view.serve`); both can be combined;
+with neither a native Rerun viewer is spawned.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 
+from softtwin.bus.session import add_bus_arguments
 from softtwin.ids import validate_robot_id
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap",
+    p.add_argument("files", nargs="*", type=Path, metavar="FILE.mcap",
                    help="recording files, session manifests or folders (a split session is one timeline)")
-    p.add_argument("--robot", help="only this robot's streams (default: every robot in the recording)")
+    p.add_argument("--live", action="store_true", help="live from Zenoh instead of files (Ctrl-C to stop)")
+    p.add_argument("--robot", help="only this robot's streams (default: every robot)")
     p.add_argument("--save", type=Path, metavar="OUT.rrd", help="write an .rrd (headless) instead of spawning a viewer")
+    p.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port of --serve (default 9090, 0: any)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port of --serve (default 9876, 0: any)")
+    p.add_argument("--max-mesh-hz", type=float, default=30.0, metavar="HZ",
+                   help="live: log mesh frames at most this often (default 30)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="live or --serve: stop after S seconds")
+    p.add_argument("--no-data-warning", type=float, default=3.0, metavar="S",
+                   help="live: say so when nothing arrived after S seconds (default 3; keeps waiting)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--live", action="store_true", help="(not implemented yet) live from Zenoh")
-    p.add_argument("--serve", action="store_true", help="(not implemented yet) serve the web viewer on loopback")
+    add_bus_arguments(p)
 
 
 def _fail(msg: str) -> int:
@@ -30,25 +41,115 @@ def _fail(msg: str) -> int:
     return 2
 
 
+def _say(msg: str) -> None:
+    print(f"softtwin view: {msg}", file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
-    import rerun as rr
+    from softtwin.view.serve import ServeConfig, ViewerSinkError, WebViewerServer
 
-    from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import RecordingError
-    from softtwin.view.blueprint import APP_ID, build_blueprint
-    from softtwin.view.convert import camera_projector, convert, softtwin_topics
-
-    if args.live or args.serve:
-        return _fail("--live and --serve are not implemented yet; use --save OUT.rrd (then `rerun OUT.rrd`)")
-    include: tuple[str, ...] = ("softtwin/**",)
     if args.robot is not None:
         try:
             validate_robot_id(args.robot)
         except Exception as exc:
             return _fail(f"invalid --robot {args.robot!r}: {exc}")
-        include = (f"softtwin/{args.robot}/**",)
-    from softtwin.tools.mcap_files import MAGIC, MANIFEST_SUFFIX
+    if args.live and args.files:
+        return _fail("give recording files or --live, not both")
+    if not args.live and not args.files:
+        return _fail("give recording files (FILE.mcap ...) or --live")
+    if args.duration is not None and not args.duration > 0:
+        return _fail("--duration must be positive")
+    if args.save is not None and args.save.parent and not args.save.parent.exists():
+        return _fail(f"{args.save.parent}: no such directory")
+    server = None
+    try:
+        if args.serve:
+            try:
+                server = WebViewerServer(ServeConfig(grpc_port=args.grpc_port, web_port=args.web_port)).start()
+            except (ValueError, ViewerSinkError) as exc:
+                return _fail(str(exc))
+            print(f"softtwin view: web viewer at {server.web_url}  (gRPC {server.grpc_url}; loopback only)",
+                  file=sys.stderr, flush=True)
+        return _run_live(args, server) if args.live else _run_files(args, server)
+    finally:
+        if server is not None:
+            server.stop()
 
+
+def _wait(stop, duration_s: float | None, server, tick=None) -> None:
+    """Until a signal, the duration, or the served viewer's death; `tick(elapsed_s)` about 10 times a second."""
+    t0 = time.monotonic()
+    while not stop.wait(0.1):
+        elapsed = time.monotonic() - t0
+        if tick is not None:
+            tick(elapsed)
+        if duration_s is not None and elapsed >= duration_s:
+            return
+        if server is not None and not server.alive():
+            _say("the rerun web viewer server exited")
+            return
+
+
+def _run_live(args: argparse.Namespace, server) -> int:
+    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.cli.common import stop_event_on_signals
+    from softtwin.view.convert import Converter
+    from softtwin.view.live import LiveConfig, LiveViewer
+    from softtwin.view.serve import ViewerSinkError, open_stream
+
+    try:
+        config = LiveConfig(robot=args.robot, max_mesh_hz=args.max_mesh_hz)
+        bus = bus_config_from_args(args)
+    except ValueError as exc:
+        return _fail(str(exc))
+    try:
+        rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
+    except ViewerSinkError as exc:
+        return _fail(str(exc))
+    try:
+        session = open_session(bus)
+    except BusConfigError as exc:
+        rec.disconnect()
+        return _fail(str(exc))
+    stop = stop_event_on_signals()
+    viewer = LiveViewer(session, Converter(rec), config)
+    dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
+        or "the viewer"
+    _say(f"live: {config.keyexpr} -> {dest}; Ctrl-C to stop")
+    warned = [False]
+
+    def tick(elapsed: float) -> None:
+        if not warned[0] and elapsed >= args.no_data_warning and viewer.total_received == 0:
+            warned[0] = True
+            _say(f"no data on {config.keyexpr} after {args.no_data_warning:g} s (is a pipeline running, with the "
+                 f"same bus flags{'' if args.robot is None else ' and robot id'}?); still waiting")
+
+    t0 = time.monotonic()
+    try:
+        _wait(stop, args.duration, server, tick)
+    finally:
+        viewer.close()
+        session.close()
+        rec.flush()
+        rec.disconnect()
+    summary = viewer.summary()
+    summary["seconds"] = round(time.monotonic() - t0, 2)
+    _say(f"live: {summary['received']} received, {summary['logged_messages']} logged on {summary['entities']} "
+         f"entities; mesh {summary['mesh_logged']} frames at {summary['mesh_hz']:.1f} Hz "
+         f"({summary['mesh_decimated']} decimated); dropped {summary['dropped_replaced']} replaced + "
+         f"{summary['dropped_queue_full']} queue full; {summary['undecodable']} undecodable")
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def _run_files(args: argparse.Namespace, server) -> int:
+    from softtwin.cli.common import stop_event_on_signals
+    from softtwin.replay.timeline import Timeline
+    from softtwin.tools.mcap_files import MAGIC, MANIFEST_SUFFIX, RecordingError
+    from softtwin.view.convert import camera_projector, convert, softtwin_topics
+    from softtwin.view.serve import ViewerSinkError, open_stream
+
+    include: tuple[str, ...] = ("softtwin/**",) if args.robot is None else (f"softtwin/{args.robot}/**",)
     for f in args.files:
         if not f.exists():
             return _fail(f"{f}: no such file")
@@ -66,33 +167,29 @@ def run(args: argparse.Namespace) -> int:
         if not softtwin_topics(timeline.topics()):
             what = f"robot {args.robot!r}" if args.robot else "softtwin"
             return _fail(f"{', '.join(map(str, args.files))}: no {what} streams in this recording")
-        if args.save is not None and args.save.parent and not args.save.parent.exists():
-            return _fail(f"{args.save.parent}: no such directory")
-        rec = rr.RecordingStream(APP_ID)
-        blueprint = build_blueprint()
         try:
-            if args.save is not None:
-                rec.save(str(args.save), default_blueprint=blueprint)
-            else:
-                rec.spawn(default_blueprint=blueprint)
-        except Exception as exc:
-            where = f"cannot write {args.save}" if args.save is not None else "cannot spawn the Rerun viewer"
-            return _fail(f"{where}: {exc}")
+            rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
+        except ViewerSinkError as exc:
+            return _fail(str(exc))
         t0 = time.perf_counter()
         try:
             stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))
         except Exception as exc:
-            return _fail(f"conversion failed: {type(exc).__name__}: {exc}")
-        finally:
-            rec.flush()
             rec.disconnect()
+            return _fail(f"conversion failed: {type(exc).__name__}: {exc}")
+        rec.flush()
         wall = time.perf_counter() - t0
     finally:
         timeline.close()
     entities = len(set(stats.logged) | set(stats.static))
-    dest = str(args.save) if args.save is not None else "the viewer"
+    dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
+        or "the viewer"
     print(f"view: {stats.messages} messages, {sum(stats.logged.values())} samples on {entities} entities "
-          f"-> {dest} in {wall:.2f} s (recording {timeline.duration_s:.2f} s)")
+          f"-> {dest} in {wall:.2f} s (recording {timeline.duration_s:.2f} s)", flush=True)
     for reason, n in sorted(stats.skipped.items()):
-        print(f"  skipped {n}: {reason}")
+        print(f"  skipped {n}: {reason}", flush=True)
+    if server is not None:
+        _say("serving the recording; Ctrl-C to stop")
+        _wait(stop_event_on_signals(), args.duration, server)
+    rec.disconnect()
     return 0

@@ -3,7 +3,8 @@
 `convert(timeline, rec)` walks a :class:`softtwin.replay.timeline.Timeline` (one or more
 files, a split session as one timeline), decodes each softtwin message with the schema
 registry and logs it on the given ``rr.RecordingStream``; where the stream goes (an .rrd
-file, a spawned viewer) is the caller's business.
+file, a spawned viewer, a served web viewer) is the caller's business. Live viewing
+(`softtwin.view.live`) feeds Zenoh samples through the same `Converter.add_message`.
 
 Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 ``reprocessed/`` infix):
@@ -25,7 +26,8 @@ Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 Timelines: ``message_log_time`` and ``message_publish_time`` (timestamps, the MCAP record's
 log and publish times; the names `rerun mcap convert` uses, and ``log_time`` itself is
 reserved: the Rerun SDK overwrites it with the wall clock of the logging call) and
-``message`` (the index of the message in the recording).
+``message`` (the index of the message in the recording). Live: log time = receive time,
+publish time = the header stamp (acquisition time).
 """
 
 from __future__ import annotations
@@ -145,10 +147,20 @@ class Converter:
 
     # -- per message -----------------------------------------------------------------------
     def add(self, index: int, sample) -> None:
-        parsed = parse_data_key(sample.key)
+        """One recorded sample (a `Timeline` sample): its MCAP log and publish times."""
+        self.add_message(sample.key, sample.encoding, sample.payload, sample.log_time_ns, sample.publish_time_ns,
+                         index=index)
+
+    def add_message(self, key: str, encoding: str, payload: bytes, log_time_ns: int,
+                    publish_time_ns: int | None = None, index: int | None = None) -> str | None:
+        """One softtwin message, recorded or live. `publish_time_ns` None: the header stamp (live, where
+        the source's acquisition time is what a person scrubs by); `index` None: a running count.
+
+        Returns the stream logged, or None when the message was skipped (counted in `stats.skipped`)."""
+        parsed = parse_data_key(key)
         if parsed is None:
             self.stats.skipped["not a softtwin key"] += 1
-            return
+            return None
         robot, stream = parsed
         infix = ""
         if stream.startswith(REPROCESSED + "/"):
@@ -158,28 +170,37 @@ class Converter:
             handler = self._diag
         if handler is None:
             self.stats.skipped[f"no view for stream {stream}"] += 1
-            return
-        type_name = type_from_encoding(sample.encoding)
+            return None
+        type_name = type_from_encoding(encoding)
         if type_name is None:
-            self.stats.skipped[f"not CDR ({sample.encoding})"] += 1
-            return
+            self.stats.skipped[f"not CDR ({encoding})"] += 1
+            return None
         try:
-            msg = self.reg.decode(type_name, sample.payload)
+            msg = self.reg.decode(type_name, payload)
         except Exception:
             self.stats.skipped[f"undecodable {stream}"] += 1
-            return
+            return None
+        if publish_time_ns is None:
+            try:
+                publish_time_ns = stamp_to_ns(msg["header"]["stamp"])
+            except (KeyError, TypeError, ValueError):
+                publish_time_ns = log_time_ns
+        if index is None:
+            index = self.stats.messages
         self.stats.messages += 1
         if not self._coords_logged:
             self._coords_logged = True
             self._log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec = self.rec
         rec.set_time("message", sequence=index)
-        rec.set_time("message_log_time", timestamp=np.datetime64(int(sample.log_time_ns), "ns"))
-        rec.set_time("message_publish_time", timestamp=np.datetime64(int(sample.publish_time_ns), "ns"))
+        rec.set_time("message_log_time", timestamp=np.datetime64(int(log_time_ns), "ns"))
+        rec.set_time("message_publish_time", timestamp=np.datetime64(int(publish_time_ns), "ns"))
         try:
             handler(robot, infix, stream, msg)
         except (ValueError, KeyError, IndexError):
             self.stats.skipped[f"malformed {stream}"] += 1
+            return None
+        return stream
 
     def _sensors(self, robot, infix, stream, msg) -> None:
         path = f"/signals/sensors/{robot}" + (f"/{infix[:-1]}" if infix else "")
