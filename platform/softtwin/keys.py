@@ -43,6 +43,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 100.0, doc="markers extracted from footage or simulation"),
     Stream("truth/armature", "softtwin_msgs/msg/ArmaturePose", 100.0, doc="bone poses of the virtual actuator"),
     Stream("footage/markers", "softtwin_msgs/msg/MarkerSet", 30.0, doc="markers extracted from camera frames (px)"),
+    Stream("footage/markers_mm", "softtwin_msgs/msg/MarkerSet", 30.0,
+           doc="markers from camera frames on the bending plane (base frame, mm, dims 3, profile ids)"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

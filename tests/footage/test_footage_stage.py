@@ -27,7 +27,9 @@ def test_markers_from_jpeg_frames_with_stable_ids():
         msg = {"header": header(t_ns, "camera"), "format": "jpeg", "data": jpeg}
         msg = reg.decode("sensor_msgs/msg/CompressedImage", reg.encode("sensor_msgs/msg/CompressedImage", msg))
         out = core.step(msg)
-        assert out is not None and out["units"] == "px"
+        assert out is not None and set(out) == {"footage/markers"}   # no camera model: pixels only
+        out = out["footage/markers"]
+        assert out["units"] == "px"
         pos = np.asarray(out["positions"]).reshape(-1, 2)
         assert pos.shape == frame.markers_px.shape
         assert np.mean(np.linalg.norm(pos - frame.markers_px, axis=1)) < 1.0

@@ -28,6 +28,8 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None) -> None:
                    else f"procedural mesh density (default {mesh_default})")
     p.add_argument("--mesh-rate", type=float, default=30.0, metavar="HZ", help="maximum mesh rate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the virtual actuator")
+    p.add_argument("--camera-model", default=None, metavar="FILE.json|sim",
+                   help="camera model for footage markers in mm (default: the virtual camera's with the sim source)")
     add_bus_arguments(p)
 
 
@@ -62,7 +64,11 @@ def _setup(args, stages: tuple[str, ...], source: str, camera_fps: float):
     model = args.model or profile.model_path("ffnn")
     config = PipelineConfig(source=source, model_path=model,
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
-                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None), stages=stages)
+                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None), stages=stages,
+                            camera_model=args.camera_model)
+    if "footage" in stages:
+        from softtwin.pipeline.runner import camera_model_of
+        camera_model_of(config)   # a bad --camera-model file fails here, with its reason
     return profile, robot, config
 
 

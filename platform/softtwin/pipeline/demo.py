@@ -48,6 +48,18 @@ def _attachments(profile: RobotProfile, model: Path, rig) -> list[tuple[str, str
     return out
 
 
+def _camera_attachment(camera_model) -> list[tuple[str, str, bytes]]:
+    """The footage stage's camera model as `camera_model.json`, so a recording maps its pixels to mm."""
+    if camera_model is None:
+        return []
+    from softtwin.camera.model import ATTACHMENT_NAME, MEDIA_TYPE
+    return [(ATTACHMENT_NAME, MEDIA_TYPE, camera_model.to_json().encode())]
+
+
+def _camera_metadata(camera_model) -> dict[str, str]:
+    return {} if camera_model is None else {"camera_model": camera_model.to_json()}
+
+
 def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, demo: DemoConfig, bus: BusConfig,
                      metadata: dict[str, str], say=print, stop: threading.Event | None = None) -> dict:
     stop = stop or threading.Event()
@@ -61,8 +73,9 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
         recorder = Recorder(session, rec_config, registry,
                             session_metadata={**metadata, "profile": profile.name, "robot": robot,
                                               "pipeline": json.dumps({"source": config.source, "model": str(model),
-                                                                      "mesh_vertices": config.mesh_vertices})},
-                            attachments=_attachments(profile, model, rig))
+                                                                      "mesh_vertices": config.mesh_vertices}),
+                                              **_camera_metadata(pipeline.camera_model)},
+                            attachments=_attachments(profile, model, rig) + _camera_attachment(pipeline.camera_model))
         evaluation = TruthComparison(session, robot, registry)
         say(f"demo: {profile.name} as {robot}, {demo.duration_s:g} s, recording to {demo.output}")
         t0 = time.monotonic()

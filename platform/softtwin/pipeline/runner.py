@@ -20,7 +20,7 @@ STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
-    "footage": StageSpec("footage", "camera/image", ("footage/markers",), in_receive_thread=False),
+    "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
 }
 
 
@@ -36,6 +36,9 @@ class PipelineConfig:
     seed: int = 0
     rate_hz: float | None = None
     stages: tuple[str, ...] = ("ffnn", "shape", "skin")
+    camera_model: str | None = None
+    """For the footage stage: "sim" (the virtual camera), a camera model JSON file, or None: the
+    virtual camera's model with the sim source, else markers in pixels only."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
@@ -59,9 +62,21 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
         from softtwin.pipeline.cores import SkinConfig, SkinStageCore
         return SkinStageCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz))
     if name == "footage":
-        from softtwin.footage.stage import FootageCore
-        return FootageCore()
+        from softtwin.footage.stage import FootageCore, MmConfig
+        model = camera_model_of(config)
+        return FootageCore(camera_model=model, mm=MmConfig.from_profile(profile) if model is not None else None)
     raise ValueError(f"unknown stage {name!r}")
+
+
+def camera_model_of(config: PipelineConfig):
+    """The camera model the footage stage maps pixels to mm with (None: pixels only)."""
+    from softtwin.camera.model import CameraModel
+
+    if config.camera_model == "sim" or (config.camera_model is None and config.source == "sim"):
+        return CameraModel.for_sim()
+    if config.camera_model is None:
+        return None
+    return CameraModel.load(config.camera_model)
 
 
 class Pipeline:
@@ -84,6 +99,9 @@ class Pipeline:
                                         registry)
                 topo.put(core.topology_message(header(time.time_ns(), "base")))
                 self._latched.append(topo)
+        footage = self.cores.get("footage")
+        self.camera_model = getattr(footage, "camera_model", None)
+        """The footage stage's camera model (recorded with the session), None if unknown."""
         self.source = None
         if config.source == "sim":
             from softtwin.pipeline.sources import SimSource
