@@ -11,8 +11,10 @@ from softtwin.cli import common
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.acquisition import emulator
     from softtwin.camera import cli as camera_cli
+    from softtwin.compare import cli as compare
     from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
     from softtwin.footage import cli as footage
+    from softtwin.gateway import cli as gateway
     from softtwin.model import calibrate
     from softtwin.tools import info, recover
     from softtwin.view import cli as view
@@ -43,8 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
         ("camera", camera_cli.add_arguments, camera_cli.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),
         ("view", view.add_arguments, view.run, "a recording in Rerun: --save an .rrd with the blueprint, or spawn a viewer"),
+        ("compare", compare.add_arguments, compare.run,
+         "errors of the reconstruction against ground truth (sim, footage or a video), with a report"),
         ("footage", footage.add_arguments, footage.run,
          "ground truth from footage: red marker centres of still images (pixels, ordered along the strip)"),
+        ("gateway", gateway.add_arguments, gateway.run,
+         "armature poses from Zenoh to MQTT for headsets (Unity/HoloLens): JSON or binary, retained rig and status"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:

@@ -1,0 +1,198 @@
+"""One MQTT connection (paho 2.x): credentials, TLS, last-will, reconnect with backoff, no backlog.
+
+paho's network thread reconnects on its own (exponential backoff, capped at `reconnect_max_s`, 1 s
+by default so the link is back within about a second of the broker's return). Publishing is gated on
+our own connected flag: a QoS 0 publish while disconnected is dropped and counted, never queued
+(paho would otherwise queue it and flush a stale backlog after the reconnect). What must be there
+after every (re)connect, the retained rig and status, comes from `on_connect_messages` each time.
+"""
+
+from __future__ import annotations
+
+import logging
+import ssl
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+from urllib.parse import urlsplit
+
+import paho.mqtt.client as mqtt
+
+log = logging.getLogger(__name__)
+
+MQTT_VERSIONS = {"3.1.1": mqtt.MQTTv311, "5": mqtt.MQTTv5}
+Message = tuple[str, bytes, int, bool]  # topic, payload, qos, retain
+
+
+class MqttConfigError(ValueError):
+    """Flags or files that cannot make an MQTT connection."""
+
+
+def parse_broker_url(url: str) -> tuple[str, int, bool]:
+    """`mqtt://HOST[:PORT]` (1883) or `mqtts://HOST[:PORT]` (8883, TLS) -> (host, port, tls)."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname:
+        raise MqttConfigError(f"--broker must look like mqtt://HOST:PORT or mqtts://HOST:PORT, got {url!r}")
+    if parts.path not in ("", "/") or parts.query or parts.username:
+        raise MqttConfigError(f"--broker takes no path, query or user ({url!r}): use --username/--password-file")
+    try:
+        port = parts.port
+    except ValueError:
+        raise MqttConfigError(f"invalid port in --broker {url!r}") from None
+    tls = parts.scheme == "mqtts"
+    return parts.hostname, port or (8883 if tls else 1883), tls
+
+
+def read_password_file(path: Path) -> str:
+    """The password: the first line of the file, without its line end."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MqttConfigError(f"cannot read the password file {path}: {exc}") from None
+    password = text.splitlines()[0] if text else ""
+    if not password:
+        raise MqttConfigError(f"the password file {path} is empty")
+    return password
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    host: str
+    port: int = 1883
+    username: str | None = None
+    password: str | None = None
+    tls: bool = False
+    cafile: Path | None = None
+    mqtt_version: str = "3.1.1"
+    keepalive_s: int = 30
+    reconnect_min_s: float = 0.1
+    reconnect_max_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mqtt_version not in MQTT_VERSIONS:
+            raise MqttConfigError(f"--mqtt-version must be one of {', '.join(MQTT_VERSIONS)}, got {self.mqtt_version!r}")
+        if not 0 < self.port < 65536:
+            raise MqttConfigError(f"broker port {self.port} out of range")
+        if self.password is not None and self.username is None:
+            raise MqttConfigError("a password needs --username")
+        if self.cafile is not None:
+            if not self.tls:
+                raise MqttConfigError("--cafile needs --tls (or an mqtts:// broker)")
+            if not Path(self.cafile).is_file():
+                raise MqttConfigError(f"CA file {self.cafile} does not exist")
+        if not 0 < self.reconnect_min_s <= self.reconnect_max_s:
+            raise MqttConfigError("reconnect delays must satisfy 0 < min <= max")
+        if self.keepalive_s < 1:
+            raise MqttConfigError("keepalive must be at least 1 s")
+
+
+class MqttLink:
+    """A connection that keeps itself up; `publish` never blocks and never queues while down."""
+
+    def __init__(self, config: MqttConfig, client_id: str, will: Message | None = None,
+                 on_connect_messages: Callable[[], list[Message]] = lambda: []) -> None:
+        self.config = config
+        self.client_id = client_id
+        self._on_connect_messages = on_connect_messages
+        self._lock = threading.Lock()
+        self._connected = threading.Event()
+        self._closing = False
+        self.connects = 0
+        self.connection_losses = 0
+        self.published = 0
+        self.dropped_disconnected = 0
+        self.last_error = ""
+        v5 = config.mqtt_version == "5"
+        kwargs = {} if v5 else {"clean_session": True}
+        c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
+                        protocol=MQTT_VERSIONS[config.mqtt_version], **kwargs)
+        if config.username is not None:
+            c.username_pw_set(config.username, config.password)
+        if config.tls:
+            c.tls_set(ca_certs=str(config.cafile) if config.cafile else None, cert_reqs=ssl.CERT_REQUIRED)
+        if will is not None:
+            c.will_set(will[0], will[1], qos=will[2], retain=will[3])
+        c.reconnect_delay_set(config.reconnect_min_s, config.reconnect_max_s)
+        c.max_inflight_messages_set(100)
+        c.on_connect = self._on_connect
+        c.on_disconnect = self._on_disconnect
+        c.on_connect_fail = self._on_connect_fail
+        self._client = c
+
+    def start(self) -> None:
+        """Connect in paho's thread (a broker that is not there yet is retried with backoff)."""
+        self._client.connect_async(self.config.host, self.config.port, keepalive=self.config.keepalive_s)
+        self._client.loop_start()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        return self._connected.wait(timeout_s)
+
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool:
+        """Hand the message to the connection; False (counted) when down: nothing is kept for later."""
+        if not self._connected.is_set():
+            with self._lock:
+                self.dropped_disconnected += 1
+            return False
+        info = self._client.publish(topic, payload, qos=qos, retain=retain)
+        if info.rc != mqtt.MQTT_ERR_SUCCESS:
+            with self._lock:
+                self.dropped_disconnected += 1
+            return False
+        with self._lock:
+            self.published += 1
+        return True
+
+    def _on_connect(self, client, _userdata, _flags, reason_code, _properties) -> None:
+        if reason_code.is_failure:
+            self._error(f"broker {self.config.host}:{self.config.port} refused the connection: {reason_code}")
+            return
+        with self._lock:
+            self.connects += 1
+            self.last_error = ""
+        log.info("%s: connected to %s:%d", self.client_id, self.config.host, self.config.port)
+        for topic, payload, qos, retain in self._on_connect_messages():
+            client.publish(topic, payload, qos=qos, retain=retain)
+        self._connected.set()
+
+    def _on_disconnect(self, _client, _userdata, _flags, reason_code, _properties) -> None:
+        was = self._connected.is_set()
+        self._connected.clear()
+        if was and not self._closing:
+            with self._lock:
+                self.connection_losses += 1
+            self._error(f"lost the broker {self.config.host}:{self.config.port} ({reason_code}); reconnecting")
+
+    def _on_connect_fail(self, _client, _userdata) -> None:
+        self._error(f"cannot reach the broker {self.config.host}:{self.config.port}; retrying")
+
+    def _error(self, message: str) -> None:
+        with self._lock:
+            repeated = message == self.last_error
+            self.last_error = message
+        if not repeated:
+            log.warning("%s: %s", self.client_id, message)
+
+    def counters(self) -> dict:
+        with self._lock:
+            return {"connected": self.connected, "connects": self.connects, "connection_losses": self.connection_losses,
+                    "published": self.published, "dropped_disconnected": self.dropped_disconnected,
+                    "last_error": self.last_error}
+
+    def close(self, final: list[Message] = (), timeout_s: float = 2.0) -> None:
+        """Publish `final` (e.g. status offline) if connected, then disconnect cleanly."""
+        self._closing = True
+        if self._connected.is_set():
+            infos = [self._client.publish(t, p, qos=q, retain=r) for t, p, q, r in final]
+            for info in infos:
+                try:
+                    info.wait_for_publish(timeout_s)
+                except (RuntimeError, ValueError):
+                    pass
+        self._client.disconnect()
+        self._client.loop_stop()
+        self._connected.clear()

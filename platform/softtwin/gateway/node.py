@@ -1,0 +1,320 @@
+"""The gateway's Zenoh side: armature streams in, validated local Unity poses out to MQTT (and a WebSocket).
+
+One wildcard subscriber on `softtwin/*/armature` steps in Zenoh's receive thread: the robot id of
+the key is validated (and, with `--robot`, must be one of those), the payload decoded, the pose
+checked against the rig and converted, then offered to the latest-wins rate limit; what may go is
+published at once, what is held goes from the flusher thread when its slot comes. Anything that
+fails is counted (per robot on `softtwin/<robot>/diag/gateway`, gateway-wide on
+`softtwin/@status/gateway`, and in the exit summary) and never forwarded.
+
+Each robot gets its own MQTT connection, because a last-will belongs to a connection: when the
+gateway dies, the broker marks each of its robots offline.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+import zenoh
+
+from softtwin import keys
+from softtwin.bus.diagnostics import StageCounters
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.gateway.coords import PoseError, unity_local_poses
+from softtwin.gateway.formats import armature_binary, armature_json, status_json, topic
+from softtwin.gateway.mqtt_link import Message
+from softtwin.gateway.ratelimit import LatestWins, RateLimitConfig
+from softtwin.gateway.rig_assets import RigAssets
+from softtwin.ids import InvalidRobotId, validate_robot_id
+from softtwin.msgs import ARMATURE_POSE, header, stamp_to_ns
+
+log = logging.getLogger(__name__)
+STAGE = "gateway"
+FORMATS = ("json", "binary")
+
+
+class Link(Protocol):
+    def start(self) -> None: ...
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool: ...
+    def counters(self) -> dict: ...
+    def close(self, final: list[Message] = ..., timeout_s: float = ...) -> None: ...
+
+
+class Fanout(Protocol):
+    def publish(self, topic: str, payload: bytes | str, retain: bool = False) -> None: ...
+
+
+LinkFactory = Callable[[str, Message, Callable[[], list[Message]]], Link]  # robot, will, on-connect messages
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    robots: tuple[str, ...] = ()
+    """Robots to forward; empty: every robot seen on the bus (ids validated)."""
+    max_rate_hz: float = 60.0
+    fmt: str = "json"
+    gateway_id: str = "gateway"
+    max_robots: int = 256
+    diag_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for r in self.robots:
+            validate_robot_id(r)
+        if self.fmt not in FORMATS:
+            raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
+        RateLimitConfig(self.max_rate_hz)
+        if self.max_robots < 1 or self.diag_period_s <= 0:
+            raise ValueError("max_robots must be >= 1 and diag_period_s > 0")
+
+
+@dataclass
+class _Robot:
+    name: str
+    link: Link
+    counters: StageCounters
+    seq: int = 0
+    invalid_pose: int = 0
+    last_stamp_ns: int = 0
+
+
+@dataclass(frozen=True)
+class _Pose:
+    stamp_ns: int
+    positions_m: np.ndarray
+    quaternions: np.ndarray
+
+
+@dataclass
+class GatewayCounters:
+    invalid_robot: int = 0
+    unknown_robot: int = 0
+    robot_limit: int = 0
+    last_invalid_key: str = ""
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class GatewayNode:
+    """Subscribes, converts, rate-limits and publishes; `close()` marks every robot offline."""
+
+    def __init__(self, session: zenoh.Session, config: GatewayConfig, rig: RigAssets, registry,
+                 link_factory: LinkFactory, fanout: Fanout | None = None,
+                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+        self.config = config
+        self.rig = rig
+        self._session = session
+        self._registry = registry
+        self._codec = registry.codec(ARMATURE_POSE)
+        self._link_factory = link_factory
+        self._fanout = fanout
+        self._clock_ns = clock_ns
+        self._limiter: LatestWins[_Pose] = LatestWins(RateLimitConfig(config.max_rate_hz))
+        self._lock = threading.Condition()
+        self._robots: dict[str, _Robot] = {}
+        self._diag_pubs: dict[str, StreamPublisher] = {}
+        self.counters = GatewayCounters()
+        self._rig_names = list(rig.names)
+        self._closed = False
+        self._stop = threading.Event()
+        self._status_pub = session.declare_publisher(keys.status_key(STAGE), encoding=zenoh.Encoding("application/json"))
+        for r in config.robots:
+            self._robot(r)
+        self._flusher = threading.Thread(target=self._flush_loop, name="gateway-flush", daemon=True)
+        self._flusher.start()
+        self._diag_thread = threading.Thread(target=self._diag_loop, name="gateway-diag", daemon=True)
+        self._diag_thread.start()
+        self._sub = session.declare_subscriber(f"{keys.ROOT}/*/{keys.stream('armature').name}",
+                                               zenoh.handlers.Callback(self._on_sample, indirect=False))
+
+    # -- robots -------------------------------------------------------------------------------
+    def _messages_on_connect(self, robot: str) -> list[Message]:
+        return [(topic(robot, "rig"), self.rig.rig_payload(robot), 1, True),
+                (topic(robot, "status"), self._status(robot, True), 1, True)]
+
+    def _status(self, robot: str, online: bool) -> bytes:
+        return status_json(robot, online, self.config.gateway_id, self._clock_ns())
+
+    def _robot(self, name: str) -> _Robot:
+        """The robot's state, created (and its MQTT connection started) the first time. Under self._lock
+        or before the subscriber exists."""
+        state = self._robots.get(name)
+        if state is None:
+            will = (topic(name, "status"), self._status(name, False), 1, True)
+            link = self._link_factory(name, will, lambda: self._messages_on_connect(name))
+            state = _Robot(name, link, StageCounters(STAGE, name))
+            self._robots[name] = state
+            self._diag_pubs[name] = StreamPublisher(self._session, keys.diag_key(name, STAGE), keys.DIAG_TYPE,
+                                                    self._registry)
+            if self._fanout is not None:
+                self._fanout.publish(topic(name, "rig"), self.rig.rig_payload(name), retain=True)
+                self._fanout.publish(topic(name, "status"), self._status(name, True), retain=True)
+            link.start()
+        return state
+
+    # -- the hot path ---------------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        parsed = keys.parse_data_key(key)
+        robot = parsed[0] if parsed else ""
+        try:
+            validate_robot_id(robot)
+        except InvalidRobotId:
+            with self.counters._lock:
+                self.counters.invalid_robot += 1
+                self.counters.last_invalid_key = key[:200]
+            return
+        with self._lock:
+            if self._closed:
+                return
+            if self.config.robots and robot not in self.config.robots:
+                self._count("unknown_robot")
+                return
+            if robot not in self._robots and len(self._robots) >= self.config.max_robots:
+                self._count("robot_limit")
+                return
+            state = self._robot(robot)
+        state.counters.record_in()
+        try:
+            msg = self._codec.decode(sample.payload.to_bytes())
+        except Exception as exc:  # any malformed bytes: counted, never forwarded
+            state.counters.record_decode_error()
+            log.debug("undecodable armature on %s: %s", key, exc)
+            return
+        t0 = time.perf_counter_ns()
+        try:
+            pose = self._convert(msg)
+        except (PoseError, ValueError, TypeError, KeyError) as exc:
+            with self._lock:
+                state.invalid_pose += 1
+            state.counters.record_step_error()
+            log.debug("invalid pose on %s: %s", key, exc)
+            return
+        with self._lock:
+            if self._closed:
+                return
+            out = self._limiter.offer(robot, pose, time.monotonic())
+            if out is None:
+                self._lock.notify()
+                state.counters.record_no_output((time.perf_counter_ns() - t0) / 1e3)
+                return
+            self._send(state, out, t0)
+
+    def _count(self, name: str) -> None:
+        with self.counters._lock:
+            setattr(self.counters, name, getattr(self.counters, name) + 1)
+
+    def _convert(self, msg: dict) -> _Pose:
+        names = list(msg["bone_names"])
+        if names != self._rig_names:
+            raise PoseError(f"{len(names)} bones {names[:3]}... do not match the rig of {self.rig.profile} "
+                            f"({len(self._rig_names)} bones)")
+        if list(msg["parent_indices"]) != list(self.rig.parents):
+            raise PoseError("parent indices do not match the rig")
+        p, q = unity_local_poses(msg["positions_mm"], msg["orientations_xyzw"], msg["parent_indices"],
+                                 bool(msg["relative_to_parent"]))
+        return _Pose(stamp_to_ns(msg["header"]["stamp"]), p, q)
+
+    def _send(self, state: _Robot, pose: _Pose, t0_ns: int) -> None:
+        """Encode with the next seq and publish; under self._lock, so a robot's messages stay in order."""
+        try:
+            frame = f"{state.name}/base"
+            js = None
+            if self.config.fmt == "json" or self._fanout is not None:
+                js = armature_json(state.seq, pose.stamp_ns, frame, self._rig_names, pose.positions_m, pose.quaternions)
+            if self.config.fmt == "json":
+                sent = state.link.publish(topic(state.name, "armature"), js)
+            else:
+                sent = state.link.publish(topic(state.name, "armature/bin"),
+                                          armature_binary(state.seq, pose.stamp_ns, pose.positions_m, pose.quaternions))
+        except PoseError as exc:
+            state.invalid_pose += 1
+            state.counters.record_step_error()
+            log.debug("%s: pose refused by the encoder: %s", state.name, exc)
+            return
+        if js is not None and self._fanout is not None:
+            self._fanout.publish(topic(state.name, "armature"), js)
+        step_us = (time.perf_counter_ns() - t0_ns) / 1e3
+        if sent:
+            state.seq += 1
+            state.last_stamp_ns = pose.stamp_ns
+            state.counters.record_out(step_us, (self._clock_ns() - pose.stamp_ns) / 1e3)
+        else:
+            state.counters.record_drop()
+
+    def _flush_loop(self) -> None:
+        with self._lock:
+            while not self._closed:
+                due = self._limiter.next_due_s()
+                now = time.monotonic()
+                if due is None or due > now:
+                    self._lock.wait(None if due is None else due - now)
+                    continue
+                for robot, pose in self._limiter.take_due(now):
+                    self._send(self._robots[robot], pose, time.perf_counter_ns())
+
+    # -- reporting --------------------------------------------------------------------------------
+    def summary(self) -> dict:
+        with self._lock:
+            robots = dict(self._robots)
+            superseded = {r: self._limiter.superseded(r) for r in robots}
+            invalid = {r: s.invalid_pose for r, s in robots.items()}
+            seqs = {r: s.seq for r, s in robots.items()}
+        with self.counters._lock:
+            c = self.counters
+            top = {"invalid_robot_id": c.invalid_robot, "unknown_robot": c.unknown_robot,
+                   "robot_limit": c.robot_limit, "last_invalid_key": c.last_invalid_key}
+        per = {}
+        for r, s in robots.items():
+            run = s.counters.run_summary()
+            per[r] = {"in": run["in"], "sent": seqs[r], "undecodable": run["decode_errors"],
+                      "invalid_pose": invalid[r], "superseded": superseded[r],
+                      "step_p50_us": run["step_p50_us"], "step_p99_us": run["step_p99_us"], "mqtt": s.link.counters()}
+        return {"gateway": self.config.gateway_id, **top, "robots": per}
+
+    def _diag_loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.config.diag_period_s):
+            now = time.monotonic()
+            with self._lock:
+                robots = list(self._robots.values())
+            for state in robots:
+                body = state.counters.snapshot(now - last)
+                body["dropped_count"] += self._limiter_superseded(state.name)
+                body["header"] = header(self._clock_ns(), state.name)
+                try:
+                    self._diag_pubs[state.name].put(body)
+                except Exception:
+                    log.exception("gateway diagnostics of %s not published", state.name)
+            last = now
+            try:
+                self._status_pub.put(json.dumps(self.summary()))
+            except Exception:
+                log.exception("gateway status not published")
+
+    def _limiter_superseded(self, robot: str) -> int:
+        with self._lock:
+            return self._limiter.superseded(robot)
+
+    def close(self) -> dict:
+        """Stop receiving, mark every robot offline, disconnect; returns the summary."""
+        self._sub.undeclare()
+        with self._lock:
+            self._closed = True
+            self._lock.notify_all()
+        self._stop.set()
+        self._flusher.join(timeout=2)
+        self._diag_thread.join(timeout=2)
+        summary = self.summary()
+        for name, state in list(self._robots.items()):
+            if self._fanout is not None:
+                self._fanout.publish(topic(name, "status"), self._status(name, False), retain=True)
+            state.link.close([(topic(name, "status"), self._status(name, False), 1, True)])
+        for pub in self._diag_pubs.values():
+            pub.close()
+        self._status_pub.undeclare()
+        return summary

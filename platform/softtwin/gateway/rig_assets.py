@@ -1,0 +1,53 @@
+"""What the gateway serves about a profile's rig: bone names, parents, rest pose (local, Unity) and the .glb.
+
+Built once per profile at start (the procedural rig takes about 0.1 s); the glb is the one
+`softtwin.skin.gltf` exports for the profile, so its bone names equal the armature's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from softtwin.gateway.coords import unity_local_poses
+from softtwin.gateway.formats import rig_json
+from softtwin.shape.armature import matrix_quaternions
+
+
+@dataclass(frozen=True, eq=False)
+class RigAssets:
+    profile: str
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    rest_positions_m: np.ndarray
+    rest_quaternions: np.ndarray
+    glb: bytes
+    vertices: int
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.glb).hexdigest()
+
+    @staticmethod
+    def glb_path(robot: str) -> str:
+        return f"/rig/{robot}.glb"
+
+    def rig_payload(self, robot: str) -> bytes:
+        mesh = {"format": "glb", "path": self.glb_path(robot), "sha256": self.sha256, "vertices": self.vertices}
+        return rig_json(robot, self.profile, self.names, self.parents, self.rest_positions_m, self.rest_quaternions,
+                        mesh)
+
+
+def rig_assets(profile, vertices: int | None = None) -> RigAssets:
+    """The assets of a profile's procedural rig (bind pose = rest pose of the armature)."""
+    from softtwin.skin.gltf import rig_to_glb_bytes
+    from softtwin.skin.mesh import bellows_rig
+
+    rig = bellows_rig(profile, vertices=vertices)
+    bind = rig.bind_matrices
+    p, q = unity_local_poses(bind[:, :3, 3], matrix_quaternions(bind[:, :3, :3]), rig.parents,
+                             relative_to_parent=False)
+    return RigAssets(profile=profile.name, names=tuple(rig.bone_names), parents=tuple(rig.parents),
+                     rest_positions_m=p, rest_quaternions=q, glb=rig_to_glb_bytes(rig), vertices=rig.n_vertices)
