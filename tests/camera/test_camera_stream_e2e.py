@@ -1,0 +1,102 @@
+"""A video file -> `softtwin camera stream` -> Zenoh -> `softtwin stage footage` -> footage/markers_mm, real processes."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from camvideo_helpers import write_virtual_video
+
+from softtwin import keys
+from softtwin.bench.ports import free_port
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import SchemaRegistry, stamp_to_ns
+from st_helpers import softtwin_cmd
+
+pytestmark = pytest.mark.e2e
+ROBOT = "camtest"
+START_NS = 1_750_000_000_123_456_789
+N = 40
+
+
+def _lines(stream, sink: list[str], cv: threading.Condition) -> None:
+    for line in stream:
+        with cv:
+            sink.append(line.rstrip("\n"))
+            cv.notify_all()
+
+
+def test_video_through_the_footage_stage_in_mm(tmp_path):
+    video = tmp_path / "virtual.avi"
+    truth = write_virtual_video(video, n=N, fps=30.0)
+    stage_ep = f"tcp/127.0.0.1:{free_port()}"
+    stage = subprocess.Popen(softtwin_cmd("stage", "footage", "--camera-model", "sim", "--robot", ROBOT,
+                                          "--no-multicast", "--listen", stage_ep),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    out: list[str] = []
+    cv = threading.Condition()
+    threads = [threading.Thread(target=_lines, args=(stage.stderr, err, cv), daemon=True),
+               threading.Thread(target=_lines, args=(stage.stdout, out, cv), daemon=True)]
+    for t in threads:
+        t.start()
+    session = None
+    try:
+        with cv:
+            assert cv.wait_for(lambda: any("stage footage" in ln for ln in err) or stage.poll() is not None, 60), err
+        assert stage.poll() is None, "\n".join(err)
+        reg = SchemaRegistry.default()
+        got: dict[str, list] = {"footage/markers_mm": [], "footage/markers": []}
+        session = open_session(BusConfig(connect=(stage_ep,), listen=(), multicast=False))
+        subs = []
+        for name in got:
+            tname = keys.stream(name).type_name
+            subs.append(session.declare_subscriber(
+                keys.data_key(ROBOT, name),
+                lambda s, name=name, tname=tname: got[name].append(reg.decode(tname, s.payload.to_bytes()))))
+        stream = subprocess.run(softtwin_cmd("camera", "stream", "--video", str(video), "--robot", ROBOT,
+                                             "--start-ns", str(START_NS), "--realtime", "--wait-subscriber", "30",
+                                             "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                                             "--connect", stage_ep),
+                                capture_output=True, text=True, timeout=120)
+        assert stream.returncode == 0 and "Traceback" not in stream.stderr, stream.stderr
+        summary = json.loads(stream.stdout.strip().splitlines()[-1])
+        assert summary["published"] == N and summary["reencoded"] == 0 and summary["corrupt"] == 0
+        deadline = time.monotonic() + 30
+        while len(got["footage/markers_mm"]) < N and time.monotonic() < deadline:
+            time.sleep(0.05)
+        mm = got["footage/markers_mm"]
+        assert len(mm) == N and len(got["footage/markers"]) == N
+        stamps = [stamp_to_ns(m["header"]["stamp"]) for m in mm]
+        expected = [START_NS + round(k * 1e9 / 30) for k in range(N)]
+        assert max(abs(a - b) for a, b in zip(stamps, expected)) <= 1_000   # container times, ns rounding
+        errors = []
+        for k, m in enumerate(mm):
+            assert m["units"] == "mm" and m["dims"] == 3 and m["source"] == "footage"
+            assert list(m["ids"]) == list(range(6))
+            pos = np.asarray(m["positions"]).reshape(-1, 3)
+            errors.append(np.linalg.norm(pos[:, :2] - truth[k], axis=1))
+        errors = np.concatenate(errors)
+        print(f"video -> footage stage: {N} frames, mean {errors.mean():.4f} mm, max {errors.max():.4f} mm")
+        assert errors.mean() < 0.15 and errors.max() < 0.6
+    finally:
+        if session is not None:
+            session.close()
+        if stage.poll() is None:
+            stage.send_signal(signal.SIGINT)
+        try:
+            stage.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            stage.kill()
+            stage.wait()
+        for t in threads:
+            t.join(timeout=5)
+    assert stage.returncode == 0 and "Traceback" not in "\n".join(err), "\n".join(err)
+    footage = json.loads(out[-1])["footage"]
+    assert footage["in"] == N and footage["out"] == N
