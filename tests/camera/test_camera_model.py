@@ -173,3 +173,21 @@ def test_from_board_errors(tmp_path):
     cv2.imwrite(str(tmp_path / "board.png"), image)
     model = CameraModel.from_board(cal, tmp_path / "board.png", BOARD)
     assert np.isfinite(model.tvec_mm).all()
+
+
+def test_model_from_session():
+    from softtwin.camera.model import ATTACHMENT_NAME, model_from_session
+
+    other = CameraModel.for_sim(CameraConfig(distance_mm=300.0))
+    got = model_from_session([("x.onnx", "application/onnx", b"\0"), (ATTACHMENT_NAME, "application/json",
+                                                                       other.to_json().encode())], {})
+    np.testing.assert_allclose(got.tvec_mm, other.tvec_mm)
+    got = model_from_session([], {"camera_model": other.to_json()})
+    np.testing.assert_allclose(got.tvec_mm, other.tvec_mm)
+    got = model_from_session([], {"pipeline": json.dumps({"source": "sim"})})
+    np.testing.assert_allclose(got.tvec_mm, CameraModel.for_sim().tvec_mm)
+    assert model_from_session([], {"pipeline": json.dumps({"source": "serial:/dev/ttyUSB0"})}) is None
+    assert model_from_session([], {"pipeline": "{not json"}) is None
+    assert model_from_session([], {}) is None
+    with pytest.raises(CameraModelError, match="attachment camera_model.json: not valid JSON"):
+        model_from_session([(ATTACHMENT_NAME, "application/json", b"{")], {})

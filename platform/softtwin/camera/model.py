@@ -215,6 +215,27 @@ class CameraModel:
         return cls.from_json(data, source=str(p))
 
 
+def model_from_session(attachments, metadata) -> CameraModel | None:
+    """The camera model of a recorded session: its `camera_model.json` attachment, else the
+    `camera_model` session metadata, else the virtual camera's for a session whose pipeline source
+    was `sim` (recordings made before the model was recorded), else None.
+
+    `attachments`: (name, media type, data) tuples; `metadata`: the `softtwin.session` record."""
+    for name, _media, data in attachments:
+        if name == ATTACHMENT_NAME:
+            return CameraModel.from_json(data, source=f"attachment {ATTACHMENT_NAME}")
+    text = metadata.get("camera_model")
+    if text:
+        return CameraModel.from_json(text, source="session metadata camera_model")
+    try:
+        pipeline = json.loads(metadata.get("pipeline", "{}"))
+    except ValueError:
+        return None
+    if isinstance(pipeline, dict) and pipeline.get("source") == "sim":
+        return CameraModel.for_sim()
+    return None
+
+
 def _board_corners(image_or_corners, board: BoardSpec) -> np.ndarray:
     n = board.cols * board.rows
     if isinstance(image_or_corners, (str, Path)):

@@ -1,0 +1,54 @@
+"""A demo recording holds footage/markers_mm and its camera model, and the mm truth from footage
+matches the virtual actuator's exact truth at the same stamps."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from softtwin.bench.ports import free_port
+from softtwin.camera.model import ATTACHMENT_NAME, CameraModel, model_from_session
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
+from st_helpers import run_softtwin
+
+pytestmark = pytest.mark.e2e
+
+
+def test_demo_records_markers_mm_and_the_camera_model(tmp_path):
+    model, _ = ensure_model(load_profile("bellows-finger"), tmp_path / "m.onnx", n=300, say=lambda _m: None)
+    rec = tmp_path / "demo.mcap"
+    r = run_softtwin("demo", "--duration", "3", "--mesh-vertices", "1000", "--model", str(model), "--robot", "fmm",
+                     "-o", str(rec), "--json", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                     cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    with open(rec, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        attachments = [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        truth, footage = {}, {}
+        for _s, channel, _m, msg in reader.iter_decoded_messages(topics=["softtwin/fmm/truth/markers",
+                                                                          "softtwin/fmm/footage/markers_mm"]):
+            t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            pos = np.asarray(msg.positions).reshape(-1, msg.dims)[:, :2]
+            (truth if channel.topic.endswith("truth/markers") else footage)[t] = (list(msg.ids), pos, msg)
+    assert ATTACHMENT_NAME in [a[0] for a in attachments]
+    cam = model_from_session(attachments, meta["softtwin.session"])
+    np.testing.assert_allclose(cam.tvec_mm, CameraModel.for_sim().tvec_mm)
+    assert CameraModel.from_json(meta["softtwin.session"]["camera_model"]).origin == "sim"
+    assert len(footage) >= 60        # about 30 frames/s for 3 s
+    errors = []
+    for t, (ids, pos, msg) in footage.items():
+        assert msg.units == "mm" and msg.dims == 3 and msg.source == "footage" and ids == list(range(6))
+        assert t in truth                     # the camera frame's stamp is a sensor sample's stamp
+        errors.append(np.linalg.norm(pos - truth[t][1], axis=1))
+    errors = np.concatenate(errors)
+    print(f"demo: footage/markers_mm vs truth/markers over {len(footage)} frames: mean {errors.mean():.4f} mm, "
+          f"p95 {np.percentile(errors, 95):.4f} mm, max {errors.max():.4f} mm")
+    assert errors.mean() < 0.15
+    stages = {s["stage"]: s for s in json.loads(r.stdout)["stages"]}
+    assert stages["footage"]["out"] == len(footage)
