@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 from softtwin.bench.ports import free_port
@@ -28,3 +31,21 @@ def bus_flags(listen: str | None = None, connect: str | None = None) -> list[str
 def run_softtwin(*args: str, timeout: float = 120, cwd: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(softtwin_cmd(*args), capture_output=True, text=True, timeout=timeout, cwd=cwd,
                           env=dict(os.environ))
+
+
+RERUN = shutil.which("rerun")
+CHUNK_LINE = re.compile(r"^Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - ", re.M)
+
+
+def rrd_rows(path: Path) -> tuple[Counter, Counter, dict[str, set[str]]]:
+    """(temporal rows, static rows, data columns) per entity, from `rerun rrd print -vv`."""
+    out = subprocess.run([RERUN, "rrd", "print", "-vv", str(path)], capture_output=True, text=True,
+                         check=True, timeout=60).stdout
+    temporal, static, columns = Counter(), Counter(), {}
+    starts = [m for m in CHUNK_LINE.finditer(out)]
+    for i, m in enumerate(starts):
+        block = out[m.end(): starts[i + 1].start() if i + 1 < len(starts) else len(out)]
+        rows, entity = int(m.group(1)), m.group(2)
+        (temporal if "kind: index" in block else static)[entity] += rows
+        columns.setdefault(entity, set()).update(re.findall(r"component: (\S+)", block))
+    return temporal, static, columns

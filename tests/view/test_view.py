@@ -16,26 +16,10 @@ from softtwin.keys import parse_data_key
 from softtwin.bench.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
+from st_helpers import CHUNK_LINE, rrd_rows
 
 RERUN = shutil.which("rerun")
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
-
-_CHUNK = re.compile(r"^Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - ", re.M)
-
-
-def rrd_rows(path: Path) -> tuple[Counter, Counter, dict[str, set[str]]]:
-    """(temporal rows, static rows, data columns) per entity, from `rerun rrd print -vv`."""
-    out = subprocess.run([RERUN, "rrd", "print", "-vv", str(path)], capture_output=True, text=True,
-                         check=True, timeout=60).stdout
-    temporal, static, columns = Counter(), Counter(), {}
-    starts = [m for m in _CHUNK.finditer(out)]
-    for i, m in enumerate(starts):
-        block = out[m.end(): starts[i + 1].start() if i + 1 < len(starts) else len(out)]
-        rows, entity = int(m.group(1)), m.group(2)
-        (temporal if "kind: index" in block else static)[entity] += rows
-        columns.setdefault(entity, set()).update(re.findall(r"component: (\S+)", block))
-    return temporal, static, columns
-
 
 @pytest.fixture(scope="module")
 def demo_recording(tmp_path_factory) -> Path:
@@ -128,7 +112,7 @@ def test_timelines_are_recording_times(demo_recording, tmp_path):
         tl.close()
     out = subprocess.run([RERUN, "rrd", "print", "-vvv", str(rrd)], capture_output=True, text=True,
                          check=True, timeout=60).stdout
-    starts = list(_CHUNK.finditer(out))
+    starts = list(CHUNK_LINE.finditer(out))
     header = re.compile(r"index_name: (\w+)")
     seen = set()
     for i, m in enumerate(starts):

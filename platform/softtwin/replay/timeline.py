@@ -206,6 +206,31 @@ class Timeline:
         return ReplaySample(found.log_time, found.publish_time, ch.topic, found.data, ch.encoding, attachment,
                             found.sequence)
 
+    def session_metadata(self) -> dict[str, str]:
+        """The session metadata record of the first file that has one ({} if none or unreadable)."""
+        for f in self.files:
+            try:
+                for record in f.reader.iter_metadata():
+                    if record.name == layout.SESSION_METADATA:
+                        return dict(record.metadata)
+            except Exception:
+                continue
+        return {}
+
+    def attachments(self) -> list[tuple[str, str, bytes]]:
+        """(name, media type, data) of every attachment, once each (splits repeat them)."""
+        out, seen = [], set()
+        for f in self.files:
+            try:
+                for att in f.reader.iter_attachments():
+                    ident = (att.name, len(att.data), hash(bytes(att.data)))
+                    if ident not in seen:
+                        seen.add(ident)
+                        out.append((att.name, att.media_type, bytes(att.data)))
+            except Exception:
+                continue
+        return out
+
     def close(self) -> None:
         for f in self.files:
             f.close()

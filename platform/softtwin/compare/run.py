@@ -1,0 +1,182 @@
+"""One comparison run: choose the streams, align them, compute the errors, keep the notes.
+
+What is compared with what:
+- the reconstruction: `markers` (live) or `reprocessed/markers` (a new model run offline),
+  with the spline the shape stage recorded for the same stamps;
+- the truth: `truth/markers` (the virtual actuator's exact markers), `footage/markers_mm`
+  (markers extracted from the camera frames, on the board plane), or a video file given on
+  the command line, aligned by an offset given or estimated from the motion;
+- optionally a control: the same model fed shuffled inputs.
+Nothing missing is fatal: each gap becomes a note in the report and the rest is still done.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from softtwin.compare.align import OffsetEstimate, interpolate_at
+from softtwin.compare.metrics import Comparison, compare_markers
+from softtwin.compare.tracks import (PREDICTION_STREAMS, TRUTH_STREAMS, CompareError, MarkerTrack, RecordingTracks,
+                                     SplineTrack)
+from softtwin.ids import validate_robot_id
+
+TRUTH_CHOICES = ("auto", "sim", "footage", "video")
+_TRUTH_STREAM = {"sim": "truth/markers", "footage": "footage/markers_mm"}
+
+
+@dataclass(frozen=True)
+class CompareOptions:
+    robot: str | None = None
+    prediction: str = "auto"
+    truth: str = "auto"
+    video: Path | None = None
+    video_offset_s: float | None = None
+    auto_offset: bool = False
+    max_offset_s: float = 30.0
+    camera_model: Path | None = None
+    control: bool = False
+    control_seed: int = 0
+    model: Path | None = None
+    profile: str | None = None
+    max_gap_ms: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.robot is not None:
+            validate_robot_id(self.robot)
+        if self.prediction not in ("auto",) + PREDICTION_STREAMS:
+            raise ValueError(f"--prediction must be one of auto, {', '.join(PREDICTION_STREAMS)}")
+        if self.truth not in TRUTH_CHOICES:
+            raise ValueError(f"--truth must be one of {', '.join(TRUTH_CHOICES)}")
+        if self.video is None and (self.video_offset_s is not None or self.auto_offset):
+            raise ValueError("--video-offset and --auto-offset need --video")
+        if self.video is not None and self.video_offset_s is not None and self.auto_offset:
+            raise ValueError("give either --video-offset or --auto-offset, not both")
+        if self.truth == "video" and self.video is None:
+            raise ValueError("--truth video needs --video")
+        if not self.max_gap_ms > 0 or not self.max_offset_s > 0:
+            raise ValueError("--max-gap-ms and --max-offset must be positive")
+        if self.video_offset_s is not None and not np.isfinite(self.video_offset_s):
+            raise ValueError("--video-offset must be a finite number of seconds")
+
+
+@dataclass
+class CompareResult:
+    robot: str
+    prediction: str
+    truth: str
+    comparisons: list[Comparison] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    offset: OffsetEstimate | None = None
+    video_offset_s: float | None = None
+    tracks: RecordingTracks | None = None
+    control_permutation: list[int] | None = None
+    video_frames: dict = field(default_factory=dict)
+
+    @property
+    def main(self) -> Comparison | None:
+        return self.comparisons[0] if self.comparisons else None
+
+
+def pick_prediction(tracks: RecordingTracks, choice: str) -> MarkerTrack:
+    if choice != "auto":
+        if choice not in tracks.markers:
+            raise CompareError(f"no {choice} stream for robot {tracks.robot} in this recording")
+        return tracks.markers[choice]
+    for name in ("reprocessed/markers", "markers"):
+        if name in tracks.markers and len(tracks.markers[name]):
+            return tracks.markers[name]
+    raise CompareError(f"no reconstruction (markers) for robot {tracks.robot} in this recording: nothing to compare")
+
+
+def spline_for(tracks: RecordingTracks, prediction: str) -> SplineTrack | None:
+    name = "reprocessed/spline" if prediction.startswith("reprocessed/") else "spline"
+    return tracks.splines.get(name)
+
+
+def pair(label: str, pred: MarkerTrack, truth: MarkerTrack, splines: SplineTrack | None,
+         max_gap_ns: int) -> Comparison:
+    """Errors of `pred` at each truth instant (interpolated between its neighbours)."""
+    common = np.intersect1d(pred.ids, truth.ids)
+    if len(common) == 0:
+        raise CompareError(f"{pred.stream} and {truth.stream} have no marker id in common "
+                           f"({list(pred.ids)} vs {list(truth.ids)})")
+    pc = np.searchsorted(pred.ids, common)
+    tc = np.searchsorted(truth.ids, common)
+    at = interpolate_at(pred.t_ns, pred.points_mm[:, pc], truth.t_ns, max_gap_ns)
+    ok = np.isfinite(at).any(axis=(1, 2))
+    t_ns = truth.t_ns[ok]
+    curves = None
+    if splines is not None and len(splines):
+        idx = np.clip(np.searchsorted(splines.t_ns, t_ns), 0, len(splines) - 1)
+        prev = np.clip(idx - 1, 0, len(splines) - 1)
+        use_prev = np.abs(splines.t_ns[prev] - t_ns) < np.abs(splines.t_ns[idx] - t_ns)
+        idx = np.where(use_prev, prev, idx)
+        close = np.abs(splines.t_ns[idx] - t_ns) <= max_gap_ns
+        curves = [splines.points_mm[i] if c else None for i, c in zip(idx, close)]
+    return compare_markers(label, t_ns, common, at[ok], truth.points_mm[ok][:, tc], curves)
+
+
+def pick_truth(tracks: RecordingTracks, choice: str, notes: list[str]) -> MarkerTrack | None:
+    if choice in _TRUTH_STREAM:
+        stream = _TRUTH_STREAM[choice]
+        track = tracks.markers.get(stream)
+        if track is None or not len(track):
+            notes.append(f"no {stream} stream in the recording (--truth {choice})")
+            return None
+        return track
+    for stream in TRUTH_STREAMS:
+        track = tracks.markers.get(stream)
+        if track is not None and len(track):
+            return track
+    if tracks.footage_px_frames:
+        notes.append(f"{tracks.footage_px_frames} footage marker sets are in pixels only (no camera model when "
+                     "recorded): give --video with --camera-model, or record with a camera model")
+    notes.append("no truth stream (truth/markers or footage/markers_mm) in the recording: no errors to report")
+    return None
+
+
+def run_compare(sources: list[Path], options: CompareOptions, progress: bool = False,
+                say=lambda _m: None) -> CompareResult:
+    from softtwin.compare.tracks import load_tracks
+
+    tracks = load_tracks(sources, options.robot, keep_sensors=options.control, progress=progress)
+    pred = pick_prediction(tracks, options.prediction)
+    splines = spline_for(tracks, pred.stream)
+    result = CompareResult(robot=tracks.robot, prediction=pred.stream, truth="", tracks=tracks)
+    for reason, n in sorted(tracks.skipped.items()):
+        result.notes.append(f"skipped {n} messages: {reason}")
+    if splines is None:
+        result.notes.append("no spline recorded: the curve distance uses the spline through the predicted markers")
+    max_gap_ns = int(options.max_gap_ms * 1e6)
+    truth: MarkerTrack | None = None
+    if options.video is not None:
+        from softtwin.compare.video import video_truth
+
+        truth = video_truth(options, tracks, pred, result, say=say)
+    else:
+        truth = pick_truth(tracks, options.truth, result.notes)
+    if truth is None:
+        return result
+    result.truth = truth.stream
+    say(f"compare: {pred.stream} ({len(pred)}) against {truth.stream} ({len(truth)})")
+    main = pair(pred.stream, pred, truth, splines, max_gap_ns)
+    if len(main.t_ns) == 0:
+        result.notes.append(f"no {truth.stream} sample lies within {options.max_gap_ms:g} ms of a reconstruction: "
+                            "check the offset or the robot")
+    result.comparisons.append(main)
+    if options.control:
+        from softtwin.compare.control import recording_profile, shuffled_control
+
+        try:
+            profile = recording_profile(tracks, options.profile)
+            control = shuffled_control(tracks, profile, options.model, options.control_seed)
+        except CompareError as exc:
+            result.notes.append(f"no shuffled control: {exc}")
+        else:
+            result.comparisons.append(pair("control: shuffled inputs", control.markers, truth, control.splines,
+                                           max_gap_ns))
+            result.control_permutation = [int(i) for i in control.permutation]
+    return result
