@@ -107,3 +107,12 @@ def test_runner_wiring(tmp_path):
         camera_model_of(PipelineConfig(source="none", camera_model=str(tmp_path / "missing.json")))
     with pytest.raises(ValueError, match="MmConfig"):
         FootageCore(camera_model=CameraModel.for_sim())
+
+
+def test_mm_bench_figures():
+    from softtwin.footage.bench import run_mm_bench
+
+    r = run_mm_bench(seconds=0.05, n_frames=20)
+    assert r["frames"] == r["frames_in_mm"] == 20
+    assert r["conversion_fps"] > 0 and r["step_with_mm_fps"] > 0 and r["step_pixels_only_fps"] > 0
+    assert 0 < r["mean_error_mm"] < 0.1

@@ -36,6 +36,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pipe.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
     pipe.add_argument("--skin-vertices", type=int, default=100_000)
     pipe.add_argument("--json", action="store_true")
+    view = sub.add_parser("view", help="softtwin view --save of a 10-minute demo recording vs its duration; pipeline "
+                          "latency with and without a live viewer logging the 100 k mesh at 30 Hz")
+    view.add_argument("--minutes", type=float, default=10.0, help="length of the generated recording (default 10)")
+    view.add_argument("--recording", type=Path, default=None,
+                      help="convert this recording (generated here first when the file does not exist)")
+    view.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    view.add_argument("--parts", default="convert,live", help="convert, live or both (default)")
+    view.add_argument("--phase-seconds", type=float, default=10.0, help="each live phase (default 10)")
+    view.add_argument("--rounds", type=int, default=3, help="live phases without/with the viewer (default 3 each)")
+    view.add_argument("--rate", type=float, default=120.0, metavar="HZ",
+                      help="sensor rate of the live part (default 120: the skin stage then emits every 4th, 30 Hz)")
+    view.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
                 r = results[size]
                 print(f"footage markers {size}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms, "
                       f"target {r['target_fps']:.0f}) on one thread")
+            mm = results["mm"]
+            print(f"footage markers in mm (640x480): conversion {mm['conversion_fps']:.0f} frames/s "
+                  f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
+                  f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
+                  f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, max {mm['max_error_mm']:.4f}")
         return 0
     elif args.bench == "skinning":
         from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
@@ -70,6 +87,14 @@ def run(args: argparse.Namespace) -> int:
             print(skinning_table(results))
             print(f"shape (spline + bones): {json.dumps(shape)}")
             print(f"plot: {args.plot}")
+        return 0
+    elif args.bench == "view":
+        from softtwin.bench.view import format_view_bench, run_view_bench
+        results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
+                                 parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
+                                 phase_s=args.phase_seconds, rounds=args.rounds, rate_hz=args.rate,
+                                 say=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(results, indent=2) if args.json else format_view_bench(results))
         return 0
     elif args.bench == "pipeline":
         from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench

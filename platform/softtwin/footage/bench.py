@@ -55,9 +55,62 @@ def run_footage_bench(seconds: float = 1.0) -> dict:
                         "markers_per_frame": round(markers / n, 2), "target_fps": TARGETS_FPS[key],
                         "meets_target": fps >= TARGETS_FPS[key]}
         out["threads"] = 1
+        out["mm"] = run_mm_bench(seconds, n_frames=max(30, int(300 * min(1.0, seconds))))
         return out
     finally:
         cv2.setNumThreads(threads)
+
+
+def run_mm_bench(seconds: float = 1.0, n_frames: int = 300) -> dict:
+    """The footage stage in mm on virtual-camera JPEG frames (640x480): frames/s of the pixel -> mm
+    conversion with id assignment alone and of the whole step with and without it, and the mean
+    error of the markers in mm against the actuator's exact truth over `n_frames` frames."""
+    from softtwin.camera.model import CameraModel
+    from softtwin.footage.stage import FootageCore, MmConfig
+    from softtwin.msgs import header
+    from softtwin.profiles.profile import load_profile
+    from softtwin.sim.actuator import VirtualActuator
+    from softtwin.sim.camera import CameraRenderer, encode_jpeg
+
+    profile = load_profile("bellows-finger")
+    actuator = VirtualActuator(profile, seed=1)
+    cam = CameraRenderer(seed=1)
+    msgs, truth = [], []
+    for k in range(n_frames * 3):
+        s = actuator.step_auto(0.01, t_ns=k * 10_000_000)
+        if k % 3 == 0:
+            msgs.append({"header": header(s.t_ns, "camera"), "format": "jpeg",
+                         "data": encode_jpeg(cam.render_sample(s).image, 90)})
+            truth.append(np.asarray(s.markers_mm))
+    core = FootageCore(camera_model=CameraModel.for_sim(), mm=MmConfig.from_profile(profile))
+    errors, px = [], []
+    for m, t in zip(msgs, truth):
+        out = core.step(m)
+        px.append(np.asarray(out["footage/markers"]["positions"]).reshape(-1, 2))
+        if "footage/markers_mm" in out:
+            pos = np.asarray(out["footage/markers_mm"]["positions"]).reshape(-1, 3)[:, :2]
+            errors.append(np.linalg.norm(pos - t, axis=1))
+    errors = np.concatenate(errors) if errors else np.full(1, np.nan)
+
+    def rate(fn, items) -> float:
+        n, t0 = 0, time.perf_counter()
+        while True:
+            fn(items[n % len(items)])
+            n += 1
+            el = time.perf_counter() - t0
+            if el >= seconds and n >= 10:
+                return n / el
+
+    frames_in_mm = int(core.counters.out_mm)
+    hdr = msgs[0]["header"]
+    conv_fps = rate(lambda p: core._markers_mm((480, 640), p, hdr), px)
+    step_mm_fps = rate(core.step, msgs)
+    step_px_fps = rate(FootageCore().step, msgs)
+    return {"conversion_fps": round(conv_fps, 1), "conversion_us": round(1e6 / conv_fps, 1),
+            "step_with_mm_fps": round(step_mm_fps, 1), "step_pixels_only_fps": round(step_px_fps, 1),
+            "frames": len(msgs), "frames_in_mm": frames_in_mm,
+            "mean_error_mm": round(float(errors.mean()), 4), "p95_error_mm": round(float(np.percentile(errors, 95)), 4),
+            "max_error_mm": round(float(errors.max()), 4)}
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
   true markers and the spline projected over it: ``/camera/<r>/markers``,
   ``/camera/<r>/truth/markers``, ``/camera/<r>/spline`` (Points2D / LineStrips2D, pixels)
 - ``/camera/<r>/footage/markers``: Points2D, markers extracted from the frames (pixels)
+- ``/world/<r>/footage/markers_mm``: Points3D, the same markers on the bending plane (mm)
 - ``/signals/sensors/<r>``: Scalars, one series per sensor channel
 - ``/signals/error/<r>/markers``: Scalars, per-marker distance (mm) between prediction and
   truth of the same header stamp, logged when the second of the pair arrives
@@ -125,7 +126,7 @@ class Converter:
             "sensors/raw": self._sensors, "markers": self._markers, "truth/markers": self._markers,
             "spline": self._spline, "armature": self._armature, "truth/armature": self._armature,
             "mesh": self._mesh, "mesh/topology": self._topology, "camera/image": self._camera,
-            "footage/markers": self._footage,
+            "footage/markers": self._footage, "footage/markers_mm": self._footage_mm,
         }
         self._coords_logged = False
 
@@ -232,6 +233,14 @@ class Converter:
         self._style(path, rr.Points2D.from_fields(colors=FOOTAGE_COLOR, radii=3.0))
         self._log(path, rr.Points2D(pts, labels=[str(i) for i in np.asarray(msg["ids"])]
                                     if len(msg["ids"]) == len(pts) else None))
+
+    def _footage_mm(self, robot, infix, stream, msg) -> None:
+        """Markers from the frames on the bending plane (base frame, mm): beside the others in 3D."""
+        pts = _xyz(msg["positions"], msg["dims"])
+        ids = np.asarray(msg["ids"], dtype=np.int64)
+        path = f"/world/{robot}/{infix}footage/markers_mm"
+        self._style(path, rr.Points3D.from_fields(colors=FOOTAGE_COLOR, radii=1.2))
+        self._log(path, rr.Points3D(pts, labels=[str(i) for i in ids] if len(ids) == len(pts) else None))
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
         pend = self._pending.setdefault((robot, infix), OrderedDict())
