@@ -1,7 +1,7 @@
 """One MQTT connection (paho 2.x): credentials, TLS, last-will, reconnect with backoff, no backlog.
 
-paho's network thread reconnects on its own (exponential backoff, capped at `reconnect_max_s`, 1 s
-by default so the link is back within about a second of the broker's return). Publishing is gated on
+paho's network thread reconnects on its own (exponential backoff, capped at `reconnect_max_s`, 0.5 s
+by default so the link is back within about half a second of the broker's return). Publishing is gated on
 our own connected flag: a QoS 0 publish while disconnected is dropped and counted, never queued
 (paho would otherwise queue it and flush a stale backlog after the reconnect). What must be there
 after every (re)connect, the retained rig and status, comes from `on_connect_messages` each time.
@@ -67,7 +67,7 @@ class MqttConfig:
     mqtt_version: str = "3.1.1"
     keepalive_s: int = 30
     reconnect_min_s: float = 0.1
-    reconnect_max_s: float = 1.0
+    reconnect_max_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mqtt_version not in MQTT_VERSIONS:
