@@ -43,6 +43,9 @@ STREAMS: tuple[Stream, ...] = (
     Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 100.0, doc="markers extracted from footage or simulation"),
     Stream("truth/armature", "softtwin_msgs/msg/ArmaturePose", 100.0, doc="bone poses of the virtual actuator"),
     Stream("footage/markers", "softtwin_msgs/msg/MarkerSet", 30.0, doc="markers extracted from camera frames (px)"),
+    Stream("camera/radius", "softtwin_msgs/msg/Curvature", 30.0, doc="radius of curvature measured in camera frames"),
+    Stream("radius", "softtwin_msgs/msg/Curvature", 10.0, doc="radius of curvature predicted by a learned state model"),
+    Stream("truth/radius", "softtwin_msgs/msg/Curvature", 10.0, doc="radius of curvature of the emulated actuator"),
     Stream("footage/markers_mm", "softtwin_msgs/msg/MarkerSet", 30.0,
            doc="markers from camera frames on the bending plane (base frame, mm, dims 3, profile ids)"),
 )

@@ -9,6 +9,7 @@ find_package(std_msgs REQUIRED)
 # Every file in msg/ must be listed here (a test checks it).
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ArmaturePose.msg"
+  "msg/Curvature.msg"
   "msg/MarkerSet.msg"
   "msg/MeshTopology.msg"
   "msg/MeshVertices.msg"

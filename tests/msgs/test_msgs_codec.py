@@ -15,7 +15,7 @@ from softtwin.msgs import MessageError
 
 SHIPPED = [
     msgs.SENSOR_FRAME, msgs.MARKER_SET, msgs.SPLINE, msgs.ARMATURE_POSE, msgs.MESH_VERTICES,
-    msgs.MESH_TOPOLOGY, msgs.STAGE_DIAGNOSTICS, msgs.COMPRESSED_IMAGE, msgs.HEADER, msgs.TIME,
+    msgs.MESH_TOPOLOGY, msgs.STAGE_DIAGNOSTICS, msgs.CURVATURE, msgs.COMPRESSED_IMAGE, msgs.HEADER, msgs.TIME,
 ]
 
 

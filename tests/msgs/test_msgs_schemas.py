@@ -29,6 +29,8 @@ EXPECTED_FIELDS = {
     "ArmaturePose": ["std_msgs/Header header", "string[] bone_names", "int32[] parent_indices",
                      "bool relative_to_parent", "float64[] positions_mm", "float64[] orientations_xyzw",
                      "string[] parameter_names", "float64[] parameters", "uint32[] free_parameter_indices"],
+    "Curvature": ["std_msgs/Header header", "string source", "uint8 status", "float64 radius_mm",
+                  "float64 curvature_per_mm", "float64 residual_mm", "uint32 point_count", "float64[] centre_px"],
     "MeshVertices": ["std_msgs/Header header", "string mesh_id", "uint32 vertex_count", "float32[] positions_mm"],
     "MeshTopology": ["std_msgs/Header header", "string mesh_id", "uint32 vertex_count", "uint32[] triangle_indices",
                      "float32[] rest_positions_mm"],

@@ -25,12 +25,13 @@ ARMATURE_POSE = "softtwin_msgs/msg/ArmaturePose"
 MESH_VERTICES = "softtwin_msgs/msg/MeshVertices"
 MESH_TOPOLOGY = "softtwin_msgs/msg/MeshTopology"
 STAGE_DIAGNOSTICS = "softtwin_msgs/msg/StageDiagnostics"
+CURVATURE = "softtwin_msgs/msg/Curvature"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 HEADER = "std_msgs/msg/Header"
 TIME = "builtin_interfaces/msg/Time"
 
 __all__ = [
-    "ARMATURE_POSE", "CDR_ENCODING_PREFIX", "COMPRESSED_IMAGE", "DecodeError", "HEADER",
+    "ARMATURE_POSE", "CDR_ENCODING_PREFIX", "COMPRESSED_IMAGE", "CURVATURE", "DecodeError", "HEADER",
     "MARKER_SET", "MESH_TOPOLOGY", "MESH_VERTICES", "MessageCodec", "MessageDef", "MessageError",
     "SENSOR_FRAME", "SPLINE", "STAGE_DIAGNOSTICS", "SchemaError", "SchemaRegistry", "TIME",
     "header", "header_ns", "normalize_type_name", "schemas_root", "stamp_from_ns", "stamp_to_ns",
