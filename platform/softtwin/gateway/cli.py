@@ -35,6 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mqtt-version", choices=tuple(MQTT_VERSIONS), default="3.1.1")
     p.add_argument("--profile", default="bellows-finger", help="profile of the robots' rig (name or TOML file)")
     p.add_argument("--rig-vertices", type=int, default=None, help="vertices of the served rig (default: the profile's)")
+    p.add_argument("--websocket", type=int, default=None, metavar="PORT",
+                   help="also serve the poses on ws://HOST:PORT/ws and the WebXR page over HTTP (0: a free port)")
+    p.add_argument("--websocket-host", default="127.0.0.1",
+                   help="address the WebSocket endpoint binds to (default 127.0.0.1, this machine only)")
+    p.add_argument("--webxr-dir", type=Path, default=None, metavar="DIR",
+                   help="folder of the WebXR page served at / (default: the page installed with softtwin)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     add_bus_arguments(p)
 
@@ -46,6 +52,22 @@ def _mqtt_config(args: argparse.Namespace) -> MqttConfig:
         raise MqttConfigError("--password-file needs --username")
     return MqttConfig(host=host, port=port, username=args.username, password=password, tls=tls or args.tls,
                       cafile=args.cafile, mqtt_version=args.mqtt_version)
+
+
+def _start_fanout(args: argparse.Namespace):
+    """The WebSocket endpoint if asked for (None otherwise), started; ValueError if it cannot listen."""
+    if args.websocket is None:
+        return None
+    from softtwin.gateway.websocket import FanoutError, WebSocketFanout
+
+    if args.webxr_dir is not None and not (args.webxr_dir / "index.html").is_file():
+        raise ValueError(f"--webxr-dir {args.webxr_dir} has no index.html")
+    try:
+        fanout = WebSocketFanout(args.websocket_host, args.websocket, args.webxr_dir, {})
+        fanout.start()
+    except FanoutError as exc:
+        raise ValueError(str(exc)) from None
+    return fanout
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,9 +90,17 @@ def run(args: argparse.Namespace) -> int:
     def link_factory(robot, will, on_connect):
         return MqttLink(mqtt_config, f"softtwin-gw-{gateway_id}-{robot}", will=will, on_connect_messages=on_connect)
 
+    try:
+        fanout = _start_fanout(args)
+    except ValueError as exc:
+        session.close()
+        return fail(str(exc))
     stop = stop_event_on_signals()
-    node = GatewayNode(session, config, rig, SchemaRegistry.default(), link_factory)
+    node = GatewayNode(session, config, rig, SchemaRegistry.default(), link_factory, fanout=fanout)
     which = ", ".join(config.robots) if config.robots else "every robot"
+    if fanout is not None:
+        print(f"websocket ws://{fanout.host}:{fanout.port}/ws, WebXR page http://{fanout.host}:{fanout.port}/",
+              file=sys.stderr, flush=True)
     print(f"gateway {gateway_id}: softtwin/*/armature ({which}) -> {args.broker} as {args.format}, "
           f"max {args.max_rate:g} Hz per robot; Ctrl-C to stop", file=sys.stderr, flush=True)
     deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -79,5 +109,8 @@ def run(args: argparse.Namespace) -> int:
             break
     summary = node.close()
     session.close()
+    if fanout is not None:
+        summary["websocket"] = vars(fanout.stats())
+        fanout.close()
     print(json.dumps(summary), flush=True)
     return 0

@@ -48,6 +48,7 @@ class Link(Protocol):
 
 class Fanout(Protocol):
     def publish(self, topic: str, payload: bytes | str, retain: bool = False) -> None: ...
+    def add_file(self, url_path: str, data: bytes, content_type: str) -> None: ...
 
 
 LinkFactory = Callable[[str, Message, Callable[[], list[Message]]], Link]  # robot, will, on-connect messages
@@ -151,6 +152,7 @@ class GatewayNode:
             self._diag_pubs[name] = StreamPublisher(self._session, keys.diag_key(name, STAGE), keys.DIAG_TYPE,
                                                     self._registry)
             if self._fanout is not None:
+                self._fanout.add_file(self.rig.glb_path(name), self.rig.glb, "model/gltf-binary")
                 self._fanout.publish(topic(name, "rig"), self.rig.rig_payload(name), retain=True)
                 self._fanout.publish(topic(name, "status"), self._status(name, True), retain=True)
             link.start()
