@@ -260,6 +260,7 @@ def test_garbage_on_a_softtwin_key_is_counted_not_fatal(tmp_path):
     (["--live", "some.mcap"], "not both"),
     ([], "or --live"),
     (["--live", "--max-mesh-hz", "0"], "--max-mesh-hz"),
+    (["--live", "--save", "x.rrd", "--nice", "40"], "--nice"),
     (["--live", "--serve", "--web-port", "70000"], "--web-port"),
     (["--live"], "no display"),  # no --save/--serve and no display: the native viewer cannot be spawned
 ])

@@ -97,6 +97,26 @@ class IngestQueue:
             return sum(self.replaced.values()) + sum(self.dropped_full.values())
 
 
+class MeshBudget:
+    """At most `rate_hz` frames per second on average (a token bucket holding `burst` frames), so frames
+    arriving at exactly the limit with a little jitter pass, where a minimum gap would drop every other one."""
+
+    def __init__(self, rate_hz: float, burst: float = 2.0) -> None:
+        self._rate_per_ns = rate_hz / 1e9
+        self._burst = burst
+        self._tokens = 1.0
+        self._last_ns: int | None = None
+
+    def take(self, t_ns: int) -> bool:
+        if self._last_ns is not None:
+            self._tokens = min(self._burst, self._tokens + max(0, t_ns - self._last_ns) * self._rate_per_ns)
+        self._last_ns = t_ns
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
 class LiveViewer:
     """Subscribes to the data keys, queues, and logs on one thread through `converter.add_message`."""
 
@@ -107,8 +127,7 @@ class LiveViewer:
         self._session = session
         self._clock_ns = clock_ns
         self.queue = IngestQueue(config.queue_max_messages)
-        self._mesh_period_ns = int(1e9 / config.max_mesh_hz)
-        self._last_mesh_ns: dict[str, int] = {}
+        self._mesh_budget: dict[str, MeshBudget] = {}
         self._lock = threading.Lock()
         self.received: Counter = Counter()
         self.decimated: Counter = Counter()
@@ -134,11 +153,9 @@ class LiveViewer:
         with self._lock:
             self.received[key] += 1
             if stream in MESH_STREAMS:
-                last = self._last_mesh_ns.get(key)
-                if last is not None and t_ns - last < self._mesh_period_ns:
+                if not self._mesh_budget.setdefault(key, MeshBudget(self.config.max_mesh_hz)).take(t_ns):
                     self.decimated[key] += 1
                     return
-                self._last_mesh_ns[key] = t_ns
                 if parsed[0] not in self._robots_with_topology:
                     self._need_topology.setdefault(parsed[0], 0.0)
             elif stream == TOPOLOGY:

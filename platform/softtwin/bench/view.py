@@ -1,0 +1,342 @@
+"""`softtwin bench view`: the Rerun viewer's two speed targets, measured.
+
+a. **convert**: `softtwin view REC.mcap --save out.rrd` of a demo-like recording of `minutes`
+   (10 by default) must take less wall time than the recording lasts. The recording is made
+   fast, not in real time: the virtual actuator is stepped through the real stage cores
+   (`runner.make_core`: ffnn, shape, skin, footage) into a `SessionWriter`, with the demo's
+   streams and rates: sensors, truth markers and armature at the profile's rate, markers,
+   spline, armature, the 10 k-vertex mesh at its rate limit (mesh topology once), camera JPEG
+   frames at 30 fps with the footage stage's markers, and per-stage diagnostics once a second
+   (sample time). Then the conversion runs as a separate `softtwin view` process and is timed.
+b. **live**: the pipeline's sensor-to-armature latency with and without a live viewer, in one
+   run. `softtwin stage ffnn|shape|skin` as processes (the skin at 100 k vertices, mesh at 30 Hz),
+   sensor frames fed from this process and the armature subscribed here, as `softtwin bench
+   pipeline` (c) does; phases alternate between no viewer and `softtwin view --live --save`
+   (connected to every process) logging everything, the 100 k mesh included. Reported: latency
+   p50/p99 of each condition, their ratio (target: at most 1.2), the viewer's achieved mesh rate,
+   its drops and its CPU use.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+# ---------------------------------------------------------------------------------------------- (a)
+def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_name: str = "bellows-finger",
+                            robot: str = "f1", mesh_vertices: int = 10_000, camera_fps: float = 30.0,
+                            seed: int = 0, progress: bool = True) -> dict:
+    """A demo-like recording of `minutes` of sample time, as fast as the cores run (see module doc)."""
+    from tqdm import tqdm
+
+    from softtwin import keys
+    from softtwin.bus.attachment import seq_attachment
+    from softtwin.bus.diagnostics import StageCounters
+    from softtwin.msgs import SchemaRegistry, header
+    from softtwin.pipeline.runner import STAGES, PipelineConfig, make_core
+    from softtwin.pipeline.sources import sensor_frame, truth_messages
+    from softtwin.profiles import load_profile
+    from softtwin.record.writer import Received, SessionWriter, WriterConfig
+    from softtwin.sim.actuator import VirtualActuator
+    from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
+
+    profile = load_profile(profile_name)
+    reg = SchemaRegistry.default()
+    config = PipelineConfig(source="sim", model_path=Path(model), mesh_vertices=mesh_vertices,
+                            camera_fps=camera_fps, seed=seed)
+    cores = {name: make_core(name, profile, config) for name in STAGES}
+    counters = {name: StageCounters(name, robot) for name in STAGES}
+    meta = {"profile": profile.name, "robot": robot, "generator": "softtwin bench view",
+            "pipeline": json.dumps({"source": "sim", "model": str(model), "mesh_vertices": mesh_vertices})}
+    writer = SessionWriter(WriterConfig(output=path, fsync=False), reg, str(uuid.uuid4()), meta)
+    seqs: dict[str, int] = {}
+    encodings: dict[str, tuple[str, str]] = {}
+    t0 = 1_800_000_000_000_000_000
+    rate_hz = profile.sensor_rate_hz
+    n = int(round(minutes * 60 * rate_hz))
+    dt_ns = int(1e9 / rate_hz)
+    clock_start = time.perf_counter_ns()
+
+    def emit(stream: str, message: dict, t_sample_ns: int, log_ns: int) -> bytes:
+        key = keys.data_key(robot, stream)
+        if key not in encodings:
+            type_name = keys.stream(stream).type_name
+            encodings[key] = (type_name, reg.zenoh_encoding(type_name))
+        type_name, encoding = encodings[key]
+        payload = reg.encode(type_name, message)
+        seq = seqs.get(key, 0)
+        seqs[key] = seq + 1
+        writer.write(Received(log_ns, key, payload, encoding, seq_attachment(seq), t_sample_ns))
+        return payload
+
+    def run(stage: str, payload: bytes, t_ns: int, tick_clock: int) -> dict:
+        """Decode the input as a node does, step, record the counters, emit the outputs; log time = sample
+        time + the compute time spent so far in this tick (a plausible receive time)."""
+        core, c, spec = cores[stage], counters[stage], STAGES[stage]
+        c.record_in()
+        message = reg.decode(keys.stream(spec.input_stream).type_name, payload)
+        s0 = time.perf_counter_ns()
+        out = core.step(message)
+        step_us = (time.perf_counter_ns() - s0) / 1e3
+        if out is None:
+            c.record_no_output(step_us)
+            return {}
+        outputs = {spec.output_streams[0]: out} if len(spec.output_streams) == 1 else out
+        log_ns = t_ns + (time.perf_counter_ns() - tick_clock)
+        sent = {name: emit(name, m, t_ns, log_ns) for name, m in outputs.items() if m is not None}
+        c.record_out(step_us, (log_ns - t_ns) / 1e3)
+        return sent
+
+    act = VirtualActuator(profile, seed=seed)
+    camera = CameraRenderer(seed=seed) if camera_fps > 0 else None
+    frames = FrameClock(camera_fps, t0) if camera_fps > 0 else None
+    emit("mesh/topology", cores["skin"].topology_message(header(t0, "base")), t0, t0)
+    next_diag = t0 + 1_000_000_000
+    bar = tqdm(total=n, unit="frame", desc="generate", disable=not progress, mininterval=1.0, leave=False)
+    try:
+        for i in range(n):
+            t_ns = t0 + i * dt_ns
+            tick = time.perf_counter_ns()
+            sample = act.step_auto(1.0 / rate_hz, t_ns=t_ns)
+            raw = emit("sensors/raw", sensor_frame(profile, t_ns, i, sample.counts, "sim"), t_ns, t_ns)
+            for name, msg in truth_messages(profile, sample).items():
+                emit(name, msg, t_ns, t_ns)
+            markers = run("ffnn", raw, t_ns, tick).get("markers")
+            if markers is not None:
+                armature = run("shape", markers, t_ns, tick).get("armature")
+                if armature is not None:
+                    run("skin", armature, t_ns, tick)
+            if camera is not None and frames.due(t_ns):
+                jpeg = encode_jpeg(camera.render_sample(sample).image, 90)
+                image = emit("camera/image", {"header": header(t_ns, "camera"), "format": "jpeg", "data": jpeg},
+                             t_ns, t_ns + (time.perf_counter_ns() - tick))
+                run("footage", image, t_ns, tick)
+            if t_ns >= next_diag:
+                for name, c in counters.items():
+                    body = c.snapshot(1.0)
+                    body["header"] = header(t_ns, robot)
+                    emit(f"diag/{name}", body, t_ns, t_ns + (time.perf_counter_ns() - tick))
+                next_diag += 1_000_000_000
+            bar.update(1)
+    finally:
+        bar.close()
+        files = writer.finish({})
+    return {"file": str(files[0]), "minutes": minutes, "messages": int(writer.written_total),
+            "bytes": sum(Path(f).stat().st_size for f in files),
+            "generate_s": (time.perf_counter_ns() - clock_start) / 1e9,
+            "per_stream": {k.split("/", 2)[2]: v for k, v in sorted(writer.written.items())}}
+
+
+def time_conversion(recording: Path, out: Path) -> dict:
+    """`softtwin view REC --save OUT` as its own process, timed; the recording's duration from its index."""
+    from softtwin.replay.timeline import Timeline
+
+    tl = Timeline([recording])
+    try:
+        duration_s, messages = tl.duration_s, tl.message_count
+    finally:
+        tl.close()
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "softtwin", "view", str(recording), "--save", str(out), "--no-progress"],
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"softtwin view failed ({p.returncode}): {p.stderr.strip()[-400:]}")
+    return {"recording_s": duration_s, "messages": messages, "wall_s": wall, "ratio": wall / duration_s,
+            "rrd_bytes": out.stat().st_size, "view_output": p.stdout.strip().splitlines()[0] if p.stdout else ""}
+
+
+# ---------------------------------------------------------------------------------------------- (b)
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a live process, in seconds (from /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path) -> dict:
+    from softtwin.bench.pipeline import _paced_run
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    view = subprocess.Popen([*viewer_cmd, "--save", str(rrd)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # up when it says so, then a second to get the latched topology and a steady state
+            line = view.stderr.readline()
+            if "Ctrl-C to stop" in line:
+                break
+            if (not line and view.poll() is not None) or time.monotonic() > deadline:
+                raise RuntimeError(f"softtwin view --live did not start: {line.strip()} {view.stderr.read()[-400:]}")
+        time.sleep(1.5)
+        feeder.reset()
+        cpu0, w0 = _cpu_s(view.pid), time.monotonic()
+        result = _paced_run(feeder, robots, counts, rate_hz, seconds)
+        cpu = (_cpu_s(view.pid) - cpu0) / (time.monotonic() - w0)
+    finally:
+        if view.poll() is None:
+            view.send_signal(signal.SIGINT)
+        try:
+            out, err = view.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            view.kill()
+            out, err = view.communicate()
+    try:
+        summary = json.loads(out.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        raise RuntimeError(f"softtwin view --live gave no summary: {err.strip()[-400:]}") from None
+    result["viewer"] = {**{k: summary[k] for k in ("received", "logged_messages", "mesh_logged", "mesh_hz",
+                                                   "mesh_decimated", "dropped_replaced", "dropped_queue_full",
+                                                   "undecodable", "seconds")},
+                        "cpu_cores": cpu, "rrd_mb": rrd.stat().st_size / 1e6 if rrd.exists() else 0.0}
+    rrd.unlink(missing_ok=True)
+    return result
+
+
+def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz: float = 120.0,
+                   skin_mesh_rate_hz: float = 31.0, mesh_vertices: int = 100_000, phase_s: float = 10.0,
+                   rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path,
+                   say: Callable[[str], None] = lambda _m: None) -> dict:
+    """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
+    from softtwin.bench.pipeline import (_endpoint, _Feeder, _Inputs, _listen_ports, _paced_run, _StageProcs,
+                                         _wait_ready, profile_arg)
+    from softtwin.bus.session import BusConfig, open_session
+    from softtwin.profiles import load_profile
+
+    profile = load_profile(profile_name)
+    inputs = _Inputs(profile, model, n=500)
+    robot = f"benchview{os.getpid() % 100000}"
+    p_feed, p_ffnn, p_shape, p_skin, p_view = _listen_ports(5)
+    prof = profile_arg(profile)
+    session = open_session(BusConfig(listen=(_endpoint(p_feed),), multicast=False))
+    procs = _StageProcs()
+    feeder = None
+    phases: list[dict] = []
+    try:
+        feeder = _Feeder(session, [robot], profile, inputs.registry)
+        common = ["--robot", robot, "--profile", prof, "--no-multicast"]
+        procs.start("ffnn", ["ffnn", *common, "--model", str(model), "--listen", _endpoint(p_ffnn),
+                             "--connect", _endpoint(p_feed)])
+        procs.start("shape", ["shape", *common, "--listen", _endpoint(p_shape), "--connect", _endpoint(p_feed),
+                              "--connect", _endpoint(p_ffnn)])
+        procs.start("skin", ["skin", *common, "--mesh-vertices", str(mesh_vertices), "--mesh-rate",
+                             str(skin_mesh_rate_hz), "--listen", _endpoint(p_skin), "--connect", _endpoint(p_shape)])
+        viewer_cmd = [sys.executable, "-m", "softtwin", "view", "--live", "--robot", robot, "--no-multicast",
+                      "--listen", _endpoint(p_view), "--max-mesh-hz", "30",
+                      *[a for p in (p_feed, p_ffnn, p_shape, p_skin) for a in ("--connect", _endpoint(p))]]
+        _wait_ready(feeder, [robot], inputs.counts, procs, startup_timeout_s)
+        time.sleep(2.0)  # the skin stage's first 100 k-vertex frames
+        for k in range(rounds):
+            for viewer in (False, True):
+                say(f"  round {k + 1}/{rounds}: {'with' if viewer else 'without'} the live viewer, {phase_s:g} s ...")
+                procs.check_alive()
+                if viewer:
+                    r = _viewer_phase(feeder, [robot], inputs.counts, rate_hz, phase_s, viewer_cmd,
+                                      workdir / f"live-{k}.rrd")
+                else:
+                    feeder.reset()
+                    r = _paced_run(feeder, [robot], inputs.counts, rate_hz, phase_s)
+                r["viewer_on"] = viewer
+                r.pop("per_robot", None)
+                phases.append(r)
+    finally:
+        if feeder is not None:
+            feeder.close()
+        stages = procs.stop()
+        session.close()
+    return {"rate_hz": rate_hz, "mesh_vertices": mesh_vertices, "skin_mesh_rate_hz": skin_mesh_rate_hz,
+            "phase_s": phase_s, "rounds": rounds, "phases": phases, "stages": stages, **_live_summary(phases)}
+
+
+def _live_summary(phases: list[dict]) -> dict:
+    """Latency of each condition over all its phases (from the per-phase percentiles' raw counts)."""
+    out = {}
+    for on in (False, True):
+        ps = [p for p in phases if p["viewer_on"] == on]
+        label = "with_viewer" if on else "without_viewer"
+        out[label] = {"p50_us": float(np.median([p["latency"]["p50_us"] for p in ps])),
+                      "p99_us": float(np.median([p["latency"]["p99_us"] for p in ps])),
+                      "sent": sum(p["sent"] for p in ps), "dropped": sum(p["dropped"] for p in ps)}
+        if on:
+            v = [p["viewer"] for p in ps]
+            out[label].update(mesh_hz=float(np.median([x["mesh_hz"] for x in v])),
+                              mesh_logged=sum(x["mesh_logged"] for x in v),
+                              viewer_drops=sum(x["dropped_replaced"] + x["dropped_queue_full"] for x in v),
+                              mesh_decimated=sum(x["mesh_decimated"] for x in v),
+                              viewer_cpu_cores=float(np.median([x["cpu_cores"] for x in v])))
+    a, b = out["without_viewer"], out["with_viewer"]
+    out["ratio_p50"] = b["p50_us"] / a["p50_us"] if a["p50_us"] else float("nan")
+    out["ratio_p99"] = b["p99_us"] / a["p99_us"] if a["p99_us"] else float("nan")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- entry point
+def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, model: Path | None = None,
+                   parts: tuple[str, ...] = ("convert", "live"), phase_s: float = 10.0, rounds: int = 3,
+                   rate_hz: float = 120.0, keep: Path | None = None,
+                   say: Callable[[str], None] = lambda _m: None) -> dict:
+    from softtwin.pipeline.model_setup import ensure_model
+    from softtwin.profiles import load_profile
+
+    unknown = set(parts) - {"convert", "live"}
+    if unknown:
+        raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
+    result: dict = {"machine": {"cpus": os.cpu_count()}}
+    with tempfile.TemporaryDirectory(prefix="softtwin-bench-view-") as tmp:
+        work = Path(tmp)
+        if model is None:
+            say("training a model on 300 virtual-actuator samples (once, into a temp folder) ...")
+            model, _ = ensure_model(load_profile("bellows-finger"), work / "bench.onnx", n=300, say=lambda _m: None)
+        if "convert" in parts:
+            if recording is None or not Path(recording).exists():
+                target = Path(recording) if recording is not None else work / "demo-10min.mcap"
+                say(f"(a) generating a {minutes:g}-minute demo recording into {target} (as fast as the cores run) ...")
+                result["recording"] = generate_demo_recording(target, minutes, model, progress=sys.stderr.isatty())
+                recording = Path(result["recording"]["file"])
+            say(f"(a) softtwin view {recording} --save ...")
+            result["convert"] = time_conversion(Path(recording), work / "demo.rrd")
+        if "live" in parts:
+            say(f"(b) sensor -> armature latency with and without softtwin view --live, {rounds} rounds ...")
+            result["live"] = run_live_bench(Path(model), rate_hz=rate_hz, phase_s=phase_s, rounds=rounds,
+                                            workdir=work, say=say)
+    return result
+
+
+def format_view_bench(r: dict) -> str:
+    lines = []
+    if "recording" in r:
+        g = r["recording"]
+        lines.append(f"recording generated: {g['minutes']:g} min, {g['messages']} messages, {g['bytes'] / 1e6:.0f} MB "
+                     f"in {g['generate_s']:.0f} s")
+    if "convert" in r:
+        c = r["convert"]
+        verdict = "under" if c["ratio"] < 1 else "OVER"
+        lines.append(f"(a) softtwin view --save: {c['messages']} messages of a {c['recording_s']:.0f} s recording in "
+                     f"{c['wall_s']:.1f} s wall = {c['ratio']:.2f} x its duration ({verdict} the target 1.0); "
+                     f".rrd {c['rrd_bytes'] / 1e6:.0f} MB")
+    if "live" in r:
+        lv = r["live"]
+        a, b = lv["without_viewer"], lv["with_viewer"]
+        lines.append(f"(b) sensor -> armature, process per stage, {lv['rate_hz']:g} Hz, skin {lv['mesh_vertices'] // 1000} k "
+                     f"vertices, {lv['rounds']} x {lv['phase_s']:g} s each way:")
+        lines.append(f"    without viewer: p50 {a['p50_us'] / 1e3:.2f} ms, p99 {a['p99_us'] / 1e3:.2f} ms "
+                     f"({a['dropped']} dropped of {a['sent']})")
+        lines.append(f"    with viewer:    p50 {b['p50_us'] / 1e3:.2f} ms, p99 {b['p99_us'] / 1e3:.2f} ms "
+                     f"({b['dropped']} dropped of {b['sent']})")
+        lines.append(f"    ratio p50 {lv['ratio_p50']:.2f}, p99 {lv['ratio_p99']:.2f} (target <= 1.20); viewer: mesh "
+                     f"{b['mesh_hz']:.1f} Hz logged ({b['mesh_logged']} frames), {b['viewer_drops']} dropped, "
+                     f"{b['mesh_decimated']} decimated, {b['viewer_cpu_cores']:.2f} cores")
+    return "\n".join(lines)
