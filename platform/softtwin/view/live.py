@@ -104,7 +104,7 @@ class MeshBudget:
     def __init__(self, rate_hz: float, burst: float = 2.0) -> None:
         self._rate_per_ns = rate_hz / 1e9
         self._burst = burst
-        self._tokens = 1.0
+        self._tokens = burst  # full: frames at exactly the limit have one frame of slack for jitter
         self._last_ns: int | None = None
 
     def take(self, t_ns: int) -> bool:
