@@ -37,6 +37,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", default="sim", help="sim (default), serial:PORT or replay:FILE")
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="sensor rate (default: the profile's)")
     p.add_argument("--camera-fps", type=float, default=30.0, help="virtual camera rate, 0 for none (sim source)")
+    p.add_argument("--camera", default=None, metavar="device:N|video:FILE",
+                   help="frames of a real camera or a video file (at its pace) instead of the virtual camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     _common(p, None)
 
@@ -65,7 +67,7 @@ def _setup(args, stages: tuple[str, ...], source: str, camera_fps: float):
     config = PipelineConfig(source=source, model_path=model,
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
                             camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None), stages=stages,
-                            camera_model=args.camera_model)
+                            camera_model=args.camera_model, camera=getattr(args, "camera", None))
     if "footage" in stages:
         from softtwin.pipeline.runner import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
@@ -128,6 +130,8 @@ def _run_pipeline(args, stages: tuple[str, ...], source: str, replay: bool, what
     summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
     if pipeline.source is not None:
         summary["source"] = pipeline.source.counters.run_summary()
+    if pipeline.camera_source is not None:
+        summary["camera"] = pipeline.camera_source.summary()
     pipeline.close()
     session.close()
     print(json.dumps(summary))

@@ -38,7 +38,9 @@ class PipelineConfig:
     stages: tuple[str, ...] = ("ffnn", "shape", "skin")
     camera_model: str | None = None
     """For the footage stage: "sim" (the virtual camera), a camera model JSON file, or None: the
-    virtual camera's model with the sim source, else markers in pixels only."""
+    virtual camera's model with the sim source (and no --camera), else markers in pixels only."""
+    camera: str | None = None
+    """A real camera instead of the virtual one: "device:N" or "video:FILE" (see CameraSource)."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
@@ -48,6 +50,8 @@ class PipelineConfig:
             raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(STAGES)}")
         if self.rate_hz is not None and self.rate_hz <= 0:
             raise ValueError("rate must be positive")
+        if self.camera is not None and not self.camera.startswith(("device:", "video:")):
+            raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
 
 
 def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
@@ -72,7 +76,8 @@ def camera_model_of(config: PipelineConfig):
     """The camera model the footage stage maps pixels to mm with (None: pixels only)."""
     from softtwin.camera.model import CameraModel
 
-    if config.camera_model == "sim" or (config.camera_model is None and config.source == "sim"):
+    if config.camera_model == "sim" or (config.camera_model is None and config.source == "sim"
+                                        and config.camera is None):
         return CameraModel.for_sim()
     if config.camera_model is None:
         return None
@@ -103,10 +108,14 @@ class Pipeline:
         self.camera_model = getattr(footage, "camera_model", None)
         """The footage stage's camera model (recorded with the session), None if unknown."""
         self.source = None
+        self.camera_source = None
+        if config.camera is not None:
+            from softtwin.pipeline.sources import CameraSource
+            self.camera_source = CameraSource(session, robot, registry, config.camera)
         if config.source == "sim":
             from softtwin.pipeline.sources import SimSource
             self.source = SimSource(session, profile, robot, registry, seed=config.seed, rate_hz=config.rate_hz,
-                                    camera_fps=config.camera_fps, on_sample=on_sim_sample)
+                                    camera_fps=0.0 if config.camera else config.camera_fps, on_sample=on_sim_sample)
         elif config.source.startswith("serial:"):
             from softtwin.pipeline.sources import SerialSource
             self.source = SerialSource(session, profile, robot, registry, config.source[len("serial:"):],
@@ -115,11 +124,15 @@ class Pipeline:
     def start(self) -> None:
         if self.source is not None:
             self.source.start()
+        if self.camera_source is not None:
+            self.camera_source.start()
 
     def stop_source(self) -> None:
         if self.source is not None:
             self.source.close()
             self.source = None
+        if self.camera_source is not None:
+            self.camera_source.close()
 
     def close(self) -> None:
         self.stop_source()

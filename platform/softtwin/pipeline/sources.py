@@ -175,3 +175,71 @@ class SerialSource:
         self.board.close()
         self._thread.join(timeout=5)
         self._pub.close()
+
+
+class CameraSource:
+    """Frames of a camera device (`device:N`) or a video file (`video:FILE`, at its own pace, the
+    first frame stamped at start) on `camera/image`, from a thread; see softtwin.camera.capture.
+    The capture is opened here, so a missing device or a bad file fails before anything runs."""
+
+    def __init__(self, session, robot: str, registry, spec: str, fps: float | None = None) -> None:
+        from softtwin.camera import capture
+
+        self._capture = capture
+        capture.quiet_video_logs()
+        kind, _, arg = spec.partition(":")
+        if kind == "device":
+            try:
+                index = int(arg)
+            except ValueError:
+                raise capture.CaptureError(f"--camera device:N needs a device number, got {spec!r}") from None
+            self._cap = capture.open_device(index, fps=fps)
+        elif kind == "video" and arg:
+            self._cap, _raw = capture.open_video(arg)
+        else:
+            raise capture.CaptureError(f"--camera must be device:N or video:FILE, got {spec!r}")
+        self.kind = kind
+        self.fps = fps
+        self.stats = capture.CaptureStats()
+        self.counters = StageCounters("camera", robot)
+        self._pub = StreamPublisher(session, keys.data_key(robot, "camera/image"),
+                                    keys.stream("camera/image").type_name, registry)
+        self._stop = threading.Event()
+        self.finished = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="camera-source", daemon=True)
+
+    def _frames(self):
+        c = self._capture
+        if self.kind == "device":
+            return c.device_frames(self._cap, self.stats, should_stop=self._stop.is_set)
+        return c.paced(c.video_frames(self._cap, time.time_ns(), self.stats, fps=self.fps),
+                       sleep=lambda s: self._stop.wait(s))
+
+    def _run(self) -> None:
+        try:
+            for frame in self._frames():
+                if self._stop.is_set():
+                    break
+                self.counters.record_in()
+                t0 = time.perf_counter_ns()
+                self._pub.put({"header": header(frame.t_ns, "camera"), "format": "jpeg", "data": frame.jpeg})
+                self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+        except Exception:
+            log.exception("camera source failed")
+        finally:
+            self.finished.set()
+
+    def summary(self) -> dict:
+        return {**self.counters.run_summary(), **self.stats.as_dict()}
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+        self._cap.release()
+        self._pub.close()

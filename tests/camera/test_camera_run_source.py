@@ -1,0 +1,37 @@
+"""`softtwin run --camera video:FILE|device:N`: a real camera source instead of the virtual camera."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from camvideo_helpers import write_virtual_video
+
+from softtwin.bench.ports import free_port
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
+from st_helpers import run_softtwin
+
+pytestmark = pytest.mark.e2e
+
+
+def _flags():
+    return ["--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+
+
+def test_run_with_a_video_camera(tmp_path):
+    model, _ = ensure_model(load_profile("bellows-finger"), tmp_path / "m.onnx", n=300, say=lambda _m: None)
+    video = tmp_path / "v.avi"
+    write_virtual_video(video, n=30)
+    r = run_softtwin("run", "--model", str(model), "--camera", f"video:{video}", "--camera-model", "sim",
+                     "--robot", "camrun", "--duration", "3", "--mesh-vertices", "1000", *_flags(), cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["camera"]["frames"] == 30 and summary["camera"]["reencoded"] == 0
+    assert summary["footage"]["in"] == 30 and summary["footage"]["out"] == 30
+    assert summary["source"]["out"] > 0          # the virtual actuator still runs, without its camera
+    for camera, message in [("device:99", "no such camera device 99"), ("video:", "device:N or video:FILE"),
+                            (f"video:{tmp_path / 'none.avi'}", "no such file"), ("device:x", "device number")]:
+        r = run_softtwin("run", "--model", str(model), "--camera", camera, "--robot", "camrun", "--duration", "1",
+                         *_flags(), cwd=tmp_path)
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (camera, r.stderr)
