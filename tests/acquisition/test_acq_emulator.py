@@ -104,7 +104,7 @@ def test_actuator_mode_refuses_a_colliding_request_byte():
 
 def test_cli_subprocess_serves_until_interrupted(tmp_path, proto):
     link = tmp_path / "cli-board"
-    proc = subprocess.Popen([sys.executable, "-m", "softtwin.acquisition.emulator", "--link", str(link),
+    proc = subprocess.Popen([sys.executable, "-m", "softtwin", "emulate-board", "--link", str(link),
                              "--fault-rate", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = proc.stdout.readline().strip()
@@ -126,7 +126,7 @@ def test_cli_subprocess_serves_until_interrupted(tmp_path, proto):
 def test_cli_arguments():
     import argparse
 
-    from softtwin.acquisition import emulator
+    from softtwin.cli import emulate_board as emulator
 
     parser = argparse.ArgumentParser()
     emulator.add_arguments(parser)

@@ -137,7 +137,7 @@ def test_serial_board_one_process_per_stage_all_recorded_faults_counted(tmp_path
     link = tmp_path / "board"
     procs: list[Proc] = []
     try:
-        emu = Proc([sys.executable, "-m", "softtwin.acquisition.emulator", "--link", str(link),
+        emu = Proc([sys.executable, "-m", "softtwin", "emulate-board", "--link", str(link),
                     "--fault-rate", "0.05"], "emulator")
         procs.append(emu)
         port = emu.wait_line("out", str(link)).strip()

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from model_helpers import FIXTURE_JSON, MARKER_NAMES, synthetic_dataset
 
-from softtwin.model.calibrate import (CalibrationConfig, CalibrationError, add_calibrate_arguments,
-                                      add_import_arguments, calibrate, card_path_for, evaluate, evaluate_dataset,
-                                      load_card, marker_groups, parameter_units, run_calibrate, run_import,
-                                      split_indices, write_model)
+from softtwin.cli.calibrate import add_calibrate_arguments, add_import_arguments, run_calibrate, run_import
+from softtwin.model.calibrate import (CalibrationConfig, CalibrationError, calibrate, card_path_for, evaluate,
+                                      evaluate_dataset, load_card, marker_groups, parameter_units, split_indices,
+                                      write_model)
 from softtwin.model.dataset import save_dataset
 from softtwin.model.runtime import NetworkRuntime
 

@@ -10,8 +10,8 @@
   per-reason :class:`BoardCounters` for the diagnostics key; rate-limited logging; reconnects
   with backoff when the device goes away and comes back.
 - :mod:`softtwin.acquisition.emulator`: :class:`~softtwin.acquisition.emulator.BoardEmulator`, the
-  firmware on a pseudo-terminal with injectable faults and an unplug, and the
-  ``softtwin emulate-board`` command (``add_arguments``/``run``).
+  firmware on a pseudo-terminal with injectable faults and an unplug (the ``softtwin
+  emulate-board`` command is its CLI adapter, :mod:`softtwin.cli.emulate_board`).
 
 The Zenoh node that publishes SensorFrame messages lives elsewhere and only needs
 ``SensorBoard.read_frame()`` and ``SensorBoard.counters``.

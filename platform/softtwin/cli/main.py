@@ -9,13 +9,11 @@ from softtwin.cli import common
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from softtwin.acquisition import emulator
     from softtwin.camera import cli as camera_cli
+    from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess
     from softtwin.compare import cli as compare
-    from softtwin.cli import bench, dataset, pipeline, record, replay, reprocess
     from softtwin.footage import cli as footage
     from softtwin.gateway import cli as gateway
-    from softtwin.model import calibrate
     from softtwin.tools import info, recover
     from softtwin.view import cli as view
 
@@ -40,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
          "train the sensor-to-marker network (LM + Bayesian regularisation) and export ONNX"),
         ("import-matlab", calibrate.add_import_arguments, calibrate.run_import,
          "convert a MATLAB-exported network (JSON) to ONNX"),
-        ("emulate-board", emulator.add_arguments, emulator.run,
+        ("emulate-board", emulate_board.add_arguments, emulate_board.run,
          "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
         ("camera", camera_cli.add_arguments, camera_cli.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),

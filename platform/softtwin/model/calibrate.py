@@ -16,10 +16,8 @@ part only; validation does not stop training (as MATLAB's trainbr) but picks the
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
-import sys
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -29,9 +27,9 @@ from typing import Callable
 
 import numpy as np
 
-from softtwin.model.dataset import Dataset, DatasetError, load_dataset
-from softtwin.model.network import MlpNetwork, NetworkError
-from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainingError, TrainResult, trainbr
+from softtwin.model.dataset import Dataset
+from softtwin.model.network import MlpNetwork
+from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainResult, trainbr
 
 CARD_FORMAT = "softtwin.model-card/1"
 BoneErrorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -354,11 +352,11 @@ def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "fl
 
 def write_json(path: Path, data: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(data, indent=2, default=json_default) + "\n")
     tmp.replace(path)
 
 
-def _json_default(o):
+def json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.integer,)):
@@ -386,155 +384,3 @@ def software_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[dist] = "not installed"
     return out
-
-
-# ------------------------------------------------------------------ CLI adapters
-def _fail(message: str) -> int:
-    print(f"softtwin: error: {message}", file=sys.stderr)
-    return 2
-
-
-def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", metavar="DATASET", help="calibration dataset (.npz, softtwin.model.dataset format)")
-    p.add_argument("-o", "--output", default="model.onnx", help="ONNX model to write; the card goes beside it "
-                   "(model.onnx -> model.card.json) [model.onnx]")
-    p.add_argument("--hidden", type=int, default=10, help="hidden tanh units [10]")
-    p.add_argument("--seed", type=int, default=0, help="seed of the split and the initialisations [0]")
-    p.add_argument("--epochs", type=int, default=1000, help="maximum trainbr epochs per restart [1000]")
-    p.add_argument("--restarts", type=int, default=3, help="initialisations; the best on validation is kept [3]")
-    p.add_argument("--end-to-end", action="store_true",
-                   help="train the holistic variant: sensor counts straight to the free pose parameters")
-    p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="ONNX precision [float64]")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true", help="print the model card as JSON")
-
-
-def run_calibrate(args: argparse.Namespace) -> int:
-    try:
-        ds = load_dataset(Path(args.dataset))
-        config = CalibrationConfig(hidden=args.hidden, seed=args.seed, epochs=args.epochs,
-                                   restarts=args.restarts, end_to_end=args.end_to_end)
-        TrainbrConfig(hidden=args.hidden, epochs=args.epochs)  # validate early
-        if args.end_to_end and ds.pose_targets is None:
-            raise CalibrationError(f"{args.dataset}: no pose_targets in the dataset (needed for --end-to-end)")
-    except (DatasetError, CalibrationError, TrainingError) as exc:
-        return _fail(str(exc))
-    out = Path(args.output)
-    if out.exists() and out.is_dir():
-        return _fail(f"{out} is a directory; give a model file name such as {out / 'model.onnx'}")
-    bar = None
-    if not args.quiet:
-        from tqdm import tqdm
-        bar = tqdm(total=config.epochs * config.restarts, unit="epoch", desc="calibrate", file=sys.stderr,
-                   dynamic_ncols=True)
-
-    def progress(k: int, info: EpochInfo) -> None:
-        if bar is not None:
-            target = k * config.epochs + info.epoch
-            if target > bar.n:
-                bar.update(target - bar.n)
-            bar.set_postfix_str(f"restart {k + 1}/{config.restarts} mse {info.mse:.2e} "
-                                f"gamma {info.gamma:.1f} "
-                                f"mu {info.mu:.0e}", refresh=False)
-
-    def restart_done(k: int, summary: dict) -> None:
-        if bar is not None:
-            bar.update((k + 1) * config.epochs - bar.n)
-
-    try:
-        result = calibrate(ds, config, progress=progress, on_restart=restart_done, dataset_path=args.dataset)
-        model_path, card_path = write_model(result, out, dtype=args.dtype)
-    except (CalibrationError, TrainingError, NetworkError) as exc:
-        return _fail(str(exc))
-    except OSError as exc:
-        return _fail(f"cannot write {out}: {exc.strerror or exc}")
-    finally:
-        if bar is not None:
-            bar.close()
-    if args.json:
-        print(json.dumps(result.card, indent=2, default=_json_default))
-    else:
-        print(format_summary(result, model_path, card_path))
-    return 0
-
-
-def format_summary(result: CalibrationResult, model_path: Path, card_path: Path) -> str:
-    card = result.card
-    tr = card["training"]
-    lines = [f"model {model_path} ({card['network']['n_inputs']}-{card['network']['hidden']}-"
-             f"{card['network']['n_outputs']}, {result.kind}), card {card_path}",
-             f"trained {tr['seconds']:.1f} s: restart {tr['chosen_restart'] + 1}/{len(tr['restarts'])}, "
-             f"{tr['epochs']} epochs, stop {tr['stop_reason']}, gamma {tr['gamma']:.1f} of {tr['n_params']} parameters"]
-    for label, e in result.errors.items():
-        if not e.get("n"):
-            continue
-        line = f"{label:>12} (n={e['n']:>4}): mse_scaled {e.get('mse_scaled', float('nan')):.3e}  nmse {e['nmse']:.3e}"
-        if "marker_rmse_mm_overall" in e:
-            per = " ".join(f"{v:.3f}" for v in e["marker_rmse_mm"].values())
-            line += f"  marker RMSE {e['marker_rmse_mm_overall']:.3f} mm (per marker {per})"
-        if "bone_rmse_mm_overall" in e:
-            line += f"  bone RMSE {e['bone_rmse_mm_overall']:.3f} mm"
-        lines.append(line)
-        if "rmse_per_parameter" in e and label == "test":
-            lines.append("    " + "  ".join(f"{k} {v['rmse']:.4g}{(' ' + v['unit']) if v['unit'] else ''}"
-                                          for k, v in e["rmse_per_parameter"].items()))
-    return "\n".join(lines)
-
-
-def add_import_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.json", help="network transcribed from MATLAB (2018 softgripper layout)")
-    p.add_argument("-o", "--output", default=None, help="ONNX model to write [FILE.onnx]")
-    p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="ONNX precision [float64]")
-
-
-def run_import(args: argparse.Namespace) -> int:
-    from softtwin.model.matlab_import import MatlabImportError, load_matlab_json
-    from softtwin.model.onnx_export import export_onnx
-
-    src = Path(args.file)
-    out = Path(args.output) if args.output else src.with_suffix(".onnx")
-    try:
-        net = load_matlab_json(src)
-    except MatlabImportError as exc:
-        return _fail(str(exc))
-    if out.exists() and out.is_dir():
-        return _fail(f"{out} is a directory; give a model file name such as {out / 'ref.onnx'}")
-    try:
-        sha = export_onnx(net, out, dtype=args.dtype, metadata={"softtwin.kind": "imported",
-                                                               "source_sha256": net.meta.get("source_sha256", "")})
-        verification = verify_onnx_against_network(out, net)
-        card = {"format": CARD_FORMAT, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                "kind": "imported",
-                "source": {"file": str(src.resolve()), "sha256": net.meta.get("source_sha256"),
-                           "provenance": net.meta.get("provenance"), "name": net.name,
-                           "description": net.description},
-                "network": {"architecture": "mlp-tanh-linear", "n_inputs": net.n_in, "hidden": net.hidden,
-                            "n_outputs": net.n_out, "n_params": net.n_params,
-                            "formula": net.meta.get("formula")},
-                "model": {"file": out.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": args.dtype},
-                "verification": verification,
-                "input_names": list(net.input_names), "input_units": net.input_units,
-                "output_names": list(net.output_names), "output_units": net.output_units,
-                "software": software_versions()}
-        write_json(card_path_for(out), card)
-    except OSError as exc:
-        return _fail(f"cannot write {out}: {exc.strerror or exc}")
-    print(f"model {out} ({net.n_in}-{net.hidden}-{net.n_out}, {args.dtype}), card {card_path_for(out)}; "
-          f"ONNX Runtime vs the formula on {verification['samples']} random inputs in range: "
-          f"max relative error {verification['max_relative_error']:.2e}")
-    return 0
-
-
-def verify_onnx_against_network(path: Path, net: MlpNetwork, samples: int = 1000, seed: int = 0) -> dict:
-    """ORT outputs against the numpy formula on inputs uniform in each channel's mapminmax range."""
-    from softtwin.model.runtime import NetworkRuntime
-
-    rt = NetworkRuntime(path, n_inputs=net.n_in)
-    r = net.input_scaling.ranges()
-    x = np.random.default_rng(seed).uniform(r[:, 0], r[:, 1], size=(samples, net.n_in))
-    ref = net.forward(x)
-    got = rt.run_batch(x).astype(np.float64)
-    err = np.abs(got - ref)
-    rel = err / np.maximum(np.abs(ref), np.finfo(np.float64).tiny)
-    return {"samples": samples, "seed": seed, "max_abs_error": float(err.max()),
-            "max_relative_error": float(rel.max())}
