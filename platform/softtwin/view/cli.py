@@ -69,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.serve:
             try:
-                server = WebViewerServer(ServeConfig(grpc_port=args.grpc_port, web_port=args.web_port)).start()
+                nice = min(max(args.nice, 0), 19) if args.live else 0
+                server = WebViewerServer(ServeConfig(grpc_port=args.grpc_port, web_port=args.web_port,
+                                                     nice=nice)).start()
             except (ValueError, ViewerSinkError) as exc:
                 return _fail(str(exc))
             print(f"softtwin view: web viewer at {server.web_url}  (gRPC {server.grpc_url}; loopback only)",

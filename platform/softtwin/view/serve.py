@@ -66,6 +66,7 @@ class ServeConfig:
     web_port: int = 9090
     server_memory_limit: str = "25%"
     startup_timeout_s: float = 20.0
+    nice: int = 0  # the server's niceness (live viewing: best effort beside the pipeline)
 
     def __post_init__(self) -> None:
         for name, port in (("--grpc-port", self.grpc_port), ("--web-port", self.web_port)):
@@ -75,6 +76,8 @@ class ServeConfig:
             raise ValueError("--grpc-port and --web-port must differ")
         if self.startup_timeout_s <= 0:
             raise ValueError("startup timeout must be positive")
+        if not 0 <= self.nice <= 19:
+            raise ValueError(f"niceness must be in 0..19, got {self.nice}")
 
 
 class WebViewerServer:
@@ -114,7 +117,8 @@ class WebViewerServer:
         self._proc = subprocess.Popen(
             [exe, "--serve-web", "--bind", LOOPBACK, "--port", str(self.grpc_port),
              "--web-viewer-port", str(self.web_port), "--server-memory-limit", self.config.server_memory_limit],
-            stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log, start_new_session=True)
+            stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log, start_new_session=True,
+            preexec_fn=(lambda: os.nice(self.config.nice)) if self.config.nice else None)
         deadline = time.monotonic() + self.config.startup_timeout_s
         while not (_answers(self.grpc_port) and _answers(self.web_port)):
             if self._proc.poll() is not None:
