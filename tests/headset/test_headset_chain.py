@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from headset_helpers import bones_differ, chromium_page, decode_png, mesh_region_change
-from st_helpers import run_softtwin, softtwin_cmd
+from st_helpers import softtwin_cmd
 
 from softtwin.bench.ports import free_port
 
@@ -54,16 +54,10 @@ class Proc:
         return self.p.returncode
 
 
-def _gateway_has_websocket() -> bool:
-    return "--websocket" in run_softtwin("gateway", "--help", timeout=60).stdout
-
-
 def test_run_gateway_websocket_page(tmp_path, model):
     mosquitto = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     if not Path(mosquitto).exists():
         pytest.skip("mosquitto is not installed (apt-get install mosquitto): the gateway needs a broker")
-    if not _gateway_has_websocket():
-        pytest.skip("softtwin gateway has no --websocket option yet")
     mqtt_port, ws_port, zenoh_port = free_port(), free_port(), free_port()
     conf = tmp_path / "mosquitto.conf"
     conf.write_text(f"listener {mqtt_port} 127.0.0.1\nallow_anonymous true\npersistence false\nuser root\n")

@@ -151,6 +151,18 @@ public static class Harness
         Console.WriteLine("nan:" + (PoseMath.Problem(good) ?? "ok"));
         good.header = null;
         Console.WriteLine("noheader:" + (PoseMath.Problem(good) ?? "ok"));
+        var rest = new[] { Pose(new float[] { 0, 0, 0, 0, 0, 0, 1 }), Pose(new float[] { 0, 0, 0.017f, 0, 0, 0, 1 }) };
+        var rig = new RigMsg { robot = "f1", units = "m", coordinates = "unity-left-handed-y-up", pose_space = "parent",
+                               name = new[] { "base", "tip" }, parent = new[] { -1, 0 }, rest = rest,
+                               mesh = new MeshRefMsg { format = "glb", path = "/rig/f1.glb" } };
+        Console.WriteLine("rig:" + (PoseMath.Problem(rig) ?? "ok"));
+        rig.parent = new[] { -1, 1 };
+        Console.WriteLine("rigparent:" + (PoseMath.Problem(rig) ?? "ok"));
+        rig.parent = new[] { -1 };
+        Console.WriteLine("riglength:" + (PoseMath.Problem(rig) ?? "ok"));
+        rig.parent = new[] { -1, 0 };
+        rig.mesh = null;
+        Console.WriteLine("rigmesh:" + (PoseMath.Problem(rig) ?? "ok"));
         int[] map = PoseMath.MapBones(new[] { "tip", "base", "ghost" }, new[] { "base", "bellow_1", "tip" });
         Console.WriteLine("map:" + string.Join(",", map));
     }
@@ -215,3 +227,7 @@ def test_engine_free_csharp_compiles_and_converts_like_gltfast(tmp_path, finger,
     assert "not finite" in tail["nan"]
     assert tail["noheader"] == "no header"
     assert tail["map"] == "2,0,-1"
+    assert tail["rig"] == "ok"
+    assert "bad parent index of tip" in tail["rigparent"]
+    assert "differ in length" in tail["riglength"]
+    assert "mesh reference" in tail["rigmesh"]

@@ -40,7 +40,7 @@ namespace Softtwin.Headset
         /// Parse and hand on one payload (main thread); return null if used, else why not.
         protected abstract string Consume(string json);
 
-        MqttClient client;
+        volatile MqttClient client; // set by the connector thread, read by Update
         readonly object slotLock = new object();
         byte[] latest;
         Thread connector;

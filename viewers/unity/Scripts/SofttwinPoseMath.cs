@@ -104,6 +104,7 @@ namespace Softtwin.Headset
             if (rig.name.Length == 0 || rig.parent.Length != rig.name.Length || rig.rest.Length != rig.name.Length)
                 return "rig name, parent and rest differ in length";
             if (rig.pose_space != "parent") return "rig poses are not parent-relative: " + rig.pose_space;
+            if (rig.mesh == null || string.IsNullOrEmpty(rig.mesh.path)) return "rig without a mesh reference";
             for (int i = 0; i < rig.parent.Length; i++)
             {
                 if (rig.parent[i] < -1 || rig.parent[i] >= rig.name.Length || rig.parent[i] == i)
