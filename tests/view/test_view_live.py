@@ -229,7 +229,8 @@ def test_garbage_on_a_softtwin_key_is_counted_not_fatal(tmp_path):
     from softtwin.msgs import SchemaRegistry, header
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    view = _viewer("--robot", "garbage", "--save", str(tmp_path / "g.rrd"), "--listen", endpoint)
+    view = _viewer("--robot", "garbage", "--save", str(tmp_path / "g.rrd"), "--listen", endpoint,
+                   "--no-data-warning", "1")
     _wait_line(view, "Ctrl-C to stop", 60)
     reg = SchemaRegistry.default()
     t = "softtwin_msgs/msg/SensorFrame"
@@ -247,6 +248,8 @@ def test_garbage_on_a_softtwin_key_is_counted_not_fatal(tmp_path):
         pub.undeclare()
     finally:
         session.close()
+    _wait_line(view, "did the publisher go away", 30)  # the peer went away: said, and it keeps waiting
+    assert view.poll() is None
     out, err = _stop(view)
     assert view.returncode == 0, err
     assert "Traceback" not in err

@@ -145,13 +145,22 @@ def _run_live(args: argparse.Namespace, server) -> int:
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     _say(f"live: {config.keyexpr} -> {dest}; Ctrl-C to stop")
-    warned = [False]
+    quiet = {"count": 0, "since": 0.0, "warned": False}  # data seen so far, since when unchanged, said so
 
     def tick(elapsed: float) -> None:
-        if not warned[0] and elapsed >= args.no_data_warning and viewer.total_received == 0:
-            warned[0] = True
-            _say(f"no data on {config.keyexpr} after {args.no_data_warning:g} s (is a pipeline running, with the "
-                 f"same bus flags{'' if args.robot is None else ' and robot id'}?); still waiting")
+        n = viewer.total_received
+        if n != quiet["count"]:
+            if quiet["warned"]:
+                _say("data arriving again")
+            quiet.update(count=n, since=elapsed, warned=False)
+        elif not quiet["warned"] and elapsed - quiet["since"] >= args.no_data_warning:
+            quiet["warned"] = True
+            if n == 0:
+                _say(f"no data on {config.keyexpr} after {args.no_data_warning:g} s (is a pipeline running, with the "
+                     f"same bus flags{'' if args.robot is None else ' and robot id'}?); still waiting")
+            else:
+                _say(f"no data on {config.keyexpr} for {args.no_data_warning:g} s (did the publisher go away?); "
+                     f"still waiting")
 
     t0 = time.monotonic()
     try:
