@@ -7,10 +7,12 @@ import numpy as np
 from conftest import render_board, sim_calibration, sim_renderer
 
 from softtwin.camera.model import CameraModel
+from softtwin.cli.main import main
 from st_helpers import run_softtwin
 
 
-def test_model_cli(tmp_path):
+def test_model_cli(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     r = run_softtwin("camera", "model", "--sim", "-o", str(tmp_path / "sim.json"))
     assert r.returncode == 0, r.stderr
     sim = CameraModel.load(tmp_path / "sim.json")
@@ -19,9 +21,8 @@ def test_model_cli(tmp_path):
     ren = sim_renderer((0.25, 0.3, 0.2), (-120.0, -60.0, 500.0))
     sim_calibration(ren.config).save(tmp_path / "calib.json")
     cv2.imwrite(str(tmp_path / "board.png"), render_board(ren))
-    r = run_softtwin("camera", "model", "--calibration", str(tmp_path / "calib.json"), "--board-image",
-                     str(tmp_path / "board.png"), "--base-in-board", "30,15,0", "-o", str(tmp_path / "rig.json"))
-    assert r.returncode == 0, r.stderr
+    assert main(["camera", "model", "--calibration", str(tmp_path / "calib.json"), "--board-image",
+                 str(tmp_path / "board.png"), "--base-in-board", "30,15,0", "-o", str(tmp_path / "rig.json")]) == 0
     rig = CameraModel.load(tmp_path / "rig.json")
     assert rig.origin == "board"
     px = ren.project(np.array([[30.0, 15.0], [90.0, 15.0]]))
@@ -37,5 +38,6 @@ def test_model_cli(tmp_path):
           "-o", "x.json"], "not a readable image"),
         (["--sim", "-o", str(tmp_path / "no" / "dir" / "x.json")], "cannot write"),
     ]:
-        r = run_softtwin("camera", "model", *args, cwd=tmp_path)
-        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert main(["camera", "model", *args]) == 2, args
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (args, err)

@@ -19,8 +19,11 @@ from st_helpers import run_softtwin
 pytestmark = pytest.mark.e2e
 
 
-def test_demo_records_markers_mm_and_the_camera_model(tmp_path):
-    model, _ = ensure_model(load_profile("bellows-finger"), tmp_path / "m.onnx", n=300, say=lambda _m: None)
+def test_demo_records_markers_mm_and_the_camera_model(tmp_path, tmp_path_factory):
+    # one small model per test session, shared by the camera tests that need one (ensure_model reuses it)
+    shared = tmp_path_factory.getbasetemp() / "camera-tests-model"
+    shared.mkdir(exist_ok=True)
+    model, _ = ensure_model(load_profile("bellows-finger"), shared / "m.onnx", n=300, say=lambda _m: None)
     rec = tmp_path / "demo.mcap"
     r = run_softtwin("demo", "--duration", "3", "--mesh-vertices", "1000", "--model", str(model), "--robot", "fmm",
                      "-o", str(rec), "--json", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
