@@ -1,0 +1,269 @@
+"""Radius of curvature of the flex finger in one camera frame.
+
+The steps of the original (C++) implementation, in this order per frame:
+
+1. grey (BGR -> grey). Done first: grey conversion is per-pixel linear, so it commutes with the
+   blur and with undistortion's interpolation, and every later step touches 1 channel, not 3.
+2. undistort. `undistort="points"` (default): the skeleton points are undistorted exactly
+   through the camera model when they are mapped to mm (lens distortion varies little across
+   the finger's width, so the skeleton of the raw silhouette is the distorted skeleton); no
+   full-frame remap. `undistort="image"`: the frame is remapped first (precomputed maps), as the
+   original did, and points are mapped through the distortion-free model.
+3. blur 7x7 (box).
+4. binary threshold: Otsu's (`threshold=None`) or a fixed grey level; the finger is dark.
+   A frame whose two Otsu classes differ by less than `min_contrast` grey levels has no
+   actuator in it (blank, uniform noise): DEGENERATE.
+5. the largest outer contour, filled (holes closed, specks and other objects dropped); too
+   small (no actuator) or too large a share of the frame (lighting, a cover): DEGENERATE.
+6. erosion with a large kernel (the original: 31x31, which raised its rate from 4 to 18
+   frames/s because thinning then has fewer layers to peel). `erode_px=None` (default) sizes the
+   kernel to the finger: a disc that removes `erode_fraction` of the finger's half-width,
+   applied in O(pixels) by thresholding the distance transform (a disc kernel of that size by
+   `cv2.erode` would cost O(k^2) per pixel); an int gives the original's square k x k kernel.
+7. Zhang-Suen thinning: scikit-image's `skeletonize(method="zhang")`, on the bounding box only.
+8. skeleton pixels -> mm on the bending plane with the camera model (`CameraModel.pixels_to_base_mm`).
+9. Levenberg-Marquardt circle fit (`softtwin.curvature.fit`).
+
+Too few skeleton points, or a skeleton much shorter than the finger is wide (a blob): DEGENERATE.
+The sign of the curvature follows the finger's convention: positive when the centre lies to the
+left of the base-to-tip direction (the base is the skeleton end nearest the base-frame origin).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from skimage.morphology import skeletonize
+
+from softtwin.camera.calibration import CameraCalibration
+from softtwin.camera.model import CameraModel
+from softtwin.curvature.fit import DEGENERATE, OK, STATUS_NAMES, STRAIGHT, CircleFit, FitConfig, fit_circle
+
+STEPS = ("decode", "grey", "undistort", "blur", "threshold", "contour", "erode", "thin", "to_mm", "fit")
+"""Names of the timed steps (`extract_radius(..., timings=...)`), for the benchmark's breakdown."""
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    undistort: str = "points"
+    """"points" (exact, on the skeleton points) or "image" (remap the frame first, as the original)."""
+    blur_px: int = 7
+    threshold: int | None = None
+    """Grey level below which a pixel is finger; None = Otsu's threshold per frame."""
+    min_contrast: float = 40.0
+    """Least difference (grey levels) between the mean finger and background grey."""
+    erode_px: int | None = None
+    """Square erosion kernel (the original's 31); None = a disc sized to the finger."""
+    erode_fraction: float = 0.75
+    """With erode_px None: share of the finger's half-width the erosion removes."""
+    min_area_fraction: float = 0.002
+    max_area_fraction: float = 0.5
+    min_elongation: float = 2.0
+    """Skeleton extent over finger width below which the silhouette is a blob, not an arc."""
+    fit: FitConfig = field(default_factory=FitConfig)
+
+    def __post_init__(self) -> None:
+        if self.undistort not in ("points", "image"):
+            raise ValueError('undistort must be "points" or "image"')
+        if self.blur_px < 1 or self.blur_px % 2 == 0:
+            raise ValueError("blur_px must be a positive odd number")
+        if self.threshold is not None and not 0 <= int(self.threshold) <= 255:
+            raise ValueError("threshold must be 0..255 or None (Otsu)")
+        if self.erode_px is not None and not 1 <= int(self.erode_px) <= 255:
+            raise ValueError("erode_px must be 1..255 or None (sized to the finger)")
+        if not 0.0 <= self.erode_fraction < 1.0:
+            raise ValueError("erode_fraction must be in [0, 1)")
+        if not 0.0 < self.min_area_fraction < self.max_area_fraction <= 1.0:
+            raise ValueError("need 0 < min_area_fraction < max_area_fraction <= 1")
+        if not (self.min_contrast >= 0 and self.min_elongation > 0):
+            raise ValueError("min_contrast must be >= 0 and min_elongation > 0")
+        if not isinstance(self.fit, FitConfig):
+            raise TypeError("fit must be a FitConfig")
+
+    @classmethod
+    def scaled_original(cls, width_px: int, **kw) -> "ExtractConfig":
+        """The original's fixed 31x31 erosion, scaled from 1280 px wide frames to `width_px`."""
+        k = max(1, int(round(31 * width_px / 1280)))
+        return cls(erode_px=k | 1, **kw)
+
+
+@dataclass(frozen=True)
+class RadiusResult:
+    status: int
+    radius_mm: float = 0.0
+    curvature_per_mm: float = 0.0
+    residual_mm: float = 0.0
+    point_count: int = 0
+    centre_px: tuple[float, float] | None = None
+    centre_mm: tuple[float, float] | None = None
+    reason: str = ""
+    skeleton_px: np.ndarray | None = field(default=None, repr=False)
+    """(N, 2) skeleton pixels (u, v) of the raw frame (for overlays), when there is a skeleton."""
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES[self.status]
+
+
+class _Timer:
+    def __init__(self, timings: dict | None) -> None:
+        self.timings = timings
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.timings is not None:
+            now = time.perf_counter()
+            self.timings[name] = self.timings.get(name, 0.0) + (now - self.t)
+            self.t = now
+
+
+class RadiusExtractor:
+    """Frame -> `RadiusResult` for one camera model (maps precomputed once)."""
+
+    def __init__(self, camera_model: CameraModel, config: ExtractConfig | None = None) -> None:
+        if not isinstance(camera_model, CameraModel):
+            raise TypeError("camera_model must be a softtwin.camera.model.CameraModel")
+        self.config = cfg = config or ExtractConfig()
+        self.camera_model = camera_model
+        self.image_size = tuple(camera_model.calibration.image_size)
+        self._maps = None
+        self._point_model = camera_model
+        if cfg.undistort == "image":
+            cal = camera_model.calibration
+            k = cal.camera_matrix
+            self._maps = cv2.initUndistortRectifyMap(k, cal.dist_coeffs, None, k, self.image_size, cv2.CV_16SC2)
+            ideal = replace(cal, dist_coeffs=np.zeros(5)) if isinstance(cal, CameraCalibration) else cal
+            self._point_model = CameraModel(ideal, camera_model.rvec, camera_model.tvec_mm, origin=camera_model.origin)
+        origin_px = camera_model.base_mm_to_pixels(np.zeros((1, 3)))[0]
+        self._mm_per_px = self._scale_mm_per_px(origin_px)
+
+    def _scale_mm_per_px(self, origin_px: np.ndarray) -> float:
+        """Millimetres per pixel on the bending plane near the base (for width checks only)."""
+        a = self.camera_model.pixels_to_base_mm(np.array([origin_px, origin_px + [10.0, 0.0]]))
+        d = float(np.linalg.norm(a[1] - a[0])) / 10.0
+        return d if math.isfinite(d) and d > 0 else 1.0
+
+    def extract(self, image: np.ndarray | None, timings: dict | None = None) -> RadiusResult:
+        cfg = self.config
+        if image is None or not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or image.size == 0:
+            return RadiusResult(DEGENERATE, reason="no image")
+        h, w = image.shape[:2]
+        if (w, h) != self.image_size:
+            return RadiusResult(DEGENERATE, reason=f"frame is {w}x{h}, the camera model is "
+                                                   f"{self.image_size[0]}x{self.image_size[1]}")
+        clock = _Timer(timings)
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        if grey.dtype != np.uint8:
+            return RadiusResult(DEGENERATE, reason=f"unsupported pixel type {grey.dtype}")
+        clock.lap("grey")
+        if self._maps is not None:
+            grey = cv2.remap(grey, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        clock.lap("undistort")
+        grey = cv2.blur(grey, (cfg.blur_px, cfg.blur_px))
+        clock.lap("blur")
+        mask, reason = self._threshold(grey)
+        clock.lap("threshold")
+        if mask is None:
+            return RadiusResult(DEGENERATE, reason=reason)
+        filled, box, reason = self._largest(mask, h * w)
+        clock.lap("contour")
+        if filled is None:
+            return RadiusResult(DEGENERATE, reason=reason)
+        eroded, half_width_px = self._erode(filled)
+        clock.lap("erode")
+        skel = skeletonize(eroded, method="zhang")
+        v, u = np.nonzero(skel)
+        clock.lap("thin")
+        if len(u) < cfg.fit.min_points:
+            return RadiusResult(DEGENERATE, point_count=len(u), reason=f"{len(u)} skeleton points: no arc")
+        px = np.column_stack([u + box[0], v + box[1]]).astype(np.float64)
+        pts = self._point_model.pixels_to_base_mm(px)[:, :2]
+        good = np.all(np.isfinite(pts), axis=1)
+        pts, px = pts[good], px[good]
+        clock.lap("to_mm")
+        if len(pts) < cfg.fit.min_points:
+            return RadiusResult(DEGENERATE, point_count=len(pts), reason="skeleton off the bending plane")
+        extent = float(np.ptp(pts, axis=0).max())
+        width_mm = 2.0 * half_width_px * self._mm_per_px
+        if extent < cfg.min_elongation * width_mm:
+            return RadiusResult(DEGENERATE, point_count=len(pts), skeleton_px=px,
+                                reason=f"blob: skeleton {extent:.1f} mm long, silhouette {width_mm:.1f} mm wide")
+        fit = fit_circle(pts, cfg.fit)
+        clock.lap("fit")
+        return self._result(fit, pts, px)
+
+    def _threshold(self, grey: np.ndarray) -> tuple[np.ndarray | None, str]:
+        cfg = self.config
+        if cfg.threshold is None:
+            t, mask = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        else:
+            t, mask = cv2.threshold(grey, int(cfg.threshold), 255, cv2.THRESH_BINARY_INV)
+        hist = cv2.calcHist([grey], [0], None, [256], [0, 256]).ravel()
+        levels = np.arange(256, dtype=np.float64)
+        dark, light = hist[:int(t) + 1], hist[int(t) + 1:]
+        if dark.sum() == 0 or light.sum() == 0:
+            return None, "uniform frame: nothing below or above the threshold"
+        contrast = levels[int(t) + 1:] @ light / light.sum() - levels[:int(t) + 1] @ dark / dark.sum()
+        if contrast < cfg.min_contrast:
+            return None, f"no actuator: contrast {contrast:.0f} grey levels (< {cfg.min_contrast:.0f})"
+        return mask, ""
+
+    def _largest(self, mask: np.ndarray, area_px: int):
+        cfg = self.config
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        if not contours:
+            return None, None, "no actuator: nothing below the threshold"
+        areas = [cv2.contourArea(c) for c in contours]
+        i = int(np.argmax(areas))
+        share = areas[i] / area_px
+        if share < cfg.min_area_fraction:
+            return None, None, f"no actuator: largest dark region {100 * share:.2f} % of the frame"
+        if share > cfg.max_area_fraction:
+            return None, None, f"dark region covers {100 * share:.0f} % of the frame"
+        x, y, bw, bh = cv2.boundingRect(contours[i])
+        pad = 2
+        box = (max(x - pad, 0), max(y - pad, 0))
+        x1, y1 = min(x + bw + pad, mask.shape[1]), min(y + bh + pad, mask.shape[0])
+        filled = np.zeros((y1 - box[1], x1 - box[0]), np.uint8)
+        cv2.drawContours(filled, contours, i, 255, thickness=cv2.FILLED, offset=(-box[0], -box[1]))
+        return filled, box, ""
+
+    def _erode(self, filled: np.ndarray) -> tuple[np.ndarray, float]:
+        """(eroded boolean mask, the silhouette's half-width in px)."""
+        cfg = self.config
+        dist = cv2.distanceTransform(filled, cv2.DIST_L2, cv2.DIST_MASK_5)
+        half = float(dist.max())
+        if cfg.erode_px is not None:
+            k = int(cfg.erode_px)
+            return cv2.erode(filled, np.ones((k, k), np.uint8)) > 0, half
+        return dist > cfg.erode_fraction * half, half
+
+    def _result(self, fit: CircleFit, pts: np.ndarray, px: np.ndarray) -> RadiusResult:
+        if fit.status != OK:
+            return RadiusResult(fit.status, residual_mm=fit.residual_mm if fit.status == STRAIGHT else 0.0,
+                                point_count=fit.point_count, reason=fit.reason, skeleton_px=px)
+        centre = np.asarray(fit.centre_mm)
+        base = pts[int(np.argmin(np.hypot(pts[:, 0], pts[:, 1])))]
+        tip = pts[int(np.argmax(np.hypot(*(pts - base).T)))]
+        d, c = tip - base, centre - base
+        sign = 1.0 if d[0] * c[1] - d[1] * c[0] >= 0 else -1.0
+        centre_px = self.camera_model.base_mm_to_pixels(np.array([[centre[0], centre[1], 0.0]]))[0]
+        return RadiusResult(OK, radius_mm=fit.radius_mm, curvature_per_mm=sign / fit.radius_mm,
+                            residual_mm=fit.residual_mm, point_count=fit.point_count,
+                            centre_px=(float(centre_px[0]), float(centre_px[1])),
+                            centre_mm=(float(centre[0]), float(centre[1])), skeleton_px=px)
+
+
+def decode_jpeg(data) -> np.ndarray | None:
+    """BGR image of JPEG (or PNG) bytes, None when they do not decode."""
+    buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    if buf.size == 0:
+        return None
+    try:
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    except cv2.error:
+        return None
