@@ -244,7 +244,7 @@ class RadiusExtractor:
 
     def _result(self, fit: CircleFit, pts: np.ndarray, px: np.ndarray) -> RadiusResult:
         if fit.status != OK:
-            return RadiusResult(fit.status, residual_mm=fit.residual_mm if fit.status == STRAIGHT else 0.0,
+            return RadiusResult(fit.status, residual_mm=fit.residual_mm,
                                 point_count=fit.point_count, reason=fit.reason, skeleton_px=px)
         centre = np.asarray(fit.centre_mm)
         base = pts[int(np.argmin(np.hypot(pts[:, 0], pts[:, 1])))]

@@ -37,7 +37,7 @@ def curvature_message(header: dict, result: RadiusResult, source: str = SOURCE) 
     return {"header": header, "source": source, "status": int(result.status),
             "radius_mm": float(result.radius_mm) if ok else 0.0,
             "curvature_per_mm": float(result.curvature_per_mm) if ok else 0.0,
-            "residual_mm": float(result.residual_mm) if result.status in (OK, STRAIGHT) else 0.0,
+            "residual_mm": float(result.residual_mm),
             "point_count": int(result.point_count),
             "centre_px": np.asarray(result.centre_px if ok and result.centre_px is not None else (), dtype=np.float64)}
 
