@@ -129,6 +129,7 @@ class Converter:
             "footage/markers": self._footage, "footage/markers_mm": self._footage_mm,
         }
         self._coords_logged = False
+        self._label_cache: dict[str, tuple[tuple, list]] = {}
 
     # -- logging helpers -------------------------------------------------------------------
     def _log(self, path: str, *archetypes, static: bool = False) -> None:
@@ -140,6 +141,15 @@ class Converter:
         if path not in self._names_logged:
             self._names_logged.add(path)
             self._log(path, archetype, static=True)
+
+    def _labels(self, path: str, labels, kind=rr.Points3D) -> list:
+        """The labels component of `path` as Arrow batches, built again only when the labels change: building
+        them from strings per message was the largest single cost of a conversion."""
+        key = tuple(labels)
+        cached = self._label_cache.get(path)
+        if cached is None or cached[0] != key:
+            cached = self._label_cache[path] = (key, list(kind.from_fields(labels=list(key)).as_component_batches()))
+        return cached[1]
 
     def _series_names(self, path: str, names: list[str], colors=None) -> None:
         if path not in self._names_logged:
@@ -217,7 +227,10 @@ class Converter:
         color = TRUTH_COLOR if truth else PREDICTED_COLOR
         path = f"/world/{robot}/{infix}{stream}"
         self._style(path, rr.Points3D.from_fields(colors=color, radii=1.5))
-        self._log(path, rr.Points3D(pts, labels=[str(i) for i in ids] if truth else None))
+        if truth:
+            self._log(path, rr.Points3D(pts), self._labels(path, map(str, ids)))
+        else:
+            self._log(path, rr.Points3D(pts))
         if self.project is not None and msg.get("units", "mm") == "mm":
             path = f"/camera/{robot}/{infix}{stream}"
             self._style(path, rr.Points2D.from_fields(colors=color, radii=4.0 if truth else 2.5))
@@ -231,8 +244,10 @@ class Converter:
         pts = np.asarray(msg["positions"], dtype=np.float64).reshape(-1, 2)
         path = f"/camera/{robot}/{infix}footage/markers"
         self._style(path, rr.Points2D.from_fields(colors=FOOTAGE_COLOR, radii=3.0))
-        self._log(path, rr.Points2D(pts, labels=[str(i) for i in np.asarray(msg["ids"])]
-                                    if len(msg["ids"]) == len(pts) else None))
+        if len(msg["ids"]) == len(pts):
+            self._log(path, rr.Points2D(pts), self._labels(path, map(str, np.asarray(msg["ids"])), rr.Points2D))
+        else:
+            self._log(path, rr.Points2D(pts))
 
     def _footage_mm(self, robot, infix, stream, msg) -> None:
         """Markers from the frames on the bending plane (base frame, mm): beside the others in 3D."""
@@ -240,7 +255,10 @@ class Converter:
         ids = np.asarray(msg["ids"], dtype=np.int64)
         path = f"/world/{robot}/{infix}footage/markers_mm"
         self._style(path, rr.Points3D.from_fields(colors=FOOTAGE_COLOR, radii=1.2))
-        self._log(path, rr.Points3D(pts, labels=[str(i) for i in ids] if len(ids) == len(pts) else None))
+        if len(ids) == len(pts):
+            self._log(path, rr.Points3D(pts), self._labels(path, map(str, ids)))
+        else:
+            self._log(path, rr.Points3D(pts))
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
         pend = self._pending.setdefault((robot, infix), OrderedDict())
@@ -277,8 +295,12 @@ class Converter:
         base = f"/world/{robot}/{infix}{stream}"
         color = TRUTH_BONE_COLOR if truth else BONE_COLOR
         self._style(f"{base}/joints", rr.Points3D.from_fields(colors=color, radii=1.0))
-        self._log(f"{base}/joints", rr.Points3D(pos, labels=None if truth else list(msg["bone_names"])))
-        segs = [np.stack([pos[p], pos[i]]) for i, p in enumerate(parents) if 0 <= p < len(pos)]
+        if truth:
+            self._log(f"{base}/joints", rr.Points3D(pos))
+        else:
+            self._log(f"{base}/joints", rr.Points3D(pos), self._labels(f"{base}/joints", msg["bone_names"]))
+        child = np.flatnonzero((parents >= 0) & (parents < len(pos)))
+        segs = np.stack([pos[parents[child]], pos[child]], axis=1)  # (bones, 2, 3): one array, not a list
         self._style(f"{base}/bones", rr.LineStrips3D.from_fields(colors=color, radii=0.6))
         self._log(f"{base}/bones", rr.LineStrips3D(segs))
 
