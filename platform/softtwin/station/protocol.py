@@ -27,7 +27,7 @@ Board -> host:
     the 100 Hz low-passed readings, ``valve_duty`` the duty now applied (0-1), ``reference_bar``
     the reference the board is using (NaN written as ``nan`` in open loop).
 ``$ACK,<REF|DUT>,<value>*HH``   a command taken.
-``$ERR,<code>*HH``              a command refused: ``checksum``, ``unknown``, ``range``, ``syntax``, ``overlong``.
+``$ERR,<code>*HH``              a command refused; the code is the :class:`Fault` value (``checksum``, ``syntax``, ...).
 
 A sample answer is ~52 bytes: 4.5 ms on the wire at 115200 baud, the request 0.7 ms, so a 10 Hz
 loop uses ~5 % of the line.

@@ -1,0 +1,128 @@
+"""The host client against the firmware emulator over a real pseudo-terminal: faults counted, never raised."""
+
+import time
+
+import pytest
+
+from softtwin.station.client import ClientError, StampedSample, StationClient
+from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, StationFirmware
+from softtwin.station.plant import PlantConfig
+
+
+@pytest.fixture
+def emu(tmp_path):
+    e = StationEmulator(StationFirmware(FirmwareConfig(plant=PlantConfig(seed=1))), link=tmp_path / "station").start()
+    yield e
+    e.stop()
+
+
+def _sample(client):
+    r = client.request_sample()
+    assert isinstance(r, StampedSample), r
+    return r
+
+
+def test_reference_and_samples(emu):
+    with StationClient(emu.path) as client:
+        ack = client.set_reference(1.0)
+        assert ack.command == "REF" and ack.value == 1.0
+        samples = []
+        for _ in range(5):
+            samples.append(_sample(client))
+            time.sleep(0.02)
+        assert [s.sample.counter for s in samples] == list(range(5))
+        assert all(b.stamp_ns > a.stamp_ns for a, b in zip(samples, samples[1:]))
+        assert all(b.sample.board_time_s > a.sample.board_time_s for a, b in zip(samples, samples[1:]))
+        assert samples[-1].sample.reference_bar == 1.0
+        assert samples[-1].sample.valve_duty > 0   # the controller opened the valve
+        truth = emu.truth_for(samples[-1].sample.counter)
+        assert truth is not None and truth.t_s == pytest.approx(samples[-1].sample.board_time_s, abs=1e-6)
+        assert client.counters.samples == 5
+        assert client.counters.snapshot()["errors_total"] == 0
+        duty_ack = client.set_duty(0.3)
+        assert duty_ack.value == pytest.approx(0.3)
+        with pytest.raises(ValueError):
+            client.set_reference(-1)
+        with pytest.raises(ValueError):
+            client.set_duty(0.9)
+
+
+@pytest.mark.parametrize("fault, kind", [(Fault.CORRUPT, "checksum"), (Fault.PARTIAL, "timeout"),
+                                         (Fault.OVERLONG, "overlong"), (Fault.SILENCE, "timeout")])
+def test_each_fault_is_counted_and_the_next_sample_is_good(emu, fault, kind):
+    with StationClient(emu.path, timeout_s=0.05) as client:
+        _sample(client)
+        emu.inject(fault)
+        bad = client.request_sample()
+        assert isinstance(bad, ClientError) and bad.kind == kind, bad
+        good = _sample(client)
+        assert client.counters.errors[kind] == 1
+        assert client.counters.consecutive_failures == 0
+        # the board counted the spoiled sample too: the gap shows as a lost answer
+        assert good.sample.counter == 2 and client.counters.lost_answers == 1
+
+
+def test_garbage_in_front_of_an_answer_is_counted_and_cut_off(emu):
+    with StationClient(emu.path) as client:
+        emu.inject(Fault.GARBAGE, times=3)
+        for _ in range(3):
+            _sample(client)
+        assert client.counters.errors["garbage"] == 3 and client.counters.samples == 3
+
+
+def test_random_faults_over_many_requests(tmp_path):
+    fw = StationFirmware(FirmwareConfig(plant=PlantConfig(seed=2)))
+    with StationEmulator(fw, link=tmp_path / "s", fault_rate=0.3, seed=5) as emu, \
+            StationClient(emu.path, timeout_s=0.03) as client:
+        results = [client.request_sample() for _ in range(60)]
+        good = [r for r in results if isinstance(r, StampedSample)]
+        spoiled = sum(n for f, n in emu.fault_counts.items() if f is not Fault.GARBAGE)
+        assert len(good) == 60 - spoiled
+        assert sum(client.counters.errors.values()) >= spoiled
+        assert client.counters.samples == len(good)
+
+
+def test_a_board_that_stops_answering(emu):
+    with StationClient(emu.path, timeout_s=0.03) as client:
+        _sample(client)
+        emu.stop_answering()
+        for _ in range(4):
+            r = client.request_sample()
+            assert isinstance(r, ClientError) and r.kind == "timeout"
+        assert client.counters.consecutive_failures == 4
+        emu.resume()
+        _sample(client)
+        assert client.counters.consecutive_failures == 0 and emu.ignored_lines == 4
+
+
+def test_device_gone_and_back(tmp_path):
+    link = tmp_path / "station"
+    emu = StationEmulator(link=link).start()
+    client = StationClient(str(link), timeout_s=0.03, reconnect_min_s=0.01, reconnect_max_s=0.05)
+    try:
+        _sample(client)
+        emu.stop()
+        r = client.request_sample()
+        assert isinstance(r, ClientError) and r.kind in ("device_gone", "timeout")
+        for _ in range(3):
+            r = client.request_sample()
+            assert isinstance(r, ClientError)
+        assert client.counters.errors["device_gone"] >= 1
+        emu = StationEmulator(link=link).start()
+        deadline = time.monotonic() + 3
+        while not isinstance(client.request_sample(), StampedSample):
+            assert time.monotonic() < deadline, client.counters.snapshot()
+            time.sleep(0.02)
+        assert client.counters.reconnects == 1
+    finally:
+        client.close()
+        emu.stop()
+
+
+def test_missing_port_never_raises(tmp_path):
+    client = StationClient(str(tmp_path / "nothing"), timeout_s=0.01)
+    r = client.request_sample()
+    assert isinstance(r, ClientError) and r.kind == "device_gone"
+    assert client.counters.open_failures == 1 and "cannot open" in client.counters.last_error
+    client.close()
+    assert client.request_sample().kind == "device_gone"
