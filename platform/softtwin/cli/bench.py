@@ -36,6 +36,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pipe.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
     pipe.add_argument("--skin-vertices", type=int, default=100_000)
     pipe.add_argument("--json", action="store_true")
+    gw = sub.add_parser("gateway", help="sensor stamp -> MQTT subscriber latency (stages in separate processes), "
+                        "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts")
+    gw.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    gw.add_argument("--seconds", type=float, default=5.0, help="duration of the latency run (default 5)")
+    gw.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="sensor rate of the latency run")
+    gw.add_argument("--robots", type=int, default=10)
+    gw.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ")
+    gw.add_argument("--minutes", type=float, default=1.0, help="duration of the throughput run (default 1)")
+    gw.add_argument("--rss-period", type=float, default=5.0, metavar="S", help="RSS sampling period (default 5 s)")
+    gw.add_argument("--json", action="store_true")
     wsb = sub.add_parser("websocket", help="the gateway's WebSocket fan-out: publish -> client latency for 1 and "
                          "10 clients at 60 Hz, and latest-wins under a flat-out publisher")
     wsb.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
@@ -112,6 +122,17 @@ def run(args: argparse.Namespace) -> int:
                                      robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
                                      skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
+        return 0
+    elif args.bench == "gateway":
+        from softtwin.bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
+        try:
+            results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
+                                        robot_rate_hz=args.robot_rate, minutes=args.minutes,
+                                        rss_period_s=args.rss_period, say=lambda m: print(m, file=sys.stderr))
+        except BenchError as exc:
+            print(f"softtwin: error: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(results, indent=2) if args.json else format_gateway_bench(results))
         return 0
     else:
         from softtwin.bench.codec import run_codec_bench

@@ -19,6 +19,9 @@ from softtwin.ids import InvalidRobotId
 from softtwin.profiles import ProfileError, load_profile
 
 
+SWITCH_INTERVAL_S = 0.0005
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--broker", required=True, metavar="URL", help="mqtt://HOST:PORT (or mqtts://HOST:PORT for TLS)")
     p.add_argument("--username", default=None, help="MQTT user name")
@@ -95,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         session.close()
         return fail(str(exc))
+    # The hot path hands each pose from Zenoh's receive thread to paho's network thread: with the default
+    # 5 ms GIL switch interval that hand-over alone waited milliseconds (softtwin bench gateway).
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = stop_event_on_signals()
     node = GatewayNode(session, config, rig, SchemaRegistry.default(), link_factory, fanout=fanout)
     which = ", ".join(config.robots) if config.robots else "every robot"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import struct
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -44,7 +45,7 @@ def _stamp(stamp_ns: int) -> tuple[int, int]:
     return secs, nsecs
 
 
-def _checked(positions_m, quaternions, n_names: int) -> tuple[np.ndarray, np.ndarray]:
+def _checked(positions_m, quaternions, n_names: int, rounded: bool = True) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(positions_m, dtype=np.float64)
     q = np.asarray(quaternions, dtype=np.float64)
     if p.shape != (n_names, 3) or q.shape != (n_names, 4):
@@ -55,6 +56,8 @@ def _checked(positions_m, quaternions, n_names: int) -> tuple[np.ndarray, np.nda
         raise PoseError("non-finite number (NaN or inf) in the pose")
     if (np.abs(p) > 1e6).any():
         raise PoseError("position beyond 1000 km: not a pose")
+    if not rounded:
+        return p, q
     return np.round(p, _DIGITS) + 0.0, np.round(q, _DIGITS) + 0.0  # + 0.0: no "-0.0" on the wire
 
 
@@ -63,13 +66,27 @@ def _poses(p: np.ndarray, q: np.ndarray) -> list[dict]:
             for a, b in zip(p.tolist(), q.tolist())]
 
 
+_POSE = '{"position":{"x":%.7g,"y":%.7g,"z":%.7g},"orientation":{"x":%.7g,"y":%.7g,"z":%.7g,"w":%.7g}}'
+
+
+@lru_cache(maxsize=256)
+def _armature_template(frame_id: str, names: tuple[str, ...]) -> str:
+    """The armature JSON with %-slots for seq, stamp and the numbers; names and frame escaped by json."""
+    head = (json.dumps(frame_id) + '},"name":' + json.dumps(list(names), separators=(",", ":"))).replace("%", "%%")
+    return '{"header":{"seq":%d,"stamp":{"secs":%d,"nsecs":%d},"frame_id":' + head + ',"poses":[' \
+        + ",".join([_POSE] * len(names)) + "]}"
+
+
 def armature_json(seq: int, stamp_ns: int, frame_id: str, names, positions_m, quaternions) -> bytes:
-    """`softtwin/<robot>/armature`: DTStacks-style header, names and one local pose per bone."""
-    names = [str(n) for n in names]
-    p, q = _checked(positions_m, quaternions, len(names))
+    """`softtwin/<robot>/armature`: DTStacks-style header, names and one local pose per bone.
+
+    Numbers with 7 significant digits (Unity parses float32): 0.1 um on a 1 m position. A template
+    filled with %-formatting costs about a third of json.dumps on the nested dicts."""
+    names = tuple(str(n) for n in names)
+    p, q = _checked(positions_m, quaternions, len(names), rounded=False)  # %.7g rounds
     secs, nsecs = _stamp(stamp_ns)
-    return _dumps({"header": {"seq": int(seq) % _U32, "stamp": {"secs": secs, "nsecs": nsecs}, "frame_id": frame_id},
-                   "name": names, "poses": _poses(p, q)})
+    values = np.concatenate((p, q), axis=1).ravel().tolist()
+    return (_armature_template(str(frame_id), names) % (int(seq) % _U32, secs, nsecs, *values)).encode()
 
 
 def armature_binary(seq: int, stamp_ns: int, positions_m, quaternions) -> bytes:
