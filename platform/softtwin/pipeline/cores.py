@@ -14,7 +14,7 @@ import numpy as np
 from softtwin.profiles import RobotProfile
 from softtwin.shape import ShapeCore
 from softtwin.skin.lbs import LinearBlendSkinning
-from softtwin.skin.mesh import bellows_rig
+from softtwin.skin.profile_rig import profile_rig
 
 
 def armature_message(header: dict, profile: RobotProfile, positions_mm: np.ndarray, quaternions: np.ndarray,
@@ -81,7 +81,7 @@ class SkinStageCore:
     def __init__(self, profile: RobotProfile, config: SkinConfig) -> None:
         self.profile = profile
         self.config = config
-        self.rig = bellows_rig(profile, config.vertices)
+        self.rig = profile_rig(profile, config.vertices)
         self.skinning = LinearBlendSkinning(self.rig)
         self.mesh_id = f"{profile.name}-{self.rig.rest_positions_mm.shape[0]}"
         self._period_ns = int(1e9 / config.max_rate_hz)
