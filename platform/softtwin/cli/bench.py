@@ -23,6 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     foot = sub.add_parser("footage", help="marker extraction frames/s at 640x480 and 1280x720 on one core")
     foot.add_argument("--seconds", type=float, default=2.0)
     foot.add_argument("--json", action="store_true")
+    rad = sub.add_parser("radius", help="radius of curvature from camera frames: frames/s on 1280x720 on one core, "
+                         "per-step breakdown")
+    rad.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
+    rad.add_argument("--json", action="store_true")
     skin = sub.add_parser("skinning", help="skinning cost against vertex count and influences (table and plot)")
     skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
     skin.add_argument("--max-vertices", type=int, default=1_000_000)
@@ -89,6 +93,14 @@ def run(args: argparse.Namespace) -> int:
                   f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
                   f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
                   f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, max {mm['max_error_mm']:.4f}")
+        return 0
+    elif args.bench == "radius":
+        from softtwin.curvature.bench import format_radius_bench, run_radius_bench
+        if not args.seconds > 0:
+            print("softtwin: error: --seconds must be positive", file=sys.stderr)
+            return 2
+        results = run_radius_bench(args.seconds)
+        print(json.dumps(results, indent=2) if args.json else format_radius_bench(results))
         return 0
     elif args.bench == "skinning":
         from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table

@@ -110,13 +110,15 @@ class RadiusResult:
 
 
 class _Timer:
+    """Per-step CPU time of the calling thread (not wall time: other processes on the core do not count)."""
+
     def __init__(self, timings: dict | None) -> None:
         self.timings = timings
-        self.t = time.perf_counter()
+        self.t = time.thread_time()
 
     def lap(self, name: str) -> None:
         if self.timings is not None:
-            now = time.perf_counter()
+            now = time.thread_time()
             self.timings[name] = self.timings.get(name, 0.0) + (now - self.t)
             self.t = now
 
@@ -198,18 +200,15 @@ class RadiusExtractor:
 
     def _threshold(self, grey: np.ndarray) -> tuple[np.ndarray | None, str]:
         cfg = self.config
-        if cfg.threshold is None:
-            t, mask = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-        else:
-            t, mask = cv2.threshold(grey, int(cfg.threshold), 255, cv2.THRESH_BINARY_INV)
-        hist = cv2.calcHist([grey], [0], None, [256], [0, 256]).ravel()
-        levels = np.arange(256, dtype=np.float64)
-        dark, light = hist[:int(t) + 1], hist[int(t) + 1:]
+        hist = cv2.calcHist([grey], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+        t = otsu_level(hist) if cfg.threshold is None else int(cfg.threshold)
+        dark, light = hist[:t + 1], hist[t + 1:]
         if dark.sum() == 0 or light.sum() == 0:
             return None, "uniform frame: nothing below or above the threshold"
-        contrast = levels[int(t) + 1:] @ light / light.sum() - levels[:int(t) + 1] @ dark / dark.sum()
+        contrast = _LEVELS[t + 1:] @ light / light.sum() - _LEVELS[:t + 1] @ dark / dark.sum()
         if contrast < cfg.min_contrast:
             return None, f"no actuator: contrast {contrast:.0f} grey levels (< {cfg.min_contrast:.0f})"
+        _, mask = cv2.threshold(grey, t, 255, cv2.THRESH_BINARY_INV)
         return mask, ""
 
     def _largest(self, mask: np.ndarray, area_px: int):
@@ -258,12 +257,29 @@ class RadiusExtractor:
                             centre_mm=(float(centre[0]), float(centre[1])), skeleton_px=px)
 
 
-def decode_jpeg(data) -> np.ndarray | None:
-    """BGR image of JPEG (or PNG) bytes, None when they do not decode."""
+_LEVELS = np.arange(256, dtype=np.float64)
+
+
+def otsu_level(hist: np.ndarray) -> int:
+    """Otsu's threshold of a 256-bin histogram: the level (dark = at or below it) that maximises
+    the between-class variance; the same level as `cv2.THRESH_OTSU`, from the histogram the
+    contrast check needs anyway (one pass over the frame instead of two)."""
+    p = hist / max(hist.sum(), 1.0)
+    w0 = np.cumsum(p)
+    m = np.cumsum(p * _LEVELS)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (m[-1] * w0 - m) ** 2 / (w0 * (1.0 - w0))
+    between[~np.isfinite(between)] = -1.0
+    return int(np.argmax(between))
+
+
+def decode_jpeg(data, grey: bool = False) -> np.ndarray | None:
+    """BGR (or grey) image of JPEG (or PNG) bytes, None when they do not decode. Decoding
+    straight to grey skips the JPEG's colour conversion and the extraction's."""
     buf = np.frombuffer(bytes(data), dtype=np.uint8)
     if buf.size == 0:
         return None
     try:
-        return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
     except cv2.error:
         return None

@@ -32,7 +32,7 @@ class FitConfig:
     """Bending below this (deviation of the points from their chord line, mm) is reported straight."""
     max_residual_mm: float = 1.0
     """RMS spread of the point radii above which the fit is refused (NO_FIT: not an arc)."""
-    max_points: int = 600
+    max_points: int = 300
     """Skeleton points used by the fit (evenly subsampled beyond this)."""
     min_points: int = 20
     trim_sigmas: float = 3.0

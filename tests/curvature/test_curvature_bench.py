@@ -1,0 +1,25 @@
+"""`softtwin bench radius` runs and reports every step (no timing thresholds: figures go in the README)."""
+
+from __future__ import annotations
+
+import json
+
+from st_helpers import run_softtwin
+
+from softtwin.curvature.bench import format_radius_bench
+from softtwin.curvature.extract import STEPS
+
+
+def test_bench_cli_reports_rates_steps_and_accuracy():
+    p = run_softtwin("bench", "radius", "--seconds", "0.02", "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert r["size"] == "1280x720" and r["target_fps"] == 100.0
+    for name in ("default", "original order"):
+        v = r[name]
+        assert v["fps"] > 0 and v["stage_step_fps"] > 0 and v["frames"] >= 18
+        assert set(v["steps_ms"]) <= set(STEPS) and {"thin", "fit", "erode"} <= set(v["steps_ms"])
+        assert v["max_error_percent"] < 2.0
+    assert "frames/s" in format_radius_bench(r)
+    p = run_softtwin("bench", "radius", "--seconds", "0")
+    assert p.returncode == 2 and "--seconds must be positive" in p.stderr and "Traceback" not in p.stderr
