@@ -155,3 +155,23 @@ def test_no_limit_and_invalid_rates():
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="max-rate"):
             RateLimitConfig(bad)
+
+
+def test_rig_assets_rest_pose_is_local_unity_and_the_glb_is_the_profiles():
+    from softtwin.gateway.rig_assets import rig_assets
+    from softtwin.profiles import load_profile
+    from softtwin.skin.gltf import rig_from_glb_bytes
+
+    profile = load_profile("bellows-finger")
+    assets = rig_assets(profile, vertices=2000)
+    s = [b.rest_s_mm for b in profile.bones]
+    # bones at (rest_s, 0, 0) in the base frame, identity orientation: each is its parent's offset along +x,
+    # which is Unity +Z, in metres
+    expected = [[0.0, 0.0, s[0] * 1e-3]] + [[0.0, 0.0, (s[i] - s[profile.parent_indices[i]]) * 1e-3]
+                                           for i in range(1, len(s))]
+    np.testing.assert_allclose(assets.rest_positions_m, expected, atol=1e-9)
+    np.testing.assert_allclose(assets.rest_quaternions, np.tile([0, 0, 0, 1.0], (len(s), 1)), atol=1e-12)
+    doc = _strict_loads(assets.rig_payload("f1"))
+    assert doc["mesh"]["path"] == "/rig/f1.glb" and doc["mesh"]["vertices"] == assets.vertices
+    rig = rig_from_glb_bytes(assets.glb)
+    assert list(rig.bone_names) == doc["name"] == profile.bone_names and list(rig.parents) == doc["parent"]

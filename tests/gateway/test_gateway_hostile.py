@@ -32,12 +32,12 @@ def broker(tmp_path):
 
 
 def _armature(p, q, names=None, parents=None) -> dict:
-    n = len(names or PROFILE.bone_names)
+    """An ArmaturePose dict as the shape stage writes it, with whatever numbers and sizes given."""
     return {"header": header(time.time_ns(), "base"), "bone_names": names or PROFILE.bone_names,
             "parent_indices": parents or PROFILE.parent_indices, "relative_to_parent": False,
-            "positions_mm": np.asarray(p, dtype=float).reshape(-1), "orientations_xyzw": np.asarray(q, dtype=float).reshape(-1),
-            "parameter_names": [], "parameters": np.zeros(0), "free_parameter_indices": np.zeros(0, dtype=np.uint32)
-            } if n else {}
+            "positions_mm": np.asarray(p, dtype=float).reshape(-1),
+            "orientations_xyzw": np.asarray(q, dtype=float).reshape(-1),
+            "parameter_names": [], "parameters": np.zeros(0), "free_parameter_indices": np.zeros(0, dtype=np.uint32)}
 
 
 @pytest.mark.e2e
