@@ -97,7 +97,7 @@ def test_ok_message_gives_the_pose_with_the_stamp(core):
     reg = SchemaRegistry.default()
     back = reg.decode(ARMATURE_POSE, reg.encode(ARMATURE_POSE, out))
     assert np.allclose(np.asarray(back["positions_mm"]), out["positions_mm"])
-    assert core.counts["ok"] == 1
+    assert core.outcome_counts["ok"] == 1
 
 
 def test_decoded_curvature_message(core):
@@ -113,14 +113,14 @@ def test_radius_only_and_straight(core):
     assert np.allclose(a["positions_mm"], b["positions_mm"])
     s = core.step(curvature_msg(STATUS_STRAIGHT))
     rest = np.array([[bn.rest_s_mm, 0.0, 0.0] for bn in PROFILE.bones]).ravel()
-    assert np.allclose(s["positions_mm"], rest) and core.counts["straight"] == 1
+    assert np.allclose(s["positions_mm"], rest) and core.outcome_counts["straight"] == 1
 
 
 def test_failed_fits_give_no_output_and_are_counted(core):
     assert core.step(curvature_msg(STATUS_NO_FIT, k=0.02, radius=50.0)) is None
     assert core.step(curvature_msg(STATUS_DEGENERATE)) is None
     assert core.step(curvature_msg(STATUS_NO_FIT)) is None
-    assert core.counts == {"ok": 0, "straight": 0, "no_fit": 2, "degenerate": 1, "rejected": 0}
+    assert core.outcome_counts == {"ok": 0, "straight": 0, "no_fit": 2, "degenerate": 1, "rejected": 0}
 
 
 @pytest.mark.parametrize("msg", [
@@ -136,7 +136,7 @@ def test_failed_fits_give_no_output_and_are_counted(core):
 ])
 def test_malformed_messages_rejected_not_raised(core, msg):
     assert core.step(msg) is None
-    assert core.counts["rejected"] == 1
+    assert core.outcome_counts["rejected"] == 1
 
 
 def test_layouts_refused():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import threading
@@ -15,7 +16,7 @@ from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_f
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotId, validate_robot_id
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import STAGES, Pipeline, PipelineConfig
+from softtwin.pipeline.runner import ALL_STAGE_NAMES, Pipeline, PipelineConfig, default_stages
 from softtwin.profiles import ProfileError, load_profile
 
 
@@ -28,6 +29,9 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None) -> None:
                    else f"procedural mesh density (default {mesh_default})")
     p.add_argument("--mesh-rate", type=float, default=30.0, metavar="HZ", help="maximum mesh rate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the virtual actuator")
+    p.add_argument("--curvature-from", default=None, choices=("radius", "camera/radius"),
+                   help="single-chamber robots: the stream the arc stage reads (default: radius with a "
+                   "state model, else camera/radius)")
     p.add_argument("--camera-model", default=None, metavar="FILE.json|sim",
                    help="camera model for footage markers in mm (default: the virtual camera's with the sim source)")
     add_bus_arguments(p)
@@ -44,7 +48,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_stage_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("name", choices=tuple(STAGES) + ("source",), help="the stage to run alone")
+    p.add_argument("name", choices=ALL_STAGE_NAMES + ("source",),
+                   help="the stage to run alone (flex-finger: curvature, state, arc, skin)")
     p.add_argument("--source", default="sim", help="for `stage source`: sim or serial:PORT")
     p.add_argument("--rate", type=float, default=None, metavar="HZ")
     p.add_argument("--camera-fps", type=float, default=0.0)
@@ -60,15 +65,28 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     _common(p, 10_000)
 
 
-def _setup(args, stages: tuple[str, ...], source: str, camera_fps: float):
+def _model_of(args, profile) -> Path | None:
+    """--model, else the profile's model; a single-chamber robot's state model only if it exists
+    (without one its armature follows the camera)."""
+    if args.model is not None or not profile.is_constant_curvature:
+        return args.model or profile.model_path("ffnn")
+    path = profile.model_path("state")
+    return path if path is not None and path.is_file() else None
+
+
+def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float):
+    """`stages` None: the profile's default stages."""
     profile = load_profile(args.profile)
     robot = validate_robot_id(args.robot or profile.robot_id)
-    model = args.model or profile.model_path("ffnn")
-    config = PipelineConfig(source=source, model_path=model,
+    model = _model_of(args, profile)
+    config = PipelineConfig(source=source, model_path=model, curvature_input=getattr(args, "curvature_from", None),
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
-                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None), stages=stages,
+                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None),
+                            stages=() if stages is None else stages,
                             camera_model=args.camera_model, camera=getattr(args, "camera", None))
-    if "footage" in stages:
+    if stages is None:
+        config = dataclasses.replace(config, stages=default_stages(profile, config))
+    if "footage" in config.stages:
         from softtwin.pipeline.runner import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
     return profile, robot, config
@@ -99,7 +117,7 @@ def _replay_source(session, source: str, robot: str):
 
 def run(args: argparse.Namespace) -> int:
     replay = args.source.startswith("replay:")
-    return _run_pipeline(args, tuple(STAGES), "none" if replay else args.source, replay, "the pipeline",
+    return _run_pipeline(args, None, "none" if replay else args.source, replay, "the pipeline",
                          lambda profile, robot, config: f"running {profile.name} as {robot}: source {args.source}, "
                          f"stages {', '.join(config.stages)}; keys softtwin/{robot}/...; Ctrl-C to stop")
 
@@ -112,7 +130,7 @@ def run_stage(args: argparse.Namespace) -> int:
                          f"Ctrl-C to stop")
 
 
-def _run_pipeline(args, stages: tuple[str, ...], source: str, replay: bool, what: str, banner) -> int:
+def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: bool, what: str, banner) -> int:
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
@@ -127,7 +145,9 @@ def _run_pipeline(args, stages: tuple[str, ...], source: str, replay: bool, what
         return fail(f"cannot start {what}: {exc}")
     print(banner(profile, robot, config), file=sys.stderr)
     _serve(pipeline, args.duration, player)
-    summary = {n.spec.name: n.counters.run_summary() for n in pipeline.nodes}
+    # a core's own outcome counts (the arc stage: ok, straight, no_fit, degenerate, rejected) beside the node's
+    summary = {n.spec.name: {**n.counters.run_summary(),
+                             **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
     if pipeline.source is not None:
         summary["source"] = pipeline.source.counters.run_summary()
     if pipeline.camera_source is not None:
@@ -142,7 +162,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from softtwin.pipeline.demo import DemoConfig, format_summary, run_demo_session
 
     try:
-        profile, robot, config = _setup(args, tuple(STAGES), "sim", 0.0 if args.no_camera else 30.0)
+        profile, robot, config = _setup(args, None, "sim", 0.0 if args.no_camera else 30.0)
         output = args.output or Path("recordings") / f"demo-{datetime.now(timezone.utc):%Y%m%d-%H%M%S}.mcap"
         demo = DemoConfig(duration_s=args.duration, output=output)
         bus = bus_config_from_args(args)

@@ -1,7 +1,9 @@
 """Wiring: a source and the stage nodes for one robot, in one process or one stage per process.
 
 The same keys either way, so `softtwin run` (all in one) and several
-`softtwin stage NAME` processes are interchangeable on the bus.
+`softtwin stage NAME` processes are interchangeable on the bus. The stages depend on the kind of
+robot: `STAGES` for the bellows finger, `softtwin.pipeline.flex` for a single-chamber robot
+(`stage_specs`, `default_stages`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from softtwin import keys
 from softtwin.bus.node import StageNode, StageSpec
 from softtwin.bus.publisher import LatchedPublisher
 from softtwin.msgs import header
+from softtwin.pipeline.flex import (CURVATURE_INPUTS, FLEX_STAGE_NAMES, default_flex_stages, flex_stage_specs,
+                                   make_flex_core, make_flex_source)
 from softtwin.profiles import RobotProfile
 
 STAGES: dict[str, StageSpec] = {
@@ -22,6 +26,7 @@ STAGES: dict[str, StageSpec] = {
     "skin": StageSpec("skin", "armature", ("mesh",)),
     "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
 }
+ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES)))
 
 
 @dataclass(frozen=True)
@@ -41,21 +46,40 @@ class PipelineConfig:
     virtual camera's model with the sim source (and no --camera), else markers in pixels only."""
     camera: str | None = None
     """A real camera instead of the virtual one: "device:N" or "video:FILE" (see CameraSource)."""
+    curvature_input: str | None = None
+    """Single-chamber robots: the stream the `arc` stage reads, "radius" (the state model's) or
+    "camera/radius"; None: "radius" when a model is given, else "camera/radius"."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
             raise ValueError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
-        unknown = set(self.stages) - set(STAGES)
+        unknown = set(self.stages) - set(ALL_STAGE_NAMES)
         if unknown:
-            raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(STAGES)}")
+            raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(ALL_STAGE_NAMES)}")
+        if self.curvature_input not in (None, *CURVATURE_INPUTS):
+            raise ValueError(f"the arc stage reads {' or '.join(CURVATURE_INPUTS)}, got {self.curvature_input!r}")
         if self.rate_hz is not None and self.rate_hz <= 0:
             raise ValueError("rate must be positive")
         if self.camera is not None and not self.camera.startswith(("device:", "video:")):
             raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
 
 
+def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
+    """The stages this kind of robot has, by name."""
+    return flex_stage_specs(config) if profile.is_constant_curvature else STAGES
+
+
+def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, ...]:
+    """What `softtwin run` runs for this robot."""
+    return default_flex_stages(config) if profile.is_constant_curvature else tuple(STAGES)
+
+
 def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
     """The pure core of a stage, configured from the profile."""
+    if profile.is_constant_curvature:
+        return make_flex_core(name, profile, config)
+    if name not in STAGES:
+        raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(STAGES)}")
     if name == "ffnn":
         from softtwin.model.ffnn_stage import FfnnCore
         return FfnnCore(profile, model_path=config.model_path)
@@ -95,10 +119,11 @@ class Pipeline:
         self.nodes: list[StageNode] = []
         self.cores: dict[str, object] = {}
         self._latched: list[LatchedPublisher] = []
+        specs = stage_specs(profile, config)
         for name in config.stages:
             core = make_core(name, profile, config)
             self.cores[name] = core
-            self.nodes.append(StageNode(session, STAGES[name], core, robot, registry))
+            self.nodes.append(StageNode(session, specs[name], core, robot, registry))
             if name == "skin":
                 topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"), keys.stream("mesh/topology").type_name,
                                         registry)
@@ -112,7 +137,9 @@ class Pipeline:
         if config.camera is not None:
             from softtwin.pipeline.sources import CameraSource
             self.camera_source = CameraSource(session, robot, registry, config.camera)
-        if config.source == "sim":
+        if profile.is_constant_curvature:
+            self.source = make_flex_source(session, profile, robot, registry, config)
+        elif config.source == "sim":
             from softtwin.pipeline.sources import SimSource
             self.source = SimSource(session, profile, robot, registry, seed=config.seed, rate_hz=config.rate_hz,
                                     camera_fps=0.0 if config.camera else config.camera_fps, on_sample=on_sim_sample)

@@ -165,7 +165,7 @@ class CurvatureArmatureCore:
         self._free = np.asarray([len(self._names) - 1], dtype=np.uint32)
         self._parents = list(config.parents)
         self._bones = list(config.bone_names)
-        self.counts = {"ok": 0, "straight": 0, "no_fit": 0, "degenerate": 0, "rejected": 0}
+        self.outcome_counts = {"ok": 0, "straight": 0, "no_fit": 0, "degenerate": 0, "rejected": 0}
 
     @classmethod
     def from_profile(cls, profile) -> "CurvatureArmatureCore":
@@ -177,17 +177,17 @@ class CurvatureArmatureCore:
             status = int(message["status"])
             stamp = message["header"]["stamp"]
         except (KeyError, TypeError, ValueError):
-            self.counts["rejected"] += 1
+            self.outcome_counts["rejected"] += 1
             return None
         if k is None:
-            self.counts["no_fit" if status == STATUS_NO_FIT else "degenerate"] += 1
+            self.outcome_counts["no_fit" if status == STATUS_NO_FIT else "degenerate"] += 1
             return None
         try:
             pos, quat = self.armature.pose(k)
         except ConstantCurvatureError:
-            self.counts["rejected"] += 1
+            self.outcome_counts["rejected"] += 1
             return None
-        self.counts["straight" if status == STATUS_STRAIGHT else "ok"] += 1
+        self.outcome_counts["straight" if status == STATUS_STRAIGHT else "ok"] += 1
         return {"header": {"stamp": stamp, "frame_id": self.config.frame_id}, "bone_names": self._bones,
                 "parent_indices": self._parents, "relative_to_parent": False, "positions_mm": pos.ravel(),
                 "orientations_xyzw": quat.ravel(), "parameter_names": self._names,

@@ -1,0 +1,93 @@
+"""The stages of a single-chamber (constant-curvature) robot such as `flex-finger`.
+
+    camera/image --[curvature: RadiusCore]--> camera/radius --+
+    sensors/raw  --[state: LSTM, ONNX]-----> radius ----------+--[arc]--> armature --[skin]--> mesh
+
+`arc` (the constant-curvature armature, ``softtwin.shape.constant_curvature``) reads the learned
+model's `radius` when a state model is given, else the camera's `camera/radius`
+(``PipelineConfig.curvature_input`` overrides). `skin` is the same stage as for the bellows finger
+with the finger's procedural rig.
+"""
+
+from __future__ import annotations
+
+from softtwin.bus.node import StageSpec
+
+FLEX_STAGE_NAMES = ("curvature", "state", "arc", "skin")
+CURVATURE_INPUTS = ("radius", "camera/radius")
+
+
+def curvature_input_of(config) -> str:
+    """The stream the `arc` stage reads (see the module docstring)."""
+    if config.curvature_input is not None:
+        return config.curvature_input
+    return "radius" if config.model_path is not None else "camera/radius"
+
+
+def flex_stage_specs(config) -> dict[str, StageSpec]:
+    return {
+        "curvature": StageSpec("curvature", "camera/image", ("camera/radius",), in_receive_thread=False),
+        "state": StageSpec("state", "sensors/raw", ("radius",)),
+        "arc": StageSpec("arc", curvature_input_of(config), ("armature",)),
+        "skin": StageSpec("skin", "armature", ("mesh",)),
+    }
+
+
+def default_flex_stages(config) -> tuple[str, ...]:
+    """All stages with a state model; without one the armature follows the camera."""
+    stages = ["curvature"] if _has_radius_core() else []
+    if config.model_path is not None:
+        stages.append("state")
+    return (*stages, "arc", "skin")
+
+
+def _has_module(package: str, module: str) -> bool:
+    from importlib.util import find_spec
+
+    return find_spec(package) is not None and find_spec(module) is not None
+
+
+def _has_radius_core() -> bool:
+    return _has_module("softtwin.curvature", "softtwin.curvature.stage")
+
+
+def _camera_model(config):
+    """--camera-model FILE (or a CameraModel): that one; none or "sim": None, the radius stage's
+    default, the flex finger's virtual camera."""
+    if config.camera_model is None or config.camera_model == "sim":
+        return None
+    from softtwin.pipeline.runner import camera_model_of
+    return camera_model_of(config)
+
+
+def make_flex_core(name: str, profile, config):
+    """The pure core of one flex stage, configured from the profile."""
+    if name == "arc":
+        from softtwin.shape.constant_curvature import CurvatureArmatureCore
+        return CurvatureArmatureCore.from_profile(profile)
+    if name == "skin":
+        from softtwin.pipeline.cores import SkinConfig, SkinStageCore
+        return SkinStageCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz))
+    if name == "state":
+        if config.model_path is None:
+            raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
+                             "profile's [models] state file")
+        if not _has_module("softtwin.statemodel", "softtwin.statemodel.stage"):
+            raise ValueError("the state stage needs softtwin.statemodel.stage (not installed)")
+        from softtwin.statemodel.stage import StateConfig, StateCore
+        return StateCore(StateConfig(model_path=config.model_path))
+    if name == "curvature":
+        if not _has_radius_core():
+            raise ValueError("the curvature stage needs softtwin.curvature.stage (not installed)")
+        from softtwin.curvature.stage import RadiusCore
+        return RadiusCore(camera_model=_camera_model(config))
+    raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
+
+
+def make_flex_source(session, profile, robot: str, registry, config):
+    """The live source of a single-chamber robot: the pressure station (``softtwin.station``),
+    emulated for `sim`, on a serial port for `serial:PORT`; None for `none` and replays."""
+    if config.source == "none" or config.source.startswith("replay:"):
+        return None
+    raise ValueError(f"{profile.name}: no live source {config.source!r} yet (the pressure station, "
+                     "softtwin.station, is not installed): use --source none or replay:FILE")
