@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
+import os
 import socket
+import struct
 import threading
 import time
 import urllib.error
@@ -96,39 +99,83 @@ def test_payload_is_embedded_verbatim_as_json():
         encode_frame("", "{}")
 
 
+class StalledClient:
+    """A WebSocket client on a bare socket that completes the handshake and then reads nothing until
+    told to (a background tab, a stalled Wi-Fi link): TCP back-pressure reaches the server at once."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket()
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 32 * 1024)  # no receive autotuning
+        self.sock.connect(("127.0.0.1", port))
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+        head = b""
+        while not head.endswith(b"\r\n\r\n"):  # byte by byte: no frame byte is read with the head
+            head += self.sock.recv(1)
+        assert head.startswith(b"HTTP/1.1 101"), head
+        self.buf = b""
+
+    def _read(self, n: int) -> bytes:
+        while len(self.buf) < n:
+            chunk = self.sock.recv(1 << 16)
+            if not chunk:
+                raise EOFError("the server closed the connection")
+            self.buf += chunk
+        out, self.buf = self.buf[:n], self.buf[n:]
+        return out
+
+    def recv_text(self, timeout_s: float = 5.0) -> str:
+        self.sock.settimeout(timeout_s)
+        while True:
+            b0, b1 = self._read(2)
+            length = b1 & 0x7F
+            if length == 126:
+                (length,) = struct.unpack(">H", self._read(2))
+            elif length == 127:
+                (length,) = struct.unpack(">Q", self._read(8))
+            payload = self._read(length)
+            if b0 & 0x0F == 1:
+                return payload.decode()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def test_slow_client_gets_latest_not_a_backlog(fanout):
     """A client that stops reading builds no queue: once TCP back-pressure holds the server's send,
-    new messages replace the pending one, and the client catches up with the newest."""
-    n = 300  # 300 x 64 KiB = 19 MiB, far beyond the socket buffers (64 KiB here, at most 4 MiB there)
+    new messages replace the pending one, a fast client is not held up, and the slow one catches up
+    with the newest."""
+    n = 300  # 300 x 64 KiB = 19 MiB, far beyond the socket buffers (32 KiB here, at most 4 MiB there)
     port = int(fanout.url.split(":")[2].split("/")[0])
-    sock = socket.socket()
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)  # no receive-buffer autotuning
-    sock.connect(("127.0.0.1", port))
-    with connect(fanout.url, sock=sock, max_queue=2, max_size=2**20) as slow, \
-            connect(fanout.url, max_size=2**20) as fast:
-        _wait(lambda: fanout.stats().clients == 2, what="both clients")
-        got_fast: list[int] = []
+    slow = StalledClient(port)
+    try:
+        with connect(fanout.url, max_size=2**20) as fast:
+            _wait(lambda: fanout.stats().clients == 2, what="both clients")
+            got_fast: list[int] = []
 
-        def read_fast():
-            while not got_fast or got_fast[-1] != n:
-                got_fast.append(_recv_json(fast)["payload"]["header"]["seq"])
+            def read_fast():
+                while not got_fast or got_fast[-1] != n:
+                    got_fast.append(_recv_json(fast)["payload"]["header"]["seq"])
 
-        reader = threading.Thread(target=read_fast, daemon=True)
-        reader.start()
-        for seq in range(1, n + 1):
-            fanout.publish(ARM_TOPIC, _arm(seq, pad=64 * 1024))
-            time.sleep(0.0005)
-        reader.join(30)
-        assert got_fast and got_fast[-1] == n, "the fast client is held up by the slow one"
-        assert got_fast == sorted(got_fast)
-        _wait(lambda: fanout.stats().frames_replaced > 0, what="a replaced frame for the slow client")
+            reader = threading.Thread(target=read_fast, daemon=True)
+            reader.start()
+            for seq in range(1, n + 1):
+                fanout.publish(ARM_TOPIC, _arm(seq, pad=64 * 1024))
+                time.sleep(0.0005)
+            reader.join(30)
+            assert got_fast and got_fast[-1] == n, "the fast client is held up by the slow one"
+            assert got_fast == sorted(got_fast)
+        assert fanout.stats().frames_replaced > 0, fanout.stats()
         got_slow = []
         while not got_slow or got_slow[-1] != n:
-            got_slow.append(_recv_json(slow)["payload"]["header"]["seq"])
+            got_slow.append(json.loads(slow.recv_text())["payload"]["header"]["seq"])
         assert got_slow == sorted(got_slow)
         assert len(got_slow) < n, "the slow client received every message: no latest-wins"
         with pytest.raises(TimeoutError):
-            slow.recv(timeout=0.3)
+            slow.recv_text(timeout_s=0.3)
+    finally:
+        slow.close()
 
 
 def test_garbage_from_clients(fanout):
@@ -222,3 +269,33 @@ def test_bad_configuration_and_taken_port():
             f.start()
     finally:
         f.close()
+
+
+def test_publish_from_many_threads(fanout):
+    """Four threads publish on their own topics at once: every frame arrives whole, each topic's
+    sequence only goes up, and the client ends on each topic's last message."""
+    n, topics = 400, [f"softtwin/r{i}/armature" for i in range(4)]
+    with connect(fanout.url, max_size=2**20) as ws:
+        _wait(lambda: fanout.stats().clients == 1, what="the client")
+
+        def publish(topic: str) -> None:
+            for seq in range(1, n + 1):
+                fanout.publish(topic, _arm(seq))
+
+        threads = [threading.Thread(target=publish, args=(t,)) for t in topics]
+        for t in threads:
+            t.start()
+        last = dict.fromkeys(topics, 0)
+        while any(v != n for v in last.values()):
+            msg = _recv_json(ws)
+            seq = msg["payload"]["header"]["seq"]
+            assert seq > last[msg["topic"]], f"{msg['topic']} went from {last[msg['topic']]} to {seq}"
+            last[msg["topic"]] = seq
+        for t in threads:
+            t.join()
+    assert fanout.stats().published == 4 * n
+    # every frame is either sent or replaced by a newer one, exactly once (the counter of the last
+    # send may trail the client's receive by a moment)
+    _wait(lambda: fanout.stats().frames_sent + fanout.stats().frames_replaced == 4 * n, what="the counters")
+    stats = fanout.stats()
+    assert stats.frames_sent + stats.frames_replaced == 4 * n
