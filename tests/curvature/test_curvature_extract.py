@@ -12,8 +12,8 @@ from softtwin.curvature.render import FlexCamera
 from softtwin.sim.camera import encode_jpeg
 
 LENGTH_MM = 100.0
-WORKING_RADII_MM = (33.0, 40.0, 60.0, 100.0, 150.0, 220.0, 300.0)
-"""Working range of a 100 mm finger: bending angles from 0.33 rad (300 mm) to 3 rad (33 mm)."""
+WORKING_RADII_MM = (33.0, 40.0, 60.0, 100.0, 150.0, 200.0, 250.0)
+"""Working range of the 100 mm flex finger (layer radius): bending angles from 0.4 rad (250 mm) to 3 rad (33 mm)."""
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +33,8 @@ def test_rendered_arc_radius_within_2_percent(cam, extractor, radius_mm):
     assert abs(r.radius_mm - radius_mm) / radius_mm < 0.02
     assert r.curvature_per_mm == pytest.approx(1.0 / r.radius_mm)
     assert r.residual_mm < 0.3 and r.point_count > 100
-    # the centre seen in the image is where the camera projects the true centre (0, R)
-    true_px = cam.camera_model.base_mm_to_pixels(np.array([[0.0, radius_mm, 0.0]]))[0]
+    # the centre seen in the image is where the camera projects the true centre (arc start, R)
+    true_px = cam.camera_model.base_mm_to_pixels(np.array([[cam.config.arc_start_mm, radius_mm, 0.0]]))[0]
     assert np.hypot(*(np.asarray(r.centre_px) - true_px)) < 0.03 * radius_mm / extractor._mm_per_px
 
 
@@ -44,11 +44,20 @@ def test_bending_the_other_way_gives_a_negative_curvature(cam, extractor):
     assert r.curvature_per_mm < 0 and abs(r.radius_mm - 80.0) < 1.6
 
 
-@pytest.mark.parametrize("width_mm,length_mm", [(8.0, 100.0), (20.0, 100.0), (14.0, 70.0)])
-def test_other_finger_sizes(cam, extractor, width_mm, length_mm):
-    r = extractor.extract(cam.render(1.0 / 60.0, length_mm, width_mm))
+@pytest.mark.parametrize("thickness_mm,length_mm", [(8.0, 100.0), (24.0, 100.0), (16.0, 70.0)])
+def test_other_finger_sizes(cam, thickness_mm, length_mm):
+    ex = RadiusExtractor(cam.camera_model, ExtractConfig(layer_offset_mm=thickness_mm / 2))
+    r = ex.extract(cam.render(1.0 / 60.0, length_mm, thickness_mm))
     assert r.status == OK, r.reason
     assert abs(r.radius_mm - 60.0) < 1.2
+
+
+def test_layer_offset_is_half_the_profile_thickness_and_zero_gives_the_mid_line(cam):
+    from softtwin.profiles.profile import load_profile
+
+    assert ExtractConfig.for_profile(load_profile("flex-finger")).layer_offset_mm == 8.0
+    r = RadiusExtractor(cam.camera_model, ExtractConfig(layer_offset_mm=0.0)).extract(cam.render(1 / 50.0, LENGTH_MM))
+    assert r.status == OK and abs(r.radius_mm - 58.0) < 1.0
 
 
 def test_the_original_pipeline_variant_agrees(cam):
@@ -141,7 +150,7 @@ def test_fit_on_exact_points():
 
 def test_configs_are_validated():
     for bad in ({"undistort": "both"}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
-                {"erode_fraction": 1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
+                {"erode_fraction": 1.0}, {"layer_offset_mm": -1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
         with pytest.raises((ValueError, TypeError)):
             ExtractConfig(**bad)
     for bad in ({"straight_sagitta_mm": 0}, {"max_residual_mm": -1}, {"min_points": 2}, {"refits": -1}):

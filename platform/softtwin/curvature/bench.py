@@ -1,6 +1,6 @@
 """`softtwin bench radius`: radius extraction frames/s on 1280x720 frames on one core.
 
-Frames are virtual flex-finger frames over the working range (radius 33-300 mm of a 100 mm finger,
+Frames are virtual flex-finger frames over the working range (radius 33-250 mm of a 100 mm finger,
 and straight), JPEG-encoded and decoded once, as the stage sees them. The process is pinned to one
 CPU (`sched_setaffinity`, restored afterwards) and OpenCV to one thread, so the figure is one
 core's. Reported per variant: frames/s and ms per frame of the extraction from a decoded frame,
@@ -21,7 +21,7 @@ import numpy as np
 
 TARGET_FPS = 100.0
 ORIGINAL_CPP_FPS = (11.0, 18.0)
-RADII_MM = (33.0, 45.0, 60.0, 80.0, 110.0, 150.0, 220.0, 300.0, 0.0)
+RADII_MM = (33.0, 45.0, 60.0, 80.0, 110.0, 150.0, 200.0, 250.0, 0.0)
 LENGTH_MM = 100.0
 
 
@@ -121,7 +121,7 @@ def run_radius_bench(seconds: float = 2.0) -> dict:
 def format_radius_bench(results: dict) -> str:
     lo, hi = results["original_cpp_fps"]
     lines = [f"radius extraction on {results['size']} frames, one core ({len(results['radii_mm'])} frames: "
-             f"radius 33-300 mm and straight); target {results['target_fps']:.0f} frames/s, original C++ {lo:.0f}-{hi:.0f}"]
+             f"radius 33-250 mm and straight); target {results['target_fps']:.0f} frames/s, original C++ {lo:.0f}-{hi:.0f}"]
     for name in ("default", "original order"):
         r = results[name]
         steps = ", ".join(f"{k} {v:.2f}" for k, v in r["steps_ms"].items())

@@ -24,6 +24,10 @@ The steps of the original (C++) implementation, in this order per frame:
 8. skeleton pixels -> mm on the bending plane with the camera model (`CameraModel.pixels_to_base_mm`).
 9. Levenberg-Marquardt circle fit (`softtwin.curvature.fit`).
 
+The reported radius is the strain-limiting layer's (the profile's neutral axis, on the bending
+side of the finger): the skeleton runs along the silhouette's mid-line, `layer_offset_mm` (half the
+finger's thickness in the bending plane) further from the centre of curvature.
+
 Too few skeleton points, or a skeleton much shorter than the finger is wide (a blob): DEGENERATE.
 The sign of the curvature follows the finger's convention: positive when the centre lies to the
 left of the base-to-tip direction (the base is the skeleton end nearest the base-frame origin).
@@ -41,7 +45,7 @@ from skimage.morphology import skeletonize
 
 from softtwin.camera.calibration import CameraCalibration
 from softtwin.camera.model import CameraModel
-from softtwin.curvature.fit import DEGENERATE, OK, STATUS_NAMES, STRAIGHT, CircleFit, FitConfig, fit_circle
+from softtwin.curvature.fit import DEGENERATE, NO_FIT, OK, STATUS_NAMES, CircleFit, FitConfig, fit_circle
 
 STEPS = ("decode", "grey", "undistort", "blur", "threshold", "contour", "erode", "thin", "to_mm", "fit")
 """Names of the timed steps (`extract_radius(..., timings=...)`), for the benchmark's breakdown."""
@@ -62,6 +66,9 @@ class ExtractConfig:
     """With erode_px None: share of the finger's half-width the erosion removes."""
     min_area_fraction: float = 0.002
     max_area_fraction: float = 0.5
+    layer_offset_mm: float = 8.0
+    """Mid-line to strain-limiting layer, toward the bend (flex-finger: height 16 mm / 2); 0 reports
+    the radius of the silhouette's mid-line."""
     min_elongation: float = 2.0
     """Skeleton extent over finger width below which the silhouette is a blob, not an arc."""
     fit: FitConfig = field(default_factory=FitConfig)
@@ -79,10 +86,17 @@ class ExtractConfig:
             raise ValueError("erode_fraction must be in [0, 1)")
         if not 0.0 < self.min_area_fraction < self.max_area_fraction <= 1.0:
             raise ValueError("need 0 < min_area_fraction < max_area_fraction <= 1")
+        if not (math.isfinite(self.layer_offset_mm) and self.layer_offset_mm >= 0):
+            raise ValueError("layer_offset_mm must be >= 0")
         if not (self.min_contrast >= 0 and self.min_elongation > 0):
             raise ValueError("min_contrast must be >= 0 and min_elongation > 0")
         if not isinstance(self.fit, FitConfig):
             raise TypeError("fit must be a FitConfig")
+
+    @classmethod
+    def for_profile(cls, profile, **kw) -> "ExtractConfig":
+        """The layer offset of a single-chamber profile (half its `height_mm`)."""
+        return cls(layer_offset_mm=0.5 * float(profile.actuator.height_mm), **kw)
 
     @classmethod
     def scaled_original(cls, width_px: int, **kw) -> "ExtractConfig":
@@ -250,8 +264,12 @@ class RadiusExtractor:
         tip = pts[int(np.argmax(np.hypot(*(pts - base).T)))]
         d, c = tip - base, centre - base
         sign = 1.0 if d[0] * c[1] - d[1] * c[0] >= 0 else -1.0
+        radius = fit.radius_mm - sign * self.config.layer_offset_mm
+        if radius <= 0:
+            return RadiusResult(NO_FIT, residual_mm=fit.residual_mm, point_count=fit.point_count, skeleton_px=px,
+                                reason=f"mid-line radius {fit.radius_mm:.1f} mm is inside the layer offset")
         centre_px = self.camera_model.base_mm_to_pixels(np.array([[centre[0], centre[1], 0.0]]))[0]
-        return RadiusResult(OK, radius_mm=fit.radius_mm, curvature_per_mm=sign / fit.radius_mm,
+        return RadiusResult(OK, radius_mm=radius, curvature_per_mm=sign / radius,
                             residual_mm=fit.residual_mm, point_count=fit.point_count,
                             centre_px=(float(centre_px[0]), float(centre_px[1])),
                             centre_mm=(float(centre[0]), float(centre[1])), skeleton_px=px)

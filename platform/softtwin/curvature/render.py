@@ -1,10 +1,12 @@
 """Virtual camera frames of the flex finger: a constant-curvature arc of known radius.
 
-The finger lies in its bending plane (z = 0 of the base frame). Its centre line starts at the
-base origin heading +x and bends with a constant signed curvature `curvature_per_mm` (1/mm,
-positive toward +y, 0 = straight) over `length_mm` of arc; the body is the band `width_mm` wide
-around that centre line. `curvature_per_mm` is therefore the curvature of the centre line, which
-is what the skeleton of the silhouette measures.
+The finger lies in its bending plane (z = 0 of the base frame), as in the `flex-finger` profile:
+its strain-limiting layer (the neutral axis) starts at (`arc_start_mm`, 0), the end of the rigid
+base, which the clamp hides, heading +x, and bends with a constant signed curvature
+`curvature_per_mm` (1/mm, positive toward +y, 0 = straight) over `length_mm` of arc (the chamber).
+The body is the band `thickness_mm` thick (the profile's `height_mm`) on the outer side of the
+layer (-y at rest). `curvature_per_mm` is the layer's curvature, the profile's and the plant's;
+the silhouette's mid-line, which the skeleton measures, is `thickness_mm / 2` further out.
 
 The camera reuses `softtwin.sim.camera.CameraConfig` for its intrinsics, distortion and pose, and
 `softtwin.camera.model.CameraModel.for_sim` for the exact plane mapping (`FlexCamera.camera_model`),
@@ -28,7 +30,7 @@ from softtwin.camera.model import CameraModel
 from softtwin.sim.camera import CameraConfig
 
 HD_CAMERA = CameraConfig(width=1280, height=720, fx=1459.2, fy=1456.6, cx=634.4, cy=364.4,
-                         target_mm=(42.0, 30.0, 0.0), distance_mm=250.0,
+                         target_mm=(55.0, 30.0, 0.0), distance_mm=250.0,
                          yaw_rad=0.04, pitch_rad=-0.03, roll_rad=0.02, noise_sigma=0.0)
 """The sim camera's calibrated lens on a 1280x720 sensor, looking at the flex finger's plane."""
 
@@ -43,13 +45,15 @@ def _bgr(value, name: str) -> tuple[int, int, int]:
 @dataclass(frozen=True)
 class FlexCameraConfig:
     camera: CameraConfig = field(default_factory=lambda: HD_CAMERA)
-    width_mm: float = 14.0
-    """Width of the finger's silhouette in the bending plane (default; `render` may override)."""
+    thickness_mm: float = 16.0
+    """The finger's thickness in the bending plane, layer to outer skin (flex-finger: height_mm)."""
+    arc_start_mm: float = 10.0
+    """Where the chamber (the arc) starts along x: the rigid base's length, inside the clamp."""
     background_bgr: tuple[int, int, int] = (214, 216, 218)
     finger_bgr: tuple[int, int, int] = (50, 46, 42)
     clamp_bgr: tuple[int, int, int] = (168, 166, 160)
-    clamp_mm: tuple[float, float] = (22.0, 34.0)
-    """Clamp (length along -x, height across) holding the finger's base."""
+    clamp_mm: tuple[float, float] = (24.0, 36.0)
+    """Clamp (length along -x from `arc_start_mm`, height across) holding the finger's base."""
     shadow_offset_mm: tuple[float, float] = (2.5, -3.5)
     shadow_strength: float = 0.25
     """Fraction of the light the shadow takes away (0 = no shadow)."""
@@ -64,8 +68,10 @@ class FlexCameraConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraConfig):
             raise TypeError("camera must be a softtwin.sim.camera.CameraConfig")
-        if not (math.isfinite(self.width_mm) and self.width_mm > 0):
-            raise ValueError("width_mm must be positive")
+        if not (math.isfinite(self.thickness_mm) and self.thickness_mm > 0):
+            raise ValueError("thickness_mm must be positive")
+        if not (math.isfinite(self.arc_start_mm) and self.arc_start_mm >= 0):
+            raise ValueError("arc_start_mm must be >= 0")
         for name in ("background_bgr", "finger_bgr", "clamp_bgr"):
             _bgr(getattr(self, name), name)
         if not all(math.isfinite(v) and v >= 0 for v in self.clamp_mm):
@@ -82,22 +88,30 @@ class FlexCameraConfig:
             raise ValueError("arc_samples must be at least 16")
 
 
-def centre_line_mm(curvature_per_mm: float, length_mm: float, n: int = 240) -> np.ndarray:
-    """(n, 2) points of the constant-curvature centre line in the base frame (exact truth)."""
+def camera_config_for_profile(profile, **kw) -> FlexCameraConfig:
+    """A FlexCameraConfig whose finger has the profile's thickness (`height_mm`) and rigid base."""
+    act = profile.actuator
+    return FlexCameraConfig(thickness_mm=float(act.height_mm), arc_start_mm=float(act.arc_start_mm), **kw)
+
+
+def neutral_axis_mm(curvature_per_mm: float, length_mm: float, n: int = 240, start_mm: float = 0.0) -> np.ndarray:
+    """(n, 2) points of the constant-curvature layer (neutral axis) from (start_mm, 0), heading +x."""
     s = np.linspace(0.0, float(length_mm), int(n))
     k = float(curvature_per_mm)
     if abs(k) * max(float(length_mm), 1e-9) < 1e-9:
-        return np.stack([s, np.zeros_like(s)], axis=1)
-    return np.stack([np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k], axis=1)
+        return np.stack([s + start_mm, np.zeros_like(s)], axis=1)
+    return np.stack([start_mm + np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k], axis=1)
 
 
-def finger_outline_mm(curvature_per_mm: float, length_mm: float, width_mm: float, n: int = 240) -> np.ndarray:
-    """Closed polygon (2n, 2) of the finger's band: centre line +- width/2 along the normal."""
-    c = centre_line_mm(curvature_per_mm, length_mm, n)
+def finger_outline_mm(curvature_per_mm: float, length_mm: float, thickness_mm: float, n: int = 240,
+                      start_mm: float = 0.0, offset_mm: float = 0.0) -> np.ndarray:
+    """Closed polygon (2n, 2) of the band from `offset_mm` to `offset_mm + thickness_mm` outward
+    of the layer (toward -normal; the normal points to the +y / bending side)."""
+    c = neutral_axis_mm(curvature_per_mm, length_mm, n, start_mm)
     phi = float(curvature_per_mm) * np.linspace(0.0, float(length_mm), int(n))
     normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
-    half = 0.5 * float(width_mm)
-    return np.concatenate([c + half * normal, (c - half * normal)[::-1]])
+    inner, outer = c - offset_mm * normal, c - (offset_mm + float(thickness_mm)) * normal
+    return np.concatenate([inner, outer[::-1]])
 
 
 class FlexCamera:
@@ -135,23 +149,25 @@ class FlexCamera:
         img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
         clamp_len, clamp_h = cfg.clamp_mm
         if clamp_len > 0 and clamp_h > 0:
-            rect = np.array([[0.0, -clamp_h / 2], [-clamp_len, -clamp_h / 2], [-clamp_len, clamp_h / 2], [0.0, clamp_h / 2]])
+            x0, yc = cfg.arc_start_mm, -cfg.thickness_mm / 2
+            rect = np.array([[x0, yc - clamp_h / 2], [x0 - clamp_len, yc - clamp_h / 2], [x0 - clamp_len, yc + clamp_h / 2],
+                             [x0, yc + clamp_h / 2]])
             edge = np.linspace(0.0, 1.0, 16)[:, None]
             poly = np.concatenate([a + edge * (b - a) for a, b in zip(rect, np.roll(rect, -1, axis=0))])
             cv2.fillPoly(img, [np.rint(self.project(poly) * 16).astype(np.int32)], cfg.clamp_bgr,
                          lineType=cv2.LINE_AA, shift=4)
         return img
 
-    def render(self, curvature_per_mm: float, length_mm: float, width_mm: float | None = None) -> np.ndarray:
-        """A (height, width, 3) uint8 BGR frame of the finger bent to `curvature_per_mm` (1/mm)."""
+    def render(self, curvature_per_mm: float, length_mm: float, thickness_mm: float | None = None) -> np.ndarray:
+        """A (height, width, 3) uint8 BGR frame of the finger whose layer bends to `curvature_per_mm` (1/mm)."""
         cfg = self.config
         k, length = float(curvature_per_mm), float(length_mm)
-        width = cfg.width_mm if width_mm is None else float(width_mm)
+        thick = cfg.thickness_mm if thickness_mm is None else float(thickness_mm)
         if not (math.isfinite(k) and math.isfinite(length) and length > 0):
             raise ValueError("curvature_per_mm must be finite and length_mm positive")
-        if not (math.isfinite(width) and width > 0):
-            raise ValueError("width_mm must be positive")
-        outline = finger_outline_mm(k, length, width, cfg.arc_samples)
+        if not (math.isfinite(thick) and thick > 0):
+            raise ValueError("thickness_mm must be positive")
+        outline = finger_outline_mm(k, length, thick, cfg.arc_samples, cfg.arc_start_mm)
         img = self.background.copy()
         if cfg.shadow_strength > 0:
             self._shadow(img, outline + np.asarray(cfg.shadow_offset_mm))
