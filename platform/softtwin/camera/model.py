@@ -236,6 +236,23 @@ def model_from_session(attachments, metadata) -> CameraModel | None:
     return None
 
 
+def model_from_recording(path: str | Path) -> CameraModel | None:
+    """`model_from_session` of an MCAP recording (its attachments and `softtwin.session` metadata);
+    None if the file holds no camera model or cannot be read as MCAP."""
+    from mcap.reader import make_reader
+
+    from softtwin.record.layout import SESSION_METADATA
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            attachments = [(a.name, a.media_type, bytes(a.data)) for a in reader.iter_attachments()]
+            metadata = next((dict(m.metadata) for m in reader.iter_metadata() if m.name == SESSION_METADATA), {})
+    except Exception:   # not MCAP, truncated, unreadable: the caller reports the recording's own error
+        return None
+    return model_from_session(attachments, metadata)
+
+
 def _board_corners(image_or_corners, board: BoardSpec) -> np.ndarray:
     n = board.cols * board.rows
     if isinstance(image_or_corners, (str, Path)):

@@ -89,7 +89,19 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     if "footage" in config.stages:
         from softtwin.pipeline.runner import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
+        if config.camera_model is None and str(getattr(args, "source", "")).startswith("replay:"):
+            config = _recorded_camera_model(config, Path(args.source[len("replay:"):]))
     return profile, robot, config
+
+
+def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineConfig:
+    """With a replay source, the footage stage maps pixels to mm with the recording's camera model."""
+    import dataclasses
+
+    from softtwin.camera.model import model_from_recording
+
+    model = model_from_recording(recording)
+    return config if model is None else dataclasses.replace(config, camera_model=model)
 
 
 def _serve(pipeline: Pipeline, duration: float | None, replay_player=None) -> None:
@@ -111,7 +123,8 @@ def _replay_source(session, source: str, robot: str):
     from softtwin.replay.player import Player, ReplayConfig
     from softtwin.replay.timeline import Timeline
 
-    timeline = Timeline([Path(source[len("replay:"):])], include=(keys.data_key(robot, "sensors/raw"),))
+    timeline = Timeline([Path(source[len("replay:"):])],
+                        include=(keys.data_key(robot, "sensors/raw"), keys.data_key(robot, "camera/image")))
     return Player(session, timeline, ReplayConfig())
 
 
@@ -149,7 +162,7 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     summary = {n.spec.name: {**n.counters.run_summary(),
                              **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
     if pipeline.source is not None:
-        summary["source"] = pipeline.source.counters.run_summary()
+        summary["source"] = getattr(pipeline.source, "summary", pipeline.source.counters.run_summary)()
     if pipeline.camera_source is not None:
         summary["camera"] = pipeline.camera_source.summary()
     pipeline.close()

@@ -41,8 +41,9 @@ class PipelineConfig:
     seed: int = 0
     rate_hz: float | None = None
     stages: tuple[str, ...] = ("ffnn", "shape", "skin")
-    camera_model: str | None = None
-    """For the footage stage: "sim" (the virtual camera), a camera model JSON file, or None: the
+    camera_model: object = None
+    """For the footage stage: "sim" (the virtual camera), a camera model JSON file, a CameraModel
+    (e.g. the one recorded with a replayed session), or None: the
     virtual camera's model with the sim source (and no --camera), else markers in pixels only."""
     camera: str | None = None
     """A real camera instead of the virtual one: "device:N" or "video:FILE" (see CameraSource)."""
@@ -100,6 +101,8 @@ def camera_model_of(config: PipelineConfig):
     """The camera model the footage stage maps pixels to mm with (None: pixels only)."""
     from softtwin.camera.model import CameraModel
 
+    if isinstance(config.camera_model, CameraModel):
+        return config.camera_model
     if config.camera_model == "sim" or (config.camera_model is None and config.source == "sim"
                                         and config.camera is None):
         return CameraModel.for_sim()
