@@ -14,6 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
     from softtwin.compare import cli as compare
     from softtwin.footage import cli as footage
     from softtwin.gateway import cli as gateway
+    from softtwin.station import cli as station_cli
     from softtwin.statemodel import cli as statemodel_cli
     from softtwin.tools import info, recover
     from softtwin.view import cli as view
@@ -50,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
          "ground truth from footage: red marker centres of still images (pixels, ordered along the strip)"),
         ("gateway", gateway.add_arguments, gateway.run,
          "armature poses from Zenoh to MQTT for headsets (Unity/HoloLens): JSON or binary, retained rig and status"),
+        ("session", station_cli.add_arguments, station_cli.run,
+         "pressure station session: reference sequence, every modality sampled at 10 Hz by request, recorded to MCAP"),
         ("train-lstm", statemodel_cli.add_arguments, statemodel_cli.run,
          "learned state model: LSTM from pressure and strain history to curvature, vs a feed-forward baseline, ONNX"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),

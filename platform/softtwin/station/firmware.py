@@ -44,6 +44,7 @@ import tty
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -161,7 +162,8 @@ class StationEmulator:
 
     def __init__(self, firmware: StationFirmware | None = None, *, link: str | os.PathLike | None = None,
                  fault_rate: float = 0.0, faults: tuple[Fault, ...] = tuple(Fault), seed: int = 0,
-                 batch_s: float = 0.002, truth_history: int = 100_000) -> None:
+                 batch_s: float = 0.002, truth_history: int = 100_000,
+                 on_sample: Callable[[int, PlantState], None] | None = None) -> None:
         if not 0.0 <= fault_rate <= 1.0:
             raise ValueError("fault_rate must be in [0, 1]")
         if fault_rate > 0 and not faults:
@@ -172,6 +174,7 @@ class StationEmulator:
         self.fault_rate = fault_rate
         self.faults = tuple(faults)
         self.batch_s = batch_s
+        self.on_sample = on_sample
         self._rng = np.random.default_rng(seed)
         self._tmpdir: str | None = None
         if link is None:
@@ -318,6 +321,8 @@ class StationEmulator:
                 self._truth[sample.counter] = fw.truth()
                 while len(self._truth) > self._truth_history:
                     self._truth.popitem(last=False)
+            if self.on_sample is not None:  # before the answer is written, so the truth is there first
+                self.on_sample(sample.counter, self._truth[sample.counter])
         fault = self._next_fault()
         if fault is not None:
             self.fault_counts[fault] += 1

@@ -1,0 +1,158 @@
+"""`softtwin session`: arguments, progress on the terminal, the summary; errors without tracebacks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+from softtwin.station.references import KINDS, ReferenceConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from softtwin.bus.session import add_bus_arguments
+
+    parser.add_argument("--profile", default="flex-finger", help="robot profile, built-in name or TOML path "
+                        "(a station profile: sensors.kind = station; default flex-finger)")
+    parser.add_argument("--robot", default=None, help="robot id (default: the profile's, flex1)")
+    parser.add_argument("--inputs", choices=KINDS, default="pseudo-random",
+                        help="reference sequence: pseudo-random levels and hold times (APRBS), or a staircase "
+                             "up and down")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S", help="seconds (default 60)")
+    parser.add_argument("-o", "--output", type=Path, default=None, metavar="FILE.mcap",
+                        help="recording (default recordings/session-<UTC time>.mcap)")
+    parser.add_argument("--port", default=None, metavar="PATH",
+                        help="the station's serial port or pyserial URL (default: an emulated station on a pty)")
+    parser.add_argument("--camera", default="sim", metavar="sim|device:N|none",
+                        help="frames at each sample: the virtual camera (emulated only), a camera device, or none")
+    parser.add_argument("--camera-model", type=Path, default=None, metavar="FILE.json",
+                        help="the real camera's plane model (softtwin camera model), needed for camera/radius "
+                             "with --camera device:N")
+    parser.add_argument("--no-radius", action="store_true", help="record frames without computing camera/radius")
+    parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="sampling rate (default 10 Hz)")
+    parser.add_argument("--min-bar", type=float, default=0.0, help="lowest reference (bar, default 0)")
+    parser.add_argument("--max-bar", type=float, default=None,
+                        help="highest reference (bar, default the profile's max_pressure_bar)")
+    parser.add_argument("--hold", type=float, nargs=2, default=(2.0, 8.0), metavar=("MIN", "MAX"),
+                        help="pseudo-random hold times (s, default 2 8)")
+    parser.add_argument("--step-hold", type=float, default=8.0, metavar="S", help="staircase hold per level (s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sequence, the plant and the camera noise")
+    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+                        help="answer timeout per request (default: the profile's serial.timeout_s)")
+    parser.add_argument("--max-failures", type=int, default=20, metavar="N",
+                        help="end the session after N failed requests in a row (default 20: 2 s at 10 Hz)")
+    parser.add_argument("--emulator-fault-rate", type=float, default=0.0, metavar="P",
+                        help="emulated station: probability that an answer is spoiled (garbage, checksum, ...)")
+    parser.add_argument("--emulator-hang-after", type=float, default=None, metavar="S",
+                        help="emulated station: stop answering after S seconds (to see the session end cleanly)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_bus_arguments(parser)
+
+
+def _progress(info: dict) -> None:
+    radius = info.get("radius_mm")
+    rtxt = "straight/none" if radius is None else f"{radius:6.1f} mm"
+    line = (f"  {info['elapsed_s']:6.1f} / {info['duration_s']:g} s  ref {info.get('reference_bar', float('nan')):4.2f} bar"
+            f"  p {info.get('pressure_bar', float('nan')):5.2f} bar  strain {info.get('strain_v', float('nan')):5.3f} V"
+            f"  radius {rtxt}  samples {info['samples']}  errors {info['errors']}")
+    if sys.stderr.isatty():
+        print("\r" + line, end="", file=sys.stderr, flush=True)
+    elif int(info["elapsed_s"]) % 10 == 0:
+        print(line, file=sys.stderr, flush=True)
+
+
+def format_summary(s: dict, files: list[str]) -> str:
+    t, c = s["timing"], s["client"]
+    lines = [f"softtwin session: {s['profile']} as {s['robot']} from {s['source']}, ended: {s['ended']}",
+             f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"]
+    if t.get("intervals"):
+        lines.append(f"  host stamp jitter: p50 {t['jitter_p50_ms']:.3f} ms, p99 {t['jitter_p99_ms']:.3f} ms, "
+                     f"max {t['jitter_max_ms']:.3f} ms")
+    errs = ", ".join(f"{k}={v}" for k, v in c["errors"].items()) or "none"
+    lines.append(f"  station errors: {errs}; lost answers {c['lost_answers']}, stale bytes {c['stale_bytes']}, "
+                 f"reconnects {c['reconnects']}")
+    if s.get("radius"):
+        lines.append("  camera radius: " + ", ".join(f"{k}={v}" for k, v in sorted(s["radius"].items())))
+    if "camera" in s:
+        cam = s["camera"]
+        lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (worker behind), {cam['failed']} failed")
+    if "emulator" in s:
+        e = s["emulator"]
+        lines.append(f"  emulator: faults {e['faults'] or 'none'}, outlier glitches {e['outlier_glitches']}")
+    lines.append(f"  recording: {', '.join(files) or 'none'}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.msgs import SchemaRegistry
+    from softtwin.profiles import ProfileError, load_profile
+    from softtwin.station.session import SessionConfig, StationSession
+
+    try:
+        profile = load_profile(args.profile)
+    except ProfileError as exc:
+        return fail(str(exc))
+    if getattr(profile.sensors, "kind", None) != "station":
+        return fail(f"profile {profile.name} is not a pressure-station profile (sensors.kind = station); "
+                    "try --profile flex-finger")
+    camera_model_json = None
+    if args.camera_model is not None:
+        from softtwin.camera.model import CameraModel
+
+        try:
+            camera_model_json = CameraModel.load(args.camera_model).to_json()
+        except (OSError, ValueError) as exc:
+            return fail(f"cannot read the camera model {args.camera_model}: {exc}")
+    output = args.output or Path("recordings") / f"session-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
+    try:
+        refs = ReferenceConfig(kind=args.inputs, low_bar=args.min_bar,
+                               high_bar=args.max_bar if args.max_bar is not None else profile.actuator.max_pressure_bar,
+                               hold_s=tuple(args.hold), step_hold_s=args.step_hold, seed=args.seed)
+        config = SessionConfig(duration_s=args.duration, rate_hz=args.rate, output=output, port=args.port,
+                               camera=args.camera, radius=not args.no_radius, references=refs,
+                               camera_model_json=camera_model_json,
+                               timeout_s=args.timeout if args.timeout is not None else profile.serial.timeout_s,
+                               max_failures=args.max_failures, seed=args.seed,
+                               emulator_fault_rate=args.emulator_fault_rate,
+                               emulator_hang_after_s=args.emulator_hang_after)
+        bus = bus_config_from_args(args)
+        robot = validate_robot_id(args.robot or profile.robot_id)
+    except (ValueError, BusConfigError) as exc:
+        return fail(str(exc))
+    if output.exists() or Path(f"{output}.active").exists():
+        return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
+    stop = stop_event_on_signals()
+    try:
+        session = open_session(bus)
+    except BusConfigError as exc:
+        return fail(str(exc))
+    try:
+        try:
+            meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
+            station = StationSession(session, profile, robot, config, SchemaRegistry.default(), meta)
+        except (ValueError, InvalidRobotId, OSError) as exc:
+            return fail(str(exc))
+        print(f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references from "
+              f"{station.source}, camera {args.camera}, recording to {output}", file=sys.stderr, flush=True)
+        try:
+            summary = station.run(stop.is_set, None if args.json else _progress)
+        finally:
+            if sys.stderr.isatty() and not args.json:
+                print(file=sys.stderr)
+            result = station.close()
+    finally:
+        session.close()
+    files = [str(f) for f in result.get("files", [])]
+    summary["recording"] = {"files": files, "error": result.get("error"),
+                            "written": int(result.get("stats", {}).get("written_total", 0))}
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary, files))
+    if summary["ended"] == "station stopped answering":
+        print(f"softtwin: error: the station stopped answering ({config.max_failures} requests in a row); "
+              f"the recording was finalized", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,129 @@
+"""Full sessions against the emulated station over a pseudo-terminal, recorded to MCAP and read back."""
+
+import math
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from softtwin.bench.ports import free_port
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import SchemaRegistry, stamp_to_ns
+from softtwin.profiles import load_profile
+from softtwin.station.references import ReferenceConfig
+from softtwin.station.session import SessionConfig, StationSession
+
+REG = SchemaRegistry.default()
+# generous timeouts and no frame dropping: this machine is shared and loaded; the loop's figures are
+# measured by `softtwin bench session`, not here
+LOADED = dict(timeout_s=0.09, camera_max_pending=1000)
+
+
+def _run(tmp_path, **kwargs):
+    profile = load_profile("flex-finger")
+    cfg = SessionConfig(output=tmp_path / "s.mcap", **{**LOADED, **kwargs})
+    session = open_session(BusConfig(multicast=False, listen=(f"tcp/127.0.0.1:{free_port()}",)))
+    try:
+        station = StationSession(session, profile, "flex1", cfg, REG, {"test": "yes"})
+        try:
+            summary = station.run()
+        finally:
+            result = station.close()
+    finally:
+        session.close()
+    return summary, result, cfg.output
+
+
+def _read(path):
+    """Decoded messages per stream (stream name after softtwin/flex1/), and the file's summary."""
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            stream = channel.topic.split("/", 2)[2]
+            out.setdefault(stream, []).append(REG.decode(schema.name, message.data))
+    return out, summary
+
+
+def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
+    summary, result, path = _run(tmp_path, duration_s=4.0, references=ReferenceConfig(hold_s=(0.5, 1.0), seed=4))
+    assert summary["ended"] == "duration"
+    assert [str(path)] == [str(p) for p in result["files"]]
+    streams, mcap_summary = _read(path)
+    assert mcap_summary is not None and mcap_summary.statistics.message_count > 0   # finalized, indexed
+    assert set(streams) == {"sensors/raw", "camera/image", "camera/radius", "truth/radius"}
+    raw = streams["sensors/raw"]
+    assert len(raw) >= 0.5 * 40 and len(raw) == summary["samples"]
+    stamps = {name: [stamp_to_ns(m["header"]["stamp"]) for m in msgs] for name, msgs in streams.items()}
+    for name, st in stamps.items():
+        assert all(b > a for a, b in zip(st, st[1:])), f"{name}: stamps not increasing"
+    # the 10 Hz grid: the intervals are (multiples of) 100 ms
+    intervals_ms = np.diff(stamps["sensors/raw"]) / 1e6
+    assert np.median(intervals_ms) == pytest.approx(100.0, abs=10.0)
+    # every frame, radius and truth carries the stamp of a sample (synchronous, not resampled)
+    raw_stamps = set(stamps["sensors/raw"])
+    for name in ("camera/image", "camera/radius", "truth/radius"):
+        assert set(stamps[name]) <= raw_stamps and len(stamps[name]) >= 0.9 * len(raw), name
+    # the frame: channels, units, source; the board's counter increases; the reference follows the sequence
+    first = raw[0]
+    assert first["channel_names"] == ["board_time", "pressure", "strain", "valve_duty", "reference"]
+    assert first["units"] == ["s", "bar", "V", "1", "bar"] and first["source"] == "station:emulated"
+    idx = [m["sample_index"] for m in raw]
+    assert all(b > a for a, b in zip(idx, idx[1:]))
+    values = np.array([m["values"] for m in raw])
+    assert np.all(np.diff(values[:, 0]) > 0)                        # board time
+    assert len(set(np.round(values[:, 4], 3))) >= 3                 # several references
+    assert values[:, 3].max() <= 0.7 + 1e-9                         # valve duty limit
+    assert values[-1, 1] > 0.05                                     # the chamber was inflated
+    # the camera measured the curvature the plant really had
+    truth = {stamp_to_ns(m["header"]["stamp"]): m for m in streams["truth/radius"]}
+    pairs = [(truth[stamp_to_ns(m["header"]["stamp"])]["curvature_per_mm"], m["curvature_per_mm"])
+             for m in streams["camera/radius"] if m["status"] == 0 and stamp_to_ns(m["header"]["stamp"]) in truth]
+    assert len(pairs) >= 5
+    true_k, cam_k = np.array(pairs).T
+    big = true_k > 0.005
+    assert np.all(np.abs(cam_k[big] / true_k[big] - 1) < 0.1)
+    assert all(m["source"] == "sim" for m in streams["truth/radius"])
+    image = streams["camera/image"][0]
+    assert image["format"] == "jpeg" and bytes(image["data"][:2]) == b"\xff\xd8"
+    t = summary["timing"]
+    assert t["intervals"] == summary["requests"] - 1 and math.isfinite(t["jitter_p99_ms"])
+
+
+def test_a_board_that_stops_answering_ends_the_session_with_the_file_finalized(tmp_path):
+    summary, result, path = _run(tmp_path, duration_s=30.0, camera="none", emulator_hang_after_s=1.0,
+                                 max_failures=4)
+    assert summary["ended"] == "station stopped answering"
+    assert summary["client"]["errors"]["timeout"] >= 4
+    assert summary["client"]["consecutive_failures"] >= 4
+    assert summary["emulator"]["ignored_lines"] >= 4
+    assert summary["requests"] < 100
+    streams, mcap_summary = _read(path)
+    assert mcap_summary is not None
+    assert len(streams["sensors/raw"]) == summary["samples"] >= 3
+    assert not (tmp_path / "s.mcap.active").exists()
+
+
+def test_garbage_on_the_line_is_counted_and_the_session_continues(tmp_path):
+    summary, _, path = _run(tmp_path, duration_s=3.0, camera="none", emulator_fault_rate=0.3, seed=7)
+    assert summary["ended"] == "duration"
+    faults = summary["emulator"]["faults"]
+    assert sum(faults.values()) >= 3
+    errors = summary["client"]["errors"]
+    assert sum(errors.values()) >= sum(n for k, n in faults.items() if k != "garbage")
+    streams, _ = _read(path)
+    assert 0 < len(streams["sensors/raw"]) == summary["samples"] < summary["requests"]
+
+
+def test_steps_and_bad_configs(tmp_path):
+    with pytest.raises(ValueError, match="renders the emulated finger"):
+        SessionConfig(port="/dev/ttyACM0", camera="sim")
+    with pytest.raises(ValueError, match="device:N"):
+        SessionConfig(camera="webcam")
+    with pytest.raises(ValueError, match="--duration"):
+        SessionConfig(duration_s=0)
+    with pytest.raises(ValueError, match="emulated"):
+        SessionConfig(port="/dev/ttyACM0", camera="none", emulator_fault_rate=0.1)
+    with pytest.raises(ValueError, match="timeout"):
+        SessionConfig(timeout_s=0.2)
