@@ -12,6 +12,7 @@ from camvideo_helpers import corrupt_frames, jpeg_offsets, write_virtual_video
 from softtwin.bench.ports import free_port
 from softtwin.camera import capture
 from softtwin.camera.capture import CaptureError, CaptureStats
+from softtwin.cli.main import main
 from st_helpers import run_softtwin
 
 START_NS = 1_700_000_000_000_000_000
@@ -164,7 +165,7 @@ def _flags():
     return ["--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"]
 
 
-def test_stream_cli_errors_and_early_end(tmp_path):
+def test_stream_cli_errors_and_early_end(tmp_path, capsys):
     r = run_softtwin("camera", "stream", "--device", "99", *_flags())
     assert r.returncode == 2 and "no such camera device 99" in r.stderr and "Traceback" not in r.stderr
     assert "WARN" not in r.stderr
@@ -173,6 +174,13 @@ def test_stream_cli_errors_and_early_end(tmp_path):
     (tmp_path / "x.avi").write_bytes(b"RIFF" + bytes(300))
     r = run_softtwin("camera", "stream", "--video", str(tmp_path / "x.avi"), *_flags())
     assert r.returncode == 2 and "not a video" in r.stderr and "Traceback" not in r.stderr
+    for args, message in [(["--video", "x.avi", "--start-ns", "-5"], "--start-ns must be"),
+                          (["--device", "0", "--width", "0"], "--width must be"),
+                          (["--video", "x.avi", "--quality", "0"], "--quality must be 1..100"),
+                          (["--video", "x.avi", "--max-frames", "0"], "--max-frames must be")]:
+        assert main(["camera", "stream", *args, *_flags()]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (args, err)
     good = tmp_path / "v.avi"
     write_virtual_video(good, n=15)
     data = good.read_bytes()

@@ -202,6 +202,11 @@ def run_stream(args: argparse.Namespace) -> int:
         return _fail(f"--quality must be 1..100, got {args.quality}")
     if args.max_frames is not None and args.max_frames < 1:
         return _fail("--max-frames must be at least 1")
+    if args.start_ns is not None and args.start_ns < 0:
+        return _fail("--start-ns must be a CLOCK_REALTIME time in ns (>= 0)")
+    for name in ("width", "height"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            return _fail(f"--{name} must be a positive number of pixels")
     capture.quiet_video_logs()
     try:
         robot = validate_robot_id(args.robot)
