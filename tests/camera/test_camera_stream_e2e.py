@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
 from camvideo_helpers import write_virtual_video
 
 from softtwin import keys
