@@ -154,3 +154,14 @@ def test_cli_garbage_refused_clearly(args, message):
     r = run_softtwin(*args, "--duration", "1", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
                      timeout=60)
     assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["demo", "--profile", "flex-finger", "--duration", "1", "--no-multicast"],
+    ["dataset", "--profile", "flex-finger", "-o", "never.npz", "-n", "5"],
+    ["emulate-board", "--profile", "flex-finger", "--link", "never-board"],
+])
+def test_bellows_only_commands_refuse_the_finger(args, tmp_path):
+    r = run_softtwin(*args, timeout=60, cwd=tmp_path)
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    assert "flex-finger" in r.stderr and ("bellows" in r.stderr) and not list(tmp_path.iterdir()), r.stderr

@@ -91,3 +91,9 @@ def test_bellows_actuator_with_station_sensors_refused():
 
 def builtin_bellows_sensors() -> dict:
     return tomllib.loads((resources.files("softtwin.profiles") / "bellows-finger.toml").read_text())["sensors"]
+
+
+def test_require_bellows():
+    assert load_profile("bellows-finger").require_bellows("x").name == "bellows-finger"
+    with pytest.raises(ProfileError, match="softtwin dataset needs a bellows profile.*flex-finger is a single-chamber"):
+        load_profile("flex-finger").require_bellows("softtwin dataset")

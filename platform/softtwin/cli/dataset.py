@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     if args.samples < 1 or not 0 <= args.obstacle_fraction <= 1:
         return fail("--samples must be >= 1 and --obstacle-fraction within [0, 1]")
     try:
-        profile = load_profile(args.profile)
+        profile = load_profile(args.profile).require_bellows("softtwin dataset")
     except ProfileError as exc:
         return fail(str(exc))
     with tqdm(total=args.samples, desc="configurations", unit="cfg", file=sys.stderr,

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from softtwin.profiles import ProfileError, load_profile
 
     try:
-        profile = load_profile(args.profile)
+        profile = load_profile(args.profile).require_bellows("softtwin emulate-board (the 2018 board)")
         faults = [Fault(name.strip()) for name in args.faults.split(",") if name.strip()]
         emu = BoardEmulator.from_profile(profile, link=args.link, fault_rate=args.fault_rate, faults=faults,
                                          seed=args.seed, baud_timing=args.baud_timing, actuator=args.actuator)

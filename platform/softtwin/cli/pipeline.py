@@ -181,6 +181,9 @@ def run_demo(args: argparse.Namespace) -> int:
         bus = bus_config_from_args(args)
     except (ProfileError, InvalidRobotId, BusConfigError, ValueError) as exc:
         return fail(str(exc))
+    if profile.is_constant_curvature:
+        return fail(f"softtwin demo runs the bellows finger's virtual actuator and network; for {profile.name} use "
+                    f"`softtwin session --profile {profile.name}` or `softtwin run --profile {profile.name}`")
     meta = {**software_versions(), **host_metadata(), "command": " ".join(sys.argv)}
     try:
         summary = run_demo_session(profile, robot, config, demo, bus, meta,

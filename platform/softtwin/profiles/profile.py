@@ -254,6 +254,13 @@ class RobotProfile:
         """A single-chamber robot: one arc, no markers (see the module docstring)."""
         return isinstance(self.actuator, ChamberSpec)
 
+    def require_bellows(self, what: str) -> "RobotProfile":
+        """This profile if it is a bellows robot, else a ProfileError saying `what` needs one."""
+        _require(not self.is_constant_curvature,
+                 f"{what} needs a bellows profile (colour sensors, markers, e.g. bellows-finger); "
+                 f"{self.name} is a single-chamber robot")
+        return self
+
     @property
     def bone_names(self) -> list[str]:
         return [b.name for b in self.bones]
