@@ -56,15 +56,19 @@ def page_modules(page: Path) -> set[PurePosixPath]:
 
 
 def test_every_imported_module_is_vendored_and_packaged():
-    page = bundled_webxr_dir()
-    assert page.resolve() == (ROOT / "viewers" / "webxr").resolve(), "the package link must point at viewers/webxr"
-    modules = page_modules(page)
+    """From the source folder: the module graph is complete and the package-data globs cover it; and
+    the page the imported package serves (the link itself when editable, the installed copy
+    otherwise) holds the same bytes."""
+    source = ROOT / "viewers" / "webxr"
+    modules = page_modules(source)
     assert PurePosixPath("vendor/three/build/three.core.js") in modules
     assert PurePosixPath("vendor/three/examples/jsm/loaders/GLTFLoader.js") in modules
     globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["softtwin"]
+    served = bundled_webxr_dir()
     for mod in (*modules, PurePosixPath("index.html")):
         packaged = f"gateway/webxr/{mod}"
         assert any(fnmatch.fnmatch(packaged, g) for g in globs), f"{packaged} is not in the package data"
+        assert (served / mod).read_bytes() == (source / mod).read_bytes(), f"{served / mod} differs from the source"
 
 
 def test_vendored_three_matches_the_pinned_version():
