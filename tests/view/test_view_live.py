@@ -274,3 +274,18 @@ def test_bad_arguments_clear_message(argv, message):
     assert p.returncode == 2, (argv, p.stderr)
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("softtwin view: ") and message in lines[0], p.stderr
+
+
+def test_serve_port_in_use_is_a_clear_error():
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        p = subprocess.run(softtwin_cmd("view", "--live", "--serve", "--web-port", str(port), "--grpc-port", "0",
+                                        "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"),
+                           capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"port {port}" in lines[0] and "--web-port" in lines[0], p.stderr

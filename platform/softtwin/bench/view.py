@@ -294,7 +294,7 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
     unknown = set(parts) - {"convert", "live"}
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
-    result: dict = {"machine": {"cpus": os.cpu_count()}}
+    result: dict = {"machine": {"cpus": os.cpu_count(), "load_avg_1min_start": os.getloadavg()[0]}}
     with tempfile.TemporaryDirectory(prefix="softtwin-bench-view-") as tmp:
         work = Path(tmp)
         if model is None:
@@ -312,11 +312,14 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
             say(f"(b) sensor -> armature latency with and without softtwin view --live, {rounds} rounds ...")
             result["live"] = run_live_bench(Path(model), rate_hz=rate_hz, phase_s=phase_s, rounds=rounds,
                                             workdir=work, say=say)
+    result["machine"]["load_avg_1min_end"] = os.getloadavg()[0]
     return result
 
 
 def format_view_bench(r: dict) -> str:
-    lines = []
+    m = r.get("machine", {})
+    lines = [f"machine: {m.get('cpus')} CPUs, load average (1 min) {m.get('load_avg_1min_start', float('nan')):.1f} "
+             f"at the start, {m.get('load_avg_1min_end', float('nan')):.1f} at the end"]
     if "recording" in r:
         g = r["recording"]
         lines.append(f"recording generated: {g['minutes']:g} min, {g['messages']} messages, {g['bytes'] / 1e6:.0f} MB "
