@@ -25,14 +25,16 @@ def lstm_weights(hidden: int = 8, seed: int = 0) -> dict[str, np.ndarray]:
             "head_b": np.array([0.02], dtype=np.float32)}
 
 
-def _meta(model, kind: str, usual_index_step: int, fmt: str) -> None:
+def _meta(model, kind: str, usual_index_step: int, fmt: str, warmup_steps: int = 0) -> None:
     for k, v in {"format": fmt, "kind": kind, "input_names": json.dumps(["pressure", "strain"]),
-                 "input_units": json.dumps(["bar", "V"]), "usual_index_step": json.dumps(usual_index_step)}.items():
+                 "input_units": json.dumps(["bar", "V"]), "usual_index_step": json.dumps(usual_index_step),
+                 "warmup_steps": json.dumps(warmup_steps)}.items():
         e = model.metadata_props.add()
         e.key, e.value = k, v
 
 
-def lstm_model_bytes(weights: dict, usual_index_step: int = 1, fmt: str = MODEL_FORMAT) -> bytes:
+def lstm_model_bytes(weights: dict, usual_index_step: int = 1, fmt: str = MODEL_FORMAT,
+                     warmup_steps: int = 0) -> bytes:
     hidden = weights["R"].shape[2]
     f = TensorProto.FLOAT
     inits = [numpy_helper.from_array(weights[k], k) for k in ("W", "R", "B", "head_w", "head_b")]
@@ -54,7 +56,7 @@ def lstm_model_bytes(weights: dict, usual_index_step: int = 1, fmt: str = MODEL_
          helper.make_tensor_value_info("c_out", f, [1, hidden])], inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
-    _meta(model, "lstm", usual_index_step, fmt)
+    _meta(model, "lstm", usual_index_step, fmt, warmup_steps)
     onnx.checker.check_model(model, full_check=True)
     return model.SerializeToString()
 

@@ -60,18 +60,19 @@ def test_pairing_by_stamp_and_missing_or_failed_radius():
 
 
 def test_garbage_frames_dropped_and_counted_gaps_start_pieces():
-    sensors = [frame(i, 0.1 * i, 1.0) for i in range(10)]
+    sensors = [frame(i, 0.1 * i, 1.0) for i in range(24)]
     sensors[2]["values"][1] = np.nan
     sensors[4]["channel_names"] = ["board_time", "strain"]
     sensors[4]["values"] = np.array([0.4, 1.0])
     sensors[5]["values"] = np.array([0.5, 1.0])  # fewer values than names
-    del sensors[7]                               # a lost sample: the counter jumps by 200
-    s = series_from_messages("x", sensors, [radius(i, 0.01) for i in range(10)])
-    assert len(s) == 6
+    del sensors[16:23]                           # 7 samples lost in a row: a gap
+    del sensors[8:11]                            # 3 samples lost: the state is carried on
+    s = series_from_messages("x", sensors, [radius(i, 0.01) for i in range(24)])
+    assert len(s) == 11
     assert sum(s.skipped.values()) == 3 and len(s.skipped) == 3, s.skipped
-    # a dropped garbage frame is not a gap (the stage saw its counter); the lost sample is
-    assert s.piece.tolist() == [0, 0, 0, 0, 1, 1]
-    assert s.sample_index.tolist() == [0, 100, 300, 600, 800, 900]
+    # a dropped garbage frame is not a gap (the stage saw its counter), a short loss neither
+    assert s.sample_index.tolist() == [0, 100, 300, 600, 700, 1100, 1200, 1300, 1400, 1500, 2300]
+    assert s.piece.tolist() == [0] * 10 + [1]
     assert usual_step(np.array([0, 98, 200, 301, 400])) == 100
     assert usual_step(np.array([5])) == 1
 

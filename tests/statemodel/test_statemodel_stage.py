@@ -84,12 +84,16 @@ def test_stage_keeps_state_and_propagates_the_stamp(weights, model_file):
 def test_stage_resets_on_a_gap_in_the_sample_counter(weights, model_file):
     core = StateCore(StateConfig(model_file))
     x = inputs(30, seed=2)
-    first = [core.step(frame(i, x[i]))["curvature_per_mm"] for i in range(15)]
-    # samples 15 and 16 lost: the counter jumps by 300 where 100 is usual -> a fresh state
-    after = [core.step(frame(i, x[i]))["curvature_per_mm"] for i in range(17, 30)]
+    first = [core.step(frame(i, x[i]))["curvature_per_mm"] for i in range(8)]
+    # two samples lost (counter +300 where +100 is usual): the state is carried on
+    first += [core.step(frame(i, x[i]))["curvature_per_mm"] for i in range(10, 15)]
+    assert core.counters.resets == 0
+    # samples 15-21 lost: the counter jumps by 800 -> a fresh state
+    after = [core.step(frame(i, x[i]))["curvature_per_mm"] for i in range(22, 30)]
     assert core.counters.resets == 1
-    assert np.max(np.abs(np.array(first) - sm_models.numpy_lstm(weights, x[:15]))) < 1e-5
-    assert np.max(np.abs(np.array(after) - sm_models.numpy_lstm(weights, x[17:30]))) < 1e-5
+    kept = np.r_[x[:8], x[10:15]]
+    assert np.max(np.abs(np.array(first) - sm_models.numpy_lstm(weights, kept))) < 1e-5
+    assert np.max(np.abs(np.array(after) - sm_models.numpy_lstm(weights, x[22:30]))) < 1e-5
     # jitter of the board counter around its usual step is not a gap; a counter going back is
     core2 = StateCore(StateConfig(model_file))
     for i, idx in enumerate((0, 98, 203, 301)):
@@ -97,6 +101,17 @@ def test_stage_resets_on_a_gap_in_the_sample_counter(weights, model_file):
     assert core2.counters.resets == 0
     core2.step(frame(4, x[4], index=5))
     assert core2.counters.resets == 1
+
+
+def test_after_a_reset_the_state_is_warmed_up_on_the_first_sample(tmp_path, weights):
+    path = tmp_path / "warm.onnx"
+    path.write_bytes(sm_models.lstm_model_bytes(weights, warmup_steps=6))
+    rt = StateModelRuntime(path)
+    x = inputs(10, seed=8)
+    warm = np.r_[np.repeat(x[:1], 6, axis=0), x]
+    ref = sm_models.numpy_lstm(weights, warm)[6:]
+    assert np.max(np.abs(rt.run_sequence(x) - ref)) < 1e-5
+    assert np.max(np.abs(ref - sm_models.numpy_lstm(weights, x))) > 1e-4  # warm-up changes the start
 
 
 def test_garbage_frames_are_counted_skipped_and_leave_the_state_alone(weights, model_file):

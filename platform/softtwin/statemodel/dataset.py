@@ -8,8 +8,9 @@ smooth through it. Frames whose fit failed (NO_FIT, DEGENERATE) or that have no 
 their inputs (the recurrent model still has to see them to keep its state) but have no target.
 
 Frames with NaN or missing channels are dropped and counted; a step of the board's sample counter
-that is not the usual one (lost samples, a reboot) or a new file starts a new *piece*, a run over
-which the model's state is carried; the live stage resets its state at the same places.
+well beyond the usual one (more than MAX_LOST_SAMPLES lost, a reboot) or a new file starts a new
+*piece*, a run over which the model's state is carried; the live stage resets its state at the
+same places.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ INPUT_UNITS = ("bar", "V")
 STATUS_OK, STATUS_NO_FIT, STATUS_STRAIGHT, STATUS_DEGENERATE = 0, 1, 2, 3
 NO_RADIUS = -1
 """Status of a frame with no camera radius at its stamp."""
-GAP_FACTOR = 1.5
-"""A sample-counter step above GAP_FACTOR x the usual step (or not increasing) is a gap."""
+MAX_LOST_SAMPLES = 5
+"""Up to this many lost samples in a row (0.5 s at 10 Hz) the state is carried on (the model sees a
+slightly longer step); more, or a counter that does not increase (a reboot), is a gap: reset."""
 
 
 class DatasetError(ValueError):
@@ -79,7 +81,7 @@ def usual_step(sample_index: np.ndarray) -> int:
 
 def is_gap(step: int, usual: int) -> bool:
     """The rule the dataset and the live stage share: reset the state on this counter step."""
-    return step <= 0 or step > GAP_FACTOR * usual
+    return step <= 0 or step > (MAX_LOST_SAMPLES + 1.5) * usual
 
 
 def _pair(t_ns: np.ndarray, other_t_ns: np.ndarray, tolerance_ns: int) -> np.ndarray:

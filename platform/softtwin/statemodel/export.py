@@ -96,14 +96,15 @@ def export_ffnn(torch, net, norm: Normaliser, metadata: dict) -> bytes:
     return _export(torch, step, (torch.zeros(1, 2),), ["x"], ["curvature"], _metadata("ffnn", metadata))
 
 
-def verify_lstm(torch, net, norm: Normaliser, model_bytes: bytes, block: Block, max_samples: int = 2000) -> float:
+def verify_lstm(torch, net, norm: Normaliser, model_bytes: bytes, block: Block, warmup: int,
+                max_samples: int = 2000) -> float:
     """Largest |ONNX Runtime step by step - PyTorch over the sequence| (1/mm) over a block's pieces."""
     from softtwin.statemodel.runtime import StateModelRuntime
     from softtwin.statemodel.train import predict_lstm
 
     rt = StateModelRuntime(model_bytes)
     worst, seen = 0.0, 0
-    reference = predict_lstm(torch, net, block, norm)
+    reference = predict_lstm(torch, net, block, norm, warmup)
     for piece, ref in zip(block.pieces, reference):
         n = min(len(piece), max_samples - seen)
         if n <= 0:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.statemodel.dataset import INPUT_CHANNELS, INPUT_UNITS, Series, load_series, usual_step
+from softtwin.statemodel.dataset import INPUT_CHANNELS, INPUT_UNITS, MAX_LOST_SAMPLES, Series, load_series, usual_step
 from softtwin.statemodel.export import export_ffnn, export_lstm, verify_lstm
 from softtwin.statemodel.metrics import block_errors
 from softtwin.statemodel.runtime import StateModelRuntime
@@ -61,7 +61,8 @@ def _card(paths, series: list[Series], split: Split, split_config: SplitConfig, 
         "inputs": [{"name": n, "unit": u, "from": "sensors/raw channel"} for n, u in zip(INPUT_CHANNELS, INPUT_UNITS)],
         "onnx": {"opset": 17, "inputs": {"x": [1, 2], "h": [1, hidden], "c": [1, hidden]},
                  "outputs": {"curvature": [1, 1], "h_out": [1, hidden], "c_out": [1, hidden]},
-                 "state": f"zero at start; reset when the sample counter steps by <= 0 or > 1.5 x {usual}"},
+                 "state": (f"zero, then {result.config.warmup} steps on the first sample, at start and when the "
+                           f"sample counter steps by <= 0 or more than {MAX_LOST_SAMPLES + 1} x {usual}")},
         "output": {"name": "curvature_per_mm", "unit": "1/mm", "stream": "radius",
                    "radius": "1 / curvature; |curvature| < 1e-4 1/mm is STRAIGHT"},
         "normalisation": {**result.normaliser.as_dict(), "folded_into_graph": True,
@@ -97,10 +98,11 @@ def fit(recordings: list[Path], model_path: Path, config: TrainConfig = TrainCon
     log(f"split by time: train {split.train.n_targets}, validation {split.validation.n_targets}, "
         f"test {split.test.n_targets} samples with a target")
     result = train_models(split, config, progress=progress)
-    meta = {"usual_index_step": usual, "sample_period_s": period_s, "trained_on": [s.name for s in series]}
+    meta = {"usual_index_step": usual, "sample_period_s": period_s, "warmup_steps": config.warmup,
+            "trained_on": [s.name for s in series]}
     lstm_bytes = export_lstm(torch, result.lstm, result.normaliser, meta)
     ffnn_bytes = export_ffnn(torch, result.ffnn, result.normaliser, meta)
-    max_diff = verify_lstm(torch, result.lstm, result.normaliser, lstm_bytes, split.test)
+    max_diff = verify_lstm(torch, result.lstm, result.normaliser, lstm_bytes, split.test, config.warmup)
     if not max_diff <= VERIFY_TOLERANCE_PER_MM:
         raise TrainError(f"the exported ONNX model differs from the PyTorch model by {max_diff:.3g} 1/mm "
                          f"(tolerance {VERIFY_TOLERANCE_PER_MM:g}); not written")

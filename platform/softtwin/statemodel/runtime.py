@@ -60,21 +60,28 @@ class StateModelRuntime:
         try:
             self.input_names = tuple(json.loads(self.metadata["input_names"]))
             self.usual_index_step = int(json.loads(self.metadata.get("usual_index_step", "1")))
+            self.warmup_steps = int(json.loads(self.metadata.get("warmup_steps", "0")))
         except (KeyError, TypeError, ValueError):
             raise ModelLoadError(f"{where}: unreadable model metadata (input_names)") from None
         self.hidden = int(self._sess.get_inputs()[1].shape[1]) if self.kind == "lstm" else 0
         self._x = np.zeros((1, 2), dtype=np.float32)
         self._h = np.zeros((1, self.hidden), dtype=np.float32)
         self._c = np.zeros((1, self.hidden), dtype=np.float32)
+        self._fresh = True
 
     def reset(self) -> None:
         self._h[:] = 0.0
         self._c[:] = 0.0
+        self._fresh = True
 
     def step(self, x) -> float:
         """One sample (pressure bar, strain V) -> curvature (1/mm); the state moves on."""
         self._x[0] = x
         if self.kind == "lstm":
+            if self._fresh:
+                self._fresh = False
+                for _ in range(self.warmup_steps):
+                    _, self._h, self._c = self._sess.run(None, {"x": self._x, "h": self._h, "c": self._c})
             y, self._h, self._c = self._sess.run(None, {"x": self._x, "h": self._h, "c": self._c})
         else:
             (y,) = self._sess.run(None, {"x": self._x})

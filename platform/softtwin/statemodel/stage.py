@@ -1,8 +1,9 @@
 """The `state` stage core: `sensors/raw` SensorFrame -> `radius` Curvature, ONNX Runtime only.
 
 The LSTM's state is kept between samples and reset where the dataset starts a new piece: a step
-of the board's sample counter that is not the usual one (lost samples, a reboot; the rule is
-`dataset.is_gap`, the usual step is the one seen in training). Garbage frames (missing channels,
+of the board's sample counter well beyond the usual one (more than a few lost samples, a reboot;
+the rule is `dataset.is_gap`, the usual step is the one seen in training); after a reset the
+runtime warms the state up on the first sample (see `runtime`). Garbage frames (missing channels,
 values that do not match the names, NaN) are counted and skipped without touching the state, and
 their counter value still counts as seen, so skipping one is not a gap. The header stamp of the
 sensor sample is propagated. A predicted curvature below `straight_below_per_mm` is reported as

@@ -48,6 +48,9 @@ class TrainConfig:
     ffnn_hidden: int = 32
     huber_delta: float = 1.0
     grad_clip: float = 1.0
+    warmup: int = 20
+    """Samples of warm-up on the first input of a lane or a piece before its first output (the
+    runtime does the same after each reset); their outputs are not trained on."""
     threads: int = 1
     """Small models on a shared 2-core machine: one thread is fastest and disturbs least."""
 
@@ -62,6 +65,8 @@ class TrainConfig:
             raise ValueError("lanes must be in [1, 1024]")
         if not (self.learning_rate > 0 and self.huber_delta > 0 and self.grad_clip > 0):
             raise ValueError("learning rate, Huber delta and gradient clip must be positive")
+        if not 0 <= self.warmup <= 1000:
+            raise ValueError("warmup must be in [0, 1000]")
         if not 1 <= self.ffnn_hidden <= 1024 or self.threads < 1:
             raise ValueError("ffnn_hidden must be in [1, 1024] and threads >= 1")
 
@@ -114,8 +119,8 @@ def _lanes(block: Block, norm: Normaliser, config: TrainConfig):
         n_lanes = max(1, round(len(p) / lane_len))
         for part in np.array_split(np.arange(len(p)), n_lanes):
             if len(part) >= 2:
-                xs.append(x[part])
-                ys.append(y[part])
+                xs.append(np.concatenate([np.repeat(x[part[:1]], config.warmup, axis=0), x[part]]))
+                ys.append(np.concatenate([np.full(config.warmup, np.nan), y[part]]))
     t_max = max(len(x) for x in xs)
     X = np.zeros((len(xs), t_max, 2), dtype=np.float32)
     Y = np.zeros((len(xs), t_max), dtype=np.float32)
@@ -128,14 +133,15 @@ def _lanes(block: Block, norm: Normaliser, config: TrainConfig):
     return X, Y, M
 
 
-def predict_lstm(torch, net, block: Block, norm: Normaliser) -> list[np.ndarray]:
-    """Curvature (1/mm) over each piece of a block, each run from a zero state."""
+def predict_lstm(torch, net, block: Block, norm: Normaliser, warmup: int) -> list[np.ndarray]:
+    """Curvature (1/mm) over each piece of a block, each from a warmed-up zero state."""
     out = []
     with torch.no_grad():
         for p in block.pieces:
-            x = torch.from_numpy(norm.inputs(p.inputs).astype(np.float32))[None]
-            y, _ = net(x)
-            out.append(y[0].numpy().astype(np.float64) * norm.target_std + norm.target_mean)
+            x = norm.inputs(p.inputs)
+            x = np.concatenate([np.repeat(x[:1], warmup, axis=0), x]).astype(np.float32)
+            y, _ = net(torch.from_numpy(x)[None])
+            out.append(y[0, warmup:].numpy().astype(np.float64) * norm.target_std + norm.target_mean)
     return out
 
 
@@ -190,7 +196,7 @@ def train_lstm(torch, split: Split, norm: Normaliser, config: TrainConfig, bar=N
             steps += 1
         sched.step()
         net.eval()
-        val = _val_rmse(predict_lstm(torch, net, split.validation, norm), split.validation, norm)
+        val = _val_rmse(predict_lstm(torch, net, split.validation, norm, config.warmup), split.validation, norm)
         curve.append(val)
         if val < best[0]:
             best = (val, epoch, {k: v.clone() for k, v in net.state_dict().items()})
