@@ -9,6 +9,7 @@ from softtwin.cli import common
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from softtwin.analysis import cli as analysis_cli
     from softtwin.camera import cli as camera_cli
     from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess
     from softtwin.compare import cli as compare
@@ -55,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
          "pressure station session: reference sequence, every modality sampled at 10 Hz by request, recorded to MCAP"),
         ("train-lstm", statemodel_cli.add_arguments, statemodel_cli.run,
          "learned state model: LSTM from pressure and strain history to curvature, vs a feed-forward baseline, ONNX"),
+        ("analyze", analysis_cli.add_arguments, analysis_cli.run,
+         "a station session: outliers removed per modality (Hampel), modalities over time, hysteresis loops, CSV/HTML"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:

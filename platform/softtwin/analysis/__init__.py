@@ -1,0 +1,1 @@
+"""Cleaning and analysis of pressure-station sessions: outlier filter, hysteresis loops, report."""
