@@ -182,6 +182,9 @@ def test_model_from_session():
     got = model_from_session([("x.onnx", "application/onnx", b"\0"), (ATTACHMENT_NAME, "application/json",
                                                                        other.to_json().encode())], {})
     np.testing.assert_allclose(got.tvec_mm, other.tvec_mm)
+    got = model_from_session([("calib.json", "application/json", b'{"format": "softtwin.camera-calibration"}'),
+                              ("rig-cam.json", "application/json", other.to_json().encode())], {})
+    np.testing.assert_allclose(got.tvec_mm, other.tvec_mm)
     got = model_from_session([], {"camera_model": other.to_json()})
     np.testing.assert_allclose(got.tvec_mm, other.tvec_mm)
     got = model_from_session([], {"pipeline": json.dumps({"source": "sim"})})

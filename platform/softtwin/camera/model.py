@@ -216,14 +216,22 @@ class CameraModel:
 
 
 def model_from_session(attachments, metadata) -> CameraModel | None:
-    """The camera model of a recorded session: its `camera_model.json` attachment, else the
+    """The camera model of a recorded session: its `camera_model.json` attachment (else any JSON
+    attachment that is a camera model), else the
     `camera_model` session metadata, else the virtual camera's for a session whose pipeline source
     was `sim` (recordings made before the model was recorded), else None.
 
     `attachments`: (name, media type, data) tuples; `metadata`: the `softtwin.session` record."""
+    attachments = list(attachments)
     for name, _media, data in attachments:
         if name == ATTACHMENT_NAME:
             return CameraModel.from_json(data, source=f"attachment {ATTACHMENT_NAME}")
+    for name, _media, data in attachments:   # `softtwin record --attach cam.json` keeps the file's name
+        if name.endswith(".json") and FORMAT.encode() in bytes(data[:4096]):
+            try:
+                return CameraModel.from_json(data, source=f"attachment {name}")
+            except CameraModelError:
+                continue
     text = metadata.get("camera_model")
     if text:
         return CameraModel.from_json(text, source="session metadata camera_model")
