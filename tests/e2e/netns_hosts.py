@@ -1,0 +1,230 @@
+"""Test hosts on one machine: network namespaces joined by veth links to a switch.
+
+Not a test: a harness the multi-host tests share (router across hosts, faults,
+security). Each `HostNetwork` builds, under names unique to one run so parallel
+runs never clash:
+
+- a "switch" namespace holding a Linux bridge (kept out of the root namespace,
+  so the machine's firewall and interfaces are untouched);
+- one namespace per host, its `eth0` a veth whose peer end sits on the bridge,
+  address 10.77.0.<n>/24 (n = 2, 3, ... in the order given), loopback up.
+
+Processes start inside a host with `ip netns exec`; a host's link is cut and
+restored by putting its switch port down/up (packets are silently lost, as on a
+pulled cable: TCP sees no reset) or with netem loss (`set_loss`; needs the
+sch_netem kernel module, which some machines lack: `tc` then says "Specified
+qdisc kind is unknown" and NetnsError is raised; `cut` needs nothing extra). `close()` (also on error,
+via the context manager) kills every process it started and deletes every
+namespace it made; `stray_namespaces()` lets a test check nothing is left.
+
+Needs root (or CAP_SYS_ADMIN + CAP_NET_ADMIN) and iproute2: `netns_unavailable()`
+says why not, so tests can `pytest.skip(reason)` instead of failing.
+
+Usage:
+    with HostNetwork(("robot", "compute", "storage")) as net:
+        proc = net.popen("storage", ["softtwin", "router", "--listen", f"tcp/{net.ip('storage')}:7447"])
+        net.cut("robot"); net.restore("robot")
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+import uuid
+from dataclasses import dataclass, field
+
+PREFIX = "sth"  # every namespace this harness makes starts with it
+SUBNET = "10.77.0"
+_HOST_NAME = re.compile(r"^[a-z][a-z0-9]{0,7}$")
+
+
+class NetnsError(RuntimeError):
+    """An iproute2 command failed while building or changing the test network."""
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+    if check and proc.returncode != 0:
+        raise NetnsError(f"ip {' '.join(args)}: {proc.stderr.strip() or proc.returncode}")
+    return proc
+
+
+def netns_unavailable() -> str | None:
+    """None when namespaces can be made here, else the reason (for pytest.skip)."""
+    if shutil.which("ip") is None:
+        return "iproute2 (`ip`) is not installed"
+    probe = f"{PREFIX}probe{uuid.uuid4().hex[:6]}"
+    made = _ip("netns", "add", probe, check=False)
+    if made.returncode != 0:
+        return f"`ip netns add` fails here (needs root or CAP_SYS_ADMIN): {made.stderr.strip()}"
+    try:
+        veth = _ip("-n", probe, "link", "add", "a0", "type", "veth", "peer", "name", "b0", check=False)
+        if veth.returncode != 0:
+            return f"cannot create veth links (needs CAP_NET_ADMIN / veth module): {veth.stderr.strip()}"
+        bridge = _ip("-n", probe, "link", "add", "br0", "type", "bridge", check=False)
+        if bridge.returncode != 0:
+            return f"cannot create a bridge (bridge module missing?): {bridge.stderr.strip()}"
+    finally:
+        _ip("netns", "del", probe, check=False)
+    return None
+
+
+def stray_namespaces(run_id: str) -> list[str]:
+    """Namespaces of the run `run_id` still present (empty after a clean close)."""
+    listed = _ip("netns", "list", check=False).stdout
+    names = [line.split()[0] for line in listed.splitlines() if line.strip()]
+    return [n for n in names if n.startswith(f"{PREFIX}{run_id}")]
+
+
+@dataclass(frozen=True)
+class Host:
+    """One test host: its namespace, address and the switch port of its link."""
+
+    name: str
+    netns: str
+    ip: str
+    port: str  # the veth end on the switch's bridge (cut/restore acts on it)
+
+
+@dataclass
+class HostNetwork:
+    """N hosts on one bridge; a context manager that always tears everything down."""
+
+    host_names: tuple[str, ...]
+    run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:6])
+    hosts: dict[str, Host] = field(init=False, default_factory=dict)
+    _procs: list[subprocess.Popen] = field(init=False, default_factory=list)
+    _made: list[str] = field(init=False, default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.host_names:
+            raise ValueError("a HostNetwork needs at least one host")
+        if len(set(self.host_names)) != len(self.host_names):
+            raise ValueError(f"host names must be unique: {self.host_names}")
+        if len(self.host_names) > 200:
+            raise ValueError("at most 200 hosts on one /24")
+        for name in self.host_names:
+            if not _HOST_NAME.match(name):
+                raise ValueError(f"host name {name!r}: lowercase letters/digits, up to 8, starting with a letter")
+        if not re.match(r"^[0-9a-f]{1,6}$", self.run_id):
+            raise ValueError(f"run_id {self.run_id!r}: up to 6 hex digits (interface names are 15 chars max)")
+
+    @property
+    def switch(self) -> str:
+        return f"{PREFIX}{self.run_id}sw"
+
+    def __enter__(self) -> HostNetwork:
+        try:
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    def _add_netns(self, name: str) -> None:
+        _ip("netns", "add", name)
+        self._made.append(name)
+        _ip("-n", name, "link", "set", "lo", "up")
+
+    def _build(self) -> None:
+        self._add_netns(self.switch)
+        _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
+        _ip("-n", self.switch, "link", "set", "br0", "up")
+        for i, name in enumerate(self.host_names):
+            netns = f"{PREFIX}{self.run_id}{name}"
+            port = f"p{i}"
+            self._add_netns(netns)
+            _ip("-n", self.switch, "link", "add", port, "type", "veth", "peer", "name", "eth0", "netns", netns)
+            _ip("-n", self.switch, "link", "set", port, "master", "br0", "up")
+            ip = f"{SUBNET}.{i + 2}"
+            _ip("-n", netns, "addr", "add", f"{ip}/24", "dev", "eth0")
+            _ip("-n", netns, "link", "set", "eth0", "up")
+            self.hosts[name] = Host(name=name, netns=netns, ip=ip, port=port)
+
+    def ip(self, host: str) -> str:
+        return self._host(host).ip
+
+    def _host(self, host: str) -> Host:
+        try:
+            return self.hosts[host]
+        except KeyError:
+            raise ValueError(f"no host {host!r}; hosts: {', '.join(self.hosts)}") from None
+
+    def command(self, host: str, argv: list[str]) -> list[str]:
+        """`argv` wrapped to run inside `host`'s namespace."""
+        return ["ip", "netns", "exec", self._host(host).netns, *argv]
+
+    def popen(self, host: str, argv: list[str], **kwargs) -> subprocess.Popen:
+        """Start `argv` inside `host`; killed by close() if still running."""
+        kwargs.setdefault("env", dict(os.environ))
+        proc = subprocess.Popen(self.command(host, argv), **kwargs)
+        self._procs.append(proc)
+        return proc
+
+    def run(self, host: str, argv: list[str], timeout: float = 60, **kwargs) -> subprocess.CompletedProcess:
+        """Run `argv` inside `host` to completion (output captured as text)."""
+        kwargs.setdefault("env", dict(os.environ))
+        return subprocess.run(self.command(host, argv), capture_output=True, text=True, timeout=timeout, **kwargs)
+
+    def cut(self, host: str) -> None:
+        """Cut `host` off the switch: its packets vanish (no reset), like a pulled cable."""
+        _ip("-n", self.switch, "link", "set", self._host(host).port, "down")
+
+    def restore(self, host: str, wait_s: float = 5.0) -> None:
+        """Put `host` back on the switch; returns once its eth0 has carrier again."""
+        info = self._host(host)
+        _ip("-n", self.switch, "link", "set", info.port, "up")
+        deadline = time.monotonic() + wait_s
+        while "LOWER_UP" not in _ip("-n", info.netns, "-o", "link", "show", "eth0").stdout:
+            if time.monotonic() > deadline:
+                raise NetnsError(f"{host}: eth0 has no carrier {wait_s} s after the restore")
+            time.sleep(0.02)
+
+    def set_loss(self, host: str, loss_percent: float) -> None:
+        """netem loss on `host`'s eth0 (0 removes it); needs the sch_netem module."""
+        if not 0 <= loss_percent <= 100:
+            raise ValueError(f"loss_percent must be 0..100, got {loss_percent}")
+        netns = self._host(host).netns
+        if loss_percent == 0:
+            subprocess.run(["ip", "netns", "exec", netns, "tc", "qdisc", "del", "dev", "eth0", "root"],
+                           capture_output=True, text=True, timeout=30)
+            return
+        proc = subprocess.run(["ip", "netns", "exec", netns, "tc", "qdisc", "replace", "dev", "eth0", "root",
+                               "netem", "loss", f"{loss_percent}%"], capture_output=True, text=True, timeout=30)
+        if proc.returncode != 0:
+            raise NetnsError(f"tc netem on {host}: {proc.stderr.strip()}")
+
+    def close(self) -> None:
+        """Kill what was started (SIGTERM, then SIGKILL), then delete every namespace made."""
+        for proc in self._procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self._procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+        self._procs.clear()
+        for netns in reversed(self._made):
+            _kill_pids_in(netns)
+            _ip("netns", "del", netns, check=False)
+        self._made.clear()
+        self.hosts.clear()
+
+
+def _kill_pids_in(netns: str) -> None:
+    """Processes left in a namespace (grandchildren) would keep its links alive."""
+    pids = _ip("netns", "pids", netns, check=False).stdout.split()
+    for pid in pids:
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except (ProcessLookupError, ValueError):
+            pass
