@@ -158,3 +158,20 @@ def test_configs_are_validated():
             FitConfig(**bad)
     with pytest.raises(TypeError):
         RadiusExtractor("not a model")
+
+
+def test_nearly_straight_skeleton_where_lm_from_the_mean_does_not_converge(monkeypatch):
+    """Skeleton points of a real session frame (curvature 2.8e-4 1/mm): after the robust trim the
+    start at the points' mean is too far from the distant centre for LM; the algebraic restart
+    finds the circle, whose sagitta says straight."""
+    import softtwin.curvature.fit as fit_module
+    from pathlib import Path
+
+    pts = np.loadtxt(Path(__file__).parents[1] / "data" / "curvature" / "near_straight_skeleton_mm.csv", delimiter=",")
+    f = fit_circle(pts)
+    assert f.status == STRAIGHT and "sagitta" in f.reason
+    f = fit_circle(pts, FitConfig(straight_sagitta_mm=0.1))
+    assert f.status == OK and 1.0 / f.radius_mm == pytest.approx(2.83e-4, abs=0.6e-4)
+    monkeypatch.setattr(fit_module, "kasa_start", lambda points: None)
+    f = fit_circle(pts)
+    assert f.status == NO_FIT and "no convergence" in f.reason

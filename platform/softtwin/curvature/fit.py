@@ -2,7 +2,9 @@
 
 Levenberg-Marquardt (`scipy.optimize.least_squares(method="lm")`) over the centre (cx, cy) and
 radius R, residuals `|p_i - c| - R`: it minimises the spread of the point radii around R. As in
-the original the centre starts at the points' mean and R at their mean distance from it. Two
+the original the centre starts at the points' mean and R at their mean distance from it (when
+that start is too far from a nearly straight arc's distant centre for LM to converge, it starts
+again from the algebraic (Kasa) circle through the points, which has no such trouble). Two
 refits drop the points whose residual is far outside the robust spread (3 x 1.4826 x MAD): the
 short spurs Zhang-Suen thinning leaves at the square ends of the silhouette.
 
@@ -100,6 +102,23 @@ def angular_span_rad(points: np.ndarray, centre: np.ndarray) -> float:
     return float(2 * np.pi - gaps.max())
 
 
+def kasa_start(points: np.ndarray) -> np.ndarray | None:
+    """(cx, cy, R) of the algebraic circle x^2 + y^2 + D x + E y + F = 0 by linear least squares."""
+    c = points.mean(axis=0)
+    q = points - c
+    a = np.column_stack([q, np.ones(len(q))])
+    b = -(q ** 2).sum(axis=1)
+    (d, e, f), *_ = np.linalg.lstsq(a, b, rcond=None)
+    r2 = (d * d + e * e) / 4.0 - f
+    if not (np.isfinite(r2) and r2 > 0):
+        return None
+    return np.array([c[0] - d / 2.0, c[1] - e / 2.0, math.sqrt(r2)])
+
+
+def _lm(x0: np.ndarray, points: np.ndarray, cfg: FitConfig):
+    return least_squares(_residuals, x0, jac=_jacobian, method="lm", args=(points,), max_nfev=cfg.max_evaluations)
+
+
 def fit_circle(points_mm: np.ndarray, config: FitConfig | None = None) -> CircleFit:
     """Circle (or straight line, or nothing) through the (N, 2) skeleton points in mm."""
     cfg = config or FitConfig()
@@ -117,7 +136,11 @@ def fit_circle(points_mm: np.ndarray, config: FitConfig | None = None) -> Circle
     used = p
     for round_ in range(cfg.refits + 1):
         try:
-            sol = least_squares(_residuals, x, jac=_jacobian, method="lm", args=(used,), max_nfev=cfg.max_evaluations)
+            sol = _lm(x, used, cfg)
+            if not sol.success:
+                start = kasa_start(used)
+                if start is not None:
+                    sol = _lm(start, used, cfg)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return CircleFit(NO_FIT, point_count=len(used), reason=f"least squares failed: {exc}")
         if not (sol.success and np.all(np.isfinite(sol.x))):
