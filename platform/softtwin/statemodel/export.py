@@ -41,9 +41,9 @@ def _wrappers(torch):
             self.lstm, self.head = net.lstm, net.head
 
         def forward(self, x, h, c):
-            z = ((x - self.x_mean) / self.x_std).unsqueeze(1)
-            y, (h2, c2) = self.lstm(z, (h.unsqueeze(0), c.unsqueeze(0)))
-            return self.head(y[:, 0]) * self.y_std + self.y_mean, h2[0], c2[0]
+            z = (x - self.x_mean) / self.x_std
+            y, (h2, c2) = self.lstm(z.unsqueeze(1), (h.unsqueeze(0), c.unsqueeze(0)))
+            return self.head(torch.cat([y[:, 0], z], dim=-1)) * self.y_std + self.y_mean, h2[0], c2[0]
 
     class FfnnStep(_Affine):
         def __init__(self, net, norm: Normaliser) -> None:

@@ -84,16 +84,20 @@ def _modules(torch):
     nn = torch.nn
 
     class LstmNet(nn.Module):
-        """(B, T, 2) normalised inputs -> (B, T) normalised curvature; state (h, c) in and out."""
+        """(B, T, 2) normalised inputs -> (B, T) normalised curvature; state (h, c) in and out.
+
+        The head sees the current input beside the LSTM's output (a skip connection): the nearly
+        linear strain -> curvature map is then a direct path that extrapolates like the baseline,
+        and the recurrent part only has to learn what memory adds (the hysteresis branch)."""
 
         def __init__(self, hidden: int) -> None:
             super().__init__()
             self.lstm = nn.LSTM(2, hidden, batch_first=True)
-            self.head = nn.Linear(hidden, 1)
+            self.head = nn.Linear(hidden + 2, 1)
 
         def forward(self, x, state=None):
             y, state = self.lstm(x, state)
-            return self.head(y).squeeze(-1), state
+            return self.head(torch.cat([y, x], dim=-1)).squeeze(-1), state
 
     class MlpNet(nn.Module):
         """(N, 2) normalised current inputs -> (N,) normalised curvature."""
