@@ -127,3 +127,25 @@ def test_steps_and_bad_configs(tmp_path):
         SessionConfig(port="/dev/ttyACM0", camera="none", emulator_fault_rate=0.1)
     with pytest.raises(ValueError, match="timeout"):
         SessionConfig(timeout_s=0.2)
+
+
+def test_realtime_scheduling_is_applied_or_reported_and_restored(tmp_path):
+    import os
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    summary, _, _ = _run(tmp_path, duration_s=1.0, camera="none", realtime_priority=1)
+    assert summary["realtime"] == "SCHED_FIFO priority 1" or summary["realtime"].startswith("not permitted")
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    assert summary["samples"] >= 5
+
+
+def test_bench_session_reports_its_figures():
+    from softtwin.station.bench import format_session_bench, run_session_bench
+
+    r = run_session_bench(1.0, cases=("none",))
+    c = r["none"]
+    assert c["requests"] >= 5 and c["samples"] <= c["requests"] and c["recorded"] >= c["samples"]
+    assert c["jitter_p99_ms"] >= c["jitter_p50_ms"] >= 0
+    assert "camera none" in format_session_bench(r)
+    with pytest.raises(ValueError):
+        run_session_bench(0.0)

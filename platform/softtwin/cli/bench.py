@@ -27,6 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          "per-step breakdown")
     rad.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
     rad.add_argument("--json", action="store_true")
+    ses = sub.add_parser("session", help="the softtwin session loop against the emulated station, recorded: "
+                         "10 Hz sampling and host-stamp jitter (p99 target < 2 ms), without and with the camera")
+    ses.add_argument("--seconds", type=float, default=20.0, help="duration of each case (default 20)")
+    ses.add_argument("--cases", default="none,sim", help="camera cases: none, sim or both (default)")
+    ses.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                     help="run the sampling thread with SCHED_FIFO at this priority (as softtwin session --realtime)")
+    ses.add_argument("--json", action="store_true")
     skin = sub.add_parser("skinning", help="skinning cost against vertex count and influences (table and plot)")
     skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
     skin.add_argument("--max-vertices", type=int, default=1_000_000)
@@ -101,6 +108,16 @@ def run(args: argparse.Namespace) -> int:
             return 2
         results = run_radius_bench(args.seconds)
         print(json.dumps(results, indent=2) if args.json else format_radius_bench(results))
+        return 0
+    elif args.bench == "session":
+        from softtwin.station.bench import format_session_bench, run_session_bench
+        cases = tuple(x.strip() for x in args.cases.split(",") if x.strip())
+        if not args.seconds > 0 or not cases or any(c not in ("none", "sim") for c in cases):
+            print("softtwin: error: --seconds must be positive and --cases a list of none, sim", file=sys.stderr)
+            return 2
+        results = run_session_bench(args.seconds, cases=cases, realtime_priority=args.realtime,
+                                    say=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(results, indent=2) if args.json else format_session_bench(results))
         return 0
     elif args.bench == "skinning":
         from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table

@@ -7,12 +7,14 @@ another thread of the same process they hold the GIL when the request is due. So
 submits ``(stamp, true curvature)`` for the virtual camera or ``(stamp, JPEG)`` for a real one, and
 collects ``(stamp, JPEG, Curvature message)`` in submission order, every result carrying the stamp
 of the sample it belongs to. At most ``max_pending`` jobs wait; a job beyond that is dropped and
-counted (``dropped``), so a slow machine loses frames, never the sampling rate.
+counted (``dropped``), so a slow machine loses frames, never the sampling rate. A reader thread
+takes the results off the pipe (a result arrives in pieces; the loop must never block on one).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import threading
 from dataclasses import dataclass
 
 _READY_TIMEOUT_S = 60.0
@@ -86,6 +88,10 @@ class CameraWorker:
         self.last_failure = ""
         self.camera_model_json: str | None = None
         self.core_counters: dict = {}
+        self._done: list[tuple[int, bytes, dict | None]] = []
+        self._cond = threading.Condition()
+        self._reader: threading.Thread | None = None
+        self._reader_done = self._stopped = False
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_child_main, args=(child, spec), name="session-camera", daemon=True)
@@ -102,46 +108,58 @@ class CameraWorker:
             self.close()
             raise OSError(f"the camera worker did not start: {msg[1]}")
         self.camera_model_json = msg[1]
+        self._reader = threading.Thread(target=self._read, name="session-camera-pipe", daemon=True)
+        self._reader.start()
 
     @property
     def pending(self) -> int:
         return self.submitted - self.completed - self.failed
 
-    def submit(self, stamp_ns: int, curvature_per_mm: float | None = None, jpeg: bytes | None = None) -> bool:
-        """Queue one frame (a curvature to render, or a JPEG); False when dropped (too many pending)."""
-        if self.pending >= self.max_pending:
-            self.dropped += 1
-            return False
-        self._conn.send(("job", int(stamp_ns), curvature_per_mm, jpeg))
-        self.submitted += 1
-        return True
-
-    def results(self, wait_s: float = 0.0) -> list[tuple[int, bytes, dict | None]]:
-        """Finished frames in order; waits up to wait_s for the first one."""
-        out = []
-        try:
-            while self._conn.poll(wait_s):
-                wait_s = 0.0
+    def _read(self) -> None:
+        """The reader thread: a 100 KB result arrives in pieces; blocking on it must never be the loop's job."""
+        while True:
+            try:
                 msg = self._conn.recv()
+            except (EOFError, OSError, ValueError):
+                break
+            with self._cond:
                 if msg[0] == "done":
                     self.completed += 1
-                    out.append((msg[1], msg[2], msg[3]))
+                    self._done.append((msg[1], msg[2], msg[3]))
                 elif msg[0] == "failed":
                     self.failed += 1
                     self.last_failure = msg[2]
-        except (EOFError, OSError):
-            pass
+                elif msg[0] == "stopped":
+                    self.core_counters = msg[1]
+                    self._stopped = True
+                self._cond.notify_all()
+                if self._stopped:
+                    break
+        with self._cond:
+            self._reader_done = True
+            self._cond.notify_all()
+
+    def submit(self, stamp_ns: int, curvature_per_mm: float | None = None, jpeg: bytes | None = None) -> bool:
+        """Queue one frame (a curvature to render, or a JPEG); False when dropped (too many pending)."""
+        with self._cond:
+            if self.pending >= self.max_pending or self._reader_done:
+                self.dropped += 1
+                return False
+            self.submitted += 1
+        self._conn.send(("job", int(stamp_ns), curvature_per_mm, jpeg))
+        return True
+
+    def results(self) -> list[tuple[int, bytes, dict | None]]:
+        """Finished frames in submission order (never waits)."""
+        with self._cond:
+            out, self._done = self._done, []
         return out
 
     def finish(self, timeout_s: float = 10.0) -> list[tuple[int, bytes, dict | None]]:
-        """Every pending frame (waiting up to timeout_s), then the child's counters."""
-        import time
-
-        out = []
-        deadline = time.monotonic() + timeout_s
-        while self.pending > 0 and time.monotonic() < deadline:
-            out += self.results(min(0.2, max(0.0, deadline - time.monotonic())))
-        return out
+        """Every pending frame, waiting up to timeout_s for the last."""
+        with self._cond:
+            self._cond.wait_for(lambda: self.pending <= 0 or self._reader_done, timeout_s)
+        return self.results()
 
     def close(self) -> None:
         proc, self._proc = getattr(self, "_proc", None), None
@@ -149,13 +167,10 @@ class CameraWorker:
             return
         try:
             self._conn.send(("stop",))
-            while self._conn.poll(2.0):  # results still in the pipe come first
-                msg = self._conn.recv()
-                if msg[0] == "stopped":
-                    self.core_counters = msg[1]
-                    break
-        except (EOFError, OSError, ValueError):
+        except (OSError, ValueError):
             pass
+        if self._reader is not None:
+            self._reader.join(timeout=3)
         proc.join(timeout=5)
         if proc.is_alive():
             proc.terminate()

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="emulated station: probability that an answer is spoiled (garbage, checksum, ...)")
     parser.add_argument("--emulator-hang-after", type=float, default=None, metavar="S",
                         help="emulated station: stop answering after S seconds (to see the session end cleanly)")
+    parser.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                        help="sample from a SCHED_FIFO thread at this priority (1-99; needs root or CAP_SYS_NICE): "
+                             "keeps the 10 Hz stamps regular on a loaded machine")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_bus_arguments(parser)
 
@@ -81,6 +84,7 @@ def format_summary(s: dict, files: list[str]) -> str:
     if "emulator" in s:
         e = s["emulator"]
         lines.append(f"  emulator: faults {e['faults'] or 'none'}, outlier glitches {e['outlier_glitches']}")
+    lines.append(f"  scheduling: {s.get('realtime', 'off')}")
     lines.append(f"  recording: {', '.join(files) or 'none'}")
     return "\n".join(lines)
 
@@ -119,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
                                timeout_s=args.timeout if args.timeout is not None else profile.serial.timeout_s,
                                max_failures=args.max_failures, seed=args.seed,
                                emulator_fault_rate=args.emulator_fault_rate,
-                               emulator_hang_after_s=args.emulator_hang_after)
+                               emulator_hang_after_s=args.emulator_hang_after, realtime_priority=args.realtime)
         bus = bus_config_from_args(args)
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ValueError, BusConfigError) as exc:

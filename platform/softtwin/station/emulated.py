@@ -8,7 +8,9 @@ process with Zenoh threads), serving the pty as before, and sends the true plant
 answered sample over a pipe *before* writing the answer, so when the host has the answer,
 :meth:`EmulatorProcess.truth_for` finds the state the board sampled. A reader thread empties the
 pipe all the time: a full pipe would block the board's thread and look like a hung firmware. Commands (hang, resume,
-inject a fault, statistics, stop) go over the same pipe.
+inject a fault, statistics, stop) go over the same pipe. With ``realtime_priority`` the child
+runs with SCHED_FIFO (the thread sleeps in ``select`` between batches of ticks, 2-3 % of a core),
+as a board would answer on its own CPU whatever the host's load.
 """
 
 from __future__ import annotations
@@ -25,8 +27,14 @@ from softtwin.station.plant import PlantState
 _READY_TIMEOUT_S = 30.0
 
 
-def _child_main(conn, config: FirmwareConfig, link: str | None, fault_rate: float, seed: int) -> None:
+def _child_main(conn, config: FirmwareConfig, link: str | None, fault_rate: float, seed: int,
+                realtime_priority: int | None = None) -> None:
     send_lock = threading.Lock()
+    if realtime_priority is not None:  # a board has its own CPU: do not queue behind the host's tasks
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
+        except (OSError, AttributeError):
+            pass  # normal scheduling; the parent reports its own permission
 
     def on_sample(counter: int, state: PlantState) -> None:
         with send_lock:
@@ -69,12 +77,12 @@ class EmulatorProcess:
     """A :class:`StationEmulator` in a child process; same control surface, truth over a pipe."""
 
     def __init__(self, config: FirmwareConfig | None = None, *, link: str | os.PathLike | None = None,
-                 fault_rate: float = 0.0, seed: int = 0) -> None:
+                 fault_rate: float = 0.0, seed: int = 0, realtime_priority: int | None = None) -> None:
         if not 0.0 <= fault_rate <= 1.0:
             raise ValueError("fault_rate must be in [0, 1]")
         self.config = config or FirmwareConfig()
         self.link = None if link is None else str(Path(link))
-        self.fault_rate, self.seed = fault_rate, seed
+        self.fault_rate, self.seed, self.realtime_priority = fault_rate, seed, realtime_priority
         self.path: str | None = None
         self.device: str | None = None
         self._conn = None
@@ -89,7 +97,8 @@ class EmulatorProcess:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         self._proc = ctx.Process(target=_child_main, name="station-emulator",
-                                 args=(child, self.config, self.link, self.fault_rate, self.seed), daemon=True)
+                                 args=(child, self.config, self.link, self.fault_rate, self.seed,
+                                       self.realtime_priority), daemon=True)
         self._proc.start()
         child.close()
         self._conn = parent
@@ -133,6 +142,11 @@ class EmulatorProcess:
         with self._cond:
             self._reader_done = True
             self._cond.notify_all()
+
+    def truth_ready(self, counter: int) -> PlantState | None:
+        """The true state of sample ``counter`` if it arrived (never waits)."""
+        with self._cond:
+            return self._truth.get(counter)
 
     def truth_for(self, counter: int, timeout_s: float = 0.05) -> PlantState | None:
         """The true state when sample ``counter`` was taken (sent before its answer, so normally at once)."""

@@ -6,8 +6,8 @@ is not made up, the grid stays). At each tick, in this order:
 1. the sample request goes out (:meth:`StationClient.request_sample`); its host stamp, CLOCK_REALTIME
    taken just before the write, is the stamp of everything recorded for this tick;
 2. the answer becomes ``sensors/raw`` (board time, pressure, strain, valve duty, reference);
-3. when emulated, the true curvature at the sampled instant (paired by the board's sample counter)
-   goes out as ``truth/radius``; the camera frame for that stamp is handed to the camera worker
+3. when emulated, the true curvature at the sampled instant (paired by the board's sample counter,
+   taken without waiting: normally at once, else a tick later) goes out as ``truth/radius``; the camera frame for that stamp is handed to the camera worker
    process (:mod:`softtwin.station.camera_worker`: the virtual camera renders that true state, or a
    real camera's latest frame is taken), which returns the JPEG and its radius
    (``softtwin.curvature.stage.RadiusCore``), published as ``camera/image`` and ``camera/radius``
@@ -20,13 +20,19 @@ recorded by the in-process recorder (``softtwin.record.recorder.Recorder``: its 
 so the fsync once a second never stalls the loop). The session ends after ``duration_s``, on
 SIGINT/SIGTERM, or when the station has not answered ``max_failures`` requests in a row (a board
 that stopped answering); in every case the recording is finalized.
+
+With ``realtime_priority`` the sampling thread (and the emulated board) run with SCHED_FIFO: on a
+loaded machine the wake-up of a normal thread waits behind every runnable task (measured on this
+2-core machine at load 9-13: host-stamp jitter p99 22-38 ms normally, 0.06-0.12 ms with SCHED_FIFO).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import time
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -62,6 +68,7 @@ class SessionConfig:
     seed: int = 0
     emulator_fault_rate: float = 0.0   # fault injection of the emulated board
     emulator_hang_after_s: float | None = None  # the emulated board stops answering after this time
+    realtime_priority: int | None = None  # SCHED_FIFO priority of the sampling thread (None: normal scheduling)
 
     def __post_init__(self) -> None:
         if not 0 < self.duration_s <= 7 * 24 * 3600:
@@ -70,6 +77,8 @@ class SessionConfig:
             raise ValueError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
         if not 0 < self.timeout_s < 1.0 / self.rate_hz:
             raise ValueError(f"the station timeout {self.timeout_s} s must be shorter than a period")
+        if self.realtime_priority is not None and not 1 <= self.realtime_priority <= 99:
+            raise ValueError("the real-time priority must be 1..99")
         if self.max_failures < 1:
             raise ValueError("max_failures must be at least 1")
         if not 0 <= self.emulator_fault_rate <= 1:
@@ -144,7 +153,8 @@ class StationSession:
 
                 self.plant_config = plant_config_for(profile, config.seed)
                 self.emulator = EmulatorProcess(FirmwareConfig(plant=self.plant_config),
-                                                fault_rate=config.emulator_fault_rate, seed=config.seed).start()
+                                                fault_rate=config.emulator_fault_rate, seed=config.seed,
+                                                realtime_priority=config.realtime_priority).start()
                 port = self.emulator.path
             else:
                 port = config.port
@@ -168,6 +178,8 @@ class StationSession:
             self.close()
             raise
         self.references = ReferenceSequence(config.references)
+        self._awaiting: OrderedDict[int, int] = OrderedDict()   # sample counter -> stamp, truth not yet here
+        self.truth_missing = 0
 
     def _publishers(self, session) -> dict:
         from softtwin.bus.publisher import StreamPublisher
@@ -208,6 +220,35 @@ class StationSession:
     # --- the loop ----------------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool] = lambda: False,
             progress: Callable[[dict], None] | None = None) -> dict:
+        previous = self._enter_realtime()
+        try:
+            summary = self._run(should_stop, progress)
+        finally:
+            if previous is not None:
+                os.sched_setscheduler(0, *previous)
+        summary["realtime"] = self._realtime_note
+        return summary
+
+    def _enter_realtime(self):
+        """SCHED_FIFO for this (the sampling) thread only; the old policy to restore, or None.
+
+        On a loaded machine a woken thread waits for a CPU behind every runnable task (measured here
+        at load 12 on 2 cores: p99 22 ms). The thread sleeps > 95 % of each period (it spins at most
+        1.5 ms), so a real-time policy costs the others nothing worth counting."""
+        self._realtime_note = "off"
+        prio = self.config.realtime_priority
+        if prio is None:
+            return None
+        try:
+            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except (OSError, AttributeError) as exc:
+            self._realtime_note = f"not permitted ({exc}); normal scheduling"
+            return None
+        self._realtime_note = f"SCHED_FIFO priority {prio}"
+        return previous
+
+    def _run(self, should_stop, progress) -> dict:
         c = self.config
         n_ticks = int(math.floor(c.duration_s * c.rate_hz + 1e-9))
         attempts: list[int] = []
@@ -242,9 +283,12 @@ class StationSession:
             else:
                 samples += 1
                 self._publish_tick(result, last)
+            if self.emulator is not None:
+                self._take_truths()
             self._publish_frames(self.worker.results() if self.worker is not None else [], status_counts, last)
             reference = self.references.at((k + 1) * c.period_s)
-            if reference != sent_reference:
+            room_s = tick_at + c.period_s - time.monotonic()
+            if reference != sent_reference and room_s > c.timeout_s + 0.005:  # else next tick: never overrun
                 ack = self.client.set_reference(reference)
                 if not isinstance(ack, ClientError):
                     sent_reference = reference
@@ -258,6 +302,8 @@ class StationSession:
             behind = int((time.monotonic() - t0) / c.period_s) - k
             if behind > 0:
                 k += behind
+        if self.emulator is not None:
+            self._take_truths(wait_s=0.5)
         if self.worker is not None:
             self._publish_frames(self.worker.finish(), status_counts, last)
         return self._summary(ended, samples, attempts, status_counts, last)
@@ -270,17 +316,34 @@ class StationSession:
                                        "sample_index": s.counter, "channel_names": list(sensors.channels),
                                        "units": list(sensors.units), "values": values})
         last.update(pressure_bar=s.pressure_bar, strain_v=s.strain_v, reference_bar=s.reference_bar)
-        truth = self.emulator.truth_for(s.counter, 0.2) if self.emulator is not None else None
-        if truth is not None:
-            self._pubs["truth/radius"].put(truth_curvature_message(stamp_ns, truth.curvature_per_mm))
-        if self.worker is None:
-            return
-        if self.camera is not None:
+        if self.emulator is not None:
+            self._awaiting[s.counter] = stamp_ns
+            self._take_truths()
+        elif self.worker is not None and self.camera is not None:
             jpeg = self.camera.frame(stamp_ns)
             if jpeg is not None:
                 self.worker.submit(stamp_ns, jpeg=jpeg)
-        elif truth is not None:
-            self.worker.submit(stamp_ns, curvature_per_mm=truth.curvature_per_mm)
+
+    def _take_truths(self, wait_s: float = 0.0) -> None:
+        """Publish the true state of the samples whose truth arrived (in order) and queue their frames.
+
+        The emulator sends it before the answer, but its pipe reader is an ordinary thread: the loop
+        never waits for it (``wait_s`` only at the end), a late truth goes out a tick later with its
+        own sample's stamp; one that never comes (over 50 samples behind) is counted."""
+        newest = next(reversed(self._awaiting), None)
+        while self._awaiting:
+            counter, stamp_ns = next(iter(self._awaiting.items()))
+            truth = self.emulator.truth_for(counter, wait_s) if wait_s else self.emulator.truth_ready(counter)
+            if truth is None:
+                if newest is not None and newest - counter > 50 or wait_s:
+                    del self._awaiting[counter]
+                    self.truth_missing += 1
+                    continue
+                return
+            del self._awaiting[counter]
+            self._pubs["truth/radius"].put(truth_curvature_message(stamp_ns, truth.curvature_per_mm))
+            if self.worker is not None:
+                self.worker.submit(stamp_ns, curvature_per_mm=truth.curvature_per_mm)
 
     def _publish_frames(self, frames, status_counts: dict[str, int], last: dict) -> None:
         for stamp_ns, jpeg, radius in frames:
@@ -299,7 +362,7 @@ class StationSession:
                "timing": jitter_stats(attempts, self.config.period_s), "radius": status_counts,
                "duration_s": (attempts[-1] - attempts[0]) / 1e9 if len(attempts) > 1 else 0.0}
         if self.emulator is not None:
-            out["emulator"] = self.emulator.stats()
+            out["emulator"] = {**self.emulator.stats(), "truth_missing": self.truth_missing}
         if self.worker is not None:
             w = self.worker
             out["camera"] = {"frames": w.completed, "dropped": w.dropped, "failed": w.failed,
