@@ -146,7 +146,9 @@ def test_curvature_to_armature_and_mesh_over_zenoh():
     (["stage", "arc", "--profile", "bellows-finger"], "stage 'arc' does not exist for bellows-finger"),
     (["stage", "ffnn", "--profile", "flex-finger"], "stage 'ffnn' does not exist for flex-finger"),
     (["stage", "state", "--profile", "flex-finger"], "the state stage needs a model"),
-    (["run", "--profile", "flex-finger", "--source", "serial:/dev/nonexistent-station"], "flex-finger"),
+    (["run", "--profile", "flex-finger", "--source", "serial:/dev/nonexistent-station"],
+     "cannot open /dev/nonexistent-station"),
+    (["run", "--profile", "flex-finger", "--source", "serial:"], "the source must be sim (the emulated station)"),
     (["stage", "arc", "--profile", "flex-finger", "--curvature-from", "markers"], "invalid choice"),
     (["stage", "arc", "--profile", "no-such-robot"], "no profile 'no-such-robot'"),
 ])

@@ -86,8 +86,18 @@ def make_flex_core(name: str, profile, config):
 
 def make_flex_source(session, profile, robot: str, registry, config):
     """The live source of a single-chamber robot: the pressure station (``softtwin.station``),
-    emulated for `sim`, on a serial port for `serial:PORT`; None for `none` and replays."""
+    emulated for `sim` (with its virtual camera unless `--camera-fps 0` or `--camera`), on a
+    serial port for `serial:PORT` (frames then from `--camera device:N`); None for `none` and
+    replays."""
     if config.source == "none" or config.source.startswith("replay:"):
         return None
-    raise ValueError(f"{profile.name}: no live source {config.source!r} yet (the pressure station, "
-                     "softtwin.station, is not installed): use --source none or replay:FILE")
+    from softtwin.pipeline.station_source import StationSource
+
+    if config.source == "sim":
+        return StationSource(session, profile, robot, registry, port=None, rate_hz=config.rate_hz,
+                             camera=config.camera_fps > 0 and config.camera is None, seed=config.seed)
+    if config.source.startswith("serial:") and len(config.source) > len("serial:"):
+        return StationSource(session, profile, robot, registry, port=config.source[len("serial:"):],
+                             rate_hz=config.rate_hz, camera=False, seed=config.seed)
+    raise ValueError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
+                     f"replay:FILE or none, got {config.source!r}")

@@ -1,0 +1,159 @@
+"""The pressure station as the live source of a single-chamber robot (`softtwin run --profile flex-finger`).
+
+At each tick of a fixed grid (the profile's 10 Hz unless `--rate`), as `softtwin session` does
+(``softtwin.station.session``; this source records nothing itself, `softtwin record` does):
+
+1. a sample is requested from the station (``StationClient``); the host stamp, CLOCK_REALTIME
+   just before the request is written, stamps everything of this tick;
+2. the answer goes out as `sensors/raw` (board time, pressure, strain, valve duty, reference);
+3. with the emulated station, its true curvature at that sample as `truth/radius`, and, unless the
+   camera is off, the virtual camera's frame of that true state as `camera/image` (the pipeline's
+   `curvature` stage turns it into `camera/radius`);
+4. the next reference pressure of a pseudo-random sequence is sent when it changes, so the finger
+   moves.
+
+A request that fails (timeout, garbage, a board that stopped answering) is counted and the loop
+goes on at the next tick; the client reconnects by itself.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from softtwin import keys
+from softtwin.bus.diagnostics import StageCounters
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.msgs import header
+from softtwin.pipeline.sources import _Paced
+
+log = logging.getLogger(__name__)
+
+
+STATUS_OK, STATUS_STRAIGHT = 0, 2
+STRAIGHT_BELOW_PER_MM = 1e-5    # a true radius over 100 m is reported as straight, as `softtwin session` does
+
+
+def plant_config(profile, seed: int = 0):
+    """The emulated plant of a single-chamber profile: its chamber length and curvature per bar."""
+    from softtwin.station.plant import PlantConfig
+
+    a = profile.actuator
+    return PlantConfig(length_mm=a.chamber_length_mm,
+                       curvature_per_mm_per_bar=a.max_curvature_per_mm / a.max_pressure_bar, seed=seed)
+
+
+def truth_message(stamp_ns: int, curvature_per_mm: float) -> dict:
+    """`truth/radius`: the emulated finger's true curvature (source "sim")."""
+    straight = abs(curvature_per_mm) < STRAIGHT_BELOW_PER_MM
+    return {"header": header(stamp_ns, "base"), "source": "sim", "status": STATUS_STRAIGHT if straight else STATUS_OK,
+            "radius_mm": 0.0 if straight else 1.0 / curvature_per_mm,
+            "curvature_per_mm": 0.0 if straight else float(curvature_per_mm),
+            "residual_mm": 0.0, "point_count": 0, "centre_px": np.zeros(0)}
+
+
+def station_frame(profile, stamp_ns: int, sample, source: str) -> dict:
+    """The `sensors/raw` SensorFrame of one station sample, channels as the profile names them."""
+    values = np.array([sample.board_time_s, sample.pressure_bar, sample.strain_v, sample.valve_duty,
+                       sample.reference_bar], dtype=np.float64)
+    sensors = profile.sensors
+    return {"header": header(stamp_ns, "base"), "source": source, "sample_index": int(sample.counter),
+            "channel_names": list(sensors.channels), "units": list(sensors.units), "values": values}
+
+
+class StationSource:
+    """The emulated station (``port=None``, in its own process on a pseudo-terminal) or a real one."""
+
+    def __init__(self, session, profile, robot: str, registry, port: str | None = None,
+                 rate_hz: float | None = None, camera: bool = True, seed: int = 0) -> None:
+        from softtwin.station.client import StationClient
+        from softtwin.station.references import ReferenceConfig, ReferenceSequence
+
+        self.profile = profile
+        self.rate_hz = float(rate_hz or profile.sensor_rate_hz)
+        self.counters = StageCounters("source", robot)
+        self.errors = 0
+        self.emulator = None
+        self.camera = None
+        self.references = ReferenceSequence(ReferenceConfig(high_bar=profile.actuator.max_pressure_bar, seed=seed))
+        self._sent_reference: float | None = None
+        self._pubs: dict[str, StreamPublisher] = {}
+        try:
+            if port is None:
+                from softtwin.station.emulated import EmulatorProcess
+                from softtwin.station.firmware import FirmwareConfig
+
+                self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config(profile, seed)), seed=seed).start()
+                port = self.emulator.path
+                if camera:
+                    from softtwin.curvature.render import FlexCamera
+
+                    self.camera = FlexCamera(seed=seed)     # the flex finger's virtual camera, the radius stage's default
+            self.source = f"station:{'emulated' if self.emulator is not None else port}"
+            self.client = StationClient(port, baud=profile.serial.baud,
+                                        timeout_s=min(profile.serial.timeout_s, 0.5 / self.rate_hz))
+            if not self.client.open():      # a wrong port fails here, before anything runs
+                raise OSError(self.client._open_error or f"cannot open the station at {port}")
+            names = ["sensors/raw"] + (["truth/radius"] if self.emulator is not None else []) + \
+                (["camera/image"] if self.camera is not None else [])
+            self._pubs = {n: StreamPublisher(session, keys.data_key(robot, n), keys.stream(n).type_name, registry)
+                          for n in names}
+        except BaseException:
+            self.close()
+            raise
+        self._loop = _Paced(self.rate_hz, self._tick, "station-source")
+        self._started = False
+
+    @property
+    def camera_model(self):
+        """The virtual camera's model (what the `curvature` stage maps pixels with), None without one."""
+        return None if self.camera is None else self.camera.camera_model
+
+    def _tick(self, i: int) -> None:
+        from softtwin.sim.camera import encode_jpeg
+        from softtwin.station.client import ClientError
+
+        result = self.client.request_sample()
+        if isinstance(result, ClientError):
+            self.errors += 1
+        else:
+            self.counters.record_in()
+            t0 = time.perf_counter_ns()
+            stamp_ns, sample = result.stamp_ns, result.sample
+            self._pubs["sensors/raw"].put(station_frame(self.profile, stamp_ns, sample, self.source))
+            truth = self.emulator.truth_for(sample.counter) if self.emulator is not None else None
+            if truth is not None:
+                self._pubs["truth/radius"].put(truth_message(stamp_ns, truth.curvature_per_mm))
+                if self.camera is not None:
+                    frame = self.camera.render(truth.curvature_per_mm, self.profile.actuator.chamber_length_mm)
+                    self._pubs["camera/image"].put({"header": header(stamp_ns, "camera"), "format": "jpeg",
+                                                    "data": encode_jpeg(frame, 85)})
+            self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+        reference = self.references.at((i + 1) / self.rate_hz)
+        if reference != self._sent_reference and not isinstance(self.client.set_reference(reference), ClientError):
+            self._sent_reference = reference
+
+    def summary(self) -> dict:
+        return {**self.counters.run_summary(), "request_errors": self.errors,
+                "client": self.client.counters.snapshot()}
+
+    def start(self) -> None:
+        self._loop.start()
+        self._started = True
+
+    def close(self) -> None:
+        if getattr(self, "_started", False):
+            self._loop.stop()
+            self._started = False
+        for pub in self._pubs.values():
+            pub.close()
+        self._pubs = {}
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        self.camera = None
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator = None
