@@ -149,7 +149,7 @@ def test_fit_on_exact_points():
 
 
 def test_configs_are_validated():
-    for bad in ({"undistort": "both"}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
+    for bad in ({"undistort": "both"}, {"finger": "grey"}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
                 {"erode_fraction": 1.0}, {"layer_offset_mm": -1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
         with pytest.raises((ValueError, TypeError)):
             ExtractConfig(**bad)
@@ -175,3 +175,14 @@ def test_nearly_straight_skeleton_where_lm_from_the_mean_does_not_converge(monke
     monkeypatch.setattr(fit_module, "kasa_start", lambda points: None)
     f = fit_circle(pts)
     assert f.status == NO_FIT and "no convergence" in f.reason
+
+
+def test_a_light_finger_on_a_dark_background():
+    from softtwin.curvature.render import FlexCameraConfig
+
+    cam = FlexCamera(FlexCameraConfig(background_bgr=(40, 38, 36), finger_bgr=(215, 220, 225), clamp_bgr=(70, 70, 70),
+                                      shadow_strength=0.0), seed=2)
+    img = cam.render(1 / 75.0, LENGTH_MM)
+    r = RadiusExtractor(cam.camera_model, ExtractConfig(finger="light")).extract(img)
+    assert r.status == OK and abs(r.radius_mm - 75.0) < 1.5
+    assert RadiusExtractor(cam.camera_model).extract(img).status != OK     # the dark-finger default sees the background

@@ -10,7 +10,8 @@ The steps of the original (C++) implementation, in this order per frame:
    full-frame remap. `undistort="image"`: the frame is remapped first (precomputed maps), as the
    original did, and points are mapped through the distortion-free model.
 3. blur 7x7 (box).
-4. binary threshold: Otsu's (`threshold=None`) or a fixed grey level; the finger is dark.
+4. binary threshold: Otsu's (`threshold=None`) or a fixed grey level; the finger is dark on a
+   light background (`finger="light"` for the opposite).
    A frame whose two Otsu classes differ by less than `min_contrast` grey levels has no
    actuator in it (blank, uniform noise): DEGENERATE.
 5. the largest outer contour, filled (holes closed, specks and other objects dropped); too
@@ -57,7 +58,9 @@ class ExtractConfig:
     """"points" (exact, on the skeleton points) or "image" (remap the frame first, as the original)."""
     blur_px: int = 7
     threshold: int | None = None
-    """Grey level below which a pixel is finger; None = Otsu's threshold per frame."""
+    """Grey level below which a pixel is finger (above, for a light finger); None = Otsu's per frame."""
+    finger: str = "dark"
+    """"dark" (a dark finger on a light background, the virtual camera's) or "light"."""
     min_contrast: float = 40.0
     """Least difference (grey levels) between the mean finger and background grey."""
     erode_px: int | None = None
@@ -76,6 +79,8 @@ class ExtractConfig:
     def __post_init__(self) -> None:
         if self.undistort not in ("points", "image"):
             raise ValueError('undistort must be "points" or "image"')
+        if self.finger not in ("dark", "light"):
+            raise ValueError('finger must be "dark" or "light"')
         if self.blur_px < 1 or self.blur_px % 2 == 0:
             raise ValueError("blur_px must be a positive odd number")
         if self.threshold is not None and not 0 <= int(self.threshold) <= 255:
@@ -116,7 +121,8 @@ class RadiusResult:
     centre_mm: tuple[float, float] | None = None
     reason: str = ""
     skeleton_px: np.ndarray | None = field(default=None, repr=False)
-    """(N, 2) skeleton pixels (u, v) of the raw frame (for overlays), when there is a skeleton."""
+    """(N, 2) skeleton pixels (u, v), when there is a skeleton (for overlays): of the raw frame, or of
+    the undistorted frame with `undistort="image"`."""
 
     @property
     def status_name(self) -> str:
@@ -222,7 +228,7 @@ class RadiusExtractor:
         contrast = _LEVELS[t + 1:] @ light / light.sum() - _LEVELS[:t + 1] @ dark / dark.sum()
         if contrast < cfg.min_contrast:
             return None, f"no actuator: contrast {contrast:.0f} grey levels (< {cfg.min_contrast:.0f})"
-        _, mask = cv2.threshold(grey, t, 255, cv2.THRESH_BINARY_INV)
+        _, mask = cv2.threshold(grey, t, 255, cv2.THRESH_BINARY_INV if cfg.finger == "dark" else cv2.THRESH_BINARY)
         return mask, ""
 
     def _largest(self, mask: np.ndarray, area_px: int):
