@@ -1,6 +1,7 @@
 """flex-finger over real Zenoh (multicast off, free ports): the arc and skin stages as two
 `softtwin stage` processes; Curvature messages published on camera/radius -> armature and mesh
-come out with the input's stamps, failed fits are counted and give nothing. CLI garbage refused."""
+come out with the input's stamps, failed fits are counted and give nothing. CLI garbage refused
+with a clear message (in this process: no interpreter start per case)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.profiles import load_profile
 from softtwin.shape.constant_curvature import STATUS_DEGENERATE, STATUS_NO_FIT, STATUS_OK, STATUS_STRAIGHT
-from st_helpers import run_softtwin, softtwin_cmd
+from softtwin.cli.main import main
+from st_helpers import softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 ROBOT = "flex1"
@@ -146,16 +148,24 @@ def test_curvature_to_armature_and_mesh_over_zenoh():
     (["stage", "arc", "--profile", "bellows-finger"], "stage 'arc' does not exist for bellows-finger"),
     (["stage", "ffnn", "--profile", "flex-finger"], "stage 'ffnn' does not exist for flex-finger"),
     (["stage", "state", "--profile", "flex-finger"], "the state stage needs a model"),
+    (["stage", "state", "--profile", "flex-finger", "--model", "missing.onnx"], "missing.onnx not found"),
     (["run", "--profile", "flex-finger", "--source", "serial:/dev/nonexistent-station"],
      "cannot open /dev/nonexistent-station"),
     (["run", "--profile", "flex-finger", "--source", "serial:"], "the source must be sim (the emulated station)"),
-    (["stage", "arc", "--profile", "flex-finger", "--curvature-from", "markers"], "invalid choice"),
     (["stage", "arc", "--profile", "no-such-robot"], "no profile 'no-such-robot'"),
 ])
-def test_cli_garbage_refused_clearly(args, message):
-    r = run_softtwin(*args, "--duration", "1", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
-                     timeout=60)
-    assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+def test_cli_garbage_refused_clearly(args, message, capsys, tmp_path, monkeypatch):
+    """In this process (`main` returns the exit code; an escaping exception fails the test)."""
+    monkeypatch.chdir(tmp_path)
+    rc = main([*args, "--duration", "1", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    err = capsys.readouterr().err
+    assert rc != 0 and message in err, err
+
+
+def test_bad_arc_input_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["stage", "arc", "--profile", "flex-finger", "--curvature-from", "markers"])
+    assert exc.value.code == 2 and "invalid choice: 'markers'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args", [
@@ -163,7 +173,8 @@ def test_cli_garbage_refused_clearly(args, message):
     ["dataset", "--profile", "flex-finger", "-o", "never.npz", "-n", "5"],
     ["emulate-board", "--profile", "flex-finger", "--link", "never-board"],
 ])
-def test_bellows_only_commands_refuse_the_finger(args, tmp_path):
-    r = run_softtwin(*args, timeout=60, cwd=tmp_path)
-    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
-    assert "flex-finger" in r.stderr and ("bellows" in r.stderr) and not list(tmp_path.iterdir()), r.stderr
+def test_bellows_only_commands_refuse_the_finger(args, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc != 0 and "flex-finger" in err and "bellows" in err and not list(tmp_path.iterdir()), err
