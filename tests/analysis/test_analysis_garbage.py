@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from analysis_session import CHANNELS, PERIOD_NS, T0_NS, UNITS, write_session
 from st_helpers import run_softtwin
 
