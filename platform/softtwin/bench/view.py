@@ -12,7 +12,7 @@ b. **live**: the pipeline's sensor-to-armature latency with and without a live v
    run. `softtwin stage ffnn|shape|skin` as processes (the skin at 100 k vertices, mesh at 30 Hz),
    sensor frames fed from this process and the armature subscribed here, as `softtwin bench
    pipeline` (c) does; phases alternate between no viewer and `softtwin view --live --save`
-   (connected to every process) logging everything, the 100 k mesh included. Reported: latency
+   (or `--serve`: the served web viewer's gRPC sink, no disk) (connected to every process) logging everything, the 100 k mesh included. Reported: latency
    p50/p99 of each condition, their ratio (target: at most 1.2), the viewer's achieved mesh rate,
    its drops and its CPU use.
 """
@@ -167,11 +167,12 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path) -> dict:
+def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path, sink: str) -> dict:
     from softtwin.bench.pipeline import _paced_run
 
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    view = subprocess.Popen([*viewer_cmd, "--save", str(rrd)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    sink_args = ["--save", str(rrd)] if sink == "save" else ["--serve", "--web-port", "0", "--grpc-port", "0"]
+    view = subprocess.Popen([*viewer_cmd, *sink_args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
     try:
         deadline = time.monotonic() + 60
@@ -208,7 +209,7 @@ def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str
 
 def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz: float = 120.0,
                    skin_mesh_rate_hz: float = 31.0, mesh_vertices: int = 100_000, phase_s: float = 10.0,
-                   rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path,
+                   rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
     from softtwin.bench.pipeline import (_endpoint, _Feeder, _Inputs, _listen_ports, _paced_run, _StageProcs,
@@ -245,7 +246,7 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
                 procs.check_alive()
                 if viewer:
                     r = _viewer_phase(feeder, [robot], inputs.counts, rate_hz, phase_s, viewer_cmd,
-                                      workdir / f"live-{k}.rrd")
+                                      workdir / f"live-{k}.rrd", sink)
                 else:
                     feeder.reset()
                     r = _paced_run(feeder, [robot], inputs.counts, rate_hz, phase_s)
@@ -257,7 +258,7 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
             feeder.close()
         stages = procs.stop()
         session.close()
-    return {"rate_hz": rate_hz, "mesh_vertices": mesh_vertices, "skin_mesh_rate_hz": skin_mesh_rate_hz,
+    return {"rate_hz": rate_hz, "mesh_vertices": mesh_vertices, "viewer_sink": sink, "skin_mesh_rate_hz": skin_mesh_rate_hz,
             "phase_s": phase_s, "rounds": rounds, "phases": phases, "stages": stages, **_live_summary(phases)}
 
 
@@ -286,11 +287,13 @@ def _live_summary(phases: list[dict]) -> dict:
 # ---------------------------------------------------------------------------------------------- entry point
 def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, model: Path | None = None,
                    parts: tuple[str, ...] = ("convert", "live"), phase_s: float = 10.0, rounds: int = 3,
-                   rate_hz: float = 120.0, keep: Path | None = None,
+                   rate_hz: float = 120.0, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     from softtwin.pipeline.model_setup import ensure_model
     from softtwin.profiles import load_profile
 
+    if sink not in ("save", "serve"):
+        raise ValueError(f"the live viewer's sink is save or serve, not {sink!r}")
     unknown = set(parts) - {"convert", "live"}
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
@@ -311,7 +314,7 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
         if "live" in parts:
             say(f"(b) sensor -> armature latency with and without softtwin view --live, {rounds} rounds ...")
             result["live"] = run_live_bench(Path(model), rate_hz=rate_hz, phase_s=phase_s, rounds=rounds,
-                                            workdir=work, say=say)
+                                            workdir=work, sink=sink, say=say)
     result["machine"]["load_avg_1min_end"] = os.getloadavg()[0]
     return result
 
@@ -334,7 +337,8 @@ def format_view_bench(r: dict) -> str:
         lv = r["live"]
         a, b = lv["without_viewer"], lv["with_viewer"]
         lines.append(f"(b) sensor -> armature, process per stage, {lv['rate_hz']:g} Hz, skin {lv['mesh_vertices'] // 1000} k "
-                     f"vertices, {lv['rounds']} x {lv['phase_s']:g} s each way:")
+                     f"vertices, {lv['rounds']} x {lv['phase_s']:g} s each way; viewer: softtwin view --live "
+                     f"--{lv.get('viewer_sink', 'save')}:")
         lines.append(f"    without viewer: p50 {a['p50_us'] / 1e3:.2f} ms, p99 {a['p99_us'] / 1e3:.2f} ms "
                      f"({a['dropped']} dropped of {a['sent']})")
         lines.append(f"    with viewer:    p50 {b['p50_us'] / 1e3:.2f} ms, p99 {b['p99_us'] / 1e3:.2f} ms "

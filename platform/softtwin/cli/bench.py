@@ -73,7 +73,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     view.add_argument("--rounds", type=int, default=3, help="live phases without/with the viewer (default 3 each)")
     view.add_argument("--rate", type=float, default=120.0, metavar="HZ",
                       help="sensor rate of the live part (default 120: the skin stage then emits every 4th, 30 Hz)")
+    view.add_argument("--viewer-sink", choices=("save", "serve"), default="save",
+                      help="live part: the viewer writes an .rrd (default) or feeds a served web viewer")
     view.add_argument("--json", action="store_true")
+    soak = sub.add_parser("soak", help="robots x 100 Hz through source/ffnn/shape/skin processes, recorded with splits, "
+                          "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
+                          "one timeline")
+    soak.add_argument("--minutes", type=float, default=30.0, help="duration of the soak (default 30)")
+    soak.add_argument("--robots", type=int, default=10, help="robots (default 10)")
+    soak.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sensor rate per robot (default 100)")
+    soak.add_argument("--split-minutes", type=float, default=5.0, help="recorder split duration (default 5)")
+    soak.add_argument("--rss-period", type=float, default=10.0, metavar="S", help="RSS sampling period (default 10)")
+    soak.add_argument("--warmup", type=float, default=60.0, metavar="S",
+                      help="start of the first memory window (default 60 s)")
+    soak.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
+    soak.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                      help="work folder to keep (recording, logs); default a temporary one, removed")
+    soak.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -142,8 +158,21 @@ def run(args: argparse.Namespace) -> int:
         results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
                                  parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
                                  phase_s=args.phase_seconds, rounds=args.rounds, rate_hz=args.rate,
+                                 sink=args.viewer_sink,
                                  say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_view_bench(results))
+        return 0
+    elif args.bench == "soak":
+        from softtwin.bench.gateway import BenchError
+        from softtwin.bench.soak import SoakConfig, format_soak, run_soak
+        try:
+            cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
+                             split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup)
+            results = run_soak(cfg, model=args.model, keep=args.keep, say=lambda m: print(m, file=sys.stderr))
+        except (ValueError, BenchError, RuntimeError) as exc:
+            print(f"softtwin: error: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(results, indent=2) if args.json else format_soak(results))
         return 0
     elif args.bench == "pipeline":
         from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,8 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-data-warning", type=float, default=3.0, metavar="S",
                    help="live: say so when nothing arrived after S seconds (default 3; keeps waiting)")
     p.add_argument("--nice", type=int, default=19, metavar="N",
-                   help="live: the viewer's niceness, best effort beside the pipeline (default 19, which also means "
-                   "SCHED_IDLE: only CPU time nobody else wants; 0: same priority)")
+                   help="live: niceness of decoding and logging (receiving stays at normal priority), best effort "
+                   "beside the pipeline (default 19, which also means SCHED_IDLE: only CPU time nobody else "
+                   "wants; 0: same priority)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_bus_arguments(p)
 
@@ -96,30 +97,11 @@ def _wait(stop, duration_s: float | None, server, tick=None) -> None:
             return
 
 
-def _yield_cpu(nice: int) -> None:
-    """The viewer is best effort: every thread of this process at `nice` (Linux: niceness is per thread);
-    19 also asks for SCHED_IDLE (run only on CPU time nobody else wants)."""
-    if not nice:
-        return
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
-        try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
-            if nice >= 19 and hasattr(os, "SCHED_IDLE"):
-                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
-        except OSError:
-            pass
-
-
 def _run_live(args: argparse.Namespace, server) -> int:
     from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
     from softtwin.cli.common import stop_event_on_signals
     from softtwin.view.convert import Converter
-    from softtwin.view.live import LiveConfig, LiveViewer
+    from softtwin.view.live import LiveConfig, LiveViewer, yield_cpu
     from softtwin.view.serve import ViewerSinkError, open_stream
 
     try:
@@ -129,19 +111,21 @@ def _run_live(args: argparse.Namespace, server) -> int:
         return _fail(str(exc))
     if not 0 <= args.nice <= 19:
         return _fail(f"--nice must be in 0..19, got {args.nice}")
-    _yield_cpu(args.nice)  # before Rerun's and Zenoh's threads exist: they inherit it
     try:
         rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
     except ViewerSinkError as exc:
         return _fail(str(exc))
+    # Rerun's threads (and those imports started) yield the CPU; this thread stays at normal priority, so
+    # the Zenoh threads it starts next keep up with the publishers (BLOCK congestion control: a subscriber
+    # that reads slowly would hold the pipeline's publishers up)
+    yield_cpu(args.nice, exclude=(threading.get_native_id(),))
     try:
         session = open_session(bus)
     except BusConfigError as exc:
         rec.disconnect()
         return _fail(str(exc))
     stop = stop_event_on_signals()
-    viewer = LiveViewer(session, Converter(rec), config)
-    _yield_cpu(args.nice)  # and the threads that imports had started already
+    viewer = LiveViewer(session, Converter(rec), config, logging_nice=args.nice)
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     _say(f"live: {config.keyexpr} -> {dest}; Ctrl-C to stop")

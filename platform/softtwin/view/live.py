@@ -10,11 +10,12 @@ viewer queries it at start, and again for any robot whose mesh frames arrive wit
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterable
 
 import zenoh
 
@@ -117,12 +118,39 @@ class MeshBudget:
         return False
 
 
+def yield_cpu(nice: int, tids: Iterable[int] | None = None, exclude: Iterable[int] = ()) -> None:
+    """Threads (default: every thread of this process but `exclude`; Linux niceness is per thread) at
+    `nice`; 19 also asks for SCHED_IDLE (run only on CPU time nobody else wants). Best effort."""
+    if not nice:
+        return
+    if tids is None:
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return
+    skip = set(exclude)
+    for tid in tids:
+        if tid in skip:
+            continue
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+            if nice >= 19 and hasattr(os, "SCHED_IDLE"):
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+
+
 class LiveViewer:
-    """Subscribes to the data keys, queues, and logs on one thread through `converter.add_message`."""
+    """Subscribes to the data keys, queues, and logs on one thread through `converter.add_message`.
+
+    The Zenoh callbacks run at the caller's priority (they must keep up: publishers use BLOCK); the
+    logging thread at `logging_nice` (best effort: when it falls behind, the queue drops and counts)."""
 
     def __init__(self, session: zenoh.Session, converter, config: LiveConfig,
-                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+                 clock_ns: Callable[[], int] = time.time_ns, logging_nice: int = 0) -> None:
         self.config = config
+        self._logging_nice = logging_nice
         self.converter = converter
         self._session = session
         self._clock_ns = clock_ns
@@ -166,6 +194,7 @@ class LiveViewer:
 
     # -- the logging thread --------------------------------------------------------------
     def _log_loop(self) -> None:
+        yield_cpu(self._logging_nice, [threading.get_native_id()])
         add = self.converter.add_message
         while True:
             item = self.queue.get(0.1)
