@@ -134,8 +134,13 @@ def test_realtime_scheduling_is_applied_or_reported_and_restored(tmp_path):
 
     before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     summary, _, _ = _run(tmp_path, duration_s=1.0, camera="none", realtime_priority=1)
-    assert summary["realtime"] == "SCHED_FIFO priority 1" or summary["realtime"].startswith("not permitted")
+    assert summary["realtime"].startswith("SCHED_FIFO priority 1, ") or summary["realtime"].startswith("not permitted")
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    for tid in os.listdir("/proc/self/task"):   # every thread is back to normal scheduling
+        try:
+            assert os.sched_getscheduler(int(tid)) != os.SCHED_FIFO
+        except ProcessLookupError:
+            pass
     assert summary["samples"] >= 5
 
 

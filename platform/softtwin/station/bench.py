@@ -54,6 +54,9 @@ def run_session_bench(seconds: float = 20.0, rate_hz: float = 10.0, cases: tuple
                 "camera": summary.get("camera"), "radius": summary.get("radius"),
                 "recorded": int(result.get("stats", {}).get("written_total", 0)),
                 "recording_dropped": int(result.get("stats", {}).get("dropped_total", 0)),
+                "recording_drop_detail": {k: v for k, v in result.get("stats", {}).items()
+                                          if k.startswith(("dropped.", "type_change."))},
+                "client_last_error": c["last_error"],
                 "load_before": load_before, "load_after": os.getloadavg()[0],
                 "meets_target": (t.get("jitter_p99_ms") or 1e9) < TARGET_P99_MS, "realtime": summary["realtime"],
             }

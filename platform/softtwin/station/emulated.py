@@ -31,8 +31,9 @@ def _child_main(conn, config: FirmwareConfig, link: str | None, fault_rate: floa
                 realtime_priority: int | None = None) -> None:
     send_lock = threading.Lock()
     if realtime_priority is not None:  # a board has its own CPU: do not queue behind the host's tasks
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
+        try:  # every thread (one waiting for the GIL behind a preempted one would wait anyway)
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(realtime_priority))
         except (OSError, AttributeError):
             pass  # normal scheduling; the parent reports its own permission
 

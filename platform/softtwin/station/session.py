@@ -21,9 +21,9 @@ so the fsync once a second never stalls the loop). The session ends after ``dura
 SIGINT/SIGTERM, or when the station has not answered ``max_failures`` requests in a row (a board
 that stopped answering); in every case the recording is finalized.
 
-With ``realtime_priority`` the sampling thread (and the emulated board) run with SCHED_FIFO: on a
-loaded machine the wake-up of a normal thread waits behind every runnable task (measured on this
-2-core machine at load 9-13: host-stamp jitter p99 22-38 ms normally, 0.06-0.12 ms with SCHED_FIFO).
+With ``realtime_priority`` this process (and the emulated board) run with SCHED_FIFO: on a loaded
+machine the wake-up of a normal thread waits behind every runnable task (see :meth:`_enter_realtime`
+and the figures of ``softtwin bench session`` in the README).
 """
 
 from __future__ import annotations
@@ -225,28 +225,44 @@ class StationSession:
             summary = self._run(should_stop, progress)
         finally:
             if previous is not None:
-                os.sched_setscheduler(0, *previous)
+                self._restore(previous)
         summary["realtime"] = self._realtime_note
         return summary
 
     def _enter_realtime(self):
-        """SCHED_FIFO for this (the sampling) thread only; the old policy to restore, or None.
+        """SCHED_FIFO for every thread of this process; the old policies to restore, or None.
 
         On a loaded machine a woken thread waits for a CPU behind every runnable task (measured here
-        at load 12 on 2 cores: p99 22 ms). The thread sleeps > 95 % of each period (it spins at most
-        1.5 ms), so a real-time policy costs the others nothing worth counting."""
+        at load 10-12 on 2 cores: p99 22-75 ms). The sampling thread alone is not enough: it needs the
+        GIL, and a normal-priority thread preempted while holding it (the recorder's writer, Zenoh's
+        receive threads, the pipe readers) makes it wait anyway. So the whole process goes real-time
+        (it sleeps most of each period; the camera worker stays normal and drops frames when late)."""
         self._realtime_note = "off"
         prio = self.config.realtime_priority
         if prio is None:
             return None
+        previous = {}
         try:
-            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            for tid in (int(t) for t in os.listdir("/proc/self/task")):
+                try:
+                    previous[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid))
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+                except ProcessLookupError:  # a thread that just ended
+                    previous.pop(tid, None)
         except (OSError, AttributeError) as exc:
+            self._restore(previous)
             self._realtime_note = f"not permitted ({exc}); normal scheduling"
             return None
-        self._realtime_note = f"SCHED_FIFO priority {prio}"
+        self._realtime_note = f"SCHED_FIFO priority {prio}, {len(previous)} threads"
         return previous
+
+    @staticmethod
+    def _restore(previous: dict) -> None:
+        for tid, (policy, param) in previous.items():
+            try:
+                os.sched_setscheduler(tid, policy, param)
+            except OSError:
+                pass
 
     def _run(self, should_stop, progress) -> dict:
         c = self.config
