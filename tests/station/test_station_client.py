@@ -126,3 +126,27 @@ def test_missing_port_never_raises(tmp_path):
     assert client.counters.open_failures == 1 and "cannot open" in client.counters.last_error
     client.close()
     assert client.request_sample().kind == "device_gone"
+
+
+def test_a_write_timeout_is_a_timeout_not_a_lost_device():
+    """A real pty whose other side reads nothing: once its buffer is full, pyserial's write times out."""
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        os.set_blocking(slave, False)
+        try:
+            while True:
+                os.write(slave, b"x" * 256)   # fill the line towards the (silent) board
+        except BlockingIOError:
+            pass
+        client = StationClient(os.ttyname(slave), timeout_s=0.01)
+        r = client.request_sample()
+        assert isinstance(r, ClientError) and r.kind == "timeout" and "write" in r.detail, r
+        assert client.connected and client.counters.disconnects == 0
+        client.close()
+    finally:
+        os.close(master)
+        os.close(slave)

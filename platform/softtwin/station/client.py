@@ -212,6 +212,8 @@ class StationClient:
             self._ser.write(command)
             self.counters.commands += 1
             result = self._read_answer(want, t0 + self.timeout_s, stamp_ns)
+        except serial.SerialTimeoutException:  # the write did not finish in time: a slow line, not a lost device
+            return self._fail("timeout", f"write not done within {self.timeout_s * 1e3:.0f} ms", stamp_ns)
         except _DEVICE_ERRORS as exc:
             self._lost(exc)
             return self._fail("device_gone", f"{type(exc).__name__}: {exc}", stamp_ns)
