@@ -65,3 +65,8 @@ def test_garbage_frames_are_degenerate_and_counted(cam):
     assert core.counters.frames == 6
     blank = {"header": msgs.header(6, "camera"), "format": "jpeg", "data": encode_jpeg(cam.render_empty())}
     assert core.step(blank)["status"] == DEGENERATE
+    small = {"header": msgs.header(7, "camera"), "format": "jpeg",
+             "data": encode_jpeg(cam.render(0.02, 100.0)[:360, :640].copy())}
+    assert core.step(small)["status"] == DEGENERATE and core.counters.size_mismatch == 1
+    assert "640x360" in core.counters.last_reason
+    assert core.step({"header": msgs.header(8, "camera"), "format": "jpeg", "data": "text, not bytes"})["status"] == DEGENERATE

@@ -300,7 +300,10 @@ def otsu_level(hist: np.ndarray) -> int:
 def decode_jpeg(data, grey: bool = False) -> np.ndarray | None:
     """BGR (or grey) image of JPEG (or PNG) bytes, None when they do not decode. Decoding
     straight to grey skips the JPEG's colour conversion and the extraction's."""
-    buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    try:
+        buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    except (TypeError, ValueError):
+        return None
     if buf.size == 0:
         return None
     try:

@@ -28,6 +28,9 @@ class RadiusCounters:
     no_fit: int = 0
     degenerate: int = 0
     undecodable: int = 0
+    size_mismatch: int = 0
+    """Frames of another size than the camera model's calibration (DEGENERATE: calibrate at the
+    resolution you stream)."""
     last_reason: str = ""
 
 
@@ -71,6 +74,8 @@ class RadiusCore:
             c.undecodable += 1
             result = RadiusResult(DEGENERATE, reason=f"undecodable frame (format {fmt!r})")
         else:
+            if (image.shape[1], image.shape[0]) != self.extractor.image_size:
+                c.size_mismatch += 1
             result = self.extractor.extract(image)
         name = {OK: "ok", STRAIGHT: "straight", NO_FIT: "no_fit", DEGENERATE: "degenerate"}[result.status]
         setattr(c, name, getattr(c, name) + 1)
