@@ -160,6 +160,8 @@ def test_cli_garbage_refused_clearly(args, message, capsys, tmp_path, monkeypatc
     rc = main([*args, "--duration", "1", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"])
     err = capsys.readouterr().err
     assert rc != 0 and message in err, err
+    # a pipeline that could not start leaves no stage behind (its diagnostics thread would outlive the session)
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("diag-")]
 
 
 def test_bad_arc_input_refused(capsys):

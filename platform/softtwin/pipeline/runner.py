@@ -122,6 +122,17 @@ class Pipeline:
         self.nodes: list[StageNode] = []
         self.cores: dict[str, object] = {}
         self._latched: list[LatchedPublisher] = []
+        self.source = None
+        self.camera_source = None
+        self.camera_model = None
+        try:
+            self._build(session, registry, on_sim_sample)
+        except BaseException:       # a stage or a source that cannot start: nothing left running
+            self.close()
+            raise
+
+    def _build(self, session, registry, on_sim_sample) -> None:
+        profile, robot, config = self.profile, self.robot, self.config
         specs = stage_specs(profile, config)
         for name in config.stages:
             core = make_core(name, profile, config)
@@ -135,8 +146,6 @@ class Pipeline:
         footage = self.cores.get("footage")
         self.camera_model = getattr(footage, "camera_model", None)
         """The footage stage's camera model (recorded with the session), None if unknown."""
-        self.source = None
-        self.camera_source = None
         if config.camera is not None:
             from softtwin.pipeline.sources import CameraSource
             self.camera_source = CameraSource(session, robot, registry, config.camera)
