@@ -119,6 +119,10 @@ def _run_live(args: argparse.Namespace, server) -> int:
     # the Zenoh threads it starts next keep up with the publishers (BLOCK congestion control: a subscriber
     # that reads slowly would hold the pipeline's publishers up)
     yield_cpu(args.nice, exclude=(threading.get_native_id(),))
+    if args.nice:
+        # the logging thread holds the GIL most of the time: hand it over sooner (default 5 ms), so the Zenoh
+        # callbacks waiting for it keep draining the sockets the publishers write to
+        sys.setswitchinterval(0.0005)
     try:
         session = open_session(bus)
     except BusConfigError as exc:
