@@ -149,7 +149,8 @@ def test_fit_on_exact_points():
 
 
 def test_configs_are_validated():
-    for bad in ({"undistort": "both"}, {"finger": "grey"}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
+    for bad in ({"undistort": "both"}, {"finger": "grey"}, {"roi_px": (0, 0, 4, 100)}, {"roi_px": (-1, 0, 100, 100)},
+                {"roi_px": (0, 0, 100)}, {"roi_px": (0.5, 0, 100, 100)}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
                 {"erode_fraction": 1.0}, {"layer_offset_mm": -1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
         with pytest.raises((ValueError, TypeError)):
             ExtractConfig(**bad)
@@ -186,3 +187,19 @@ def test_a_light_finger_on_a_dark_background():
     r = RadiusExtractor(cam.camera_model, ExtractConfig(finger="light")).extract(img)
     assert r.status == OK and abs(r.radius_mm - 75.0) < 1.5
     assert RadiusExtractor(cam.camera_model).extract(img).status != OK     # the dark-finger default sees the background
+
+
+def test_a_region_of_interest_leaves_a_dark_clamp_out(cam):
+    """A real rig's clamp may be as dark as the finger: it joins the silhouette and spoils the fit,
+    unless the search is limited to the region the finger moves in."""
+    from softtwin.curvature.render import FlexCameraConfig
+
+    dark = FlexCamera(FlexCameraConfig(clamp_bgr=(45, 45, 45), clamp_mm=(40.0, 60.0)), seed=3)
+    img = dark.render(1 / 90.0, LENGTH_MM)
+    assert RadiusExtractor(dark.camera_model).extract(img).status == DEGENERATE     # finger + clamp: a blob
+    x0 = int(np.ceil(dark.project(np.array([[dark.config.arc_start_mm + 2.0, 0.0]]))[0, 0]))
+    roi = ExtractConfig(roi_px=(x0, 0, 1280 - x0, 720))
+    r = RadiusExtractor(dark.camera_model, roi).extract(img)
+    assert r.status == OK and abs(r.radius_mm - 90.0) < 1.8
+    assert r.skeleton_px[:, 0].min() >= x0
+    assert RadiusExtractor(dark.camera_model, ExtractConfig(roi_px=(1200, 0, 200, 720))).extract(img).status == DEGENERATE

@@ -67,6 +67,9 @@ class ExtractConfig:
     """Square erosion kernel (the original's 31); None = a disc sized to the finger."""
     erode_fraction: float = 0.75
     """With erode_px None: share of the finger's half-width the erosion removes."""
+    roi_px: tuple[int, int, int, int] | None = None
+    """(x, y, width, height): only this part of the frame is searched (leave out a dark clamp, cables,
+    clutter); pixels of the (undistorted, with undistort="image") frame. None = the whole frame."""
     min_area_fraction: float = 0.002
     max_area_fraction: float = 0.5
     layer_offset_mm: float = 8.0
@@ -89,6 +92,11 @@ class ExtractConfig:
             raise ValueError("erode_px must be 1..255 or None (sized to the finger)")
         if not 0.0 <= self.erode_fraction < 1.0:
             raise ValueError("erode_fraction must be in [0, 1)")
+        if self.roi_px is not None:
+            roi = tuple(self.roi_px)
+            if len(roi) != 4 or not all(isinstance(v, int) for v in roi) or roi[0] < 0 or roi[1] < 0 \
+                    or roi[2] < 8 or roi[3] < 8:
+                raise ValueError("roi_px must be (x >= 0, y >= 0, width >= 8, height >= 8) in whole pixels")
         if not 0.0 < self.min_area_fraction < self.max_area_fraction <= 1.0:
             raise ValueError("need 0 < min_area_fraction < max_area_fraction <= 1")
         if not (math.isfinite(self.layer_offset_mm) and self.layer_offset_mm >= 0):
@@ -184,6 +192,13 @@ class RadiusExtractor:
         clock.lap("grey")
         if self._maps is not None:
             grey = cv2.remap(grey, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        x0 = y0 = 0
+        if cfg.roi_px is not None:
+            x0, y0, rw, rh = cfg.roi_px
+            if x0 + rw > w or y0 + rh > h:
+                return RadiusResult(DEGENERATE, reason=f"roi_px {cfg.roi_px} is outside the {w}x{h} frame")
+            grey = grey[y0:y0 + rh, x0:x0 + rw]
+            h, w = rh, rw
         clock.lap("undistort")
         grey = cv2.blur(grey, (cfg.blur_px, cfg.blur_px))
         clock.lap("blur")
@@ -202,7 +217,7 @@ class RadiusExtractor:
         clock.lap("thin")
         if len(u) < cfg.fit.min_points:
             return RadiusResult(DEGENERATE, point_count=len(u), reason=f"{len(u)} skeleton points: no arc")
-        px = np.column_stack([u + box[0], v + box[1]]).astype(np.float64)
+        px = np.column_stack([u + box[0] + x0, v + box[1] + y0]).astype(np.float64)
         pts = self._point_model.pixels_to_base_mm(px)[:, :2]
         good = np.all(np.isfinite(pts), axis=1)
         pts, px = pts[good], px[good]
