@@ -164,7 +164,12 @@ def test_a_feed_forward_model_runs_stateless_as_source_ffnn(tmp_path):
 
 
 def test_model_files_that_do_not_fit_are_refused_clearly(tmp_path, weights):
+    import onnx
+
+    mislabelled = onnx.load_from_string(sm_models.ffnn_model_bytes())
+    next(p for p in mislabelled.metadata_props if p.key == "kind").value = "lstm"
     cases = {
+        "mislabelled.onnx": mislabelled.SerializeToString(),
         "missing.onnx": None,
         "empty.onnx": b"",
         "junk.onnx": b"\x08\x07 not a protobuf at all \xff" * 20,
@@ -179,6 +184,7 @@ def test_model_files_that_do_not_fit_are_refused_clearly(tmp_path, weights):
             StateModelRuntime(path)
         messages[name] = str(exc.value)
     assert "not found" in messages["missing.onnx"]
+    assert "needs inputs ['x', 'h', 'c']" in messages["mislabelled.onnx"]
     assert "empty" in messages["empty.onnx"]
     assert "not a valid ONNX model" in messages["junk.onnx"]
     assert "not a softtwin state model" in messages["other.onnx"] and "train-lstm" in messages["other.onnx"]

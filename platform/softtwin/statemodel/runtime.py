@@ -63,7 +63,11 @@ class StateModelRuntime:
             self.warmup_steps = int(json.loads(self.metadata.get("warmup_steps", "0")))
         except (KeyError, TypeError, ValueError):
             raise ModelLoadError(f"{where}: unreadable model metadata (input_names)") from None
-        self.hidden = int(self._sess.get_inputs()[1].shape[1]) if self.kind == "lstm" else 0
+        shapes = [i.shape for i in self._sess.get_inputs()]
+        if any(len(sh) != 2 or not all(isinstance(d, int) for d in sh) for sh in shapes) or shapes[0] != [1, 2] \
+                or len(self.input_names) != 2:
+            raise ModelLoadError(f"{where}: inputs must be fixed (1, 2) and (1, H) tensors, got {shapes}")
+        self.hidden = int(shapes[1][1]) if self.kind == "lstm" else 0
         self._x = np.zeros((1, 2), dtype=np.float32)
         self._h = np.zeros((1, self.hidden), dtype=np.float32)
         self._c = np.zeros((1, self.hidden), dtype=np.float32)
