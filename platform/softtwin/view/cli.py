@@ -169,13 +169,14 @@ def _run_live(args: argparse.Namespace, server) -> int:
 
 
 def _run_files(args: argparse.Namespace, server) -> int:
+    from softtwin import keys
     from softtwin.cli.common import stop_event_on_signals
     from softtwin.replay.timeline import Timeline
     from softtwin.tools.mcap_files import MAGIC, MANIFEST_SUFFIX, RecordingError
     from softtwin.view.convert import camera_projector, convert, softtwin_topics
     from softtwin.view.serve import ViewerSinkError, open_stream
 
-    include: tuple[str, ...] = ("softtwin/**",) if args.robot is None else (f"softtwin/{args.robot}/**",)
+    include = (keys.ALL_DATA if args.robot is None else keys.robot_keys(args.robot),)
     for f in args.files:
         if not f.exists():
             return _fail(f"{f}: no such file")
