@@ -86,7 +86,7 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
                             camera_model=args.camera_model, camera=getattr(args, "camera", None))
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
-    if "footage" in config.stages:
+    if "footage" in config.stages or "curvature" in config.stages:
         from softtwin.pipeline.runner import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
         if config.camera_model is None and str(getattr(args, "source", "")).startswith("replay:"):

@@ -35,20 +35,7 @@ def flex_stage_specs(config) -> dict[str, StageSpec]:
 
 def default_flex_stages(config) -> tuple[str, ...]:
     """All stages with a state model; without one the armature follows the camera."""
-    stages = ["curvature"] if _has_radius_core() else []
-    if config.model_path is not None:
-        stages.append("state")
-    return (*stages, "arc", "skin")
-
-
-def _has_module(package: str, module: str) -> bool:
-    from importlib.util import find_spec
-
-    return find_spec(package) is not None and find_spec(module) is not None
-
-
-def _has_radius_core() -> bool:
-    return _has_module("softtwin.curvature", "softtwin.curvature.stage")
+    return ("curvature", "state", "arc", "skin") if config.model_path is not None else ("curvature", "arc", "skin")
 
 
 def _camera_model(config):
@@ -72,13 +59,9 @@ def make_flex_core(name: str, profile, config):
         if config.model_path is None:
             raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
                              "profile's [models] state file")
-        if not _has_module("softtwin.statemodel", "softtwin.statemodel.stage"):
-            raise ValueError("the state stage needs softtwin.statemodel.stage (not installed)")
         from softtwin.statemodel.stage import StateConfig, StateCore
         return StateCore(StateConfig(model_path=config.model_path))
     if name == "curvature":
-        if not _has_radius_core():
-            raise ValueError("the curvature stage needs softtwin.curvature.stage (not installed)")
         from softtwin.curvature.stage import RadiusCore
         return RadiusCore(camera_model=_camera_model(config))
     raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
