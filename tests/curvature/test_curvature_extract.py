@@ -38,8 +38,14 @@ def test_rendered_arc_radius_within_2_percent(cam, extractor, radius_mm):
     assert np.hypot(*(np.asarray(r.centre_px) - true_px)) < 0.03 * radius_mm / extractor._mm_per_px
 
 
-def test_bending_the_other_way_gives_a_negative_curvature(cam, extractor):
-    r = extractor.extract(cam.render(-1.0 / 80.0, LENGTH_MM))
+def test_bending_the_other_way_gives_a_negative_curvature():
+    """The finger bends toward +y; a camera aimed at the -y side sees it bend the other way."""
+    from dataclasses import replace
+
+    from softtwin.curvature.render import HD_CAMERA, FlexCameraConfig
+
+    cam = FlexCamera(FlexCameraConfig(camera=replace(HD_CAMERA, target_mm=(55.0, -30.0, 0.0))), seed=7)
+    r = RadiusExtractor(cam.camera_model).extract(cam.render(-1.0 / 80.0, LENGTH_MM))
     assert r.status == OK
     assert r.curvature_per_mm < 0 and abs(r.radius_mm - 80.0) < 1.6
 

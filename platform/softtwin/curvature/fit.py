@@ -4,8 +4,8 @@ Levenberg-Marquardt (`scipy.optimize.least_squares(method="lm")`) over the centr
 radius R, residuals `|p_i - c| - R`: it minimises the spread of the point radii around R. As in
 the original the centre starts at the points' mean and R at their mean distance from it (when
 that start is too far from a nearly straight arc's distant centre for LM to converge, it starts
-again from the algebraic (Kasa) circle through the points, which has no such trouble). Two
-refits drop the points whose residual is far outside the robust spread (3 x 1.4826 x MAD): the
+again from the algebraic (Kasa) circle through the points, which has no such trouble). A
+refit (`refits`) drops the points whose residual is far outside the robust spread (3 x 1.4826 x MAD): the
 short spurs Zhang-Suen thinning leaves at the square ends of the silhouette.
 
 Straight: a finite circle through near-collinear points is a fit to noise, so the points are
@@ -40,7 +40,7 @@ class FitConfig:
     trim_sigmas: float = 3.0
     min_trim_mm: float = 0.15
     """Points are only trimmed when their residual exceeds this as well (noise floor)."""
-    refits: int = 2
+    refits: int = 1
     max_evaluations: int = 200
 
     def __post_init__(self) -> None:
