@@ -71,3 +71,11 @@ def test_a_missing_port_ends_cleanly(tmp_path):
     assert "device_gone=" in p.stdout and "cannot open" not in p.stderr.split("error:")[0]
     with open(out, "rb") as f:
         assert make_reader(f).get_summary() is not None
+
+
+def test_a_missing_camera_device_is_a_clear_error(tmp_path):
+    out = tmp_path / "cam.mcap"
+    p = run_softtwin("session", "--duration", "5", "--camera", "device:97", "-o", str(out), *bus_flags(), timeout=60)
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert "no such camera device 97" in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists() and not (tmp_path / "cam.mcap.active").exists()
