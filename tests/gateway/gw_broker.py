@@ -80,7 +80,7 @@ class Mosquitto:
         for user, password in USERS.items():
             (folder / f"{user}.pass").write_text(password + "\n")
         lines = ["user root", "persistence false", "log_dest stderr", "log_type error", "log_type warning",
-                 "allow_anonymous false", f"password_file {self.password_file}", f"acl_file {self.acl_file}",
+                 "set_tcp_nodelay true", "allow_anonymous false", f"password_file {self.password_file}", f"acl_file {self.acl_file}",
                  f"listener {self.port} 127.0.0.1"]
         if tls:
             lines += [f"listener {self.tls_port} 127.0.0.1", f"cafile {self.certs['ca.crt']}",

@@ -10,6 +10,7 @@ after every (re)connect, the retained rig and status, comes from `on_connect_mes
 from __future__ import annotations
 
 import logging
+import socket
 import ssl
 import threading
 from dataclasses import dataclass
@@ -87,6 +88,16 @@ class MqttConfig:
             raise MqttConfigError("keepalive must be at least 1 s")
 
 
+def _no_delay(sock) -> None:
+    """TCP_NODELAY on the broker connection: paho leaves Nagle on, which held each small pose back
+    until the previous one was acknowledged (measured on loopback at 200 Hz: publish -> subscriber
+    p50 15-17 ms with Nagle, 0.26-0.35 ms without)."""
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    except (OSError, AttributeError):  # not a TCP socket (e.g. a unix socket or websockets transport)
+        pass
+
+
 class MqttLink:
     """A connection that keeps itself up; `publish` never blocks and never queues while down."""
 
@@ -154,6 +165,7 @@ class MqttLink:
         with self._lock:
             self.connects += 1
             self.last_error = ""
+        _no_delay(client.socket())
         log.info("%s: connected to %s:%d", self.client_id, self.config.host, self.config.port)
         for topic, payload, qos, retain in self._on_connect_messages():
             client.publish(topic, payload, qos=qos, retain=retain)
