@@ -72,7 +72,8 @@ def test_run_record_view(tmp_path):
         cam = camera[stamp(arm)]                    # the radius this armature was made from
         k = arm.parameters[list(arm.parameter_names).index(CURVATURE_PARAMETER)]
         assert cam.status in (0, 2) and k == (cam.curvature_per_mm if cam.status == 0 else 0.0)
-        # the camera sees the true arc: within 5 % (or 0.5e-3 /mm, a radius of 2 m, near straight)
+        # the camera sees the true arc (a frame is only rendered from a known truth, so there is one):
+        # within 5 % (or 0.5e-3 /mm, a radius of 2 m, near straight)
         k_true = truth[stamp(arm)].curvature_per_mm
         assert abs(k - k_true) <= 0.05 * abs(k_true) + 5e-4, (k, k_true)
     assert {stamp(d) for _, d in per_topic["mesh"]} <= {stamp(d) for _, d in per_topic["armature"]}
