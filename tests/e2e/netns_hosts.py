@@ -22,17 +22,21 @@ says why not, so tests can `pytest.skip(reason)` instead of failing.
 
 Usage:
     with HostNetwork(("robot", "compute", "storage")) as net:
-        proc = net.popen("storage", ["softtwin", "router", "--listen", f"tcp/{net.ip('storage')}:7447"])
+        router = net.start("storage", ["softtwin", "router", "--listen", f"tcp/{net.ip('storage')}:7447"])
+        router.wait_line("out", "listening on")
         net.cut("robot"); net.restore("robot")
+        router.stop(signal.SIGTERM)
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 import signal
 import subprocess
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -168,6 +172,12 @@ class HostNetwork:
         self._procs.append(proc)
         return proc
 
+    def start(self, host: str, argv: list[str], name: str | None = None) -> HostProcess:
+        """Start `argv` inside `host` with its output lines collected (see HostProcess)."""
+        proc = HostProcess(self.popen(host, argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+                           name or f"{host}:{os.path.basename(argv[0])}")
+        return proc
+
     def run(self, host: str, argv: list[str], timeout: float = 60, **kwargs) -> subprocess.CompletedProcess:
         """Run `argv` inside `host` to completion (output captured as text)."""
         kwargs.setdefault("env", dict(os.environ))
@@ -218,6 +228,58 @@ class HostNetwork:
             _ip("netns", "del", netns, check=False)
         self._made.clear()
         self.hosts.clear()
+
+
+class HostProcess:
+    """A process in a host whose stdout/stderr lines are collected by threads as they come."""
+
+    def __init__(self, popen: subprocess.Popen, name: str) -> None:
+        self.p = popen
+        self.name = name
+        self.out: list[str] = []
+        self.err: list[str] = []
+        self._cv = threading.Condition()
+        self._threads = [threading.Thread(target=self._pump, args=(popen.stdout, self.out), daemon=True),
+                         threading.Thread(target=self._pump, args=(popen.stderr, self.err), daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _pump(self, stream, lines: list[str]) -> None:
+        for line in stream:
+            with self._cv:
+                lines.append(line.rstrip("\n"))
+                self._cv.notify_all()
+
+    def wait_line(self, which: str, contains: str, timeout: float = 30.0) -> str:
+        """The first line of stdout ("out") or stderr ("err") containing `contains`; AssertionError if none."""
+        lines = self.out if which == "out" else self.err
+        with self._cv:
+            self._cv.wait_for(lambda: any(contains in ln for ln in lines) or self.p.poll() is not None, timeout)
+            hit = [ln for ln in lines if contains in ln]
+        if not hit:
+            raise AssertionError(f"{self.name}: no {contains!r} on std{which} (exit {self.p.poll()})\n"
+                                 + "\n".join(self.err[-30:]))
+        return hit[0]
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> dict | None:
+        """Signal, wait, check a clean exit (code 0, no traceback); the last stdout line as JSON if it is."""
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            self.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+            raise AssertionError(f"{self.name} did not stop on signal {sig} within {timeout} s") from None
+        for t in self._threads:
+            t.join(timeout=5)
+        err = "\n".join(self.err)
+        if self.p.returncode != 0 or "Traceback" in err:
+            raise AssertionError(f"{self.name}: exit {self.p.returncode}\n{err[-3000:]}")
+        try:
+            return json.loads(self.out[-1]) if self.out else None
+        except json.JSONDecodeError:
+            return None
 
 
 def _kill_pids_in(netns: str) -> None:

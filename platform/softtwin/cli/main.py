@@ -11,7 +11,7 @@ from softtwin.cli import common
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.analysis import cli as analysis_cli
     from softtwin.camera import cli as camera_cli
-    from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess
+    from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess, router
     from softtwin.compare import cli as compare
     from softtwin.footage import cli as footage
     from softtwin.gateway import cli as gateway
@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
          "learned state model: LSTM from pressure and strain history to curvature, vs a feed-forward baseline, ONNX"),
         ("analyze", analysis_cli.add_arguments, analysis_cli.run,
          "a station session: outliers removed per modality (Hampel), modalities over time, hysteresis loops, CSV/HTML"),
+        ("router", router.add_arguments, router.run,
+         "a Zenoh router: hosts (robot, compute, storage) meet through it; prints its locators, peers joining"),
         ("bench", bench.add_arguments, bench.run, "benchmarks with figures (record, codec, network, skinning)"),
     )
     for name, add_arguments, run, help_text in commands:
