@@ -63,8 +63,9 @@ def _ring_x(chamber, rings: int) -> np.ndarray:
     depth = _ring_scale(chamber, fine) * chamber.height_mm
     s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(fine), np.diff(depth)))))
     x = np.interp(np.linspace(0.0, s[-1], rings), s, fine)
-    for mark in (chamber.arc_start_mm, chamber.arc_end_mm):   # snap the nearest ring onto each boundary
-        x[int(np.argmin(np.abs(x - mark)))] = mark
+    for mark in (chamber.arc_start_mm, chamber.arc_end_mm):   # snap the nearest inner ring onto each boundary
+        if 0.0 < mark < length:
+            x[1 + int(np.argmin(np.abs(x[1:-1] - mark)))] = mark
     return np.maximum.accumulate(x)
 
 
