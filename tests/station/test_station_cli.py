@@ -63,14 +63,13 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys):
     assert out.read_bytes() == b"keep me"
 
 
-def test_a_missing_port_ends_cleanly(tmp_path):
+def test_a_missing_port_is_a_clear_error_before_anything_is_recorded(tmp_path):
     out = tmp_path / "noport.mcap"
     p = run_softtwin("session", "--duration", "30", "--camera", "none", "--port", str(tmp_path / "ttyNOPE"),
-                     "--max-failures", "3", "-o", str(out), *bus_flags(), timeout=60)
-    assert p.returncode == 1 and "stopped answering" in p.stderr and "Traceback" not in p.stderr
-    assert "device_gone=" in p.stdout and "cannot open" not in p.stderr.split("error:")[0]
-    with open(out, "rb") as f:
-        assert make_reader(f).get_summary() is not None
+                     "-o", str(out), *bus_flags(), timeout=60)
+    assert p.returncode == 2 and "cannot open" in p.stderr and "ttyNOPE" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+    assert not out.exists() and not (tmp_path / "noport.mcap.active").exists()
 
 
 def test_a_missing_camera_device_is_a_clear_error(tmp_path):

@@ -118,6 +118,11 @@ class StationClient:
     def connected(self) -> bool:
         return self._ser is not None
 
+    @property
+    def open_error(self) -> str:
+        """Why the last open failed ("" after a successful open)."""
+        return self._open_error
+
     def open(self) -> bool:
         self._next_attempt = 0.0
         return self._try_open()

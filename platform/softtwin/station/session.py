@@ -160,6 +160,8 @@ class StationSession:
                 port = config.port
             self.source = f"station:{config.port or 'emulated'}"
             self.client = StationClient(port, baud=profile.serial.baud, timeout_s=config.timeout_s)
+            if not self.client.open():  # a wrong port is an error now, not 20 failed requests and an empty file
+                raise OSError(self.client.open_error or f"cannot open the station at {port}")
             kind, index = parse_camera(config.camera)
             if kind == "device":
                 self.camera = open_device_camera(index)
