@@ -33,6 +33,18 @@ def start_recorder(out: Path, port: int, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def ask_when_up(session, selector: str, deadline_s: float = 60.0) -> dict:
+    """The first reply of a control queryable, asking again until the process has started
+    (a loaded machine takes seconds to import and listen; an early query finds no route)."""
+    end = time.monotonic() + deadline_s
+    while True:
+        replies = [r for r in session.get(selector, timeout=5) if r.ok is not None]
+        if replies:
+            return json.loads(replies[0].ok.payload.to_bytes())
+        assert time.monotonic() < end, f"no answer on {selector} within {deadline_s:.0f} s"
+        time.sleep(0.2)
+
+
 def publish(port: int, rate: float, seconds: float, wait: bool = True) -> subprocess.Popen | dict:
     proc = subprocess.Popen([sys.executable, str(HERE / "publish_streams.py"), "--connect", f"tcp/127.0.0.1:{port}",
                              "--rate", str(rate), "--seconds", str(seconds)], stdout=subprocess.PIPE, text=True)
@@ -160,7 +172,7 @@ def test_remote_control_start_split_stop_answers_after_final(tmp_path):
         assert replies and replies[0].ok is not None, selector
         return json.loads(replies[0].ok.payload.to_bytes())
 
-    assert ask("softtwin/@ctl/recorder/status")["recording"] is False
+    assert ask_when_up(session, "softtwin/@ctl/recorder/status")["recording"] is False
     started = ask("softtwin/@ctl/recorder/start?name=ctl")
     assert started["ok"], started
     assert ask("softtwin/@ctl/recorder/start?name=../evil")["ok"] is False
@@ -216,7 +228,7 @@ def test_replay_pause_seek_status_over_queryables(tmp_path):
         assert replies and replies[0].ok is not None, selector
         return json.loads(replies[0].ok.payload.to_bytes())
 
-    assert ask("softtwin/@ctl/replay/status")["state"] == "paused"
+    assert ask_when_up(session, "softtwin/@ctl/replay/status")["state"] == "paused"
     assert ask("softtwin/@ctl/replay/seek?t=abc")["ok"] is False
     assert ask("softtwin/@ctl/replay/seek?t=2.0")["ok"]
     ask("softtwin/@ctl/replay/resume")

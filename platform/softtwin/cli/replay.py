@@ -47,13 +47,13 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     stop = stop_event_on_signals()
     player = Player(session, timeline, config)
+    if args.paused:
+        player.pause()  # before the control queryables exist: a status query must never see "playing" first
     service = ReplayService(session, player)
     print(f"replaying {timeline.message_count} messages, {timeline.duration_s:.1f} s, "
           f"{len(timeline.files)} file(s), keys: {len(timeline.topics())}", file=sys.stderr)
     if args.wait_subscribers > 0:
         stop.wait(args.wait_subscribers)
-    if args.paused:
-        player.pause()
     thread = threading.Thread(target=player.run, name="player", daemon=True)
     thread.start()
     while not player.finished.wait(0.1):
