@@ -62,7 +62,8 @@ def _card(paths, series: list[Series], split: Split, split_config: SplitConfig, 
         "onnx": {"opset": 17, "inputs": {"x": [1, 2], "h": [1, hidden], "c": [1, hidden]},
                  "outputs": {"curvature": [1, 1], "h_out": [1, hidden], "c_out": [1, hidden]},
                  "state": (f"zero, then {result.config.warmup} steps on the first sample, at start and when the "
-                           f"sample counter steps by <= 0 or more than {MAX_LOST_SAMPLES + 1} x {usual}")},
+                           f"sample counter goes back or more than {MAX_LOST_SAMPLES} samples are lost "
+                           f"(usual counter step {usual})")},
         "output": {"name": "curvature_per_mm", "unit": "1/mm", "stream": "radius",
                    "radius": "1 / curvature; |curvature| < 1e-4 1/mm is STRAIGHT"},
         "normalisation": {**result.normaliser.as_dict(), "folded_into_graph": True,
@@ -111,10 +112,9 @@ def fit(recordings: list[Path], model_path: Path, config: TrainConfig = TrainCon
     paths = output_paths(Path(model_path))
     paths["lstm"].parent.mkdir(parents=True, exist_ok=True)
     card = _card(paths, series, split, split_config, result, usual, period_s, held_out, max_diff)
+    from softtwin.statemodel.report import write_report
+    card["report"] = write_report(paths["stem"], card, split, lstm_pred, ffnn_pred).name
     paths["lstm"].write_bytes(lstm_bytes)
     paths["ffnn"].write_bytes(ffnn_bytes)
-    paths["card"].write_text(json.dumps(card, indent=2))
-    from softtwin.statemodel.report import write_report
-    card["report"] = write_report(paths["stem"], card, split.test, lstm_pred, ffnn_pred).name
     paths["card"].write_text(json.dumps(card, indent=2))
     return card

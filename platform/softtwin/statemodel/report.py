@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.statemodel.split import Block
+from softtwin.statemodel.split import Block, Split
 
 
 def _plot_heldout(path: Path, block: Block, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> None:
@@ -36,24 +36,33 @@ def _plot_heldout(path: Path, block: Block, lstm: list[np.ndarray], ffnn: list[n
     plt.close(fig)
 
 
-def _plot_hysteresis(path: Path, block: Block, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> None:
+def _plot_hysteresis(path: Path, split: Split, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> None:
+    """The loops over the whole recording (measured) with the held-out block's predictions on top."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    x = np.concatenate([p.inputs for p in block.pieces])
-    y = block.cat("target")
+    every = [p for b in split.blocks() for p in b.pieces]
+    x_all = np.concatenate([p.inputs for p in every])
+    y_all = np.concatenate([p.target for p in every])
+    test = split.test
+    x = np.concatenate([p.inputs for p in test.pieces])
+    y = test.cat("target")
     yl, yf = np.concatenate(lstm), np.concatenate(ffnn)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), dpi=110)
     for ax, col, label in ((axes[0], 0, "pressure (bar)"), (axes[1], 1, "strain (V)")):
-        ax.plot(x[:, col], y * 1e3, ".", ms=3, color="0.55", label="camera (measured)")
-        ax.plot(x[:, col], yl * 1e3, "-", lw=0.8, color="tab:blue", alpha=0.8, label="LSTM")
-        ax.plot(x[:, col], yf * 1e3, ".", ms=2, color="tab:orange", alpha=0.7, label="FFNN")
+        ax.plot(x_all[:, col], y_all * 1e3, ".", ms=2, color="0.8", label="camera, whole recording")
+        ax.plot(x[:, col], y * 1e3, ".", ms=4, color="k", label="camera, held-out block")
+        ax.plot(x[:, col], yl * 1e3, ".", ms=3, color="tab:blue", label="LSTM, held-out")
+        ax.plot(x[:, col], yf * 1e3, ".", ms=3, color="tab:orange", label="FFNN, held-out")
+        lo, hi = np.percentile(x_all[:, col], [0.5, 99.5])
+        pad = 0.05 * (hi - lo)
+        ax.set_xlim(lo - pad, hi + pad)  # glitches off the plot: the loop is what is shown
         ax.set_xlabel(label)
         ax.set_ylabel("curvature (1/m)")
         ax.grid(alpha=0.3)
     axes[0].set_title("pressure -> curvature (hysteresis loop)")
-    axes[1].set_title("strain -> curvature")
+    axes[1].set_title("strain -> curvature (loading and unloading branches)")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
@@ -70,12 +79,12 @@ def _row(name: str, e: dict) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-def write_report(stem: Path, card: dict, test: Block, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> Path:
+def write_report(stem: Path, card: dict, split: Split, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> Path:
     """`<stem>.report.md` with `<stem>.heldout.png` and `<stem>.hysteresis.png`; returns the markdown path."""
     heldout = stem.with_name(stem.name + ".heldout.png")
     loops = stem.with_name(stem.name + ".hysteresis.png")
-    _plot_heldout(heldout, test, lstm, ffnn)
-    _plot_hysteresis(loops, test, lstm, ffnn)
+    _plot_heldout(heldout, split.test, lstm, ffnn)
+    _plot_hysteresis(loops, split, lstm, ffnn)
     h = card["held_out"]
     data = card["data"]
     tr = card["training"]
