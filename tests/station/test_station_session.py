@@ -92,12 +92,11 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
 
 
 def test_a_board_that_stops_answering_ends_the_session_with_the_file_finalized(tmp_path):
-    summary, result, path = _run(tmp_path, duration_s=30.0, camera="none", emulator_hang_after_s=1.0,
-                                 max_failures=4)
+    summary, _, path = _run(tmp_path, duration_s=30.0, camera="none", emulator_hang_after_s=1.0, max_failures=6)
     assert summary["ended"] == "station stopped answering"
-    assert summary["client"]["errors"]["timeout"] >= 4
-    assert summary["client"]["consecutive_failures"] >= 4
-    assert summary["emulator"]["ignored_lines"] >= 4
+    assert summary["client"]["errors"]["timeout"] >= 6
+    assert summary["client"]["consecutive_failures"] >= 6
+    assert summary["emulator"]["ignored_lines"] >= 6
     assert summary["requests"] < 100
     streams, mcap_summary = _read(path)
     assert mcap_summary is not None

@@ -171,7 +171,7 @@ class EmulatorProcess:
     def inject(self, fault: Fault, times: int = 1) -> None:
         self._send("inject", fault.value, times)
 
-    def stats(self, timeout_s: float = 1.0) -> dict:
+    def stats(self, timeout_s: float = 3.0) -> dict:
         """The emulator's counters (requests, ignored lines, faults, outlier glitches); {} if it is gone."""
         with self._cond:
             self._stats = None
