@@ -7,6 +7,7 @@ the finger's mesh and armature from the file."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -88,3 +89,27 @@ def test_run_record_view(tmp_path):
     assert temporal[f"/world/{ROBOT}/armature/joints"] == len(per_topic["armature"])
     assert static[f"/world/{ROBOT}/mesh"] == 1 and "Mesh3D:triangle_indices" in columns[f"/world/{ROBOT}/mesh"]
     assert temporal[f"/camera/{ROBOT}/image"] == len(per_topic["camera/image"])
+
+
+def test_session_recording_replayed_through_the_pipeline(tmp_path):
+    """A `softtwin session` recording (F1's station session) replayed by `softtwin run --source
+    replay:`: its camera frames go through the curvature, arc and skin stages again."""
+    rec = tmp_path / "session.mcap"
+    bus = ["--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    s = run_softtwin("session", "--profile", "flex-finger", "--robot", ROBOT, "--duration", "3", "-o", str(rec),
+                     "--json", *bus, timeout=120)
+    assert s.returncode == 0 and rec.exists(), s.stderr
+    with open(rec, "rb") as f:
+        frames = sum(1 for _s, ch, _m in make_reader(f).iter_messages() if ch.topic.endswith("/camera/image"))
+    assert frames >= 5
+    r = run_softtwin("run", "--profile", "flex-finger", "--robot", ROBOT, "--source", f"replay:{rec}",
+                     "--duration", "60", "--mesh-vertices", "1000", "--no-multicast", "--listen",
+                     f"tcp/127.0.0.1:{free_port()}", timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    # the last frame may still be in the curvature stage when the replay ends and the run stops
+    assert frames - 1 <= summary["curvature"]["in"] <= frames
+    arc = summary["arc"]
+    assert arc["in"] == summary["curvature"]["out"] and arc["rejected"] == 0
+    assert arc["out"] == arc["ok"] + arc["straight"] == arc["in"] - arc["no_fit"] - arc["degenerate"]
+    assert summary["skin"]["out"] >= arc["out"] - 1 and "source" not in summary
