@@ -95,7 +95,7 @@ class StationSource:
             self.client = StationClient(port, baud=profile.serial.baud,
                                         timeout_s=min(profile.serial.timeout_s, 0.5 / self.rate_hz))
             if not self.client.open():      # a wrong port fails here, before anything runs
-                raise OSError(self.client._open_error or f"cannot open the station at {port}")
+                raise OSError(self.client.open_error or f"cannot open the station at {port}")
             names = ["sensors/raw"] + (["truth/radius"] if self.emulator is not None else []) + \
                 (["camera/image"] if self.camera is not None else [])
             self._pubs = {n: StreamPublisher(session, keys.data_key(robot, n), keys.stream(n).type_name, registry)
