@@ -14,7 +14,7 @@ import pytest
 from softtwin import keys, msgs
 from softtwin.bench.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
-from softtwin.pipeline.station_source import StationSource, station_frame, truth_message
+from softtwin.pipeline.station_source import StationSource, station_frame
 from softtwin.profiles import load_profile
 from softtwin.station.firmware import Fault
 
@@ -88,6 +88,5 @@ def test_messages_and_a_missing_port():
 
     frame = station_frame(PROFILE, 123, Sample, "station:emulated")
     assert list(frame["values"]) == [1.5, 0.8, 1.9, 0.35, 1.0] and frame["sample_index"] == 7
-    assert truth_message(5, 0.02)["radius_mm"] == pytest.approx(50.0) and truth_message(5, 1e-7)["status"] == 2
     with pytest.raises(OSError, match="cannot open /nonexistent/station"):
         StationSource(None, PROFILE, ROBOT, msgs.SchemaRegistry.default(), port="/nonexistent/station")

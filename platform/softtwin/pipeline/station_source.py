@@ -32,28 +32,6 @@ from softtwin.pipeline.sources import _Paced
 log = logging.getLogger(__name__)
 
 
-STATUS_OK, STATUS_STRAIGHT = 0, 2
-STRAIGHT_BELOW_PER_MM = 1e-5    # a true radius over 100 m is reported as straight, as `softtwin session` does
-
-
-def plant_config(profile, seed: int = 0):
-    """The emulated plant of a single-chamber profile: its chamber length and curvature per bar."""
-    from softtwin.station.plant import PlantConfig
-
-    a = profile.actuator
-    return PlantConfig(length_mm=a.chamber_length_mm,
-                       curvature_per_mm_per_bar=a.max_curvature_per_mm / a.max_pressure_bar, seed=seed)
-
-
-def truth_message(stamp_ns: int, curvature_per_mm: float) -> dict:
-    """`truth/radius`: the emulated finger's true curvature (source "sim")."""
-    straight = abs(curvature_per_mm) < STRAIGHT_BELOW_PER_MM
-    return {"header": header(stamp_ns, "base"), "source": "sim", "status": STATUS_STRAIGHT if straight else STATUS_OK,
-            "radius_mm": 0.0 if straight else 1.0 / curvature_per_mm,
-            "curvature_per_mm": 0.0 if straight else float(curvature_per_mm),
-            "residual_mm": 0.0, "point_count": 0, "centre_px": np.zeros(0)}
-
-
 def station_frame(profile, stamp_ns: int, sample, source: str) -> dict:
     """The `sensors/raw` SensorFrame of one station sample, channels as the profile names them."""
     values = np.array([sample.board_time_s, sample.pressure_bar, sample.strain_v, sample.valve_duty,
@@ -84,8 +62,9 @@ class StationSource:
             if port is None:
                 from softtwin.station.emulated import EmulatorProcess
                 from softtwin.station.firmware import FirmwareConfig
+                from softtwin.station.session import plant_config_for
 
-                self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config(profile, seed)), seed=seed).start()
+                self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config_for(profile, seed)), seed=seed).start()
                 port = self.emulator.path
                 if camera:
                     from softtwin.curvature.render import FlexCamera
@@ -114,6 +93,7 @@ class StationSource:
     def _tick(self, i: int) -> None:
         from softtwin.sim.camera import encode_jpeg
         from softtwin.station.client import ClientError
+        from softtwin.station.session import truth_curvature_message
 
         result = self.client.request_sample()
         if isinstance(result, ClientError):
@@ -125,7 +105,7 @@ class StationSource:
             self._pubs["sensors/raw"].put(station_frame(self.profile, stamp_ns, sample, self.source))
             truth = self.emulator.truth_for(sample.counter) if self.emulator is not None else None
             if truth is not None:
-                self._pubs["truth/radius"].put(truth_message(stamp_ns, truth.curvature_per_mm))
+                self._pubs["truth/radius"].put(truth_curvature_message(stamp_ns, truth.curvature_per_mm))
                 if self.camera is not None:
                     frame = self.camera.render(truth.curvature_per_mm, self.profile.actuator.chamber_length_mm)
                     self._pubs["camera/image"].put({"header": header(stamp_ns, "camera"), "format": "jpeg",
