@@ -145,3 +145,29 @@ def test_recordings_that_cannot_be_used_say_why(tmp_path):
     sm_helpers.write_session(two / "a.mcap", sensors, radii, robot="flex1")
     with pytest.raises(DatasetError, match="robot 'other'"):
         load_series(two / "a.mcap", robot="other")
+
+
+def test_undecodable_payloads_are_counted_and_several_robots_need_a_choice(tmp_path):
+    from softtwin import keys
+    from softtwin.msgs import SchemaRegistry
+    from softtwin.record.writer import Received, SessionWriter, WriterConfig
+
+    sensors, radii, _ = sm_helpers.simulate(3.0, seed=4)
+    reg = SchemaRegistry.default()
+    w = SessionWriter(WriterConfig(output=tmp_path / "mixed.mcap", fsync=False), reg, "sid", {})
+    for robot in ("flex1", "flex2"):
+        for stream, msgs in (("sensors/raw", sensors), ("camera/radius", radii)):
+            type_name = keys.stream(stream).type_name
+            for i, m in enumerate(msgs):
+                t = T0 + 100 * MS * i
+                payload = reg.encode(type_name, m) if i != 5 else b"\x00\x01 not CDR"
+                w.write(Received(t + (1 if stream == "sensors/raw" else 2), keys.data_key(robot, stream), payload,
+                                 reg.zenoh_encoding(type_name), None, t))
+    w.finish({})
+    with pytest.raises(DatasetError, match="several robots.*--robot"):
+        load_series(tmp_path / "mixed.mcap")
+    s = load_series(tmp_path / "mixed.mcap", robot="flex2")
+    assert len(s) == len(sensors) - 1
+    assert s.skipped == {"sensors/raw: undecodable": 1, "camera/radius: undecodable": 1}
+    # frame 5 and its radius are the lost ones: every other frame keeps its radius
+    assert s.sample_index[5] == sensors[6]["sample_index"] and (s.status != NO_RADIUS).all()
