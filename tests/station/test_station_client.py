@@ -137,11 +137,20 @@ def test_a_write_timeout_is_a_timeout_not_a_lost_device():
     tty.setraw(slave)
     try:
         os.set_blocking(slave, False)
-        try:
-            while True:
-                os.write(slave, b"x" * 256)   # fill the line towards the (silent) board
-        except BlockingIOError:
-            pass
+
+        def fill() -> int:
+            n = 0
+            try:
+                while True:
+                    n += os.write(slave, b"x" * 64)   # fill the line towards the (silent) board
+            except BlockingIOError:
+                return n
+
+        fill()
+        for _ in range(50):  # the kernel moves pty data on in a worker: full only when a later fill adds nothing
+            time.sleep(0.02)
+            if fill() == 0:
+                break
         client = StationClient(os.ttyname(slave), timeout_s=0.01)
         r = client.request_sample()
         assert isinstance(r, ClientError) and r.kind == "timeout" and "write" in r.detail, r
