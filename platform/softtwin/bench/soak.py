@@ -1,0 +1,427 @@
+"""`softtwin bench soak`: the whole system for a long time, looking for drops and memory growth.
+
+Per robot four processes (`softtwin stage source|ffnn|shape|skin`), one `softtwin record` with
+time splits, one `softtwin gateway` to a mosquitto started here, and an MQTT subscriber in this
+process counting what arrives. Every process listens on its own loopback port (no multicast);
+each stage connects to its upstream, and every process connects to the recorder (peers do not
+forward for each other), shape also to the gateway. The RSS of every process is sampled from /proc.
+
+At the end, in order: sources stopped, then the stages, gateway and recorder (each prints its
+counters), then the session is checked: every split file through the reference `mcap` reader
+and `softtwin info`, and the manifest replayed as one `Timeline` (count, monotonic log times,
+per-key sequence gaps).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+from softtwin.bench.gateway import BenchError, _Broker, _Gateway, _Subscriber, _env
+from softtwin.bench.pipeline import _endpoint, _listen_ports, _StageProcs, profile_arg
+from softtwin.bench.soak_checks import read_split_file, replay_as_one, rss_growth, softtwin_info
+
+TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
+LAYERS = ("source", "ffnn", "shape", "skin")
+
+
+@dataclass(frozen=True)
+class SoakConfig:
+    """What runs and for how long; memory windows default to 5 min (shorter runs: a third of the run)."""
+
+    minutes: float = 30.0
+    robots: int = 10
+    rate_hz: float = 100.0
+    split_minutes: float = 5.0
+    rss_period_s: float = 10.0
+    warmup_s: float = 60.0
+    window_s: float = 300.0
+    mesh_vertices: int = 2000
+    mesh_rate_hz: float = 10.0
+    profile: str = "bellows-finger"
+    startup_timeout_s: float = 180.0
+    train_samples: int = 300
+
+    def __post_init__(self) -> None:
+        for name in ("minutes", "rate_hz", "split_minutes", "rss_period_s", "window_s", "mesh_rate_hz",
+                     "startup_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 1 <= self.robots <= 50:
+            raise ValueError(f"robots must be 1..50, got {self.robots}")
+        if self.warmup_s < 0:
+            raise ValueError(f"warmup_s must not be negative, got {self.warmup_s}")
+
+    @property
+    def effective_window_s(self) -> float:
+        return min(self.window_s, max(self.rss_period_s, (self.minutes * 60.0 - self.warmup_s) / 3.0))
+
+
+class _Layer(_StageProcs):
+    """`softtwin stage` processes of one layer; stderr to a log file (a 30-min run would fill a pipe)."""
+
+    def __init__(self, logs: Path) -> None:
+        super().__init__()
+        self.logs = logs
+
+    def start(self, label: str, args: list[str]) -> None:
+        with open(self.logs / f"{label.replace('/', '_')}.log", "w") as err:
+            p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
+                                 stderr=err, text=True, env=_env())
+        self.procs.append((label, p))
+
+
+class _Recorder:
+    """`softtwin record` with time splits; its JSON summary (received/written/dropped) on SIGINT."""
+
+    def __init__(self, output: Path, listen: str, split_s: float, logs: Path) -> None:
+        cmd = [sys.executable, "-m", "softtwin", "record", "-o", str(output), "--split-duration", f"{split_s:g}",
+               "--quiet", "--no-multicast", "--listen", listen]
+        with open(logs / "recorder.log", "w") as err:
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=_env())
+
+    def check_alive(self) -> None:
+        if self.proc.poll() is not None:
+            raise BenchError(f"the recorder exited with {self.proc.returncode}")
+
+    def stop(self) -> dict:
+        import json
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = self.proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        try:
+            return json.loads(out.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            return {"error": f"exit {self.proc.returncode}, no summary"}
+
+
+def rss_kib(pid: int) -> int | None:
+    """VmRSS of a live process in KiB (None when it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process in seconds (NaN when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def cpu_by_kind(t_s: list[float], cpu: dict[str, list[float]]) -> dict[str, float]:
+    """Cores used over the soak, summed per kind of process (source, ffnn, ..., recorder)."""
+    span = t_s[-1] - t_s[0] if len(t_s) > 1 else 0.0
+    out: dict[str, float] = {}
+    for label, v in cpu.items():
+        if span > 0 and len(v) > 1 and v[-1] == v[-1] and v[0] == v[0]:
+            kind = label.split("/")[-1]
+            out[kind] = out.get(kind, 0.0) + (v[-1] - v[0]) / span
+    return out
+
+
+def _robot_names(n: int) -> list[str]:
+    from softtwin.ids import validate_robot_id
+
+    return [validate_robot_id(f"soak{os.getpid() % 100_000}-r{k:02d}") for k in range(n)]
+
+
+def _wait_banners(layers: list[_Layer], alive: Callable[[], None], timeout_s: float) -> None:
+    """Until every stage of these layers says it serves (its banner in its log): then its subscriber is up."""
+    deadline = time.monotonic() + timeout_s
+    pending = [(layer, label) for layer in layers for label, _p in layer.procs]
+    while pending:
+        alive()
+        if time.monotonic() > deadline:
+            raise BenchError(f"{', '.join(label for _l, label in pending[:5])} not serving within {timeout_s:.0f} s")
+        pending = [(layer, label) for layer, label in pending
+                   if "Ctrl-C to stop" not in (layer.logs / f"{label.replace('/', '_')}.log").read_text()]
+        time.sleep(0.2)
+
+
+def _wait_port(endpoint: str, alive: Callable[[], None], timeout_s: float) -> None:
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        alive()
+        with socket.socket() as s:
+            if s.connect_ex((host, int(port))) == 0:
+                return
+        if time.monotonic() > deadline:
+            raise BenchError(f"nothing listens on {endpoint} within {timeout_s:.0f} s")
+        time.sleep(0.1)
+
+
+def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], rec_ep: str, gw_ep: str,
+                    logs: Path, alive: Callable[[], None]) -> dict[str, _Layer]:
+    """Downstream first; the sources only once every stage serves, so that no stage misses a first sample."""
+    layers = {name: _Layer(logs) for name in LAYERS}
+    ports = _listen_ports(4 * len(robots))
+    eps = [[_endpoint(p) for p in ports[4 * k:4 * k + 4]] for k in range(len(robots))]
+    for k, r in enumerate(robots):
+        src, ffnn, shape, skin = eps[k]
+        common = ["--robot", r, "--profile", prof, "--no-multicast", "--connect", rec_ep]
+        layers["skin"].start(f"{r}/skin", ["skin", *common, "--mesh-vertices", str(cfg.mesh_vertices),
+                                           "--mesh-rate", f"{cfg.mesh_rate_hz:g}", "--listen", skin])
+        layers["shape"].start(f"{r}/shape", ["shape", *common, "--listen", shape, "--connect", skin,
+                                             "--connect", gw_ep])
+        layers["ffnn"].start(f"{r}/ffnn", ["ffnn", *common, "--model", str(model), "--listen", ffnn,
+                                           "--connect", shape])
+
+    def all_alive() -> None:
+        alive()
+        for layer in layers.values():
+            layer.check_alive()
+
+    _wait_banners([layers["skin"], layers["shape"], layers["ffnn"]], all_alive, cfg.startup_timeout_s)
+    for k, r in enumerate(robots):
+        src, ffnn, _shape, _skin = eps[k]
+        layers["source"].start(f"{r}/source", ["source", "--robot", r, "--profile", prof, "--no-multicast",
+                                               "--connect", rec_ep, "--source", "sim", "--rate", f"{cfg.rate_hz:g}",
+                                               "--seed", str(k), "--listen", src, "--connect", ffnn])
+    return layers
+
+
+class _Sampler:
+    """RSS of every process every `period_s`, and what the MQTT subscriber got per robot."""
+
+    def __init__(self, pids: dict[str, int], sub: _Subscriber, period_s: float) -> None:
+        self.pids = pids
+        self.sub = sub
+        self.period_s = period_s
+        self.t_s: list[float] = []
+        self.rss: dict[str, list[int]] = {k: [] for k in pids}
+        self.cpu: dict[str, list[float]] = {k: [] for k in pids}
+        self.mqtt: dict[str, int] = {}
+        self.loads: list[float] = []
+        self.t0 = time.monotonic()
+
+    def drain_mqtt(self) -> None:
+        for robot, _stamp, _t in self.sub.take():
+            self.mqtt[robot] = self.mqtt.get(robot, 0) + 1
+
+    def sample(self) -> None:
+        self.drain_mqtt()
+        self.t_s.append(time.monotonic() - self.t0)
+        for label, pid in self.pids.items():
+            v = rss_kib(pid)
+            self.rss[label].append(v if v is not None else 0)
+            self.cpu[label].append(_cpu_s(pid))
+        self.loads.append(os.getloadavg()[0])
+
+
+def _wait_online(sub: _Subscriber, robots: list[str], alive: Callable[[], None], timeout_s: float) -> None:
+    """Until the gateway's MQTT link of every robot is up (its retained status online), before any pose."""
+    deadline = time.monotonic() + timeout_s
+    while any(sub.online_since(r, 0) is None for r in robots):
+        alive()
+        if time.monotonic() > deadline:
+            raise BenchError(f"the gateway's MQTT links not online within {timeout_s:.0f} s")
+        time.sleep(0.1)
+
+
+def _wait_flowing(sampler: "_Sampler", robots: list[str], alive: Callable[[], None], timeout_s: float) -> float:
+    """Until every robot's armature reaches MQTT (source -> ffnn -> shape -> gateway -> broker); counted."""
+    t0 = time.monotonic()
+    while any(sampler.mqtt.get(r, 0) == 0 for r in robots):
+        alive()
+        if time.monotonic() - t0 > timeout_s:
+            missing = sorted(r for r in robots if sampler.mqtt.get(r, 0) == 0)
+            raise BenchError(f"no pose over MQTT from {', '.join(missing)} within {timeout_s:.0f} s")
+        sampler.drain_mqtt()
+        time.sleep(0.2)
+    return time.monotonic() - t0
+
+
+def _stop_all(layers: dict[str, _Layer], gw: _Gateway | None, rec: _Recorder | None) -> dict:
+    """Upstream first, so that every message a stage got has reached the recorder before it stops."""
+    out: dict = {}
+    for name in LAYERS:
+        out[name] = layers[name].stop() if name in layers else {}
+        time.sleep(1.0)
+    out["gateway"] = gw.stop() if gw is not None else {}
+    out["recorder"] = rec.stop() if rec is not None else {}
+    return out
+
+
+def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = None,
+             say: Callable[[str], None] = lambda _m: None) -> dict:
+    """The run of the module docstring; returns every figure (see `format_soak`)."""
+    import platform as _platform
+
+    from softtwin.pipeline.model_setup import ensure_model
+    from softtwin.profiles import load_profile
+
+    prof = load_profile(cfg.profile)
+    robots = _robot_names(cfg.robots)
+    with tempfile.TemporaryDirectory(prefix="softtwin-bench-soak-") as tmp:
+        work = Path(keep) if keep is not None else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        logs = work / "logs"
+        logs.mkdir(exist_ok=True)
+        if model is None:
+            say(f"training a model on {cfg.train_samples} virtual-actuator samples ...")
+            model, _ = ensure_model(prof, work / "soak.onnx", n=cfg.train_samples, say=lambda _m: None)
+        result: dict = {"config": asdict(cfg), "targets": dict(TARGETS),
+                        "machine": {"cpus": os.cpu_count(), "python": _platform.python_version(),
+                                    "load_avg_1min_at_start": os.getloadavg()[0]}}
+        broker = _Broker(work)
+        broker.start()
+        rec_ep, gw_ep = (_endpoint(p) for p in _listen_ports(2))
+        output = work / "soak.mcap"
+        layers: dict[str, _Layer] = {}
+        gw = rec = sub = sampler = None
+        leftover: list = []
+        try:
+            rec = _Recorder(output, rec_ep, cfg.split_minutes * 60.0, logs)
+            gw = _Gateway(broker.port, gw_ep, [], robots=tuple(robots))
+            sub = _Subscriber(broker.port)
+            _wait_online(sub, robots, gw.check_alive, cfg.startup_timeout_s)
+            _wait_port(rec_ep, rec.check_alive, cfg.startup_timeout_s)
+            _wait_port(gw_ep, gw.check_alive, cfg.startup_timeout_s)
+            say(f"starting {4 * cfg.robots} stage processes for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...")
+
+            def alive() -> None:
+                for layer in layers.values():
+                    layer.check_alive()
+                gw.check_alive()
+                rec.check_alive()
+
+            layers = _start_pipeline(cfg, Path(model), profile_arg(prof), robots, rec_ep, gw_ep, logs, alive)
+
+            pids = {label: p.pid for layer in layers.values() for label, p in layer.procs}
+            pids.update(recorder=rec.proc.pid, gateway=gw.proc.pid, mosquitto=broker.proc.pid, bench=os.getpid())
+            sampler = _Sampler(pids, sub, cfg.rss_period_s)
+            t_sources = time.monotonic()
+            result["startup_s"] = _wait_flowing(sampler, robots, alive, cfg.startup_timeout_s)
+            sampler.t0 = time.monotonic()
+            total_s = cfg.minutes * 60.0
+            say(f"flowing after {result['startup_s']:.1f} s; soak for {cfg.minutes:g} min, RSS of {len(pids)} "
+                f"processes every {cfg.rss_period_s:g} s, splits every {cfg.split_minutes:g} min ...")
+            next_t = sampler.t0
+            while True:
+                now = time.monotonic()
+                if now >= next_t:
+                    sampler.sample()
+                    alive()
+                    next_t += cfg.rss_period_s
+                    if len(sampler.t_s) % max(1, round(60 / cfg.rss_period_s)) == 0:
+                        say(f"  {sampler.t_s[-1]:.0f} s: MQTT {sum(sampler.mqtt.values())} poses, load "
+                            f"{sampler.loads[-1]:.1f}, recorder RSS {sampler.rss['recorder'][-1] / 1024:.0f} MiB")
+                if now - sampler.t0 >= total_s:
+                    break
+                time.sleep(min(0.5, max(0.0, next_t - now)))
+            sampler.sample()
+            result["sources_s"] = time.monotonic() - t_sources
+            say("stopping (sources first) ...")
+        finally:
+            summaries = _stop_all(layers, gw, rec)
+            time.sleep(0.5)
+            if sub is not None:
+                leftover = sub.take()
+                sub.close()
+            broker.kill()
+        for robot, _s, _t in leftover:
+            sampler.mqtt[robot] = sampler.mqtt.get(robot, 0) + 1
+        result["machine"]["load_avg_1min_at_end"] = os.getloadavg()[0]
+        result["machine"]["load_avg_1min_median"] = float(sorted(sampler.loads)[len(sampler.loads) // 2])
+        say("checking the session: split files (mcap reader, softtwin info), one timeline ...")
+        result.update(_verdicts(cfg, robots, summaries, sampler, output))
+        result["kept"] = str(work) if keep is not None else None
+    return result
+
+
+def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path) -> dict:
+    from softtwin import keys
+    from softtwin.bench.soak_checks import drop_report
+    from softtwin.tools.mcap_files import RecordingError
+
+    manifest = output.with_name(output.stem + ".session.json")
+    splits = sorted(output.parent.glob(f"{output.stem}-[0-9][0-9][0-9][0-9].mcap"))
+    files = []
+    for path in splits:
+        r = read_split_file(path)
+        info = softtwin_info(path)
+        r["info_ok"] = "error" not in info and bool(info.get("finalized"))
+        r["info_messages"] = info.get("message_count")
+        r["readable"] = r["readable"] and r["info_ok"] and r["info_messages"] == r["messages_read"]
+        files.append(r)
+    session_info = softtwin_info(manifest)
+    try:
+        timeline = replay_as_one(manifest) if manifest.exists() else {"error": f"no manifest {manifest}"}
+    except RecordingError as exc:
+        timeline = {"error": str(exc)}
+    window = cfg.effective_window_s
+    memory = {label: rss_growth(sampler.t_s, v, cfg.warmup_s, window) for label, v in sampler.rss.items()}
+    drops = drop_report(robots, summaries, sampler.mqtt, timeline, session_info, keys.data_key)
+    worst = max(memory.items(), key=lambda kv: kv[1]["growth_pct"] if kv[1]["growth_pct"] == kv[1]["growth_pct"]
+                else -1e9)
+    per_kind: dict[str, list[float]] = {}
+    for label, m in memory.items():
+        per_kind.setdefault(label.split("/")[-1], []).append(m["growth_pct"])
+    recorded_rates = timeline.get("per_key_rate_hz", {})
+    rates = sorted(recorded_rates.get(keys.data_key(r, "sensors/raw"), 0.0) for r in robots)
+    return {"cpu_cores_by_kind": cpu_by_kind(sampler.t_s, sampler.cpu),
+            "source_rate_hz": {"min": rates[0], "median": rates[len(rates) // 2], "max": rates[-1]},
+            "splits": files, "all_splits_readable": bool(files) and all(f["readable"] for f in files),
+            "session_info": {k: session_info.get(k) for k in ("message_count", "duration_s", "finalized", "error")},
+            "timeline": {k: v for k, v in timeline.items() if not k.startswith("per_key")},
+            "drops": drops, "memory": memory, "memory_window_s": window,
+            "memory_worst": {"process": worst[0], **worst[1]},
+            "memory_by_kind_max_growth_pct": {k: max(v) for k, v in per_kind.items()},
+            "memory_samples": len(sampler.t_s), "stage_summaries": summaries}
+
+
+def _ok(flag: bool) -> str:
+    return "ok" if flag else "FAIL"
+
+
+def format_soak(r: dict) -> str:
+    c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
+    w = r["memory_worst"]
+    lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, source/ffnn/shape/skin processes, "
+             f"recorder split every {c['split_minutes']:g} min, gateway -> mosquitto, {c['minutes']:g} min "
+             f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
+             f"{m['load_avg_1min_median']:.1f}, {m['load_avg_1min_at_end']:.1f} at end)",
+             f"  drops                 {d['total']:>10}  {_ok(d['total'] == 0)}  (stages {d['stages']}, recorder "
+             f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
+             f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent; start-up head {d['head_missed']})",
+             f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
+             f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
+             f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",
+             f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
+             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; from the recording); cores used: "
+             + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r["cpu_cores_by_kind"].items())),
+             "  growth by kind (max)  " + ", ".join(f"{k} {v:+.1f} %" for k, v in
+                                                     sorted(r["memory_by_kind_max_growth_pct"].items())),
+             f"  split files           {len(r['splits']):>10}  {_ok(r['all_splits_readable'])}  (mcap reader + softtwin "
+             f"info; {sum(f['size_mb'] for f in r['splits']):.0f} MB, "
+             f"{sum(f['messages_read'] for f in r['splits'])} messages)",
+             f"  one timeline          {tl.get('messages_replayed', 0):>10}  "
+             f"{_ok(bool(tl.get('count_matches')) and bool(tl.get('monotonic')))}  (stated "
+             f"{tl.get('messages_stated')}, {tl.get('time_backwards')} steps back in time, "
+             f"{tl.get('latched_repeats')} latched repeats emitted once, {tl.get('duration_s', 0):.0f} s)"]
+    for f in r["splits"]:
+        lines.append(f"    {Path(f['path']).name}: {f['messages_read']} messages, {f['size_mb']:.1f} MB, "
+                     f"{_ok(f['readable'])}")
+    return "\n".join(lines)

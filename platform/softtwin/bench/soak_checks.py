@@ -1,0 +1,203 @@
+"""The soak benchmark's verdicts, apart from the processes: memory growth, sequence gaps, split files.
+
+Pure functions over samples and files, so `softtwin bench soak` and its test judge the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def rss_growth(t_s: list[float], rss_kib: list[int], warmup_s: float, window_s: float) -> dict:
+    """Growth of one process: median of the last `window_s` vs median of the first `window_s` after warm-up.
+
+    Medians, not single samples, so that one allocator hiccup does not decide the verdict."""
+    t = np.asarray(t_s, dtype=np.float64)
+    v = np.asarray(rss_kib, dtype=np.float64)
+    if t.size == 0:
+        return {"samples": 0, "first_mib": float("nan"), "last_mib": float("nan"), "max_mib": float("nan"),
+                "growth_pct": float("nan")}
+    first = v[(t >= warmup_s) & (t < warmup_s + window_s)]
+    last = v[t >= t[-1] - window_s]
+    if first.size == 0:
+        first = v[:1]
+    a, b = float(np.median(first)), float(np.median(last))
+    return {"samples": int(t.size), "first_mib": a / 1024, "last_mib": b / 1024, "max_mib": float(v.max()) / 1024,
+            "growth_pct": 100.0 * (b - a) / a if a > 0 else float("nan")}
+
+
+class SequenceTally:
+    """Per key: count, first/last sequence and interior gaps (missing numbers between two received ones).
+
+    Numbers missing before a key's first recorded sample are start-up (the recorder's link not up yet),
+    reported apart; a gap between two recorded samples is a drop."""
+
+    def __init__(self) -> None:
+        self.count: dict[str, int] = {}
+        self.first: dict[str, int] = {}
+        self.last: dict[str, int] = {}
+        self.gaps: dict[str, int] = {}
+        self.reorders: dict[str, int] = {}
+
+    def add(self, key: str, sequence: int) -> None:
+        n = self.count.get(key, 0)
+        self.count[key] = n + 1
+        if sequence <= 0:  # not a sequenced stream (latched or unsequenced)
+            return
+        prev = self.last.get(key)
+        if prev is None:
+            self.first[key] = sequence
+        elif sequence > prev + 1:
+            self.gaps[key] = self.gaps.get(key, 0) + sequence - prev - 1
+        elif sequence <= prev:
+            self.reorders[key] = self.reorders.get(key, 0) + 1
+            return
+        self.last[key] = sequence
+
+    def summary(self) -> dict:
+        return {"keys": len(self.count), "messages": sum(self.count.values()), "gaps": sum(self.gaps.values()),
+                "reordered": sum(self.reorders.values()), "gaps_by_key": dict(self.gaps),
+                "head_missed": sum(max(0, f - 1) for f in self.first.values())}
+
+
+def read_split_file(path: Path) -> dict:
+    """Every message of one file through the reference `mcap` reader, against its summary's statistics.
+
+    A file that cannot be read gives `readable: False` and the reader's complaint, never an exception."""
+    from mcap.reader import make_reader
+
+    n, stated, error = 0, None, None
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            stated = summary.statistics.message_count if summary is not None and summary.statistics else None
+            if stated is None:
+                error = "no summary (not finalized)"
+            for _schema, _channel, _message in reader.iter_messages(log_time_order=False):
+                n += 1
+    except Exception as exc:  # the reference reader's own errors (bad magic, truncated records, ...)
+        error = f"{type(exc).__name__}: {exc}"[:300]
+    size_mb = path.stat().st_size / 1e6 if path.exists() else 0.0
+    return {"path": str(path), "size_mb": size_mb, "messages_read": n, "messages_stated": stated,
+            "readable": error is None and n == stated, "error": error}
+
+
+def softtwin_info(path: Path, timeout_s: float = 600.0) -> dict:
+    """`softtwin info --json` of a file or manifest, as a user runs it; {"error": ...} when it fails."""
+    try:
+        p = subprocess.run([sys.executable, "-m", "softtwin", "info", "--json", str(path)], capture_output=True,
+                           text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"error": f"softtwin info {path} did not finish in {timeout_s:.0f} s"}
+    if p.returncode != 0:
+        return {"error": f"softtwin info {path} exited with {p.returncode}: {p.stderr.strip()[-300:]}"}
+    try:
+        return json.loads(p.stdout)
+    except ValueError:
+        return {"error": f"softtwin info {path} printed no JSON"}
+
+
+def replay_as_one(manifest: Path) -> dict:
+    """The session through `Timeline` over its manifest: every sample once, log times never going back.
+
+    The files' counts include the latched samples repeated at the head of each split, which the
+    timeline emits once: replayed = stated - repeats. Also the per-key sequence tally (drops inside
+    the recording) from the same pass."""
+    from softtwin.replay.timeline import Timeline
+
+    tl = Timeline([manifest])
+    tally = SequenceTally()
+    n = backwards = 0
+    last = -1
+    try:
+        stated = tl.message_count
+        repeats = sum(len(f.repeats) for f in tl.files) if len(tl.files) > 1 else 0
+        files = [{"path": str(f.path), "start_ns": f.start_ns, "end_ns": f.end_ns, "messages": f.message_count}
+                 for f in tl.files]
+        span: dict[str, list[int]] = {}
+        for s in tl.samples():
+            n += 1
+            t = span.get(s.key)
+            if t is None:
+                span[s.key] = [s.log_time_ns, s.log_time_ns]
+            else:
+                t[1] = s.log_time_ns
+            if s.log_time_ns < last:
+                backwards += 1
+            last = s.log_time_ns
+            tally.add(s.key, s.sequence)
+        duration_s = tl.duration_s
+    finally:
+        tl.close()
+    return {"files": len(files), "messages_replayed": n, "messages_stated": stated, "latched_repeats": repeats,
+            "count_matches": n == stated - repeats, "time_backwards": backwards, "monotonic": backwards == 0,
+            "duration_s": duration_s, "sequences": tally.summary(), "per_key_count": dict(tally.count),
+            "per_key_rate_hz": {k: (tally.count[k] - 1) / ((b - a) / 1e9) for k, (a, b) in span.items() if b > a}}
+
+
+def _int(v) -> int:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return 0
+
+
+def drop_report(robots: list[str], summaries: dict, mqtt_received: dict[str, int], timeline: dict,
+                session_info: dict, data_key) -> dict:
+    """Every place a message can be lost, counted; `total` is what the zero-drop target is about.
+
+    Counted: the stages' own drop/decode/step-error counters, the recorder's drops (its summary and the
+    files' stats), sequence gaps inside the recording, poses the gateway sent that MQTT did not deliver,
+    outputs of a stage that the next stage (or the gateway) did not take in, and outputs of a stage
+    that the recording lacks beyond its start-up head (numbers before a key's
+    first recorded sample, reported as `head_missed`)."""
+    stage_drops = {"dropped": 0, "decode_errors": 0, "step_errors": 0}
+    for layer in ("source", "ffnn", "shape", "skin"):
+        for s in summaries.get(layer, {}).values():
+            for k in stage_drops:
+                stage_drops[k] += _int(s.get(k))
+    counts = timeline.get("per_key_count", {})
+    seq = timeline.get("sequences", {})
+    outputs = {"source": ("sensors/raw",), "ffnn": ("markers",), "shape": ("armature",), "skin": ("mesh",)}
+    unrecorded, per_robot = 0, {}
+    for r in robots:
+        row = {}
+        for layer, streams in outputs.items():
+            s = summaries.get(layer, {}).get(f"{r}/{layer}", {})
+            out = _int(s.get("out"))
+            recorded = counts.get(data_key(r, streams[0]), 0)
+            row[layer] = {"in": _int(s.get("in")), "out": out, "recorded": recorded}
+        gw = summaries.get("gateway", {}).get("robots", {}).get(r, {})
+        row["gateway"] = {"in": _int(gw.get("in")), "sent": _int(gw.get("sent")),
+                          "refused": _int(gw.get("undecodable")) + _int(gw.get("invalid_pose")),
+                          "mqtt_received": mqtt_received.get(r, 0),
+                          "dropped_disconnected": _int(gw.get("mqtt", {}).get("dropped_disconnected"))}
+        per_robot[r] = row
+    head = _int(seq.get("head_missed"))
+    for r, row in per_robot.items():
+        for layer in outputs:
+            unrecorded += max(0, row[layer]["out"] - row[layer]["recorded"])
+    unrecorded = max(0, unrecorded - head)
+    chain = (("source", "ffnn"), ("ffnn", "shape"), ("shape", "skin"))
+    not_received = sum(max(0, row[up]["out"] - row[down]["in"]) for row in per_robot.values() for up, down in chain)
+    not_received += sum(max(0, row["shape"]["out"] - row["gateway"]["in"]) for row in per_robot.values())
+    mqtt_lost = sum(max(0, row["gateway"]["sent"] - row["gateway"]["mqtt_received"]) for row in per_robot.values())
+    rec = summaries.get("recorder", {})
+    rec_dropped = _int(rec.get("dropped"))
+    files_dropped = _int((session_info.get("stats") or {}).get("dropped_total"))
+    gaps = _int(seq.get("gaps"))
+    total = (sum(stage_drops.values()) + rec_dropped + gaps + mqtt_lost + unrecorded + not_received
+             + sum(row["gateway"]["dropped_disconnected"] + row["gateway"]["refused"] for row in per_robot.values()))
+    return {"total": total, "stages": stage_drops, "recorder_dropped": rec_dropped,
+            "recorder_error": rec.get("error"), "files_dropped_total": files_dropped,
+            "sequence_gaps": gaps, "sequence_reordered": _int(seq.get("reordered")), "head_missed": head,
+            "outputs_not_recorded": unrecorded, "outputs_not_received": not_received, "mqtt_lost": mqtt_lost,
+            "gateway_sent": sum(row["gateway"]["sent"] for row in per_robot.values()),
+            "mqtt_received": sum(row["gateway"]["mqtt_received"] for row in per_robot.values()),
+            "per_robot": per_robot}

@@ -1,0 +1,108 @@
+"""The soak benchmark's verdicts on known inputs: memory growth, sequence gaps, drop counting, bad files."""
+
+from __future__ import annotations
+
+import pytest
+
+from softtwin import keys
+from softtwin.bench.soak import SoakConfig, cpu_by_kind
+from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth
+
+
+def test_rss_growth_compares_medians_of_the_windows():
+    t = [float(k) for k in range(0, 100)]
+    rss = [1000] * 10 + [2000] * 30 + [2000] * 30 + [2100] * 30  # warm-up jump, then +5 % at the end
+    g = rss_growth(t, rss, warmup_s=10, window_s=30)
+    assert g["first_mib"] == pytest.approx(2000 / 1024)
+    assert g["last_mib"] == pytest.approx(2100 / 1024)
+    assert g["growth_pct"] == pytest.approx(5.0)
+    one_spike = [2000] * 100
+    one_spike[95] = 9000
+    assert rss_growth(t, one_spike, warmup_s=10, window_s=30)["growth_pct"] == pytest.approx(0.0)
+    assert rss_growth([], [], 0, 10)["samples"] == 0
+
+
+def test_sequence_tally_counts_interior_gaps_and_head_apart():
+    tally = SequenceTally()
+    for sq in (3, 4, 5, 8, 9, 9, 10):
+        tally.add("a", sq)
+    for sq in (1, 2, 3):
+        tally.add("b", sq)
+    tally.add("latched", 0)
+    s = tally.summary()
+    assert s["gaps"] == 2 and s["gaps_by_key"] == {"a": 2}
+    assert s["head_missed"] == 2 and s["reordered"] == 1
+    assert s["messages"] == 11 and s["keys"] == 3
+
+
+def _summaries(robot, out=100, ffnn_in=100, gw_sent=100, rec_dropped=0):
+    stage = {"dropped": 0, "decode_errors": 0, "step_errors": 0}
+    return {"source": {f"{robot}/source": {**stage, "in": out, "out": out}},
+            "ffnn": {f"{robot}/ffnn": {**stage, "in": ffnn_in, "out": 90}},
+            "shape": {f"{robot}/shape": {**stage, "in": 90, "out": 90}},
+            "skin": {f"{robot}/skin": {**stage, "in": 90, "out": 9}},
+            "gateway": {"robots": {robot: {"in": 90, "sent": gw_sent, "undecodable": 0, "invalid_pose": 0,
+                                           "mqtt": {"dropped_disconnected": 0}}}},
+            "recorder": {"dropped": rec_dropped}}
+
+
+def _timeline(robot, gaps=0):
+    counts = {keys.data_key(robot, "sensors/raw"): 100, keys.data_key(robot, "markers"): 90,
+              keys.data_key(robot, "armature"): 90, keys.data_key(robot, "mesh"): 9}
+    return {"per_key_count": counts, "sequences": {"gaps": gaps, "reordered": 0, "head_missed": 0}}
+
+
+def test_drop_report_zero_when_everything_arrived():
+    d = drop_report(["r1"], _summaries("r1"), {"r1": 100}, _timeline("r1"), {}, keys.data_key)
+    assert d["total"] == 0 and d["mqtt_lost"] == 0 and d["outputs_not_received"] == 0
+
+
+@pytest.mark.parametrize("change, field, expected", [
+    (dict(ffnn_in=97), "outputs_not_received", 3),  # source -> ffnn lost 3
+    (dict(rec_dropped=4), "recorder_dropped", 4),
+    (dict(gw_sent=100), "mqtt_lost", 5),  # the subscriber got 95 of 100 sent
+])
+def test_drop_report_counts_each_loss(change, field, expected):
+    d = drop_report(["r1"], _summaries("r1", **change), {"r1": 95 if field == "mqtt_lost" else 100},
+                    _timeline("r1"), {}, keys.data_key)
+    assert d[field] == expected and d["total"] >= expected
+
+
+def test_drop_report_counts_recording_gaps_and_unrecorded_outputs():
+    tl = _timeline("r1", gaps=7)
+    tl["per_key_count"][keys.data_key("r1", "markers")] = 80
+    d = drop_report(["r1"], _summaries("r1"), {"r1": 100}, tl, {}, keys.data_key)
+    assert d["sequence_gaps"] == 7 and d["outputs_not_recorded"] == 10 and d["total"] == 17
+
+
+def test_drop_report_survives_missing_summaries():
+    d = drop_report(["r1"], {"recorder": {"error": "exit -9, no summary"}}, {}, {}, {}, keys.data_key)
+    assert d["recorder_error"] == "exit -9, no summary" and d["per_robot"]["r1"]["source"]["out"] == 0
+
+
+def test_read_split_file_garbage_and_missing(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 50)
+    r = read_split_file(bad)
+    assert r["readable"] is False and r["error"]
+    text = tmp_path / "text.mcap"
+    text.write_text("hello")
+    assert read_split_file(text)["readable"] is False
+    r = read_split_file(tmp_path / "missing.mcap")
+    assert r["readable"] is False and "FileNotFoundError" in r["error"]
+
+
+def test_soak_config_validates():
+    with pytest.raises(ValueError, match="minutes"):
+        SoakConfig(minutes=-1)
+    with pytest.raises(ValueError, match="robots"):
+        SoakConfig(robots=0)
+    with pytest.raises(ValueError, match="warmup"):
+        SoakConfig(warmup_s=-5)
+    assert SoakConfig().effective_window_s == 300.0
+    assert SoakConfig(minutes=1, warmup_s=0).effective_window_s == 20.0
+
+
+def test_cpu_by_kind_sums_cores_per_kind():
+    cpu = {"r1/ffnn": [1.0, 3.0], "r2/ffnn": [0.0, 1.0], "recorder": [5.0, 6.0], "gone": [1.0, float("nan")]}
+    assert cpu_by_kind([0.0, 2.0], cpu) == {"ffnn": 1.5, "recorder": 0.5}
