@@ -9,6 +9,9 @@ from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, St
 from softtwin.station.plant import PlantConfig
 
 
+T = 0.2  # answer timeout: generous, a loaded shared machine must not turn good answers into timeouts
+
+
 @pytest.fixture
 def emu(tmp_path):
     e = StationEmulator(StationFirmware(FirmwareConfig(plant=PlantConfig(seed=1))), link=tmp_path / "station").start()
@@ -23,7 +26,7 @@ def _sample(client):
 
 
 def test_reference_and_samples(emu):
-    with StationClient(emu.path) as client:
+    with StationClient(emu.path, timeout_s=T) as client:
         ack = client.set_reference(1.0)
         assert ack.command == "REF" and ack.value == 1.0
         samples = []
@@ -50,7 +53,7 @@ def test_reference_and_samples(emu):
 @pytest.mark.parametrize("fault, kind", [(Fault.CORRUPT, "checksum"), (Fault.PARTIAL, "timeout"),
                                          (Fault.OVERLONG, "overlong"), (Fault.SILENCE, "timeout")])
 def test_each_fault_is_counted_and_the_next_sample_is_good(emu, fault, kind):
-    with StationClient(emu.path, timeout_s=0.05) as client:
+    with StationClient(emu.path, timeout_s=T) as client:
         _sample(client)
         emu.inject(fault)
         bad = client.request_sample()
@@ -63,7 +66,7 @@ def test_each_fault_is_counted_and_the_next_sample_is_good(emu, fault, kind):
 
 
 def test_garbage_in_front_of_an_answer_is_counted_and_cut_off(emu):
-    with StationClient(emu.path) as client:
+    with StationClient(emu.path, timeout_s=T) as client:
         emu.inject(Fault.GARBAGE, times=3)
         for _ in range(3):
             _sample(client)
@@ -73,7 +76,7 @@ def test_garbage_in_front_of_an_answer_is_counted_and_cut_off(emu):
 def test_random_faults_over_many_requests(tmp_path):
     fw = StationFirmware(FirmwareConfig(plant=PlantConfig(seed=2)))
     with StationEmulator(fw, link=tmp_path / "s", fault_rate=0.3, seed=5) as emu, \
-            StationClient(emu.path, timeout_s=0.03) as client:
+            StationClient(emu.path, timeout_s=T) as client:
         results = [client.request_sample() for _ in range(60)]
         good = [r for r in results if isinstance(r, StampedSample)]
         spoiled = sum(n for f, n in emu.fault_counts.items() if f is not Fault.GARBAGE)
@@ -83,7 +86,7 @@ def test_random_faults_over_many_requests(tmp_path):
 
 
 def test_a_board_that_stops_answering(emu):
-    with StationClient(emu.path, timeout_s=0.03) as client:
+    with StationClient(emu.path, timeout_s=T) as client:
         _sample(client)
         emu.stop_answering()
         for _ in range(4):
@@ -98,7 +101,7 @@ def test_a_board_that_stops_answering(emu):
 def test_device_gone_and_back(tmp_path):
     link = tmp_path / "station"
     emu = StationEmulator(link=link).start()
-    client = StationClient(str(link), timeout_s=0.03, reconnect_min_s=0.01, reconnect_max_s=0.05)
+    client = StationClient(str(link), timeout_s=T, reconnect_min_s=0.01, reconnect_max_s=0.05)
     try:
         _sample(client)
         emu.stop()

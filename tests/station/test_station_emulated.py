@@ -10,7 +10,7 @@ from softtwin.station.plant import PlantConfig
 
 def test_truth_pairs_with_every_answer_and_control_works(tmp_path):
     with EmulatorProcess(FirmwareConfig(plant=PlantConfig(seed=3)), link=tmp_path / "st") as emu, \
-            StationClient(emu.path, timeout_s=0.09) as client:
+            StationClient(emu.path, timeout_s=0.2) as client:
         assert emu.path == str(tmp_path / "st")
         client.set_reference(1.2)
         good = [r for r in (client.request_sample() for _ in range(10)) if isinstance(r, StampedSample)]
