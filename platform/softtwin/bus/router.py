@@ -4,7 +4,8 @@ Across hosts (robot, compute, storage) clients and peers connect to one router
 with `--connect tcp/<router host>:7447`; the router forwards between them (peers
 do not forward for each other). It is a plain session in router mode built
 from the same BusConfig as every command, so `--zenoh-config FILE` and its
-validation work the same. Its admin space is turned on read-only, as zenohd
+validation work the same. It gossips (tells peers about each other) even with
+`--no-multicast`, unless the config file says otherwise. Its admin space is turned on read-only, as zenohd
 does, so it can say which locators it really listens on (port 0 resolved,
 `[::]` expanded). Peers joining and leaving come from zenoh's transport events,
 read from a channel (not a callback) so the caller's thread can look up the
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from softtwin.bus.config_file import load_zenoh_config
 from softtwin.bus.session import BusConfig, BusConfigError
 
 ROUTER_DEFAULT_LISTEN = ("tcp/[::]:7447",)  # zenohd's default
@@ -37,6 +39,18 @@ class RouterEvent:
         return f"{self.kind} {self.whatami} {self.zid}{via}"
 
 
+def _file_sets_gossip(bus: BusConfig) -> bool:
+    """Whether the config file says gossip on or off (then it decides; else the router gossips).
+
+    Measured with zenoh 1.10: peers that meet only through a router exchange
+    nothing unless the router gossips (it tells each about the others), so
+    `--no-multicast` turns multicast off on a router but leaves gossip on.
+    """
+    if bus.zenoh_config is None:
+        return False
+    return json.loads(load_zenoh_config(bus.zenoh_config).get_json("scouting/gossip/enabled")) is not None
+
+
 def _whatami(value: object) -> str:
     return str(value).rsplit(".", 1)[-1].lower()
 
@@ -50,8 +64,10 @@ class Router:
         conf = bus.to_zenoh()
         try:
             conf.insert_json5("adminspace/enabled", "true")
+            if not _file_sets_gossip(bus):
+                conf.insert_json5("scouting/gossip/enabled", "true")
         except Exception as exc:
-            raise BusConfigError(f"cannot enable the router's admin space: {exc}") from None
+            raise BusConfigError(f"cannot set up the router: {exc}") from None
         self._configured = tuple(json.loads(conf.get_json("listen/endpoints")) or ())
         try:
             self.session = zenoh.open(conf)
