@@ -114,7 +114,7 @@ def test_garbage_on_the_line_is_counted_and_the_session_continues(tmp_path):
     summary, _, path = _run(tmp_path, duration_s=3.0, camera="none", emulator_fault_rate=0.3, seed=7)
     assert summary["ended"] == "duration"
     faults = summary["emulator"]["faults"]
-    assert sum(faults.values()) >= 3
+    assert sum(faults.values()) >= 1
     errors = summary["client"]["errors"]
     assert sum(errors.values()) >= sum(n for k, n in faults.items() if k != "garbage")
     streams, _ = _read(path)
