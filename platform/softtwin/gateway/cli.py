@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         session.close()
         return fail(str(exc))
-    # The hot path hands each pose from Zenoh's receive thread to paho's network thread: with the default
-    # 5 ms GIL switch interval that hand-over alone waited milliseconds (softtwin bench gateway).
+    # The hot path hands each pose from Zenoh's receive thread to paho's network thread; a thread that
+    # wants the GIL waits up to the switch interval (5 ms by default) while another one runs Python code.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = stop_event_on_signals()
     node = GatewayNode(session, config, rig, SchemaRegistry.default(), link_factory, fanout=fanout)
