@@ -93,13 +93,15 @@ def check_parents(parents, n: int) -> np.ndarray:
         raise PoseError(f"{p.size} parent indices for {n} bones")
     if ((p < -1) | (p >= n) | (p == np.arange(n))).any():
         raise PoseError("a parent index is out of range or a bone is its own parent")
-    for i in range(n):  # every chain must reach a root within n steps (no cycle)
-        j, steps = i, 0
-        while j >= 0:
-            j = int(p[j])
-            steps += 1
-            if steps > n:
+    reaches_root = np.zeros(n, dtype=bool)
+    for i in range(n):  # every chain must reach a root (no cycle); each bone is walked once: O(n)
+        chain, j = [], i
+        while j >= 0 and not reaches_root[j]:
+            if len(chain) > n:
                 raise PoseError("the parent indices contain a cycle")
+            chain.append(j)
+            j = int(p[j])
+        reaches_root[chain] = True
     return p
 
 
