@@ -348,7 +348,8 @@ def test_node_counts_undecodable_payloads_keeps_going_and_publishes_diagnostics(
             pub.put(payload)
         got = markers.wait_for(2)
         c = node.counters
-        assert wait_until(lambda: c.in_count == 5), c
+        # the markers can reach the collector before the node's own counter is incremented
+        assert wait_until(lambda: (c.in_count, c.out_count) == (5, 2)), c
         assert (c.in_count, c.decode_error_count, c.out_count, c.step_error_count) == (5, 3, 2, 0), c
         assert [msgs.stamp_to_ns(m["header"]["stamp"]) for m in got] == [T0 + 1, T0 + 2]
         assert markers.encodings[0].startswith("application/cdr") and "MarkerSet" in markers.encodings[0]
