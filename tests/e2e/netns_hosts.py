@@ -16,6 +16,8 @@ sch_netem kernel module, which some machines lack: `tc` then says "Specified
 qdisc kind is unknown" and NetnsError is raised; `cut` needs nothing extra). `close()` (also on error,
 via the context manager) kills every process it started and deletes every
 namespace it made; `stray_namespaces()` lets a test check nothing is left.
+Namespace names carry the creating process's pid, so a new run deletes those
+of runs killed outright (`remove_stale()`) and never those of a live one.
 
 Needs root (or CAP_SYS_ADMIN + CAP_NET_ADMIN) and iproute2: `netns_unavailable()`
 says why not, so tests can `pytest.skip(reason)` instead of failing.
@@ -41,9 +43,11 @@ import time
 import uuid
 from dataclasses import dataclass, field
 
-PREFIX = "sth"  # every namespace this harness makes starts with it
+PREFIX = "sth-"  # every namespace this harness makes: sth-<creator pid>-<random>-<host>
 SUBNET = "10.77.0"
-_HOST_NAME = re.compile(r"^[a-z][a-z0-9]{0,7}$")
+_HOST_NAME = re.compile(r"^[a-z][a-z0-9]{0,15}$")
+_RUN_ID = re.compile(r"^\d+-[0-9a-f]{1,12}$")
+_OWNED = re.compile(rf"^{PREFIX}(\d+)-[0-9a-f]+-")
 
 
 class NetnsError(RuntimeError):
@@ -61,7 +65,7 @@ def netns_unavailable() -> str | None:
     """None when namespaces can be made here, else the reason (for pytest.skip)."""
     if shutil.which("ip") is None:
         return "iproute2 (`ip`) is not installed"
-    probe = f"{PREFIX}probe{uuid.uuid4().hex[:6]}"
+    probe = f"{PREFIX}{os.getpid()}-{uuid.uuid4().hex[:6]}-probe"
     made = _ip("netns", "add", probe, check=False)
     if made.returncode != 0:
         return f"`ip netns add` fails here (needs root or CAP_SYS_ADMIN): {made.stderr.strip()}"
@@ -77,11 +81,40 @@ def netns_unavailable() -> str | None:
     return None
 
 
+def _namespaces() -> list[str]:
+    listed = _ip("netns", "list", check=False).stdout
+    return [line.split()[0] for line in listed.splitlines() if line.strip()]
+
+
 def stray_namespaces(run_id: str) -> list[str]:
     """Namespaces of the run `run_id` still present (empty after a clean close)."""
-    listed = _ip("netns", "list", check=False).stdout
-    names = [line.split()[0] for line in listed.splitlines() if line.strip()]
-    return [n for n in names if n.startswith(f"{PREFIX}{run_id}")]
+    return [n for n in _namespaces() if n.startswith(f"{PREFIX}{run_id}-")]
+
+
+def remove_stale() -> list[str]:
+    """Delete the namespaces of runs whose process is gone (a test run killed with SIGKILL).
+
+    Runs still alive, here or in parallel, are left alone: their creator's pid is in the name.
+    """
+    removed = []
+    for name in _namespaces():
+        match = _OWNED.match(name)
+        if match is None or _alive(int(match.group(1))):
+            continue
+        _kill_pids_in(name)
+        _ip("netns", "del", name, check=False)
+        removed.append(name)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 @dataclass(frozen=True)
@@ -99,7 +132,7 @@ class HostNetwork:
     """N hosts on one bridge; a context manager that always tears everything down."""
 
     host_names: tuple[str, ...]
-    run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:6])
+    run_id: str = field(default_factory=lambda: f"{os.getpid()}-{uuid.uuid4().hex[:6]}")
     hosts: dict[str, Host] = field(init=False, default_factory=dict)
     _procs: list[subprocess.Popen] = field(init=False, default_factory=list)
     _made: list[str] = field(init=False, default_factory=list)
@@ -113,13 +146,15 @@ class HostNetwork:
             raise ValueError("at most 200 hosts on one /24")
         for name in self.host_names:
             if not _HOST_NAME.match(name):
-                raise ValueError(f"host name {name!r}: lowercase letters/digits, up to 8, starting with a letter")
-        if not re.match(r"^[0-9a-f]{1,6}$", self.run_id):
-            raise ValueError(f"run_id {self.run_id!r}: up to 6 hex digits (interface names are 15 chars max)")
+                raise ValueError(f"host name {name!r}: lowercase letters/digits, up to 16, starting with a letter")
+        if "sw" in self.host_names:
+            raise ValueError("host name 'sw' is the switch's")
+        if not _RUN_ID.match(self.run_id):
+            raise ValueError(f"run_id {self.run_id!r}: <pid>-<hex>, so stale runs can be told from live ones")
 
     @property
     def switch(self) -> str:
-        return f"{PREFIX}{self.run_id}sw"
+        return f"{PREFIX}{self.run_id}-sw"
 
     def __enter__(self) -> HostNetwork:
         try:
@@ -138,11 +173,12 @@ class HostNetwork:
         _ip("-n", name, "link", "set", "lo", "up")
 
     def _build(self) -> None:
+        remove_stale()
         self._add_netns(self.switch)
         _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
         _ip("-n", self.switch, "link", "set", "br0", "up")
         for i, name in enumerate(self.host_names):
-            netns = f"{PREFIX}{self.run_id}{name}"
+            netns = f"{PREFIX}{self.run_id}-{name}"
             port = f"p{i}"
             self._add_netns(netns)
             _ip("-n", self.switch, "link", "add", port, "type", "veth", "peer", "name", "eth0", "netns", netns)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from netns_hosts import HostNetwork, NetnsError, netns_unavailable, stray_namespaces
+from netns_hosts import PREFIX, HostNetwork, NetnsError, netns_unavailable, remove_stale, stray_namespaces
 
 pytestmark = pytest.mark.e2e
 
@@ -74,3 +74,18 @@ def test_failed_build_leaves_nothing_and_bad_names_are_refused():
     with pytest.raises(ValueError, match="no host 'nope'"):
         with HostNetwork(("robot",)) as ok:
             ok.ip("nope")
+
+
+@needs_netns
+def test_stale_namespaces_of_dead_runs_are_removed_live_ones_kept():
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    with HostNetwork(("robot",)) as live:  # a live run of this process: must survive
+        stale = f"{PREFIX}{dead_pid}-abc123-robot"
+        subprocess.run(["ip", "netns", "add", stale], check=True)
+        try:
+            assert stale in remove_stale()
+            assert stray_namespaces(f"{dead_pid}-abc123") == []
+            assert len(stray_namespaces(live.run_id)) == 2
+        finally:
+            subprocess.run(["ip", "netns", "del", stale], capture_output=True)

@@ -8,6 +8,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 
 import pytest
@@ -105,6 +106,14 @@ def test_bad_flags_are_refused_in_one_line(capsys):
     assert main(["router", "--listen", "127.0.0.1:7447"]) == 2
     err = capsys.readouterr().err
     assert "has no protocol" in err and err.count("\n") == 1, err
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["router", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast"]) == 2
+        err = capsys.readouterr().err
+        assert "cannot start the router" in err and "Address already in use" in err, err
+        assert err.count("\n") == 1 and ".rs:" not in err, err
     # The same validation serves every command's --zenoh-config.
     assert main(["stage", "source", "--zenoh-config", "/nonexistent/z.json5", "--duration", "1"]) == 2
     assert "no such file" in capsys.readouterr().err

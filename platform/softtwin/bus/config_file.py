@@ -20,7 +20,7 @@ SUFFIXES = (".json5", ".json", ".yaml", ".yml")
 
 _PEST = re.compile(r"-->\s*(\d+):(\d+).*?=\s*(.+?)(?: at /\S+\.rs:\d+\.)?\s*$", re.S)
 _SERDE = re.compile(r'msg: "(.*)", location: Some\(Location \{ line: (\d+), column: (\d+) \}\)', re.S)
-_RUST_SOURCE = re.compile(r" at /\S+\.rs:\d+\.?")
+_RUST_SOURCE = re.compile(r" at /\S+\.rs:\d+\.?(?=\]|\s|$)")
 _LEADING_COMMENTS = re.compile(r"^(?:\s+|//[^\n]*|/\*.*?\*/)*", re.S)
 _ENDPOINT = re.compile(r"Endpoints must be of the form [^:]*: (\S*)")
 
@@ -76,8 +76,13 @@ def explain(path: Path, zenoh_text: str) -> str:
     return f"{path}: {_cause(zenoh_text)}"
 
 
+def plain(zenoh_text: str) -> str:
+    """zenoh's error text on one line, without the Rust source locations it appends."""
+    return " ".join(_RUST_SOURCE.sub("", zenoh_text).split())
+
+
 def _cause(message: str) -> str:
-    message = _RUST_SOURCE.sub("", message).strip()
+    message = plain(message)
     endpoint = _ENDPOINT.search(message)
     if endpoint:
         return (f"endpoint {endpoint.group(1)!r} is not <protocol>/<address>; "
@@ -88,7 +93,7 @@ def _cause(message: str) -> str:
         return "unknown value" + message[len("unknown variant"):]
     if message.startswith("invalid type"):
         return "wrong type" + message[len("invalid type"):]
-    return " ".join(message.split())
+    return message
 
 
 def _excerpt(path: Path, line: int) -> str:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import zenoh
 
-from softtwin.bus.config_file import load_zenoh_config
+from softtwin.bus.config_file import load_zenoh_config, plain
 from softtwin.bus.session import BusConfig, BusConfigError
 
 ROUTER_DEFAULT_LISTEN = ("tcp/[::]:7447",)  # zenohd's default
@@ -72,7 +72,7 @@ class Router:
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
-            raise BusConfigError(f"cannot start the router: {' '.join(str(exc).split())}") from None
+            raise BusConfigError(f"cannot start the router: {plain(str(exc))}") from None
         self.zid = str(self.session.zid())
         self._events = self.session.info.declare_transport_events_listener(history=False)
 

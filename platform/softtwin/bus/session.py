@@ -20,7 +20,7 @@ from pathlib import Path
 
 import zenoh
 
-from softtwin.bus.config_file import ZenohConfigFileError, load_zenoh_config
+from softtwin.bus.config_file import ZenohConfigFileError, load_zenoh_config, plain
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
@@ -103,7 +103,7 @@ def open_session(config: BusConfig) -> zenoh.Session:
         raise
     except Exception as exc:
         raise BusConfigError(f"cannot open a Zenoh session ({config.mode or 'mode from the config file'}): "
-                             f"{exc}") from None
+                             f"{plain(str(exc))}") from None
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
