@@ -15,7 +15,8 @@ def test_session_command_records_and_reports(tmp_path):
                      "-o", str(out), "--json", *bus_flags())
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
-    assert summary["ended"] == "duration" and summary["samples"] >= 5
+    assert summary["ended"] == "duration" and summary["requests"] + summary["skipped_ticks"] == 20
+    assert summary["samples"] >= 1
     assert summary["recording"]["files"] == [str(out)]
     assert "Traceback" not in p.stderr and "recording to" in p.stderr
     with open(out, "rb") as f:

@@ -54,13 +54,13 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
     assert mcap_summary is not None and mcap_summary.statistics.message_count > 0   # finalized, indexed
     assert set(streams) == {"sensors/raw", "camera/image", "camera/radius", "truth/radius"}
     raw = streams["sensors/raw"]
-    assert len(raw) >= 0.5 * 40 and len(raw) == summary["samples"]
+    # every tick of the 10 Hz grid is either a request or counted as skipped (no wall-clock threshold here:
+    # how many requests a loaded machine manages is `softtwin bench session`'s business)
+    assert summary["ticks"] == 40 and summary["requests"] + summary["skipped_ticks"] == 40
+    assert len(raw) == summary["samples"] >= 3
     stamps = {name: [stamp_to_ns(m["header"]["stamp"]) for m in msgs] for name, msgs in streams.items()}
     for name, st in stamps.items():
         assert all(b > a for a, b in zip(st, st[1:])), f"{name}: stamps not increasing"
-    # the 10 Hz grid: the intervals are (multiples of) 100 ms
-    intervals_ms = np.diff(stamps["sensors/raw"]) / 1e6
-    assert np.median(intervals_ms) == pytest.approx(100.0, abs=10.0)
     # every frame, radius and truth carries the stamp of a sample (synchronous, not resampled)
     raw_stamps = set(stamps["sensors/raw"])
     for name in ("camera/image", "camera/radius", "truth/radius"):

@@ -69,7 +69,8 @@ def _progress(info: dict) -> None:
 def format_summary(s: dict, files: list[str]) -> str:
     t, c = s["timing"], s["client"]
     lines = [f"softtwin session: {s['profile']} as {s['robot']} from {s['source']}, ended: {s['ended']}",
-             f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"]
+             f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"
+             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)" if s.get("skipped_ticks") else "")]
     if t.get("intervals"):
         lines.append(f"  host stamp jitter: p50 {t['jitter_p50_ms']:.3f} ms, p99 {t['jitter_p99_ms']:.3f} ms, "
                      f"max {t['jitter_max_ms']:.3f} ms")

@@ -281,7 +281,7 @@ class StationSession:
         t0 = time.monotonic() + c.period_s
         hang_at = None if c.emulator_hang_after_s is None else t0 + c.emulator_hang_after_s
         next_progress = t0
-        samples = 0
+        samples = skipped = 0
         k = 0
         while k < n_ticks:
             if should_stop():
@@ -317,14 +317,17 @@ class StationSession:
                 progress({"elapsed_s": k * c.period_s, "duration_s": c.duration_s, "samples": samples,
                           "errors": int(sum(self.client.counters.errors.values())), **last})
             # a tick that overran its period is not made up: skip to the next grid point
-            behind = int((time.monotonic() - t0) / c.period_s) - k
+            behind = min(int((time.monotonic() - t0) / c.period_s) - k, n_ticks - k)
             if behind > 0:
                 k += behind
+                skipped += behind
         if self.emulator is not None:
             self._take_truths(wait_s=0.5)
         if self.worker is not None:
             self._publish_frames(self.worker.finish(), status_counts, last)
-        return self._summary(ended, samples, attempts, status_counts, last)
+        summary = self._summary(ended, samples, attempts, status_counts, last)
+        summary["ticks"], summary["skipped_ticks"] = n_ticks, skipped
+        return summary
 
     def _publish_tick(self, stamped, last: dict) -> None:
         s, stamp_ns = stamped.sample, stamped.stamp_ns
