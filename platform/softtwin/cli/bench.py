@@ -76,6 +76,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     view.add_argument("--viewer-sink", choices=("save", "serve"), default="save",
                       help="live part: the viewer writes an .rrd (default) or feeds a served web viewer")
     view.add_argument("--json", action="store_true")
+    rtr = sub.add_parser("router", help="the hop through softtwin router: latency at a fixed rate and "
+                         "throughput flat out (BLOCK), direct peer to peer vs two clients of a router")
+    rtr.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
+    rtr.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
+    rtr.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
+    rtr.add_argument("--json", action="store_true")
     soak = sub.add_parser("soak", help="robots x 100 Hz through source/ffnn/shape/skin processes, recorded with splits, "
                           "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
                           "one timeline")
@@ -162,6 +168,15 @@ def run(args: argparse.Namespace) -> int:
                                  say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_view_bench(results))
         return 0
+    elif args.bench == "router":
+        from softtwin.bench.router import RouterBenchConfig, format_router_bench, run_router_bench
+        try:
+            cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
+        except ValueError as exc:
+            print(f"softtwin: error: {exc}", file=sys.stderr)
+            return 2
+        results = run_router_bench(cfg)
+        print(json.dumps(results, indent=2) if args.json else format_router_bench(results))
     elif args.bench == "soak":
         from softtwin.bench.gateway import BenchError
         from softtwin.bench.soak import SoakConfig, format_soak, run_soak
