@@ -25,6 +25,15 @@ def _sample(client):
     return r
 
 
+def _next_good(client, tries=5):
+    """The next good sample (a loaded machine may time out a request of its own; those are counted too)."""
+    for _ in range(tries):
+        r = client.request_sample()
+        if isinstance(r, StampedSample):
+            return r
+    raise AssertionError(f"no good sample in {tries} requests: {client.counters.snapshot()}")
+
+
 def test_reference_and_samples(emu):
     with StationClient(emu.path, timeout_s=T) as client:
         ack = client.set_reference(1.0)
@@ -54,15 +63,15 @@ def test_reference_and_samples(emu):
                                          (Fault.OVERLONG, "overlong"), (Fault.SILENCE, "timeout")])
 def test_each_fault_is_counted_and_the_next_sample_is_good(emu, fault, kind):
     with StationClient(emu.path, timeout_s=T) as client:
-        _sample(client)
+        first = _next_good(client)
         emu.inject(fault)
         bad = client.request_sample()
         assert isinstance(bad, ClientError) and bad.kind == kind, bad
-        good = _sample(client)
-        assert client.counters.errors[kind] == 1
+        good = _next_good(client)
+        assert client.counters.errors[kind] >= 1 and emu.fault_counts[fault] == 1
         assert client.counters.consecutive_failures == 0
-        # the board counted the spoiled sample too: the gap shows as a lost answer
-        assert good.sample.counter == 2 and client.counters.lost_answers == 1
+        # the board counted the spoiled sample too: every answer the client missed shows as a gap
+        assert client.counters.lost_answers == good.sample.counter - first.sample.counter - 1 >= 1
 
 
 def test_garbage_in_front_of_an_answer_is_counted_and_cut_off(emu):

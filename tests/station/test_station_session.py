@@ -47,7 +47,8 @@ def _read(path):
 
 
 def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
-    summary, result, path = _run(tmp_path, duration_s=4.0, references=ReferenceConfig(hold_s=(0.5, 1.0), seed=4))
+    refs = ReferenceConfig(low_bar=0.8, high_bar=1.5, hold_s=(0.5, 1.0), seed=4)
+    summary, result, path = _run(tmp_path, duration_s=4.0, references=refs)
     assert summary["ended"] == "duration"
     assert [str(path)] == [str(p) for p in result["files"]]
     streams, mcap_summary = _read(path)
@@ -76,7 +77,6 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
     assert all(b > a for a, b in zip(idx, idx[1:]))
     values = np.array([m["values"] for m in raw])
     assert np.all(np.diff(values[:, 0]) > 0)                        # board time
-    refs = ReferenceConfig(hold_s=(0.5, 1.0), seed=4)
     levels = {ReferenceSequence(refs).at(t) for t in np.arange(0.0, 6.0, 0.05)}
     used = set(np.round(values[:, 4], 3))
     assert used <= levels and len(used) >= 2                        # the board follows the sequence
@@ -88,7 +88,7 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
              for m in streams["camera/radius"] if m["status"] == 0 and stamp_to_ns(m["header"]["stamp"]) in truth]
     assert len(pairs) >= 1
     true_k, cam_k = np.array(pairs).T
-    big = true_k > 0.005
+    big = true_k > 0.004   # radius below 250 mm: the camera's working range (within 2 %)
     assert big.sum() >= 1 and np.all(np.abs(cam_k[big] / true_k[big] - 1) < 0.1)
     assert all(m["source"] == "sim" for m in streams["truth/radius"])
     image = streams["camera/image"][0]
