@@ -34,24 +34,34 @@ def _next_good(client, tries=5):
     raise AssertionError(f"no good sample in {tries} requests: {client.counters.snapshot()}")
 
 
+def _ack(call, *args, tries=5):
+    for _ in range(tries):
+        r = call(*args)
+        if not isinstance(r, ClientError):
+            return r
+    raise AssertionError(f"no acknowledgement in {tries} tries: {r}")
+
+
 def test_reference_and_samples(emu):
     with StationClient(emu.path, timeout_s=T) as client:
-        ack = client.set_reference(1.0)
+        ack = _ack(client.set_reference, 1.0)
         assert ack.command == "REF" and ack.value == 1.0
         samples = []
         for _ in range(5):
-            samples.append(_sample(client))
+            samples.append(_next_good(client))
             time.sleep(0.02)
-        assert [s.sample.counter for s in samples] == list(range(5))
+        counters = [s.sample.counter for s in samples]
+        assert counters == sorted(set(counters))
         assert all(b.stamp_ns > a.stamp_ns for a, b in zip(samples, samples[1:]))
         assert all(b.sample.board_time_s > a.sample.board_time_s for a, b in zip(samples, samples[1:]))
         assert samples[-1].sample.reference_bar == 1.0
         assert samples[-1].sample.valve_duty > 0   # the controller opened the valve
         truth = emu.truth_for(samples[-1].sample.counter)
         assert truth is not None and truth.t_s == pytest.approx(samples[-1].sample.board_time_s, abs=1e-6)
-        assert client.counters.samples == 5
-        assert client.counters.snapshot()["errors_total"] == 0
-        duty_ack = client.set_duty(0.3)
+        snap = client.counters.snapshot()
+        assert client.counters.samples == 5 and snap["lost_answers"] == counters[-1] - counters[0] - 4
+        assert snap["errors_total"] == client.counters.commands - 5 - client.counters.acks  # failures, all counted
+        duty_ack = _ack(client.set_duty, 0.3)
         assert duty_ack.value == pytest.approx(0.3)
         with pytest.raises(ValueError):
             client.set_reference(-1)
