@@ -68,7 +68,10 @@ class Router:
                 conf.insert_json5("scouting/gossip/enabled", "true")
         except Exception as exc:
             raise BusConfigError(f"cannot set up the router: {exc}") from None
-        self._configured = tuple(json.loads(conf.get_json("listen/endpoints")) or ())
+        configured = json.loads(conf.get_json("listen/endpoints")) or ()
+        if isinstance(configured, dict):  # zenoh's mode-dependent default
+            configured = configured.get("router") or ()
+        self._configured = tuple(configured)
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
@@ -83,11 +86,11 @@ class Router:
         self.close()
 
     def locators(self) -> list[str]:
-        """The locators the router listens on, from its admin space."""
+        """The locators the router listens on, from its admin space (else the configured endpoints)."""
         for reply in self.session.get(f"@/{self.zid}/router", timeout=5.0):
             if reply.ok is not None:
                 return list(json.loads(reply.ok.payload.to_string()).get("locators", []))
-        return []
+        return list(self._configured)
 
     def events(self) -> list[RouterEvent]:
         """Joins and leaves since the last call (never blocks)."""
