@@ -227,3 +227,35 @@ def test_footage_markers_drawn_in_pixels(tmp_path):
     rec.flush()
     assert conv.stats.logged["/camera/f1/footage/markers"] == 1
     assert conv.stats.skipped["malformed footage/markers"] == 1
+
+
+def test_curvature_streams_become_series_and_no_fit_is_a_gap(tmp_path):
+    """camera/radius, truth/radius and radius (flex-finger) -> curvature in 1/m; a straight actuator
+    is 0 (a finite number), a failed fit logs nothing."""
+    import numpy as np
+    import rerun as rr
+
+    from softtwin.msgs import CURVATURE, header, zenoh_encoding
+    from softtwin.view.convert import Converter
+
+    reg = SchemaRegistry.default()
+    rec = rr.RecordingStream("test")
+    rec.save(str(tmp_path / "c.rrd"))
+    conv = Converter(rec)
+
+    def put(stream: str, status: int, k_per_mm: float, t: int) -> None:
+        m = dict(reg.defaults(CURVATURE), header=header(t, "base"), source="camera", status=status,
+                 radius_mm=(1 / k_per_mm if status == 0 else 0.0), curvature_per_mm=k_per_mm,
+                 centre_px=np.zeros(0))
+        conv.add_message(f"softtwin/flex1/{stream}", zenoh_encoding(CURVATURE), reg.encode(CURVATURE, m), t, t)
+
+    put("camera/radius", 0, 0.02, 1)
+    put("camera/radius", 2, 0.0, 2)
+    put("camera/radius", 1, 0.0, 3)
+    put("truth/radius", 0, 0.02, 1)
+    put("radius", 0, 0.019, 1)
+    rec.flush()
+    assert conv.stats.logged["/signals/curvature/flex1/camera"] == 2
+    assert conv.stats.logged["/signals/curvature/flex1/truth"] == 1
+    assert conv.stats.logged["/signals/curvature/flex1/model"] == 1
+    assert conv.stats.skipped["camera/radius: no fit (status 1)"] == 1

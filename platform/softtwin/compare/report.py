@@ -142,7 +142,7 @@ def write_plots(result: CompareResult, folder: Path) -> list[str]:
     ax.set_ylabel("error (mm)")
     ax.set_yscale("symlog", linthresh=0.1)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
     ax.set_title("error per marker (box: quartiles, whiskers: 1.5 IQR)")
     fig.tight_layout()
     fig.savefig(folder / PLOTS[1], dpi=110)

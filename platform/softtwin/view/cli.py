@@ -195,7 +195,8 @@ def _run_files(args: argparse.Namespace, server) -> int:
             what = f"robot {args.robot!r}" if args.robot else "softtwin"
             return _fail(f"{', '.join(map(str, args.files))}: no {what} streams in this recording")
         try:
-            rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
+            rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None,
+                              recording_id=timeline.session_metadata().get("session_id") or None)
         except ViewerSinkError as exc:
             return _fail(str(exc))
         t0 = time.perf_counter()

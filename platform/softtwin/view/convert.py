@@ -51,6 +51,7 @@ SPLINE_COLOR = (80, 160, 255)
 FOOTAGE_COLOR = (255, 60, 200)
 MESH_COLOR = (200, 170, 150)
 PAIR_WINDOW = 1000  # unmatched prediction/truth stamps kept for the error series
+CURVATURE_OK, CURVATURE_STRAIGHT = 0, 2  # Curvature.msg STATUS_OK, STATUS_STRAIGHT
 
 
 @dataclass
@@ -127,6 +128,7 @@ class Converter:
             "spline": self._spline, "armature": self._armature, "truth/armature": self._armature,
             "mesh": self._mesh, "mesh/topology": self._topology, "camera/image": self._camera,
             "footage/markers": self._footage, "footage/markers_mm": self._footage_mm,
+            "camera/radius": self._curvature, "truth/radius": self._curvature, "radius": self._curvature,
         }
         self._coords_logged = False
         self._label_cache: dict[str, tuple[tuple, list]] = {}
@@ -322,6 +324,18 @@ class Converter:
                   rr.EncodedImage(contents=data.tobytes() if hasattr(data, "tobytes") else bytes(data),
                                   media_type=media))
 
+    def _curvature(self, robot, infix, stream, msg) -> None:
+        """Curvature in 1/m (finite for a straight actuator, where the radius is infinite); a frame
+        without a fit logs nothing, so the series shows a gap rather than a made-up number."""
+        status = int(msg["status"])
+        if status not in (CURVATURE_OK, CURVATURE_STRAIGHT):
+            self.stats.skipped[f"{stream}: no fit (status {status})"] += 1
+            return
+        source = {"camera/radius": "camera", "truth/radius": "truth", "radius": "model"}[stream]
+        path = f"/signals/curvature/{robot}/{infix}{source}"
+        self._series_names(path, [f"{infix}{source} curvature (1/m)"])
+        self._log(path, rr.Scalars([1000.0 * float(msg["curvature_per_mm"])]))
+
     def _diag(self, robot, infix, stream, msg) -> None:
         stage = stream[len("diag/"):]
         base = f"/signals/diag/{robot}/{stage}"
@@ -331,40 +345,20 @@ class Converter:
             self._log(f"{base}/{name}", rr.Scalars([float(msg[k]) for k in keys]))
 
 
-def session_metadata(timeline) -> dict[str, str]:
-    """The `softtwin.session` metadata record of the recording's first file ({} if none)."""
-    for f in timeline.files:
-        try:
-            for record in f.reader.iter_metadata():
-                if record.name == "softtwin.session":
-                    return dict(record.metadata)
-        except Exception:
-            return {}
-    return {}
-
-
 def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The camera model of the footage when it is known: the virtual actuator's renderer for a
-    session whose source is `sim` (the demo renders with the default camera); None otherwise."""
-    import json
+    """Base-frame mm -> camera pixels with the session's camera model (recorded as an attachment or
+    metadata, or the virtual camera's for a `sim` session); None when the recording has none."""
+    from softtwin.camera.model import CameraModelError, model_from_session
 
     try:
-        pipeline = json.loads(session_metadata(timeline).get("pipeline", "{}"))
-    except ValueError:
+        model = model_from_session(timeline.attachments(), timeline.session_metadata())
+    except (CameraModelError, ValueError):
         return None
-    if not isinstance(pipeline, dict) or pipeline.get("source") != "sim":
+    if model is None:
         return None
-    from softtwin.sim.camera import CameraConfig
-
-    cfg = CameraConfig()
-    r, t = cfg.pose()
 
     def project(points_mm: np.ndarray) -> np.ndarray:
-        c = np.asarray(points_mm, dtype=np.float64) @ r.T + t
-        x, y = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
-        r2 = x * x + y * y
-        k = 1.0 + cfg.k1 * r2 + cfg.k2 * r2 * r2
-        return np.column_stack([cfg.fx * x * k + cfg.cx, cfg.fy * y * k + cfg.cy])
+        return model.base_mm_to_pixels(np.asarray(points_mm, dtype=np.float64))
 
     return project
 
