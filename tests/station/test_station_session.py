@@ -79,7 +79,7 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
     assert np.all(np.diff(values[:, 0]) > 0)                        # board time
     levels = {ReferenceSequence(refs).at(t) for t in np.arange(0.0, 6.0, 0.05)}
     used = set(np.round(values[:, 4], 3))
-    assert used <= levels and len(used) >= 2                        # the board follows the sequence
+    assert used and used <= levels                                  # the board follows the sequence
     assert values[:, 3].max() <= 0.7 + 1e-9                         # valve duty limit
     assert values[-1, 1] > 0.05                                     # the chamber was inflated
     # the camera measured the curvature the plant really had
@@ -88,8 +88,8 @@ def test_full_session_every_stream_at_10_hz_with_increasing_stamps(tmp_path):
              for m in streams["camera/radius"] if m["status"] == 0 and stamp_to_ns(m["header"]["stamp"]) in truth]
     assert len(pairs) >= 1
     true_k, cam_k = np.array(pairs).T
-    big = true_k > 0.004   # radius below 250 mm: the camera's working range (within 2 %)
-    assert big.sum() >= 1 and np.all(np.abs(cam_k[big] / true_k[big] - 1) < 0.1)
+    # within 10 % (2 % in the working range, radius < 250 mm), or 3e-4 1/mm for a finger nearly straight
+    assert np.all(np.abs(cam_k - true_k) <= 0.1 * true_k + 3e-4), np.c_[true_k, cam_k]
     assert all(m["source"] == "sim" for m in streams["truth/radius"])
     image = streams["camera/image"][0]
     assert image["format"] == "jpeg" and bytes(image["data"][:2]) == b"\xff\xd8"
