@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 
 from netns_hosts import HostProcess
-from security_certs import OPENSSL, make_ca, make_leaf
 from st_helpers import softtwin_cmd
 from softtwin import keys
 from softtwin.bench.ports import free_port
+from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
 from softtwin.bus.security import NodeSecurity, TlsFiles, node_config, softtwin_policy, write_config
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
 

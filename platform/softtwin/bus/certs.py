@@ -1,5 +1,6 @@
-"""Test certificates made with the openssl CLI (never committed): a CA, a server certificate for
-127.0.0.1/localhost, and client certificates whose common name is a softtwin role (mTLS)."""
+"""Throwaway certificates for tests and benchmarks, made with the openssl CLI (never committed):
+a CA, a server certificate for 127.0.0.1/localhost, and client certificates whose common name is a
+softtwin role (mTLS). Real deployments make theirs as docs/security/README.md shows."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ OPENSSL = shutil.which("openssl")
 
 
 def _run(*args: str, cwd: Path) -> None:
+    if OPENSSL is None:
+        raise RuntimeError("the openssl command is not installed (apt-get install openssl)")
     done = subprocess.run([OPENSSL, *args], cwd=cwd, capture_output=True, text=True, timeout=60)
     if done.returncode != 0:
         raise RuntimeError(f"openssl {' '.join(args)} failed: {done.stderr.strip()}")

@@ -82,6 +82,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rtr.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
     rtr.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
     rtr.add_argument("--json", action="store_true")
+    sec = sub.add_parser("security", help="through softtwin router: tcp vs tls vs tls + user/password + access "
+                         "control, latency at a fixed rate and throughput flat out (BLOCK)")
+    sec.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
+    sec.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
+    sec.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
+    sec.add_argument("--json", action="store_true")
     soak = sub.add_parser("soak", help="robots x 100 Hz through source/ffnn/shape/skin processes, recorded with splits, "
                           "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
                           "one timeline")
@@ -177,6 +183,19 @@ def run(args: argparse.Namespace) -> int:
             return 2
         results = run_router_bench(cfg)
         print(json.dumps(results, indent=2) if args.json else format_router_bench(results))
+    elif args.bench == "security":
+        from softtwin.bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
+        try:
+            cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
+        except ValueError as exc:
+            print(f"softtwin: error: {exc}", file=sys.stderr)
+            return 2
+        try:
+            results = run_security_bench(cfg)
+        except RuntimeError as exc:
+            print(f"softtwin: error: {exc}", file=sys.stderr)
+            return 1
+        print(json.dumps(results, indent=2) if args.json else format_security_bench(results))
     elif args.bench == "soak":
         from softtwin.bench.gateway import BenchError
         from softtwin.bench.soak import SoakConfig, format_soak, run_soak
