@@ -127,14 +127,17 @@ def test_tls_client_with_the_ca_joins_one_with_a_wrong_or_no_ca_is_refused(dep):
 def test_a_softtwin_command_without_credentials_or_a_wrong_password_is_refused_clearly(dep, tmp_path):
     cases = {"nothing": dict(user=None, password=None), "wrong": dict(user="recorder", password="not-it"),
              "unknown": dict(user="intruder", password="whatever")}
-    for case, creds in cases.items():
+    procs = {}
+    for case, creds in cases.items():  # in parallel: each start imports softtwin (seconds on a loaded machine)
         conf = dep.client_file(f"bad-{case}", **creds)
-        out = tmp_path / f"{case}.mcap"
-        done = subprocess.run(softtwin_cmd("record", "-o", str(out), "--zenoh-config", str(conf)),
-                              capture_output=True, text=True, timeout=60)
-        assert done.returncode != 0, f"{case}: recorded without being let in"
-        assert "Traceback" not in done.stderr
-        assert "cannot open a Zenoh session" in done.stderr, done.stderr
+        procs[case] = subprocess.Popen(softtwin_cmd("record", "-o", str(tmp_path / f"{case}.mcap"),
+                                                    "--zenoh-config", str(conf)),
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for case, proc in procs.items():
+        _, err = proc.communicate(timeout=90)
+        assert proc.returncode != 0, f"{case}: recorded without being let in"
+        assert "Traceback" not in err
+        assert "cannot open a Zenoh session" in err, err
         assert not list(tmp_path.glob(f"{case}*")), f"{case}: left a file"
     good = dep.session("recorder")
     good.close()
