@@ -32,12 +32,19 @@ def test_frames_in_order_with_their_radius():
 
 
 def test_without_a_model_frames_pass_without_radius_and_a_full_queue_drops():
-    w = CameraWorker(WorkerSpec(render=False), max_pending=1)
+    import os
+    import signal
+
+    w = CameraWorker(WorkerSpec(render=False), max_pending=2)
     try:
         assert w.camera_model_json is None
-        accepted = [w.submit(5 + i, jpeg=b"\xff\xd8frame") for i in range(5)]
-        assert accepted[0] and w.dropped == accepted.count(False) >= 1
-        assert w.finish(30.0)[0] == (5, b"\xff\xd8frame", None)
+        os.kill(w.pid, signal.SIGSTOP)          # a worker that has fallen behind
+        try:
+            accepted = [w.submit(5 + i, jpeg=b"\xff\xd8frame") for i in range(5)]
+        finally:
+            os.kill(w.pid, signal.SIGCONT)
+        assert accepted == [True, True, False, False, False] and w.dropped == 3
+        assert w.finish(30.0) == [(5, b"\xff\xd8frame", None), (6, b"\xff\xd8frame", None)]
     finally:
         w.close()
     with pytest.raises(ValueError):

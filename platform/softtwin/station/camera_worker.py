@@ -112,6 +112,10 @@ class CameraWorker:
         self._reader.start()
 
     @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    @property
     def pending(self) -> int:
         return self.submitted - self.completed - self.failed
 
