@@ -208,3 +208,28 @@ def test_access_control_only_allowed_publishers_reach_the_pipeline_and_readers_s
     for stream in ("spline", "armature", "diag/shape"):
         assert topics.get(keys.data_key("f1", stream)), f"the recorder missed {stream}: {sorted(topics)}"
     assert json.dumps(sorted(topics))  # every recorded topic is a plain string key
+
+
+def test_latched_state_reaches_a_recorder_started_later_through_the_policy(dep, tmp_path):
+    """The skin stage's latched mesh topology answers the recorder's start-up query: the query may
+    reach a publisher and its reply comes back, under default deny."""
+    skin = HostProcess(subprocess.Popen(
+        softtwin_cmd("stage", "skin", "--robot", "f1", "--mesh-vertices", "2000",
+                     "--zenoh-config", str(dep.client_file("skin"))),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), "skin")
+    out = tmp_path / "late.mcap"
+    try:
+        skin.wait_line("err", "Ctrl-C to stop", timeout=60)
+        time.sleep(SETTLE_S)
+        rec = HostProcess(subprocess.Popen(
+            softtwin_cmd("record", "-o", str(out), "--zenoh-config", str(dep.client_file("recorder"))),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), "record")
+        rec.wait_line("err", "Ctrl-C to stop", timeout=60)
+        time.sleep(SETTLE_S)
+        rec.stop()
+    finally:
+        skin.stop()
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
+    assert keys.data_key("f1", "mesh/topology") in topics, topics
