@@ -135,3 +135,17 @@ def test_router_with_a_missing_certificate_is_one_clear_error(tmp_path, files):
     assert done.returncode != 0
     assert "Traceback" not in done.stderr
     assert done.stderr.startswith("softtwin: error:") and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_bench_security_runs_every_case_and_loses_nothing():
+    from softtwin.bench.security import CASES, SecurityBenchConfig, format_security_bench, run_security_bench
+    with pytest.raises(ValueError, match="must be > 0"):
+        SecurityBenchConfig(seconds=0)
+    with pytest.raises(ValueError, match="--payload"):
+        SecurityBenchConfig(payload_bytes=4)
+    result = run_security_bench(SecurityBenchConfig(seconds=0.3, rate_hz=200))
+    for case in CASES:
+        lat, thr = result[case]["latency"], result[case]["throughput"]
+        assert lat["received"] == lat["sent"] == 60, (case, lat)
+        assert thr["received"] == thr["sent"] > 0, (case, thr)
+    assert "tls+auth+acl" in format_security_bench(result)
