@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from softtwin import keys
-from softtwin.bench.soak import SoakConfig, cpu_by_kind
+from softtwin.bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
 from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth
 
 
@@ -99,6 +99,8 @@ def test_soak_config_validates():
         SoakConfig(robots=0)
     with pytest.raises(ValueError, match="warmup"):
         SoakConfig(warmup_s=-5)
+    with pytest.raises(ValueError, match="min_available_mib"):
+        SoakConfig(min_available_mib=-1)
     assert SoakConfig().effective_window_s == 300.0
     assert SoakConfig(minutes=1, warmup_s=0).effective_window_s == 20.0
 
@@ -106,3 +108,14 @@ def test_soak_config_validates():
 def test_cpu_by_kind_sums_cores_per_kind():
     cpu = {"r1/ffnn": [1.0, 3.0], "r2/ffnn": [0.0, 1.0], "recorder": [5.0, 6.0], "gone": [1.0, float("nan")]}
     assert cpu_by_kind([0.0, 2.0], cpu) == {"ffnn": 1.5, "recorder": 0.5}
+
+
+def test_proc_readings_of_this_process_and_of_a_gone_one():
+    import os
+    import subprocess
+
+    assert rss_kib(os.getpid()) > 0
+    assert 0 < available_mib() < float("inf")
+    p = subprocess.Popen(["true"])
+    p.wait()
+    assert rss_kib(p.pid) is None

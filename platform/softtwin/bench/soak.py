@@ -47,6 +47,7 @@ class SoakConfig:
     mesh_rate_hz: float = 10.0
     profile: str = "bellows-finger"
     startup_timeout_s: float = 180.0
+    min_available_mib: float = 3072.0
     train_samples: int = 300
 
     def __post_init__(self) -> None:
@@ -56,6 +57,8 @@ class SoakConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if not 1 <= self.robots <= 50:
             raise ValueError(f"robots must be 1..50, got {self.robots}")
+        if self.min_available_mib < 0:
+            raise ValueError(f"min_available_mib must not be negative, got {self.min_available_mib}")
         if self.warmup_s < 0:
             raise ValueError(f"warmup_s must not be negative, got {self.warmup_s}")
 
@@ -97,7 +100,7 @@ class _Recorder:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
-            out, _ = self.proc.communicate(timeout=120)
+            out, _ = self.proc.communicate(timeout=600)  # a recorder behind drains its queue first
         except subprocess.TimeoutExpired:
             self.proc.kill()
             out, _ = self.proc.communicate()
@@ -116,6 +119,17 @@ def rss_kib(pid: int) -> int | None:
     except OSError:
         return None
     return None
+
+
+def available_mib() -> float:
+    """MemAvailable of the machine in MiB (inf when /proc/meminfo cannot be read)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return float("inf")
 
 
 def _cpu_s(pid: int) -> float:
@@ -328,6 +342,11 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
                     if len(sampler.t_s) % max(1, round(60 / cfg.rss_period_s)) == 0:
                         say(f"  {sampler.t_s[-1]:.0f} s: MQTT {sum(sampler.mqtt.values())} poses, load "
                             f"{sampler.loads[-1]:.1f}, recorder RSS {sampler.rss['recorder'][-1] / 1024:.0f} MiB")
+                if available_mib() < cfg.min_available_mib:  # a recorder far behind would take the machine down
+                    result["stopped_early"] = (f"after {now - sampler.t0:.0f} s: the machine's available memory "
+                                               f"fell below {cfg.min_available_mib:.0f} MiB")
+                    say(f"stopping early: {result['stopped_early']}")
+                    break
                 if now - sampler.t0 >= total_s:
                     break
                 time.sleep(min(0.5, max(0.0, next_t - now)))
@@ -399,6 +418,7 @@ def _ok(flag: bool) -> str:
 def format_soak(r: dict) -> str:
     c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
     w = r["memory_worst"]
+    early = [f"  STOPPED EARLY {r['stopped_early']}"] if r.get("stopped_early") else []
     lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, source/ffnn/shape/skin processes, "
              f"recorder split every {c['split_minutes']:g} min, gateway -> mosquitto, {c['minutes']:g} min "
              f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
@@ -421,6 +441,7 @@ def format_soak(r: dict) -> str:
              f"{_ok(bool(tl.get('count_matches')) and bool(tl.get('monotonic')))}  (stated "
              f"{tl.get('messages_stated')}, {tl.get('time_backwards')} steps back in time, "
              f"{tl.get('latched_repeats')} latched repeats emitted once, {tl.get('duration_s', 0):.0f} s)"]
+    lines[1:1] = early
     for f in r["splits"]:
         lines.append(f"    {Path(f['path']).name}: {f['messages_read']} messages, {f['size_mb']:.1f} MB, "
                      f"{_ok(f['readable'])}")

@@ -1,0 +1,75 @@
+"""`softtwin bench soak` for ~20 s with 2 robots and a split every 5 s: the mechanics of the long soak.
+
+Real processes (source, ffnn, shape, skin per robot, recorder, gateway, mosquitto), no multicast,
+free loopback ports. Checked: every split readable by the reference reader and `softtwin info`, the
+session one timeline, no drop anywhere, RSS samples of every process. No timing thresholds.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from st_helpers import run_softtwin
+
+pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("/usr/sbin/mosquitto").exists(),
+                                reason="needs mosquitto (apt-get install mosquitto)")
+
+
+def test_short_soak_splits_timeline_no_drops(tmp_path):
+    work = tmp_path / "soak"
+    p = run_softtwin("bench", "soak", "--minutes", str(20 / 60), "--robots", "2", "--split-minutes", str(5 / 60),
+                     "--rss-period", "1", "--warmup", "2", "--keep", str(work), "--json", timeout=400)
+    assert p.returncode == 0, p.stderr[-2000:]
+    r = json.loads(p.stdout)
+
+    splits = r["splits"]
+    assert len(splits) >= 4, [s["path"] for s in splits]  # 20 s + start-up at 5 s per split
+    for s in splits:
+        assert s["readable"], s
+        assert s["info_ok"] and s["info_messages"] == s["messages_read"] == s["messages_stated"], s
+    on_disk = sorted(work.glob("soak-[0-9][0-9][0-9][0-9].mcap"))
+    assert [Path(s["path"]) for s in splits] == on_disk
+    assert not list(work.glob("*.active"))
+
+    tl = r["timeline"]
+    assert tl["files"] == len(splits)
+    assert tl["count_matches"] and tl["monotonic"], tl
+    assert tl["messages_replayed"] == tl["messages_stated"] - tl["latched_repeats"]
+    assert tl["messages_stated"] == sum(s["messages_read"] for s in splits)
+    assert r["session_info"]["message_count"] == tl["messages_stated"]
+
+    d = r["drops"]
+    assert d["total"] == 0, json.dumps({k: v for k, v in d.items() if k != "per_robot"})
+    assert d["sequence_gaps"] == 0 and d["recorder_dropped"] == 0 and d["mqtt_lost"] == 0
+    assert len(d["per_robot"]) == 2
+    for row in d["per_robot"].values():
+        assert row["source"]["out"] > 0 and row["skin"]["out"] > 0
+        assert row["gateway"]["mqtt_received"] == row["gateway"]["sent"] == row["shape"]["out"]
+        assert row["source"]["recorded"] >= row["source"]["out"]
+
+    mem = r["memory"]
+    expected = {f"{robot}/{kind}" for robot in d["per_robot"] for kind in ("source", "ffnn", "shape", "skin")}
+    assert expected | {"recorder", "gateway", "mosquitto", "bench"} == set(mem)
+    for label, m in mem.items():
+        assert m["samples"] == r["memory_samples"] >= 15, (label, m)
+        assert m["first_mib"] > 0 and m["last_mib"] > 0, (label, m)
+    logs = {p.name for p in (work / "logs").glob("*.log")}
+    assert {"recorder.log", *(f"{label.replace('/', '_')}.log" for label in expected)} == logs
+
+
+def test_soak_bad_arguments_are_one_line_errors(tmp_path):
+    p = run_softtwin("bench", "soak", "--minutes", "0", timeout=60)
+    assert p.returncode == 2 and "minutes must be positive" in p.stderr and "Traceback" not in p.stderr
+    p = run_softtwin("bench", "soak", "--robots", "0", timeout=60)
+    assert p.returncode == 2 and "robots must be 1..50" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_soak_with_a_model_that_is_not_onnx_fails_cleanly(tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not an onnx model")
+    p = run_softtwin("bench", "soak", "--minutes", "0.1", "--robots", "1", "--model", str(bad), timeout=300)
+    assert p.returncode == 2, p.stderr[-1000:]
+    assert "softtwin: error:" in p.stderr and "ffnn" in p.stderr and "Traceback" not in p.stderr
