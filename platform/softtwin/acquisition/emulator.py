@@ -42,20 +42,17 @@ import enum
 import logging
 import os
 import select
-import shutil
-import tempfile
 import threading
 import time
-import tty
 from collections import Counter, deque
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from softtwin.acquisition.board_protocol import BoardProtocol, Reason
+from softtwin.acquisition.pty_link import PtyLink
 
 log = logging.getLogger(__name__)
 
@@ -144,13 +141,8 @@ class BoardEmulator:
         self.actuator = actuator
         self.on_setpoint = on_setpoint
         self._rng = np.random.default_rng(seed)
-        self._tmpdir: str | None = None
-        if link is None:
-            self._tmpdir = tempfile.mkdtemp(prefix="softtwin-board-")
-            link = Path(self._tmpdir) / "board"
-        self.link = Path(link)
-        if os.path.lexists(self.link) and not os.path.islink(self.link):
-            raise ValueError(f"{self.link} exists and is not a symlink; refusing to replace it")
+        self._pty = PtyLink(link, prefix="softtwin-board-", name="board")
+        self.link = self._pty.link
         self.sent: deque[SentFrame] = deque(maxlen=history)
         self.requests = 0
         self.fault_counts: Counter[Fault] = Counter()
@@ -158,13 +150,11 @@ class BoardEmulator:
         self.angle_deg: int | None = None
         self.pressure_setpoint: int | None = None
         self.commands: list[str] = []
-        self.device: str | None = None  # the current /dev/pts/N
         self._counts_failed = False
         self._lock = threading.Lock()
         self._queued: deque[Fault] = deque()
         self._control: deque[tuple[str, float, threading.Event]] = deque()
         self._master: int | None = None
-        self._slave: int | None = None
         self._replug_at: float | None = None
         self._cmd = bytearray()
         self._in_cmd = False
@@ -184,7 +174,12 @@ class BoardEmulator:
     @property
     def path(self) -> str:
         """The stable path to open (a symlink to the current pty slave)."""
-        return str(self.link)
+        return self._pty.path
+
+    @property
+    def device(self) -> str | None:
+        """The /dev/pts/N behind `path` (the last one while unplugged)."""
+        return self._pty.device
 
     @property
     def plugged(self) -> bool:
@@ -212,9 +207,7 @@ class BoardEmulator:
             except OSError:
                 pass
         self._wake_r = self._wake_w = -1
-        if self._tmpdir:
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
-            self._tmpdir = None
+        self._pty.close()
 
     def __enter__(self) -> BoardEmulator:
         return self.start()
@@ -262,34 +255,15 @@ class BoardEmulator:
 
     # --- pty ---------------------------------------------------------------------------------------
     def _plug(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no CR/LF translation, whoever opens it
-        self._master, self._slave = master, slave  # we keep the slave open so the master never sees EIO
-        self.device = os.ttyname(slave)
-        self.link.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
-        os.symlink(self.device, tmp)
-        os.replace(tmp, self.link)
+        self._master = self._pty.plug()
         self._replug_at = None
         self._cmd.clear()
         self._in_cmd = False
         log.debug("board emulator on %s -> %s", self.link, self.device)
 
     def _unplug_now(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
-        try:
-            if os.path.islink(self.link):
-                os.unlink(self.link)
-        except OSError:
-            pass
+        self._master = None
+        self._pty.unplug()
 
     def _serve(self) -> None:
         while not self._stop.is_set():

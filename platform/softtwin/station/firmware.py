@@ -35,19 +35,16 @@ import logging
 import math
 import os
 import select
-import shutil
 import sys
-import tempfile
 import threading
 import time
-import tty
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from softtwin.acquisition.pty_link import PtyLink
 from softtwin.station import protocol as proto
 from softtwin.station.filters import LowPass, LowPassConfig, PIConfig, PIController
 from softtwin.station.plant import Plant, PlantConfig, PlantState
@@ -176,14 +173,8 @@ class StationEmulator:
         self.batch_s = batch_s
         self.on_sample = on_sample
         self._rng = np.random.default_rng(seed)
-        self._tmpdir: str | None = None
-        if link is None:
-            self._tmpdir = tempfile.mkdtemp(prefix="softtwin-station-")
-            link = Path(self._tmpdir) / "station"
-        self.link = Path(link)
-        if os.path.lexists(self.link) and not os.path.islink(self.link):
-            raise ValueError(f"{self.link} exists and is not a symlink; refusing to replace it")
-        self.device: str | None = None
+        self._pty = PtyLink(link, prefix="softtwin-station-", name="station")
+        self.link = self._pty.link
         self.requests = 0
         self.fault_counts: Counter[Fault] = Counter()
         self.ignored_lines = 0
@@ -195,7 +186,6 @@ class StationEmulator:
         self._answering = True
         self._splitter = proto.LineSplitter()
         self._master: int | None = None
-        self._slave: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
@@ -203,21 +193,17 @@ class StationEmulator:
     # --- life cycle --------------------------------------------------------------------------------
     @property
     def path(self) -> str:
-        return str(self.link)
+        return self._pty.path
+
+    @property
+    def device(self) -> str | None:
+        """The current /dev/pts/N behind `path`."""
+        return self._pty.device
 
     def start(self) -> StationEmulator:
         if self._thread is not None:
             return self
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self._master, self._slave = master, slave
-        self.device = os.ttyname(slave)
-        self.link.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
-        if os.path.lexists(tmp):
-            os.unlink(tmp)
-        os.symlink(self.device, tmp)
-        os.replace(tmp, self.link)
+        self._master = self._pty.plug()
         self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._serve, name="station-emulator", daemon=True)
         self._thread.start()
@@ -228,21 +214,8 @@ class StationEmulator:
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
-        try:
-            if os.path.islink(self.link):
-                os.unlink(self.link)
-        except OSError:
-            pass
-        if self._tmpdir:
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
-            self._tmpdir = None
+        self._master = None
+        self._pty.close()
 
     def __enter__(self) -> StationEmulator:
         return self.start()
