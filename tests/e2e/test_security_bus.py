@@ -233,3 +233,54 @@ def test_latched_state_reaches_a_recorder_started_later_through_the_policy(dep, 
     with open(out, "rb") as f:
         topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
     assert keys.data_key("f1", "mesh/topology") in topics, topics
+
+
+MOSQUITTO = Path("/usr/sbin/mosquitto")
+
+
+@pytest.mark.skipif(not MOSQUITTO.exists(), reason="needs Debian's mosquitto")
+def test_the_real_gateway_under_its_identity_forwards_armatures_and_nothing_denied_reaches_it(dep, tmp_path):
+    port = free_port()
+    conf = tmp_path / "mosquitto.conf"
+    conf.write_text(f"user root\npersistence false\nallow_anonymous true\nlistener {port} 127.0.0.1\n")
+    broker = subprocess.Popen([str(MOSQUITTO), "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    registry = SchemaRegistry.default()
+    armature = keys.data_key("f1", "armature")
+    sessions = {name: dep.session(name) for name in ("shape", "robot")}
+    gw = HostProcess(subprocess.Popen(
+        softtwin_cmd("gateway", "--broker", f"mqtt://127.0.0.1:{port}", "--robot", "f1", "--rig-vertices", "2000",
+                     "--zenoh-config", str(dep.client_file("gateway"))),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), "gateway")
+    n = 15
+    try:
+        gw.wait_line("err", "Ctrl-C to stop", timeout=60)
+        allowed = StreamPublisher(sessions["shape"], armature, keys.stream("armature").type_name, registry)
+        assert _wait(lambda: allowed.matched, 60), "the shape identity never matched the gateway"
+        intruder = sessions["robot"].declare_publisher(armature, encoding="application/cdr;" + keys.stream("armature").type_name)
+        time.sleep(SETTLE_S)
+        for i in range(n):
+            allowed.put(_armature_msg(i))
+            intruder.put(b"robot-armature")
+            time.sleep(0.03)
+        time.sleep(SETTLE_S)
+    finally:
+        summary = gw.stop()
+        for s in sessions.values():
+            s.close()
+        broker.kill()
+        broker.wait(timeout=10)
+    assert summary["robots"]["f1"]["in"] == n, summary       # only the shape identity's armatures arrived
+    assert summary["robots"]["f1"]["undecodable"] == 0, summary
+
+
+def _armature_msg(i: int) -> dict:
+    """A valid armature of the bellows finger, every bone rotated a little more each time."""
+    import numpy as np
+    from softtwin.msgs import header
+    from softtwin.pipeline.cores import armature_message
+    from softtwin.profiles import load_profile
+    profile = load_profile("bellows-finger")
+    n = len(profile.bone_names)
+    angle = 0.01 * i
+    q = np.tile([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)], (n, 1))
+    return armature_message(header(time.time_ns(), "base"), profile, np.zeros((n, 3)), q)
