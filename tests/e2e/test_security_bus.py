@@ -15,16 +15,22 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
 from netns_hosts import HostProcess
-from st_helpers import softtwin_cmd
 from softtwin import keys
 from softtwin.bench.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.bus.security import NodeSecurity, TlsFiles, node_config, softtwin_policy, write_config, write_dictionary
+from softtwin.bus.security import (
+    NodeSecurity,
+    TlsFiles,
+    node_config,
+    softtwin_policy,
+    write_config,
+    write_dictionary,
+)
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
 from softtwin.msgs import SchemaRegistry
+from st_helpers import softtwin_cmd
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(OPENSSL is None, reason="needs the openssl CLI")]
 ROLES = ("robot", "recorder", "gateway", "ffnn", "shape", "skin")
@@ -125,8 +131,8 @@ def test_tls_client_with_the_ca_joins_one_with_a_wrong_or_no_ca_is_refused(dep):
 
 
 def test_a_softtwin_command_without_credentials_or_a_wrong_password_is_refused_clearly(dep, tmp_path):
-    cases = {"nothing": dict(user=None, password=None), "wrong": dict(user="recorder", password="not-it"),
-             "unknown": dict(user="intruder", password="whatever")}
+    cases = {"nothing": {"user": None, "password": None}, "wrong": {"user": "recorder", "password": "not-it"},
+             "unknown": {"user": "intruder", "password": "whatever"}}
     procs = {}
     for case, creds in cases.items():  # in parallel: each start imports softtwin (seconds on a loaded machine)
         conf = dep.client_file(f"bad-{case}", **creds)

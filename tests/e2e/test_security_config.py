@@ -10,13 +10,23 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
-from st_helpers import softtwin_cmd
 from softtwin.bench.ports import free_port
 from softtwin.bus.config_file import load_zenoh_config
-from softtwin.bus.security import (NodeSecurity, Policy, Role, SecurityConfigError, TlsFiles, access_control_section,
-                                   node_config, softtwin_policy, stream_pattern, tls_section, write_config,
-                                   write_dictionary)
+from softtwin.bus.security import (
+    NodeSecurity,
+    Policy,
+    Role,
+    SecurityConfigError,
+    TlsFiles,
+    access_control_section,
+    node_config,
+    softtwin_policy,
+    stream_pattern,
+    tls_section,
+    write_config,
+    write_dictionary,
+)
+from st_helpers import softtwin_cmd
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "security"
 
@@ -130,7 +140,7 @@ def test_router_with_a_missing_certificate_is_one_clear_error(tmp_path, files):
                                     tls=TlsFiles(files["ca.pem"], files["cert.pem"], files["key.pem"])))
     conf["transport"]["link"]["tls"]["listen_certificate"] = str(tmp_path / "gone.pem")
     path = write_config(tmp_path / "router.json5", conf)
-    done = subprocess.run(softtwin_cmd("router", "--zenoh-config", str(path)), capture_output=True, text=True,
+    done = subprocess.run(softtwin_cmd("router", "--zenoh-config", str(path)), check=False, capture_output=True, text=True,
                           timeout=60)
     assert done.returncode != 0
     assert "Traceback" not in done.stderr
@@ -138,7 +148,12 @@ def test_router_with_a_missing_certificate_is_one_clear_error(tmp_path, files):
 
 
 def test_bench_security_runs_every_case_and_loses_nothing():
-    from softtwin.bench.security import CASES, SecurityBenchConfig, format_security_bench, run_security_bench
+    from softtwin.bench.security import (
+        CASES,
+        SecurityBenchConfig,
+        format_security_bench,
+        run_security_bench,
+    )
     with pytest.raises(ValueError, match="must be > 0"):
         SecurityBenchConfig(seconds=0)
     with pytest.raises(ValueError, match="--payload"):

@@ -12,14 +12,19 @@ import time
 from pathlib import Path
 
 import pytest
-
 from netns_hosts import HostProcess
-from st_helpers import softtwin_cmd
 from softtwin import keys
 from softtwin.bench.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
-from softtwin.bus.security import NodeSecurity, TlsFiles, node_config, softtwin_policy, write_config
+from softtwin.bus.security import (
+    NodeSecurity,
+    TlsFiles,
+    node_config,
+    softtwin_policy,
+    write_config,
+)
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
+from st_helpers import softtwin_cmd
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(OPENSSL is None, reason="needs the openssl CLI")]
 

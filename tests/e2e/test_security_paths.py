@@ -15,12 +15,11 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-
 from netns_hosts import HostProcess
-from st_helpers import softtwin_cmd
 from softtwin import keys
 from softtwin.bench.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
+from st_helpers import softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 
@@ -132,6 +131,7 @@ def test_output_path_with_dotdot_is_the_path_the_os_resolves_and_absolute_paths_
     created = {p.relative_to(tmp_path) for p in tree(tmp_path) - before}
     assert created == {Path("work/rel.mcap"), Path("abs.mcap")}, created
     missing = subprocess.run(softtwin_cmd("record", "-o", str(tmp_path / "no" / "such" / "x.mcap"), "--no-multicast",
-                                          "--duration", "0.5"), capture_output=True, text=True, timeout=60)
+                                          "--duration", "0.5"), check=False, capture_output=True, text=True,
+                             timeout=60)
     assert missing.returncode == 0 and "Traceback" not in missing.stderr, missing.stderr
     assert (tmp_path / "no" / "such" / "x.mcap").is_file()  # missing folders are made, as documented

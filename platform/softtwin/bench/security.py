@@ -26,7 +26,14 @@ import zenoh
 from softtwin import keys
 from softtwin.bench.ports import free_port
 from softtwin.bus.certs import make_ca, make_leaf
-from softtwin.bus.security import NodeSecurity, TlsFiles, node_config, softtwin_policy, write_config, write_dictionary
+from softtwin.bus.security import (
+    NodeSecurity,
+    TlsFiles,
+    node_config,
+    softtwin_policy,
+    write_config,
+    write_dictionary,
+)
 from softtwin.bus.session import BusConfig, open_session
 
 CASES = ("tcp", "tls", "tls+auth+acl")
@@ -153,8 +160,8 @@ def run_security_bench(cfg: SecurityBenchConfig) -> dict:
 
 def format_security_bench(r: dict) -> str:
     c = r["config"]
-    lines = [f"through softtwin router, {c['payload_bytes']} B at {c['rate_hz']:.0f} Hz for {c['seconds']} s, "
-             "then 64 B flat out (BLOCK):"]
+    lines = [(f"through softtwin router, {c['payload_bytes']} B at {c['rate_hz']:.0f} Hz for {c['seconds']} s, "
+              "then 64 B flat out (BLOCK):")]
     for name in CASES:
         lat, thr = r[name]["latency"], r[name]["throughput"]
         p50 = "n/a" if lat["p50_us"] is None else f"{lat['p50_us']:.0f}"

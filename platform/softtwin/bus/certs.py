@@ -15,7 +15,7 @@ OPENSSL = shutil.which("openssl")
 def _run(*args: str, cwd: Path) -> None:
     if OPENSSL is None:
         raise RuntimeError("the openssl command is not installed (apt-get install openssl)")
-    done = subprocess.run([OPENSSL, *args], cwd=cwd, capture_output=True, text=True, timeout=60)
+    done = subprocess.run([OPENSSL, *args], cwd=cwd, check=False, capture_output=True, text=True, timeout=60)
     if done.returncode != 0:
         raise RuntimeError(f"openssl {' '.join(args)} failed: {done.stderr.strip()}")
 
