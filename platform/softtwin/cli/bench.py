@@ -196,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"softtwin: error: {exc}", file=sys.stderr)
             return 1
         print(json.dumps(results, indent=2) if args.json else format_security_bench(results))
+        return 0
     elif args.bench == "soak":
         from softtwin.bench.gateway import BenchError
         from softtwin.bench.soak import SoakConfig, format_soak, run_soak
