@@ -114,6 +114,14 @@ def test_garbage_is_refused_clearly(files, make, message):
         make(files)
 
 
+def test_roles_are_found_by_name():
+    policy = softtwin_policy()
+    assert policy.role("gateway").subscribe == ("softtwin/*/armature", "softtwin/*/diag/gateway")
+    assert policy.role("robot").usernames == ("robot",)
+    with pytest.raises(SecurityConfigError, match="no role 'headset'"):
+        policy.role("headset")
+
+
 def test_stream_patterns_come_from_the_key_table():
     assert stream_pattern("armature") == "softtwin/*/armature"
     assert stream_pattern("sensors/**", "f1") == "softtwin/f1/sensors/**"

@@ -21,7 +21,7 @@ import json
 import os
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from softtwin import keys
@@ -219,7 +219,6 @@ class NodeSecurity:
     password: str | None = None
     dictionary_file: Path | None = None
     policy: Policy | None = None
-    extra: Mapping[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -259,8 +258,6 @@ def node_config(node: NodeSecurity) -> dict:
         conf["transport"] = transport
     if node.policy is not None:
         conf["access_control"] = access_control_section(node.policy)
-    for key, value in node.extra.items():
-        conf[key] = value
     return conf
 
 
