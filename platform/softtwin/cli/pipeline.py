@@ -119,6 +119,20 @@ def _serve(pipeline: Pipeline, duration: float | None, replay_player=None) -> No
         replay_player.stop()
 
 
+def _drain(pipeline: Pipeline, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
+    """Let the stages finish what is in flight (a frame queued for the footage stage, the last
+    sample of a replay): wait until no node has received anything for `quiet_s`, at most `limit_s`."""
+    end = time.monotonic() + limit_s
+    last, since = None, time.monotonic()
+    while time.monotonic() < end:
+        now_in = tuple((n.counters.in_count, n.counters.out_count) for n in pipeline.nodes)
+        if now_in != last:
+            last, since = now_in, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.05)
+
+
 def _replay_source(session, source: str, robot: str):
     from softtwin.replay.player import Player, ReplayConfig
     from softtwin.replay.timeline import Timeline
@@ -158,13 +172,16 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
         return fail(f"cannot start {what}: {exc}")
     print(banner(profile, robot, config), file=sys.stderr)
     _serve(pipeline, args.duration, player)
+    source, camera = pipeline.source, pipeline.camera_source
+    pipeline.stop_source()  # its thread has ended: its counts are final
+    _drain(pipeline)
     # a core's own outcome counts (the arc stage: ok, straight, no_fit, degenerate, rejected) beside the node's
     summary = {n.spec.name: {**n.counters.run_summary(),
                              **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
-    if pipeline.source is not None:
-        summary["source"] = getattr(pipeline.source, "summary", pipeline.source.counters.run_summary)()
-    if pipeline.camera_source is not None:
-        summary["camera"] = pipeline.camera_source.summary()
+    if source is not None:
+        summary["source"] = getattr(source, "summary", source.counters.run_summary)()
+    if camera is not None:
+        summary["camera"] = camera.summary()
     pipeline.close()
     session.close()
     print(json.dumps(summary))
