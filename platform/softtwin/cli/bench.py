@@ -183,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         results = run_router_bench(cfg)
         print(json.dumps(results, indent=2) if args.json else format_router_bench(results))
+        return 0
     elif args.bench == "security":
         from softtwin.bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
         try:
