@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from softtwin.bus.config_file import ZenohConfigFileError, load_zenoh_config, pl
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
+HLC_MAX_DELTA_MS = "10000"  # accept source clocks up to 10 s ahead (measured: tests/e2e/test_faults_clock_offset.py)
 _ENDPOINT_PROTOCOLS = ("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/", "ws/")
 
 
@@ -97,6 +99,9 @@ def _insert(conf: zenoh.Config, key: str, value: object) -> None:
 
 
 def open_session(config: BusConfig) -> zenoh.Session:
+    # Zenoh's HLC replaces timestamps more than UHLC_MAX_DELTA_MS ahead of this host's clock by its own
+    # (500 ms by default, read once per process): a source whose clock is 2 s ahead would lose its stamps.
+    os.environ.setdefault("UHLC_MAX_DELTA_MS", HLC_MAX_DELTA_MS)
     try:
         return zenoh.open(config.to_zenoh())
     except BusConfigError:

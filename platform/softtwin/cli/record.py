@@ -58,6 +58,7 @@ def build_config(args: argparse.Namespace) -> RecorderConfig:
         chunk_size_bytes=args.chunk_size * 1024,
         flush_interval_s=args.flush_interval,
         fsync=not args.no_fsync,
+        resume=True,
     )
     return RecorderConfig(writer=writer, keyexprs=tuple(args.keyexprs), exclude=tuple(args.exclude),
                           queue_max_messages=args.queue_size, queue_max_bytes=int(args.queue_mb * 1e6),
@@ -117,13 +118,26 @@ def run(args: argparse.Namespace) -> int:
     except (OutputError, ValueError, OSError) as exc:
         session.close()
         return fail(str(exc))
+    resumed = service.recorder.resumed if service.recorder is not None else None
+    if resumed is not None:
+        print(f"continuing unfinished session {resumed.session_id} (its recorder stopped without finishing): "
+              f"split {resumed.next_index} -> {service.recorder.status()['file']}", file=sys.stderr)
     if not args.quiet:
         target = config.writer.output if not args.idle else "(idle: waiting for softtwin/@ctl/recorder/start)"
         print(f"recording {' '.join(config.keyexprs)} -> {target}; Ctrl-C to stop", file=sys.stderr)
     deadline = None if args.duration is None else time.monotonic() + args.duration
+    error_since = None
     while not stop.wait(0.1):
-        if deadline is not None and time.monotonic() >= deadline:
+        now = time.monotonic()
+        if deadline is not None and now >= deadline:
             break
+        if service.recorder is not None and service.recorder.error:
+            # a write error (disk full) ended the recording; one status period so monitors see why
+            if error_since is None:
+                error_since = now
+                print(f"recording stopped: {service.recorder.error}", file=sys.stderr, flush=True)
+            if now - error_since >= 1.2:
+                break
     result = service.close()
     final_status = service.recorder.stats() if service.recorder else {}
     session.close()

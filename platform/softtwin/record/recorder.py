@@ -6,6 +6,12 @@ what is queued is already ordered and closest to being written) and counted
 per key; the counts go on the status key and into `softtwin.stats` of every
 file. Replayed samples (see bus.attachment) are skipped and counted unless
 `record_replayed` is set.
+
+A write error (a full disk, an unplugged disk) stops writing: the files are
+finalized at once with what they hold (a full disk is caught before it leaves
+no room for that, see writer.DiskFull), the reason is in `error` (status key,
+stats, the command's exit message) and later samples are counted as
+`dropped_write_error`.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import zenoh
 
 from softtwin import keys
 from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
+from softtwin.record.clocks import ClockOffsets
 from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
 
 log = logging.getLogger(__name__)
@@ -94,6 +101,9 @@ class Recorder:
         self._bytes_out = 0
         self.queue_high_water = 0
         self.error: str | None = None
+        self.dropped_write_error = 0
+        self._finalized_after_error = False
+        self.clock_offsets = ClockOffsets()
         self._commands: deque[_Command] = deque()
         self._stopping = threading.Event()
         self._started_monotonic = time.monotonic()
@@ -101,6 +111,8 @@ class Recorder:
         meta.setdefault("config", json.dumps(_config_dict(config), sort_keys=True))
         self._writer = SessionWriter(config.writer, registry, self.session_id, meta, attachments,
                                      latched=self._is_latched)
+        self.session_id = self._writer.session_id  # a resumed session keeps its id
+        self.resumed = self._writer.resumed
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
         self._subs = [session.declare_subscriber(e, self._on_sample)
@@ -201,6 +213,7 @@ class Recorder:
         """Write up to a batch from the queue, then do the time- and size-driven file work once."""
         w = self._writer
         write = w.write
+        note_clock = self.clock_offsets.note
         written_bytes = 0
         for _ in range(max_messages):
             try:
@@ -213,6 +226,10 @@ class Recorder:
                 write(Received(log_time_ns, key, payload, str(encoding), attachment, publish_ns))
             except TypeChanged as exc:
                 log.warning("%s", exc)
+            except OSError:
+                self.dropped_write_error += 1
+                raise
+            note_clock(timestamp, key, log_time_ns, publish_ns)
             if written_bytes >= max_bytes:
                 break
         self._bytes_out += written_bytes
@@ -224,6 +241,7 @@ class Recorder:
         """After a write error nothing more can be written: account for what was queued."""
         while queue:
             self._bytes_out += len(queue.popleft()[2])
+            self.dropped_write_error += 1
 
     def _guard(self, action) -> None:
         """Run a file operation; an OSError (disk full, unplugged disk) stops writing, keeps the process."""
@@ -232,8 +250,23 @@ class Recorder:
         try:
             action()
         except OSError as exc:
-            self.error = f"writing stopped: {exc.strerror or exc} ({self._writer.current_path})"
+            path = self._writer.current_path
+            self.error = f"writing stopped: {exc.strerror or exc} ({path})"
             log.error("%s", self.error)
+            self._finalize_after_error(path)
+
+    def _finalize_after_error(self, path: Path | None) -> None:
+        """Finish the files with what they hold, so a stopped recording is readable without recovery."""
+        self._finalized_after_error = True
+        try:
+            files = self._writer.finish(self.stats())
+        except OSError as exc:
+            self.error += f"; finalizing failed too ({exc.strerror or exc})"
+            if path is not None:
+                self.error += f": run softtwin recover {path}"
+        else:
+            self.error += f"; finalized {files[-1].name if files else 'nothing'}"
+        log.error("%s", self.error)
 
     def _do(self, cmd: _Command) -> None:
         w = self._writer
@@ -245,13 +278,17 @@ class Recorder:
         elif cmd.verb == "stop":
             while self._queue and self.error is None:
                 self._guard(lambda: self._write_batch(self._queue))
+            self._discard(self._queue)
             files: list[Path] = []
-            try:
-                files = w.finish(self.stats())
-            except OSError as exc:
-                self.error = self.error or f"finalizing failed: {exc.strerror or exc}"
-                log.error("%s", self.error)
+            if self._finalized_after_error:
                 files = list(w.files)
+            else:
+                try:
+                    files = w.finish(self.stats())
+                except OSError as exc:
+                    self.error = self.error or f"finalizing failed: {exc.strerror or exc}"
+                    log.error("%s", self.error)
+                    files = list(w.files)
             cmd.result = {"files": [str(p) for p in files], "error": self.error}
         cmd.done.set()
 
@@ -288,13 +325,19 @@ class Recorder:
             received = dict(self.received)
             dropped = dict(self.dropped_queue_full)
             skipped = self.skipped_replayed
-        type_changes = self._writer.type_changes.copy()
+        w = self._writer
+        type_changes = w.type_changes.copy()
+        gaps, restarts = w.sequence_gaps.copy(), w.sequence_restarts.copy()
         out = {
             "received_total": str(sum(received.values())),
-            "written_total": str(self._writer.written_total),
-            "dropped_total": str(sum(dropped.values()) + sum(type_changes.values())),
+            "written_total": str(w.written_total),
+            "dropped_total": str(sum(dropped.values()) + sum(type_changes.values()) + self.dropped_write_error),
             "dropped_queue_full": str(sum(dropped.values())),
             "dropped_type_change": str(sum(type_changes.values())),
+            "dropped_write_error": str(self.dropped_write_error),
+            # samples that never reached the recorder (lost on the way), from the publishers' sequence numbers
+            "sequence_gaps_total": str(sum(gaps.values())),
+            "sequence_restarts_total": str(sum(restarts.values())),
             "decode_errors": str(self.decode_errors),
             "skipped_replayed": str(skipped),
             "queue_high_water": str(self.queue_high_water),
@@ -306,6 +349,11 @@ class Recorder:
             out[f"dropped.{key}"] = str(n)
         for key, n in type_changes.items():
             out[f"type_change.{key}"] = str(n)
+        for key, n in gaps.items():
+            out[f"sequence_gap.{key}"] = str(n)
+        out.update(self.clock_offsets.stats())
+        if w.resumed is not None:
+            out["resumed_at_split"] = str(w.resumed.next_index)
         if self.error:
             out["error"] = self.error
         return out
@@ -323,7 +371,8 @@ class Recorder:
             "files_finished": [str(p) for p in self._writer.files],
             "received": received,
             "written": self._writer.written_total,
-            "dropped": dropped + self._writer.type_changes_total,
+            "dropped": dropped + self._writer.type_changes_total + self.dropped_write_error,
+            "sequence_gaps": sum(self._writer.sequence_gaps.values()),
             "queue_depth": depth,
             "queue_bytes": queued_bytes,
             "bytes_written": self._writer.bytes_written_closed + self._writer.current_bytes,

@@ -3,11 +3,15 @@
 Pure file logic, no Zenoh: the recorder thread hands it received samples.
 Bounded loss on a crash: the open chunk is closed, flushed and fsynced every
 `flush_interval_s`, so a `kill -9` loses at most the samples received in the
-last flush interval plus those still queued.
+last flush interval plus those still queued. A full disk never leaves a file
+that cannot be read: before the free space falls below what finalizing needs
+(the open chunk, the write buffer, the summary and `disk_reserve_bytes`),
+`write` raises DiskFull and the file can still be finished.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
@@ -22,10 +26,13 @@ from mcap.writer import CompressionType, Writer
 from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
 from softtwin.record import layout
 from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
+from softtwin.record.resume import Resume, find_unfinished
 
 log = logging.getLogger(__name__)
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_HANDLE_BUFFER = 1 << 20
+_SPACE_CHECK_BYTES = 64 * 1024  # free space is looked at after this many payload bytes (statvfs: ~1 us)
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,10 @@ class WriterConfig:
     chunk_size_bytes: int = 256 * 1024
     flush_interval_s: float = 1.0
     fsync: bool = True
+    #: continue an unfinished session with this output (its recorder died) instead of refusing the name
+    resume: bool = False
+    #: kept free beyond what finalizing needs; writing stops before the disk gets fuller
+    disk_reserve_bytes: int = 1 << 20
 
     def __post_init__(self) -> None:
         if self.compression not in COMPRESSIONS:
@@ -49,6 +60,8 @@ class WriterConfig:
             raise ValueError("chunk size must be between 1 KiB and 64 MiB")
         if not 0 < self.flush_interval_s <= 60:
             raise ValueError("flush interval must be in (0, 60] s")
+        if self.disk_reserve_bytes < 0:
+            raise ValueError("disk reserve must not be negative")
 
     @property
     def splits(self) -> bool:
@@ -70,6 +83,16 @@ class TypeChanged(ValueError):
     """A sample whose encoding differs from the one its channel was created with."""
 
 
+class DiskFull(OSError):
+    """Writing more would leave too little room to finalize the file (errno ENOSPC)."""
+
+    def __init__(self, folder: Path, free_bytes: int, needed_bytes: int) -> None:
+        super().__init__(errno.ENOSPC, f"disk full (ENOSPC): {free_bytes / 1e6:.2f} MB free in {folder}, "
+                                       f"{needed_bytes / 1e6:.2f} MB needed to write on and still finalize")
+        self.free_bytes = free_bytes
+        self.needed_bytes = needed_bytes
+
+
 @dataclass
 class _OpenFile:
     path: Path
@@ -79,6 +102,8 @@ class _OpenFile:
     channel_ids: dict[str, int] = field(default_factory=dict)
     schema_ids: dict[str, int] = field(default_factory=dict)
     messages: int = 0
+    payload_bytes: int = 0
+    flushes: int = 0
 
 
 class SessionWriter:
@@ -89,7 +114,13 @@ class SessionWriter:
         self.config = config
         self.paths = SessionPaths(config.output, config.splits)
         self.paths.folder.mkdir(parents=True, exist_ok=True)
-        self.paths.check_free()
+        resume: Resume | None = find_unfinished(self.paths) if config.resume else None
+        if resume is None:
+            self.paths.check_free()
+        else:
+            session_id = resume.session_id
+            session_metadata = dict(session_metadata, resumed_at_split=str(resume.next_index))
+        self.resumed = resume
         self._registry = registry
         self.session_id = session_id
         self._session_metadata = dict(session_metadata)
@@ -104,16 +135,23 @@ class SessionWriter:
         self.written_total = 0
         self.type_changes_total = 0
         self.bytes_written_closed = 0
-        self.files: list[Path] = []
+        # sequence numbers seen per key: a jump forward is a gap (samples lost before the recorder)
+        self._last_seq: dict[str, int] = dict(resume.last_seq) if resume else {}
+        self.sequence_gaps: Counter[str] = Counter()
+        self.sequence_restarts: Counter[str] = Counter()
+        self._schema_bytes = 0
+        self._unchecked_bytes = 0
+        self.files: list[Path] = list(resume.files) if resume else []
         self._index = 0
         self._file: _OpenFile | None = None
         self._last_flush = time.monotonic()
-        self._open(0)
+        self._open(resume.next_index if resume else 0)
 
     # -- files -------------------------------------------------------------
     def _open(self, index: int) -> None:
         final = self.paths.file(index)
         path = active(final)
+        self._check_space(0, path.parent)
         handle = open_locked(path)
         writer = Writer(handle, chunk_size=self.config.chunk_size_bytes,
                         compression=COMPRESSIONS[self.config.compression])
@@ -187,7 +225,13 @@ class SessionWriter:
             self.type_changes_total += 1
             raise TypeChanged(f"{key}: encoding {rec.encoding!r} differs from the channel's "
                               f"{spec.zenoh_encoding!r}; sample refused")
+        size = len(rec.payload)
+        self._unchecked_bytes += size
+        if self._unchecked_bytes >= _SPACE_CHECK_BYTES:
+            self._check_space(self._unchecked_bytes)
+            self._unchecked_bytes = 0
         seq = self._write_message(rec)
+        self._file.payload_bytes += size
         if self._latched_keys[key]:
             self._latched_last[key] = (rec, seq)
         self.written[key] += 1
@@ -204,6 +248,8 @@ class SessionWriter:
         own_seq = parse_seq(att) if att is not None else None
         if seq is None:
             seq = own_seq
+            if own_seq is not None:
+                self._note_seq(key, own_seq)
         if seq is None:
             seq = self._channel_counters[key] % SEQ_MODULO
             self._channel_counters[key] += 1
@@ -223,12 +269,25 @@ class SessionWriter:
         f.messages += 1
         return seq
 
+    def _note_seq(self, key: str, seq: int) -> None:
+        """Count the numbers skipped since the key's previous sample; a step back is a restarted publisher."""
+        last = self._last_seq.get(key)
+        self._last_seq[key] = seq
+        if last is None:
+            return
+        step = (seq - last) % SEQ_MODULO
+        if 1 < step < SEQ_MODULO // 2:
+            self.sequence_gaps[key] += step - 1
+        elif step != 1:
+            self.sequence_restarts[key] += 1
+
     def _register(self, f: _OpenFile, spec: layout.ChannelSpec) -> int:
         schema_id = 0
         if spec.schema_name is not None:
             schema_id = f.schema_ids.get(spec.schema_name, 0)
             if not schema_id:
                 schema_id = f.writer.register_schema(spec.schema_name, "ros2msg", spec.schema_text.encode())
+                self._schema_bytes += len(spec.schema_text)
                 f.schema_ids[spec.schema_name] = schema_id
         channel_id = f.writer.register_channel(spec.topic, spec.message_encoding, schema_id, spec.metadata())
         f.channel_ids[spec.topic] = channel_id
@@ -250,8 +309,24 @@ class SessionWriter:
         self._file_flush()
         return True
 
+    def finish_reserve_bytes(self) -> int:
+        """Bytes finalizing may still write: the open chunk, the write buffer, the summary, the reserve."""
+        f = self._file
+        chunks = 1 + (f.payload_bytes // self.config.chunk_size_bytes + f.flushes if f else 0)
+        summary = 64 * 1024 + self._schema_bytes + chunks * (96 + 16 * max(1, len(self._channels)))
+        return self.config.chunk_size_bytes + _HANDLE_BUFFER + summary + self.config.disk_reserve_bytes
+
+    def _check_space(self, incoming_bytes: int, folder: Path | None = None) -> None:
+        folder = folder or self.paths.folder
+        st = os.statvfs(folder)
+        free = st.f_bavail * st.f_frsize
+        needed = incoming_bytes + self.finish_reserve_bytes()
+        if free < needed:
+            raise DiskFull(folder, free, needed)
+
     def _file_flush(self) -> None:
         f = self._file
+        f.flushes += 1
         f.writer.flush()
         if self.config.fsync:
             os.fsync(f.handle.fileno())

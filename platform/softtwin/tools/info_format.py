@@ -5,6 +5,7 @@ Only presentation lives here (sizes, times, column alignment); nothing reads a f
 
 from __future__ import annotations
 
+import json
 from datetime import datetime, timedelta, timezone
 
 from .info_model import NOT_FINALIZED, SESSION_METADATA, STATS_METADATA, ChannelInfo, RecordingInfo
@@ -128,6 +129,7 @@ def format_info(info: RecordingInfo) -> str:
             out += _table(["key", "dropped", "received"],
                           [[k, str(v), str(s.get(f"received.{k}", "-"))] for k, v in sorted(d.by_key.items(), key=lambda kv: -kv[1])],
                           right={1, 2})
+        out += _gaps_and_clocks(s)
 
     others = [m for m in info.metadata if m.name not in (SESSION_METADATA, STATS_METADATA)]
     if others:
@@ -148,6 +150,28 @@ def format_info(info: RecordingInfo) -> str:
         out.append("Notes")
         out += [f"  - {n}" for n in info.notes]
     return "\n".join(out) + "\n"
+
+
+def _gaps_and_clocks(s: dict) -> list[str]:
+    """Samples lost before the recorder (publisher sequence gaps) and the sources' clock offsets."""
+    out: list[str] = []
+    gaps = s.get("sequence_gaps_total")
+    if isinstance(gaps, int):
+        per_key = sorted(((k.split(".", 1)[1], v) for k, v in s.items()
+                          if k.startswith("sequence_gap.") and isinstance(v, int) and v), key=lambda kv: -kv[1])
+        out.append(f"  {'!! ' if gaps else ''}sequence gaps (samples lost before the recorder): {gaps}"
+                   + (", by key: " + ", ".join(f"{k} {v}" for k, v in per_key) if per_key else ""))
+    try:
+        offsets = json.loads(s["clock_offsets"]) if isinstance(s.get("clock_offsets"), str) else {}
+    except ValueError:
+        offsets = {}
+    if offsets:
+        out.append("  clock offsets (recorder log_time - source HLC stamp, median; includes transport latency):")
+        rows = [[src, f"{o['median_ns'] / 1e6:.3f}", f"{o['p05_ns'] / 1e6:.3f}..{o['p95_ns'] / 1e6:.3f}",
+                 str(o["samples"]), _short(", ".join(o.get("keys", [])), 60)]
+                for src, o in sorted(offsets.items()) if isinstance(o, dict) and "median_ns" in o]
+        out += _table(["source", "ms", "p05..p95 ms", "samples", "keys"], rows, right={1, 2, 3})
+    return out
 
 
 def info_as_dict(info: RecordingInfo) -> dict:
