@@ -38,8 +38,19 @@ PEER_CONFIG = """{
   listen: { endpoints: ["tcp/%(ip)s:0"] },
   connect: { endpoints: ["%(router)s"] },
   scouting: { multicast: { enabled: false }, gossip: { enabled: true } },
+  %(transport)s
 }
 """
+CLIENT_CONFIG = """{
+  mode: "client",
+  connect: { endpoints: ["%(router)s"] },
+  scouting: { multicast: { enabled: false } },
+  %(transport)s
+}
+"""
+# Zenoh's default lease (10 s) outlasts the 5 s cut: frames wait in the send queues, nothing is lost.
+# A 2 s lease makes the same cut close the transports: frames are lost, counted, and everyone reconnects.
+LEASES_MS = (None, 2000)
 KEY = f"softtwin/{ROBOT}/"
 
 
@@ -76,18 +87,22 @@ def _read(path: Path) -> tuple[dict[str, list[tuple[int, int, int]]], dict[str, 
 
 
 @pytest.mark.skipif(_REASON is not None, reason=f"no network namespaces: {_REASON}")
-def test_link_cut_for_5_s_then_restored_resumes_and_accounts_for_every_sample(tmp_path, model):
+@pytest.mark.parametrize("lease_ms", LEASES_MS, ids=["default-lease", "lease-2s"])
+def test_link_cut_for_5_s_then_restored_resumes_and_accounts_for_every_sample(tmp_path, model, lease_ms):
     out = tmp_path / "cut.mcap"
     with HostNetwork(("robot", "compute", "storage")) as net:
         run_id = net.run_id
         router_ep = f"tcp/{net.ip('storage')}:{ROUTER_PORT}"
         router = net.start("storage", _softtwin("router", "--listen", router_ep, "--no-multicast"), "router")
         router.wait_line("out", "listening on", timeout=120)
+        transport = "" if lease_ms is None else "transport: { link: { tx: { lease: %d } } }," % lease_ms
         conf = tmp_path / "robot.json5"
-        conf.write_text(PEER_CONFIG % {"ip": net.ip("robot"), "router": router_ep})
+        conf.write_text(PEER_CONFIG % {"ip": net.ip("robot"), "router": router_ep, "transport": transport})
+        client_conf = tmp_path / "client.json5"
+        client_conf.write_text(CLIENT_CONFIG % {"router": router_ep, "transport": transport})
 
         def client(*args: str) -> list[str]:
-            return _softtwin(*args, "--mode", "client", "--connect", router_ep, "--no-multicast")
+            return _softtwin(*args, "--zenoh-config", str(client_conf))
 
         rec = net.start("storage", client("record", f"softtwin/{ROBOT}/**", "-o", str(out)), "record")
         stages = {"skin": net.start("compute", client("stage", "skin", "--mesh-vertices", "2000"), "skin"),
@@ -141,6 +156,8 @@ def test_link_cut_for_5_s_then_restored_resumes_and_accounts_for_every_sample(tm
     assert summaries["ffnn"]["in"] >= len(sensors)  # ffnn is on the robot host: the cut is not between them
     for name, s in summaries.items():
         assert s["dropped"] == s["decode_errors"] == s["step_errors"] == 0, (name, s)
-    print(json.dumps({"resume_after_restore_s": round(resume_s, 3), "hole_s": round(holes[widest] / 1e9, 3),
+    if lease_ms is not None:
+        assert missing > 0, "a cut longer than the lease lost nothing? the transport should have closed"
+    print(json.dumps({"lease_ms": lease_ms, "resume_after_restore_s": round(resume_s, 3), "hole_s": round(holes[widest] / 1e9, 3),
                       "sensor_frames_sent": seqs[-1] + 1, "recorded": len(seqs), "lost_counted": missing,
                       "ffnn_in": summaries["ffnn"]["in"], "shape_in": summaries["shape"]["in"]}))
