@@ -2,7 +2,9 @@
 
 Layout as in test_hosts_three: storage (router, recorder), robot (source, ffnn: peers through
 the router), compute (shape, skin: clients). The robot's switch port goes down for 5 s (packets
-vanish, no reset: a pulled cable) while the source keeps sampling at 50 Hz. Checked:
+vanish, no reset: a pulled cable) while the source keeps sampling at 50 Hz, once with Zenoh's
+default lease (the cut is bridged: nothing lost) and once with a 2 s lease (the transports
+close: frames lost, counted, everyone reconnects by themselves). Checked:
 - nobody is restarted: the stages and the recorder go on by themselves after the restore, and
   sensor frames are recorded again after it (how soon is measured, see README "Faults");
 - the recording shows the cut: a hole of about the cut's length in the sensor frames' log times;
