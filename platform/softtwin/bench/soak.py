@@ -365,12 +365,13 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
         result["machine"]["load_avg_1min_at_end"] = os.getloadavg()[0]
         result["machine"]["load_avg_1min_median"] = float(sorted(sampler.loads)[len(sampler.loads) // 2])
         say("checking the session: split files (mcap reader, softtwin info), one timeline ...")
-        result.update(_verdicts(cfg, robots, summaries, sampler, output))
+        result.update(_verdicts(cfg, robots, summaries, sampler, output, result["sources_s"]))
         result["kept"] = str(work) if keep is not None else None
     return result
 
 
-def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path) -> dict:
+def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
+              sources_s: float) -> dict:
     from softtwin import keys
     from softtwin.bench.soak_checks import drop_report
     from softtwin.tools.mcap_files import RecordingError
@@ -399,9 +400,12 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
     for label, m in memory.items():
         per_kind.setdefault(label.split("/")[-1], []).append(m["growth_pct"])
     recorded_rates = timeline.get("per_key_rate_hz", {})
-    rates = sorted(recorded_rates.get(keys.data_key(r, "sensors/raw"), 0.0) for r in robots)
+    recorded = sorted(recorded_rates.get(keys.data_key(r, "sensors/raw"), 0.0) for r in robots)
+    rates = sorted(int(summaries.get("source", {}).get(f"{r}/source", {}).get("out") or 0) / max(sources_s, 1e-9)
+                   for r in robots)  # the sources' own count: the recording lacks what the recorder dropped
     return {"cpu_cores_by_kind": cpu_by_kind(sampler.t_s, sampler.cpu),
-            "source_rate_hz": {"min": rates[0], "median": rates[len(rates) // 2], "max": rates[-1]},
+            "source_rate_hz": {"min": rates[0], "median": rates[len(rates) // 2], "max": rates[-1],
+                               "recorded_median": recorded[len(recorded) // 2]},
             "splits": files, "all_splits_readable": bool(files) and all(f["readable"] for f in files),
             "session_info": {k: session_info.get(k) for k in ("message_count", "duration_s", "finalized", "error")},
             "timeline": {k: v for k, v in timeline.items() if not k.startswith("per_key")},
@@ -430,7 +434,8 @@ def format_soak(r: dict) -> str:
              f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
              f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",
              f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
-             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; from the recording); cores used: "
+             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; {r['source_rate_hz']['recorded_median']:.1f} Hz "
+             f"recorded); cores used: "
              + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r["cpu_cores_by_kind"].items())),
              "  growth by kind (max)  " + ", ".join(f"{k} {v:+.1f} %" for k, v in
                                                      sorted(r["memory_by_kind_max_growth_pct"].items())),
