@@ -8,6 +8,7 @@ session one timeline, no drop anywhere, RSS samples of every process. No timing 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -73,3 +74,12 @@ def test_soak_with_a_model_that_is_not_onnx_fails_cleanly(tmp_path):
     p = run_softtwin("bench", "soak", "--minutes", "0.1", "--robots", "1", "--model", str(bad), timeout=300)
     assert p.returncode == 2, p.stderr[-1000:]
     assert "softtwin: error:" in p.stderr and "ffnn" in p.stderr and "Traceback" not in p.stderr
+    robot = re.search(r"(soak\d+-r00)/ffnn", p.stderr).group(1)
+    left = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if f"--robot\0{robot}\0".encode() in cmdline.read_bytes():
+                left.append(cmdline.parent.name)
+        except OSError:
+            continue
+    assert not left, f"stage processes of {robot} left running: {left}"

@@ -207,12 +207,18 @@ def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], 
         for layer in layers.values():
             layer.check_alive()
 
-    _wait_banners([layers["skin"], layers["shape"], layers["ffnn"]], all_alive, cfg.startup_timeout_s)
-    for k, r in enumerate(robots):
-        src, ffnn, _shape, _skin = eps[k]
-        layers["source"].start(f"{r}/source", ["source", "--robot", r, "--profile", prof, "--no-multicast",
-                                               "--connect", rec_ep, "--source", "sim", "--rate", f"{cfg.rate_hz:g}",
-                                               "--seed", str(k), "--listen", src, "--connect", ffnn])
+    try:
+        _wait_banners([layers["skin"], layers["shape"], layers["ffnn"]], all_alive, cfg.startup_timeout_s)
+        for k, r in enumerate(robots):
+            src, ffnn, _shape, _skin = eps[k]
+            layers["source"].start(f"{r}/source", ["source", "--robot", r, "--profile", prof, "--no-multicast",
+                                                   "--connect", rec_ep, "--source", "sim", "--rate",
+                                                   f"{cfg.rate_hz:g}", "--seed", str(k), "--listen", src,
+                                                   "--connect", ffnn])
+    except BaseException:  # one stage that does not start: the others of every layer are stopped too
+        for layer in layers.values():
+            layer.stop()
+        raise
     return layers
 
 
