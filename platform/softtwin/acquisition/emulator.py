@@ -183,7 +183,7 @@ class BoardEmulator:
 
     @property
     def plugged(self) -> bool:
-        return self._master is not None
+        return self._pty.plugged  # set before the symlink appears
 
     def start(self) -> BoardEmulator:
         if self._thread is not None:

@@ -260,9 +260,23 @@ class StationSession:
 
     @staticmethod
     def _restore(previous: dict) -> None:
+        """The old policies back; threads started meanwhile inherited SCHED_FIFO (Zenoh's runtime
+        keeps its workers for the life of the process), so they go back to normal scheduling too."""
         for tid, (policy, param) in previous.items():
             try:
                 os.sched_setscheduler(tid, policy, param)
+            except OSError:
+                pass
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return
+        for tid in tids:
+            if tid in previous:
+                continue
+            try:
+                if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
             except OSError:
                 pass
 
