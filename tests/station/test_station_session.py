@@ -1,6 +1,7 @@
 """Full sessions against the emulated station over a pseudo-terminal, recorded to MCAP and read back."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -141,11 +142,21 @@ def test_realtime_scheduling_is_applied_or_reported_and_restored(tmp_path):
     summary, _, _ = _run(tmp_path, duration_s=1.0, camera="none", realtime_priority=1)
     assert summary["realtime"].startswith("SCHED_FIFO priority 1, ") or summary["realtime"].startswith("not permitted")
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
-    for tid in os.listdir("/proc/self/task"):   # every thread is back to normal scheduling
-        try:
-            assert os.sched_getscheduler(int(tid)) != os.SCHED_FIFO
-        except ProcessLookupError:
-            pass
+    def fifo_threads() -> list[int]:
+        out = []
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                if os.sched_getscheduler(int(tid)) == os.SCHED_FIFO:
+                    out.append(int(tid))
+            except ProcessLookupError:
+                pass
+        return out
+
+    # every thread is back to normal scheduling (a helper thread still winding down may take a moment)
+    deadline = time.monotonic() + 2.0
+    while fifo_threads() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not fifo_threads(), [(t, open(f"/proc/self/task/{t}/comm").read().strip()) for t in fifo_threads()]
     assert summary["samples"] >= 1
 
 

@@ -267,18 +267,24 @@ class StationSession:
                 os.sched_setscheduler(tid, policy, param)
             except OSError:
                 pass
-        try:
-            tids = [int(t) for t in os.listdir("/proc/self/task")]
-        except OSError:
-            return
-        for tid in tids:
-            if tid in previous:
-                continue
+        for _ in range(5):  # a thread being started right now inherits FIFO: look again until none is left
             try:
-                if os.sched_getscheduler(tid) == os.SCHED_FIFO:
-                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                tids = [int(t) for t in os.listdir("/proc/self/task")]
             except OSError:
-                pass
+                return
+            left = 0
+            for tid in tids:
+                if tid in previous:
+                    continue
+                try:
+                    if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                        left += 1
+                except OSError:
+                    pass
+            if not left:
+                return
+            time.sleep(0.01)
 
     def _run(self, should_stop, progress) -> dict:
         c = self.config
