@@ -138,25 +138,27 @@ def test_steps_and_bad_configs(tmp_path):
 def test_realtime_scheduling_is_applied_or_reported_and_restored(tmp_path):
     import os
 
-    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-    summary, _, _ = _run(tmp_path, duration_s=1.0, camera="none", realtime_priority=1)
-    assert summary["realtime"].startswith("SCHED_FIFO priority 1, ") or summary["realtime"].startswith("not permitted")
-    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
-    def fifo_threads() -> list[int]:
-        out = []
+    def fifo_threads() -> set[int]:
+        out = set()
         for tid in os.listdir("/proc/self/task"):
             try:
                 if os.sched_getscheduler(int(tid)) == os.SCHED_FIFO:
-                    out.append(int(tid))
+                    out.add(int(tid))
             except ProcessLookupError:
                 pass
         return out
 
-    # every thread is back to normal scheduling (a helper thread still winding down may take a moment)
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    fifo_before = fifo_threads()   # what earlier code in this process left is not this session's to change
+    summary, _, _ = _run(tmp_path, duration_s=1.0, camera="none", realtime_priority=1)
+    assert summary["realtime"].startswith("SCHED_FIFO priority 1, ") or summary["realtime"].startswith("not permitted")
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    # every other thread is back to what it was (a helper thread still winding down may take a moment)
     deadline = time.monotonic() + 2.0
-    while fifo_threads() and time.monotonic() < deadline:
+    while fifo_threads() - fifo_before and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not fifo_threads(), [(t, open(f"/proc/self/task/{t}/comm").read().strip()) for t in fifo_threads()]
+    extra = fifo_threads() - fifo_before
+    assert not extra, [(t, open(f"/proc/self/task/{t}/comm").read().strip()) for t in extra]
     assert summary["samples"] >= 1
 
 
