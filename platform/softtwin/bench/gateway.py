@@ -17,13 +17,8 @@ c. **reconnect**: the broker killed and restarted on the same port: time from it
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -32,145 +27,11 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin.bench.procs import (MOSQUITTO, BenchError, Broker, Gateway, StageProcs, Subscriber, endpoint,
+                                  listen_ports)
+
 PAPER = {"sensor_to_unity_ms": 5.18, "structure_and_send_mqtt_ms": 1.19}
 TARGETS = {"p50_ms": 1.5, "p99_ms": 3.0, "rss_growth_pct": 5.0}
-MOSQUITTO = "/usr/sbin/mosquitto"
-
-
-class BenchError(RuntimeError):
-    """The benchmark cannot run here (no mosquitto, a process that does not start)."""
-
-
-def _env() -> dict:
-    return dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-
-
-class _Broker:
-    """An anonymous mosquitto on a free loopback port, started and stopped (by its pid) here."""
-
-    def __init__(self, folder: Path, mosquitto: str = MOSQUITTO) -> None:
-        if not Path(mosquitto).exists():
-            raise BenchError(f"no mosquitto at {mosquitto} (Debian: apt-get install mosquitto)")
-        from softtwin.bench.ports import free_port
-
-        self.mosquitto = mosquitto
-        self.port = free_port()
-        self.config = folder / "mosquitto.conf"
-        lines = ["persistence false", "log_dest none", "allow_anonymous true", f"listener {self.port} 127.0.0.1",
-                 "max_queued_messages 1000", "set_tcp_nodelay true"]
-        if os.geteuid() == 0:
-            lines.insert(0, "user root")
-        self.config.write_text("\n".join(lines) + "\n")
-        self.proc: subprocess.Popen | None = None
-
-    def start(self, timeout_s: float = 10.0) -> None:
-        self.proc = subprocess.Popen([self.mosquitto, "-c", str(self.config)], stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", self.port)) == 0:
-                    return
-            time.sleep(0.01)
-        self.kill()
-        raise BenchError(f"mosquitto did not listen on {self.port}")
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
-        self.proc = None
-
-
-class _Subscriber:
-    """paho in this process: (robot, stamp_ns, receipt_ns) of every armature, and status messages."""
-
-    def __init__(self, port: int) -> None:
-        import paho.mqtt.client as mqtt
-
-        self.rows: list[tuple[str, int, int]] = []
-        self.status: list[tuple[str, str, int]] = []
-        self._lock = threading.Lock()
-        self._subscribed = threading.Event()
-        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
-        self._client.reconnect_delay_set(0.02, 0.05)
-        self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(
-            [("softtwin/+/armature", 0), ("softtwin/+/status", 1)])
-        self._client.on_subscribe = lambda *_a: self._subscribed.set()
-        self._client.on_message = self._on_message
-        self._client.connect_async("127.0.0.1", port, keepalive=10)
-        self._client.loop_start()
-        if not self._subscribed.wait(10):
-            raise BenchError("the bench's MQTT subscriber did not subscribe")
-
-    def _on_message(self, _c, _u, msg) -> None:
-        t = time.time_ns()
-        robot = msg.topic.split("/")[1]
-        doc = json.loads(msg.payload)
-        with self._lock:
-            if msg.topic.endswith("/armature"):
-                st = doc["header"]["stamp"]
-                self.rows.append((robot, st["secs"] * 1_000_000_000 + st["nsecs"], t))
-            else:
-                self.status.append((robot, doc["state"], t))
-
-    def count(self) -> int:
-        with self._lock:
-            return len(self.rows)
-
-    def take(self) -> list[tuple[str, int, int]]:
-        with self._lock:
-            rows, self.rows = self.rows, []
-        return rows
-
-    def online_since(self, robot: str, t_ns: int) -> int | None:
-        with self._lock:
-            hits = [t for r, s, t in self.status if r == robot and s == "online" and t >= t_ns]
-        return hits[0] if hits else None
-
-    def close(self) -> None:
-        self._client.disconnect()
-        self._client.loop_stop()
-
-
-class _Gateway:
-    def __init__(self, broker_port: int, listen: str, connects: list[str], robots: tuple[str, ...] = ()) -> None:
-        cmd = [sys.executable, "-m", "softtwin", "gateway", "--broker", f"mqtt://127.0.0.1:{broker_port}",
-               "--max-rate", "0", "--rig-vertices", "2000", "--no-multicast", "--listen", listen]
-        for c in connects:
-            cmd += ["--connect", c]
-        for r in robots:
-            cmd += ["--robot", r]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
-
-    def check_alive(self) -> None:
-        if self.proc.poll() is not None:
-            raise BenchError(f"the gateway exited with {self.proc.returncode}: {self.proc.stderr.read()[-400:]}")
-
-    def rss_kib(self) -> int:
-        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-        return 0
-
-    def cpu_s(self) -> float:
-        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            out, _err = self.proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _err = self.proc.communicate()
-        try:
-            return json.loads(out.strip().splitlines()[-1])
-        except (ValueError, IndexError):
-            return {"error": f"exit {self.proc.returncode}, no summary"}
-
-
 def _pcts_ms(values_ns) -> dict:
     v = np.asarray(values_ns, dtype=np.float64) / 1e6
     if v.size == 0:
@@ -212,17 +73,17 @@ class _Sensors:
         return t
 
 
-def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: _Broker, rate_hz: float, seconds: float,
+def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, rate_hz: float, seconds: float,
                  startup_timeout_s: float) -> dict:
     from softtwin import keys
-    from softtwin.bench.pipeline import _endpoint, _listen_ports, _StageProcs, profile_arg, stamp_ns_of
+    from softtwin.bench.pipeline import profile_arg, stamp_ns_of
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import SchemaRegistry
 
     robot = f"gwbench{os.getpid() % 100_000}"
-    ep = [_endpoint(p) for p in _listen_ports(4)]
+    ep = [endpoint(p) for p in listen_ports(4)]
     session = open_session(BusConfig(listen=(ep[0],), multicast=False))
-    procs = _StageProcs()
+    procs = StageProcs()
     gw = sub = None
     arm: list[tuple[int, int]] = []
     lock = threading.Lock()
@@ -239,8 +100,8 @@ def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: _Broker, r
                              "--no-multicast", "--listen", ep[1], "--connect", ep[0]])
         procs.start("shape", ["shape", "--robot", robot, "--profile", profile_arg(prof), "--no-multicast",
                               "--listen", ep[2], "--connect", ep[0], "--connect", ep[1]])
-        gw = _Gateway(broker.port, ep[3], ep[:3], robots=(robot,))
-        sub = _Subscriber(broker.port)
+        gw = Gateway(broker.port, ep[3], ep[:3], robots=(robot,))
+        sub = Subscriber(broker.port)
 
         def alive() -> None:
             procs.check_alive()
@@ -295,21 +156,20 @@ def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: _Broker, r
             "stages": {k: {"step_p50_us": v.get("step_p50_us")} for k, v in stages.items()}}
 
 
-def _throughput_run(prof, armatures: list[dict], broker: _Broker, robots: int, rate_hz: float, minutes: float,
+def _throughput_run(prof, armatures: list[dict], broker: Broker, robots: int, rate_hz: float, minutes: float,
                     rss_period_s: float, reconnects: int, say: Callable[[str], None]) -> dict:
     from softtwin import keys
-    from softtwin.bench.pipeline import _endpoint, _listen_ports
     from softtwin.bus.publisher import StreamPublisher
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import ARMATURE_POSE, SchemaRegistry, header
 
     names = [f"gwtp{os.getpid() % 100_000}-r{k:02d}" for k in range(robots)]
-    ep = [_endpoint(p) for p in _listen_ports(2)]
+    ep = [endpoint(p) for p in listen_ports(2)]
     session = open_session(BusConfig(listen=(ep[0],), multicast=False))
     reg = SchemaRegistry.default()
     codec = reg.codec(ARMATURE_POSE)
     pubs = {r: StreamPublisher(session, keys.data_key(r, "armature"), ARMATURE_POSE, reg) for r in names}
-    gw = _Gateway(broker.port, ep[1], [ep[0]])
+    gw = Gateway(broker.port, ep[1], [ep[0]])
     sub = None
     last = [0]
 
@@ -324,7 +184,7 @@ def _throughput_run(prof, armatures: list[dict], broker: _Broker, robots: int, r
     received = sent = 0
     reconnect_s: list[float] = []
     try:
-        sub = _Subscriber(broker.port)
+        sub = Subscriber(broker.port)
         deadline = time.monotonic() + 60
         k = 0
         while {r for r, _s, _t in sub.rows} != set(names):  # a robot's first pose opens its MQTT connection
@@ -426,7 +286,7 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
             model, _ = ensure_model(prof, work / "bench.onnx", n=train_samples, say=lambda _m: None)
         say("preparing frames ...")
         inputs = _Inputs(prof, Path(model), n=500)
-        broker = _Broker(work, mosquitto)
+        broker = Broker(work, mosquitto)
         broker.start()
         result: dict = {"machine": {"cpus": os.cpu_count(), "python": _platform.python_version(),
                                     "load_avg_1min_at_start": os.getloadavg()[0]},

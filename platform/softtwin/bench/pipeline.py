@@ -26,12 +26,8 @@ HoloLens render rate, which has no counterpart here (the skin step bounds the me
 
 from __future__ import annotations
 
-import json
 import os
-import signal
 import struct
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -39,6 +35,8 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from softtwin.bench.procs import StageProcs, endpoint, listen_ports
 
 PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
 TARGETS = {"network_us": 20.0, "spline_bones_us": 50.0, "in_process_p50_us": 100.0, "zenoh_p50_us": 1000.0,
@@ -183,73 +181,6 @@ def _in_process(inputs: _Inputs, calls: int) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- over Zenoh
-class _StageProcs:
-    """`softtwin stage` subprocesses, started and stopped by this object only (by their pids)."""
-
-    def __init__(self) -> None:
-        self.procs: list[tuple[str, subprocess.Popen]] = []
-
-    def start(self, label: str, args: list[str]) -> None:
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, env=env)
-        self.procs.append((label, p))
-
-    def check_alive(self) -> None:
-        for label, p in self.procs:
-            if p.poll() is not None:
-                err = p.stderr.read() if p.stderr else ""
-                raise RuntimeError(f"stage process {label} exited with {p.returncode}: {err.strip()[-400:]}")
-
-    def stop(self) -> dict[str, dict]:
-        """SIGINT (the stages finalize and print their counters), then collect; kill what hangs."""
-        for _label, p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        summaries: dict[str, dict] = {}
-        for label, p in self.procs:
-            try:
-                out, _err = p.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                out, _err = p.communicate()
-            try:
-                summaries[label] = next(iter(json.loads(out.strip().splitlines()[-1]).values()))
-            except (ValueError, IndexError, StopIteration, AttributeError):
-                summaries[label] = {"error": f"exit {p.returncode}, no summary"}
-        self.procs.clear()
-        return summaries
-
-
-def _endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def _listen_ports(n: int) -> list[int]:
-    """`n` free loopback ports below the kernel's ephemeral range, so that no outgoing connection (of the
-    stage processes' own sessions) can take one between the check here and the process binding it."""
-    import random
-    import socket
-
-    try:
-        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        low = 32768
-    rng = random.Random()
-    ports: list[int] = []
-    while len(ports) < n:
-        port = rng.randrange(max(1024, low - 12_000), low)
-        if port in ports:
-            continue
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-            try:
-                sock.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        ports.append(port)
-    return ports
-
-
 class _Feeder:
     """This process's side: publishers of sensor frames, one subscriber of every robot's armature."""
 
@@ -307,7 +238,7 @@ class _Feeder:
             p.close()
 
 
-def _wait_ready(feeder: _Feeder, robots: list[str], counts: list[np.ndarray], procs: _StageProcs,
+def _wait_ready(feeder: _Feeder, robots: list[str], counts: list[np.ndarray], procs: StageProcs,
                 timeout_s: float) -> None:
     """Send warm-up frames until every robot's armature comes back, then a burst to warm the paths."""
     deadline = time.monotonic() + timeout_s
@@ -386,20 +317,20 @@ def _zenoh_run(profile, model: Path, counts: list[np.ndarray], robots: list[str]
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import SchemaRegistry
 
-    ports = _listen_ports(1 + 2 * len(robots))
+    ports = listen_ports(1 + 2 * len(robots))
     p0 = ports[0]
-    session = open_session(BusConfig(listen=(_endpoint(p0),), multicast=False))
-    procs = _StageProcs()
+    session = open_session(BusConfig(listen=(endpoint(p0),), multicast=False))
+    procs = StageProcs()
     feeder = None
     try:
         feeder = _Feeder(session, robots, profile, SchemaRegistry.default())
         for k, r in enumerate(robots):
             p_ffnn, p_shape = ports[1 + 2 * k], ports[2 + 2 * k]
             procs.start(f"{r}/ffnn", ["ffnn", "--robot", r, "--profile", profile_arg(profile), "--model", str(model),
-                                      "--no-multicast", "--listen", _endpoint(p_ffnn), "--connect", _endpoint(p0)])
+                                      "--no-multicast", "--listen", endpoint(p_ffnn), "--connect", endpoint(p0)])
             procs.start(f"{r}/shape", ["shape", "--robot", r, "--profile", profile_arg(profile), "--no-multicast",
-                                       "--listen", _endpoint(p_shape), "--connect", _endpoint(p0),
-                                       "--connect", _endpoint(p_ffnn)])
+                                       "--listen", endpoint(p_shape), "--connect", endpoint(p0),
+                                       "--connect", endpoint(p_ffnn)])
         t_start = time.monotonic()
         _wait_ready(feeder, robots, counts, procs, startup_timeout_s)
         startup_s = time.monotonic() - t_start

@@ -24,8 +24,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-from softtwin.bench.gateway import BenchError, _Broker, _Gateway, _Subscriber, _env
-from softtwin.bench.pipeline import _endpoint, _listen_ports, _StageProcs, profile_arg
+from softtwin.bench.pipeline import profile_arg
+from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
+                                  listen_ports)
 from softtwin.bench.soak_checks import read_split_file, replay_as_one, rss_growth, softtwin_info
 
 TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
@@ -67,7 +68,7 @@ class SoakConfig:
         return min(self.window_s, max(self.rss_period_s, (self.minutes * 60.0 - self.warmup_s) / 3.0))
 
 
-class _Layer(_StageProcs):
+class _Layer(StageProcs):
     """`softtwin stage` processes of one layer; stderr to a log file (a 30-min run would fill a pipe)."""
 
     def __init__(self, logs: Path) -> None:
@@ -77,7 +78,7 @@ class _Layer(_StageProcs):
     def start(self, label: str, args: list[str]) -> None:
         with open(self.logs / f"{label.replace('/', '_')}.log", "w") as err:
             p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
-                                 stderr=err, text=True, env=_env())
+                                 stderr=err, text=True, env=child_env())
         self.procs.append((label, p))
 
 
@@ -88,7 +89,7 @@ class _Recorder:
         cmd = [sys.executable, "-m", "softtwin", "record", "-o", str(output), "--split-duration", f"{split_s:g}",
                "--quiet", "--no-multicast", "--listen", listen]
         with open(logs / "recorder.log", "w") as err:
-            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=_env())
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=child_env())
 
     def check_alive(self) -> None:
         if self.proc.poll() is not None:
@@ -190,8 +191,8 @@ def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], 
                     logs: Path, alive: Callable[[], None]) -> dict[str, _Layer]:
     """Downstream first; the sources only once every stage serves, so that no stage misses a first sample."""
     layers = {name: _Layer(logs) for name in LAYERS}
-    ports = _listen_ports(4 * len(robots))
-    eps = [[_endpoint(p) for p in ports[4 * k:4 * k + 4]] for k in range(len(robots))]
+    ports = listen_ports(4 * len(robots))
+    eps = [[endpoint(p) for p in ports[4 * k:4 * k + 4]] for k in range(len(robots))]
     for k, r in enumerate(robots):
         src, ffnn, shape, skin = eps[k]
         common = ["--robot", r, "--profile", prof, "--no-multicast", "--connect", rec_ep]
@@ -225,7 +226,7 @@ def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], 
 class _Sampler:
     """RSS of every process every `period_s`, and what the MQTT subscriber got per robot."""
 
-    def __init__(self, pids: dict[str, int], sub: _Subscriber, period_s: float) -> None:
+    def __init__(self, pids: dict[str, int], sub: Subscriber, period_s: float) -> None:
         self.pids = pids
         self.sub = sub
         self.period_s = period_s
@@ -250,7 +251,7 @@ class _Sampler:
         self.loads.append(os.getloadavg()[0])
 
 
-def _wait_online(sub: _Subscriber, robots: list[str], alive: Callable[[], None], timeout_s: float) -> None:
+def _wait_online(sub: Subscriber, robots: list[str], alive: Callable[[], None], timeout_s: float) -> None:
     """Until the gateway's MQTT link of every robot is up (its retained status online), before any pose."""
     deadline = time.monotonic() + timeout_s
     while any(sub.online_since(r, 0) is None for r in robots):
@@ -273,7 +274,7 @@ def _wait_flowing(sampler: "_Sampler", robots: list[str], alive: Callable[[], No
     return time.monotonic() - t0
 
 
-def _stop_all(layers: dict[str, _Layer], gw: _Gateway | None, rec: _Recorder | None) -> dict:
+def _stop_all(layers: dict[str, _Layer], gw: Gateway | None, rec: _Recorder | None) -> dict:
     """Upstream first, so that every message a stage got has reached the recorder before it stops."""
     out: dict = {}
     for name in LAYERS:
@@ -305,17 +306,17 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
         result: dict = {"config": asdict(cfg), "targets": dict(TARGETS),
                         "machine": {"cpus": os.cpu_count(), "python": _platform.python_version(),
                                     "load_avg_1min_at_start": os.getloadavg()[0]}}
-        broker = _Broker(work)
+        broker = Broker(work)
         broker.start()
-        rec_ep, gw_ep = (_endpoint(p) for p in _listen_ports(2))
+        rec_ep, gw_ep = (endpoint(p) for p in listen_ports(2))
         output = work / "soak.mcap"
         layers: dict[str, _Layer] = {}
         gw = rec = sub = sampler = None
         leftover: list = []
         try:
             rec = _Recorder(output, rec_ep, cfg.split_minutes * 60.0, logs)
-            gw = _Gateway(broker.port, gw_ep, [], robots=tuple(robots))
-            sub = _Subscriber(broker.port)
+            gw = Gateway(broker.port, gw_ep, [], robots=tuple(robots))
+            sub = Subscriber(broker.port)
             _wait_online(sub, robots, gw.check_alive, cfg.startup_timeout_s)
             _wait_port(rec_ep, rec.check_alive, cfg.startup_timeout_s)
             _wait_port(gw_ep, gw.check_alive, cfg.startup_timeout_s)

@@ -212,32 +212,32 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
                    rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
-    from softtwin.bench.pipeline import (_endpoint, _Feeder, _Inputs, _listen_ports, _paced_run, _StageProcs,
-                                         _wait_ready, profile_arg)
+    from softtwin.bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
+    from softtwin.bench.procs import StageProcs, endpoint, listen_ports
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.profiles import load_profile
 
     profile = load_profile(profile_name)
     inputs = _Inputs(profile, model, n=500)
     robot = f"benchview{os.getpid() % 100000}"
-    p_feed, p_ffnn, p_shape, p_skin, p_view = _listen_ports(5)
+    p_feed, p_ffnn, p_shape, p_skin, p_view = listen_ports(5)
     prof = profile_arg(profile)
-    session = open_session(BusConfig(listen=(_endpoint(p_feed),), multicast=False))
-    procs = _StageProcs()
+    session = open_session(BusConfig(listen=(endpoint(p_feed),), multicast=False))
+    procs = StageProcs()
     feeder = None
     phases: list[dict] = []
     try:
         feeder = _Feeder(session, [robot], profile, inputs.registry)
         common = ["--robot", robot, "--profile", prof, "--no-multicast"]
-        procs.start("ffnn", ["ffnn", *common, "--model", str(model), "--listen", _endpoint(p_ffnn),
-                             "--connect", _endpoint(p_feed)])
-        procs.start("shape", ["shape", *common, "--listen", _endpoint(p_shape), "--connect", _endpoint(p_feed),
-                              "--connect", _endpoint(p_ffnn)])
+        procs.start("ffnn", ["ffnn", *common, "--model", str(model), "--listen", endpoint(p_ffnn),
+                             "--connect", endpoint(p_feed)])
+        procs.start("shape", ["shape", *common, "--listen", endpoint(p_shape), "--connect", endpoint(p_feed),
+                              "--connect", endpoint(p_ffnn)])
         procs.start("skin", ["skin", *common, "--mesh-vertices", str(mesh_vertices), "--mesh-rate",
-                             str(skin_mesh_rate_hz), "--listen", _endpoint(p_skin), "--connect", _endpoint(p_shape)])
+                             str(skin_mesh_rate_hz), "--listen", endpoint(p_skin), "--connect", endpoint(p_shape)])
         viewer_cmd = [sys.executable, "-m", "softtwin", "view", "--live", "--robot", robot, "--no-multicast",
-                      "--listen", _endpoint(p_view), "--max-mesh-hz", "30",
-                      *[a for p in (p_feed, p_ffnn, p_shape, p_skin) for a in ("--connect", _endpoint(p))]]
+                      "--listen", endpoint(p_view), "--max-mesh-hz", "30",
+                      *[a for p in (p_feed, p_ffnn, p_shape, p_skin) for a in ("--connect", endpoint(p))]]
         _wait_ready(feeder, [robot], inputs.counts, procs, startup_timeout_s)
         time.sleep(2.0)  # the skin stage's first 100 k-vertex frames
         for k in range(rounds):

@@ -1,0 +1,220 @@
+"""Processes the benchmarks start and stop by their pids: stage subprocesses, mosquitto, the gateway,
+an MQTT subscriber in the bench's own process, and loopback endpoints for them.
+
+Shared by `softtwin bench pipeline|gateway|view|soak`, so that each starts them the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+MOSQUITTO = "/usr/sbin/mosquitto"
+
+
+class BenchError(RuntimeError):
+    """The benchmark cannot run here (no mosquitto, a process that does not start)."""
+
+
+def child_env() -> dict:
+    """One BLAS thread per child: 20 processes on 2 cores each spinning a thread pool measure the pool."""
+    return dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+
+
+class Broker:
+    """An anonymous mosquitto on a free loopback port, started and stopped (by its pid) here."""
+
+    def __init__(self, folder: Path, mosquitto: str = MOSQUITTO) -> None:
+        if not Path(mosquitto).exists():
+            raise BenchError(f"no mosquitto at {mosquitto} (Debian: apt-get install mosquitto)")
+        from softtwin.bench.ports import free_port
+
+        self.mosquitto = mosquitto
+        self.port = free_port()
+        self.config = folder / "mosquitto.conf"
+        lines = ["persistence false", "log_dest none", "allow_anonymous true", f"listener {self.port} 127.0.0.1",
+                 "max_queued_messages 1000", "set_tcp_nodelay true"]
+        if os.geteuid() == 0:
+            lines.insert(0, "user root")
+        self.config.write_text("\n".join(lines) + "\n")
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        self.proc = subprocess.Popen([self.mosquitto, "-c", str(self.config)], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", self.port)) == 0:
+                    return
+            time.sleep(0.01)
+        self.kill()
+        raise BenchError(f"mosquitto did not listen on {self.port}")
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+        self.proc = None
+
+
+class Subscriber:
+    """paho in this process: (robot, stamp_ns, receipt_ns) of every armature, and status messages."""
+
+    def __init__(self, port: int) -> None:
+        import paho.mqtt.client as mqtt
+
+        self.rows: list[tuple[str, int, int]] = []
+        self.status: list[tuple[str, str, int]] = []
+        self._lock = threading.Lock()
+        self._subscribed = threading.Event()
+        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
+        self._client.reconnect_delay_set(0.02, 0.05)
+        self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(
+            [("softtwin/+/armature", 0), ("softtwin/+/status", 1)])
+        self._client.on_subscribe = lambda *_a: self._subscribed.set()
+        self._client.on_message = self._on_message
+        self._client.connect_async("127.0.0.1", port, keepalive=10)
+        self._client.loop_start()
+        if not self._subscribed.wait(10):
+            raise BenchError("the bench's MQTT subscriber did not subscribe")
+
+    def _on_message(self, _c, _u, msg) -> None:
+        t = time.time_ns()
+        robot = msg.topic.split("/")[1]
+        doc = json.loads(msg.payload)
+        with self._lock:
+            if msg.topic.endswith("/armature"):
+                st = doc["header"]["stamp"]
+                self.rows.append((robot, st["secs"] * 1_000_000_000 + st["nsecs"], t))
+            else:
+                self.status.append((robot, doc["state"], t))
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self.rows)
+
+    def take(self) -> list[tuple[str, int, int]]:
+        with self._lock:
+            rows, self.rows = self.rows, []
+        return rows
+
+    def online_since(self, robot: str, t_ns: int) -> int | None:
+        with self._lock:
+            hits = [t for r, s, t in self.status if r == robot and s == "online" and t >= t_ns]
+        return hits[0] if hits else None
+
+    def close(self) -> None:
+        self._client.disconnect()
+        self._client.loop_stop()
+
+
+class Gateway:
+    def __init__(self, broker_port: int, listen: str, connects: list[str], robots: tuple[str, ...] = ()) -> None:
+        cmd = [sys.executable, "-m", "softtwin", "gateway", "--broker", f"mqtt://127.0.0.1:{broker_port}",
+               "--max-rate", "0", "--rig-vertices", "2000", "--no-multicast", "--listen", listen]
+        for c in connects:
+            cmd += ["--connect", c]
+        for r in robots:
+            cmd += ["--robot", r]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+
+    def check_alive(self) -> None:
+        if self.proc.poll() is not None:
+            raise BenchError(f"the gateway exited with {self.proc.returncode}: {self.proc.stderr.read()[-400:]}")
+
+    def rss_kib(self) -> int:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+        return 0
+
+    def cpu_s(self) -> float:
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            out, _err = self.proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _err = self.proc.communicate()
+        try:
+            return json.loads(out.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            return {"error": f"exit {self.proc.returncode}, no summary"}
+
+
+class StageProcs:
+    """`softtwin stage` subprocesses, started and stopped by this object only (by their pids)."""
+
+    def __init__(self) -> None:
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, label: str, args: list[str]) -> None:
+        p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=child_env())
+        self.procs.append((label, p))
+
+    def check_alive(self) -> None:
+        for label, p in self.procs:
+            if p.poll() is not None:
+                err = p.stderr.read() if p.stderr else ""
+                raise RuntimeError(f"stage process {label} exited with {p.returncode}: {err.strip()[-400:]}")
+
+    def stop(self) -> dict[str, dict]:
+        """SIGINT (the stages finalize and print their counters), then collect; kill what hangs."""
+        for _label, p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        summaries: dict[str, dict] = {}
+        for label, p in self.procs:
+            try:
+                out, _err = p.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _err = p.communicate()
+            try:
+                summaries[label] = next(iter(json.loads(out.strip().splitlines()[-1]).values()))
+            except (ValueError, IndexError, StopIteration, AttributeError):
+                summaries[label] = {"error": f"exit {p.returncode}, no summary"}
+        self.procs.clear()
+        return summaries
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def listen_ports(n: int) -> list[int]:
+    """`n` free loopback ports below the kernel's ephemeral range, so that no outgoing connection (of the
+    stage processes' own sessions) can take one between the check here and the process binding it."""
+    import random
+    import socket
+
+    try:
+        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768
+    rng = random.Random()
+    ports: list[int] = []
+    while len(ports) < n:
+        port = rng.randrange(max(1024, low - 12_000), low)
+        if port in ports:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        ports.append(port)
+    return ports
