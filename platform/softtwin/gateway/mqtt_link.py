@@ -1,15 +1,21 @@
 """One MQTT connection (paho 2.x): credentials, TLS, last-will, reconnect with backoff, no backlog.
 
-paho's network thread reconnects on its own (exponential backoff, capped at `reconnect_max_s`, 0.5 s
-by default so the link is back within about half a second of the broker's return). Publishing is gated on
-our own connected flag: a QoS 0 publish while disconnected is dropped and counted, never queued
-(paho would otherwise queue it and flush a stale backlog after the reconnect). What must be there
-after every (re)connect, the retained rig and status, comes from `on_connect_messages` each time.
+The connection runs its own network thread (paho's external-loop API, not `loop_start`), so that
+`publish` writes the packet to the socket in the caller's thread: with `loop_start`, every publish
+woke paho's thread through a socket pair and that thread wrote it, two thread switches and a
+select per pose under one GIL. Our thread only reads (acks, pings), keeps the connection alive and
+writes what a full socket left behind; one lock orders it with the publishers. It reconnects with
+exponential backoff, capped at `reconnect_max_s` (0.5 s by default, so the link is back within about
+half a second of the broker's return). Publishing is gated on our own connected flag: a QoS 0 publish
+while disconnected is dropped and counted, never queued (paho would otherwise queue it and flush a
+stale backlog after the reconnect). What must be there after every (re)connect, the retained rig and
+status, comes from `on_connect_messages` each time.
 """
 
 from __future__ import annotations
 
 import logging
+import select
 import socket
 import ssl
 import threading
@@ -99,16 +105,23 @@ def _no_delay(sock) -> None:
 
 
 class MqttLink:
-    """A connection that keeps itself up; `publish` never blocks and never queues while down."""
+    """A connection that keeps itself up; `publish` never blocks on the network and never queues while down."""
 
     def __init__(self, config: MqttConfig, client_id: str, will: Message | None = None,
                  on_connect_messages: Callable[[], list[Message]] = lambda: []) -> None:
         self.config = config
         self.client_id = client_id
         self._on_connect_messages = on_connect_messages
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the counters
+        self._io = threading.Lock()  # the paho client: our network thread and the publishers
         self._connected = threading.Event()
+        self._stop = threading.Event()
         self._closing = False
+        self._backoff_s = config.reconnect_min_s
+        self._thread: threading.Thread | None = None
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self.connects = 0
         self.connection_losses = 0
         self.published = 0
@@ -124,7 +137,6 @@ class MqttLink:
             c.tls_set(ca_certs=str(config.cafile) if config.cafile else None, cert_reqs=ssl.CERT_REQUIRED)
         if will is not None:
             c.will_set(will[0], will[1], qos=will[2], retain=will[3])
-        c.reconnect_delay_set(config.reconnect_min_s, config.reconnect_max_s)
         c.max_inflight_messages_set(100)
         c.on_connect = self._on_connect
         c.on_disconnect = self._on_disconnect
@@ -132,9 +144,10 @@ class MqttLink:
         self._client = c
 
     def start(self) -> None:
-        """Connect in paho's thread (a broker that is not there yet is retried with backoff)."""
+        """Connect in our network thread (a broker that is not there yet is retried with backoff)."""
         self._client.connect_async(self.config.host, self.config.port, keepalive=self.config.keepalive_s)
-        self._client.loop_start()
+        self._thread = threading.Thread(target=self._network_loop, name=f"mqtt-{self.client_id}", daemon=True)
+        self._thread.start()
 
     @property
     def connected(self) -> bool:
@@ -144,20 +157,74 @@ class MqttLink:
         return self._connected.wait(timeout_s)
 
     def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool:
-        """Hand the message to the connection; False (counted) when down: nothing is kept for later."""
-        if not self._connected.is_set():
-            with self._lock:
-                self.dropped_disconnected += 1
-            return False
-        info = self._client.publish(topic, payload, qos=qos, retain=retain)
-        if info.rc != mqtt.MQTT_ERR_SUCCESS:
-            with self._lock:
-                self.dropped_disconnected += 1
-            return False
+        """Write the message to the connection now; False (counted) when down: nothing is kept for later."""
+        if self._connected.is_set():  # checked before the lock too: a (re)connect in progress holds it
+            with self._io:
+                info = self._client.publish(topic, payload, qos=qos, retain=retain) if self._connected.is_set() else None
+                backlog = info is not None and self._client.want_write()
+            if backlog:  # a full socket kept part of it: the network thread writes the rest when it drains
+                self._wake()
+            if info is not None and info.rc == mqtt.MQTT_ERR_SUCCESS:
+                with self._lock:
+                    self.published += 1
+                return True
         with self._lock:
-            self.published += 1
-        return True
+            self.dropped_disconnected += 1
+        return False
 
+    # -- the network thread ---------------------------------------------------------------------
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"\0")
+        except (BlockingIOError, OSError):  # already awake (buffer full) or closing
+            pass
+
+    def _network_loop(self) -> None:
+        first = True
+        while not self._stop.is_set():
+            sock = self._client.socket()
+            if sock is None:
+                if not first:
+                    if self._stop.wait(self._backoff_s):
+                        break
+                    self._backoff_s = min(2.0 * self._backoff_s, self.config.reconnect_max_s)
+                first = False
+                self._connect_once()
+                continue
+            self._io_once(sock)
+
+    def _connect_once(self) -> None:
+        try:
+            with self._io:
+                self._client.reconnect()
+        except (OSError, ValueError):  # refused, unreachable, TLS handshake failed: retried after the backoff
+            self._on_connect_fail(self._client, None)
+
+    def _io_once(self, sock) -> None:
+        """Wait for the broker (acks, pings), a backlog or a wake-up; then read, write and keep alive."""
+        pending = getattr(sock, "pending", None)
+        ready = bool(pending and pending())  # TLS: bytes already decrypted wait in the SSL object
+        try:
+            r, w, _ = select.select([sock, self._wake_r], [sock] if self._client.want_write() else [], [],
+                                    0.0 if ready else 1.0)
+        except (OSError, ValueError, TypeError):  # closed meanwhile by a failed write in a publisher
+            r, w = [], []
+        if self._wake_r in r:
+            try:
+                self._wake_r.recv(4096)
+            except (BlockingIOError, OSError):
+                pass
+        with self._io:
+            c = self._client
+            if c.socket() is not sock:
+                return
+            rc = c.loop_read() if (ready or sock in r) else mqtt.MQTT_ERR_SUCCESS
+            if rc == mqtt.MQTT_ERR_SUCCESS and c.socket() is not None and c.want_write():
+                rc = c.loop_write()
+            if rc == mqtt.MQTT_ERR_SUCCESS and c.socket() is not None:
+                c.loop_misc()
+
+    # -- paho callbacks (in the network thread, or in a publisher whose write found the link gone) ---
     def _on_connect(self, client, _userdata, _flags, reason_code, _properties) -> None:
         if reason_code.is_failure:
             self._error(f"broker {self.config.host}:{self.config.port} refused the connection: {reason_code}")
@@ -165,6 +232,7 @@ class MqttLink:
         with self._lock:
             self.connects += 1
             self.last_error = ""
+        self._backoff_s = self.config.reconnect_min_s
         _no_delay(client.socket())
         log.info("%s: connected to %s:%d", self.client_id, self.config.host, self.config.port)
         for topic, payload, qos, retain in self._on_connect_messages():
@@ -199,12 +267,20 @@ class MqttLink:
         """Publish `final` (e.g. status offline) if connected, then disconnect cleanly."""
         self._closing = True
         if self._connected.is_set():
-            infos = [self._client.publish(t, p, qos=q, retain=r) for t, p, q, r in final]
-            for info in infos:
+            with self._io:
+                infos = [self._client.publish(t, p, qos=q, retain=r) for t, p, q, r in final]
+            self._wake()
+            for info in infos:  # the network thread reads the acks meanwhile
                 try:
                     info.wait_for_publish(timeout_s)
                 except (RuntimeError, ValueError):
                     pass
-        self._client.disconnect()
-        self._client.loop_stop()
+        with self._io:
+            self._client.disconnect()
+        self._stop.set()
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
         self._connected.clear()
+        self._wake_r.close()
+        self._wake_w.close()
