@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from softtwin.bus.cpu_latency import add_cpu_latency_argument
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="bench", metavar="BENCH")
@@ -47,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pipe.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
     pipe.add_argument("--skin-vertices", type=int, default=100_000)
     pipe.add_argument("--json", action="store_true")
+    add_cpu_latency_argument(pipe)
     gw = sub.add_parser("gateway", help="sensor stamp -> MQTT subscriber latency (stages in separate processes), "
                         "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts")
     gw.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
@@ -57,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     gw.add_argument("--minutes", type=float, default=1.0, help="duration of the throughput run (default 1)")
     gw.add_argument("--rss-period", type=float, default=5.0, metavar="S", help="RSS sampling period (default 5 s)")
     gw.add_argument("--json", action="store_true")
+    add_cpu_latency_argument(gw)
     wsb = sub.add_parser("websocket", help="the gateway's WebSocket fan-out: publish -> client latency for 1 and "
                          "10 clients at 60 Hz, and latest-wins under a flat-out publisher")
     wsb.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
@@ -88,7 +92,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sec.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
     sec.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
     sec.add_argument("--json", action="store_true")
-    soak = sub.add_parser("soak", help="robots x 100 Hz through source/ffnn/shape/skin processes, recorded with splits, "
+    soak = sub.add_parser("soak", help="robots x 100 Hz through source -> ffnn -> shape -> skin, recorded with splits, "
                           "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
                           "one timeline")
     soak.add_argument("--minutes", type=float, default=30.0, help="duration of the soak (default 30)")
@@ -98,6 +102,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     soak.add_argument("--rss-period", type=float, default=10.0, metavar="S", help="RSS sampling period (default 10)")
     soak.add_argument("--warmup", type=float, default=60.0, metavar="S",
                       help="start of the first memory window (default 60 s)")
+    soak.add_argument("--layout", choices=("robot", "stage"), default="robot",
+                      help="robot: one `softtwin run` process per robot (default); stage: one `softtwin stage` "
+                      "process per stage (source, ffnn, shape, skin) per robot")
     soak.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
     soak.add_argument("--keep", type=Path, default=None, metavar="DIR",
                       help="work folder to keep (recording, logs); default a temporary one, removed")
@@ -105,6 +112,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """The benchmark, with the PM QoS request of --cpu-dma-latency held around it (it acts machine-wide)."""
+    from softtwin.bus.cpu_latency import CpuLatencyError, request_from_args
+
+    try:
+        request = request_from_args(args)
+    except CpuLatencyError as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 2
+    if request is None:
+        return _run_bench(args)
+    with request:
+        print(f"(/dev/cpu_dma_latency held at {request.limit_us} us during this benchmark: idle CPUs stay warm)",
+              file=sys.stderr if getattr(args, "json", False) else sys.stdout)
+        return _run_bench(args)
+
+
+def _run_bench(args: argparse.Namespace) -> int:
     if args.bench == "codec":
         from softtwin.bench.codec import run_codec_bench
         results = {"codec": run_codec_bench()}
@@ -203,7 +227,8 @@ def run(args: argparse.Namespace) -> int:
         from softtwin.bench.soak import SoakConfig, format_soak, run_soak
         try:
             cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
-                             split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup)
+                             split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
+                             layout=args.layout)
             results = run_soak(cfg, model=args.model, keep=args.keep, say=lambda m: print(m, file=sys.stderr))
         except (ValueError, BenchError, RuntimeError) as exc:
             print(f"softtwin: error: {exc}", file=sys.stderr)

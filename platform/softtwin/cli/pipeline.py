@@ -12,6 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from softtwin import keys
+from softtwin.bus.cpu_latency import CpuLatencyError, add_cpu_latency_argument, request_from_args
 from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotId, validate_robot_id
@@ -44,6 +45,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default=None, metavar="device:N|video:FILE",
                    help="frames of a real camera or a video file (at its pace) instead of the virtual camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_cpu_latency_argument(p)
     _common(p, None)
 
 
@@ -54,6 +56,7 @@ def add_stage_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=None, metavar="HZ")
     p.add_argument("--camera-fps", type=float, default=0.0)
     p.add_argument("--duration", type=float, default=None, metavar="S")
+    add_cpu_latency_argument(p)
     _common(p, None)
 
 
@@ -161,8 +164,22 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
+        cpu_latency = request_from_args(args)
+    except (ProfileError, InvalidRobotId, CpuLatencyError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    if cpu_latency is not None:
+        print(f"holding /dev/cpu_dma_latency at {cpu_latency.limit_us} us while running", file=sys.stderr)
+    try:
+        return _serve_pipeline(args, profile, robot, config, replay, what, banner)
+    finally:
+        if cpu_latency is not None:
+            cpu_latency.close()
+
+
+def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banner) -> int:
+    try:
         session = open_session(bus_config_from_args(args))
-    except (ProfileError, InvalidRobotId, BusConfigError, ValueError, OSError) as exc:
+    except (BusConfigError, ValueError, OSError) as exc:
         return fail(str(exc))
     try:
         pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
