@@ -105,14 +105,6 @@ def check_parents(parents, n: int) -> np.ndarray:
     return p
 
 
-@lru_cache(maxsize=64)
-def _checked_parents(parents: tuple[int, ...]) -> np.ndarray:
-    """`check_parents` once per hierarchy (the stream repeats the same one every message)."""
-    p = check_parents(parents, len(parents))
-    p.setflags(write=False)
-    return p
-
-
 def to_parent_relative(positions: np.ndarray, quaternions_xyzw: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray]:
     """Base-frame poses -> each bone's pose in its parent's frame (roots stay relative to the base).
 
@@ -158,42 +150,73 @@ def from_parent_relative(local_p: np.ndarray, local_q: np.ndarray, parents) -> t
 
 def unity_local_poses(positions_mm: np.ndarray, quaternions_xyzw: np.ndarray, parents,
                       relative_to_parent: bool) -> tuple[np.ndarray, np.ndarray]:
-    """What the gateway sends: local poses in Unity coordinates, metres; validated first.
+    """What the gateway sends, as (N, 3) positions and (N, 4) quaternions: see `unity_local_values`."""
+    v = np.array(unity_local_values(positions_mm, quaternions_xyzw, parents, relative_to_parent)).reshape(-1, 7)
+    return v[:, :3], v[:, 3:]
+
+
+def unity_local_values(positions_mm, quaternions_xyzw, parents, relative_to_parent: bool) -> list[float]:
+    """Local poses in Unity coordinates, metres, flat (px, py, pz, qx, qy, qz, qw per bone); validated first.
 
     Refuses non-finite values, sizes that disagree with the parents, quaternions far from unit length
     (others are normalised), and broken hierarchies. The arithmetic is plain Python floats: for a
     handful of bones that is 5x cheaper than numpy's per-call overhead (37 vs 230 us for 7 bones
-    here); `to_parent_relative` and the axis functions above are the numpy reference (tested equal)."""
-    par = _checked_parents(tuple(int(x) for x in np.asarray(parents).reshape(-1)))
-    n = par.size
-    p = np.asarray(positions_mm, dtype=np.float64).reshape(-1)
-    q = np.asarray(quaternions_xyzw, dtype=np.float64).reshape(-1)
+    here); `to_parent_relative` and the axis functions above are the numpy reference (tested equal).
+    Flat floats go straight into the JSON template: no array between conversion and encoding."""
+    par = _parents_tuple(parents)
+    n = len(par)
+    p, q = _floats(positions_mm), _floats(quaternions_xyzw)
     if n == 0:
         raise PoseError("no bones")
-    if p.size != 3 * n or q.size != 4 * n:
-        raise PoseError(f"{p.size} position and {q.size} orientation values for {n} bones "
+    if len(p) != 3 * n or len(q) != 4 * n:
+        raise PoseError(f"{len(p)} position and {len(q)} orientation values for {n} bones "
                         f"(need {3 * n} and {4 * n})")
-    if not (np.isfinite(p).all() and np.isfinite(q).all()):
+    if not (all(map(math.isfinite, p)) and all(map(math.isfinite, q))):
         raise PoseError("non-finite number (NaN or inf) in the pose")
-    out_p, out_q = _local_unity(p.tolist(), q.tolist(), par.tolist(), relative_to_parent)
-    return np.array(out_p), np.array(out_q)
+    return _local_unity(p, q, par, relative_to_parent)
 
 
-def _unit(q: list[float], i: int) -> tuple[float, float, float, float]:
-    x, y, z, w = q[4 * i:4 * i + 4]
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    if abs(norm - 1.0) > 1e-3:
-        raise PoseError(f"orientation of bone {i} is not a unit quaternion (norm {norm:.4g})")
-    return x / norm, y / norm, z / norm, w / norm
+def _floats(values) -> list[float]:
+    """Any array-like as a flat list of Python floats (the decoder's 1-D float64 arrays directly)."""
+    if isinstance(values, np.ndarray) and values.ndim == 1 and values.dtype == np.float64:
+        return values.tolist()
+    return np.asarray(values, dtype=np.float64).reshape(-1).tolist()
 
 
-def _local_unity(p: list[float], q: list[float], parents: list[int], relative: bool):
-    out_p, out_q = [], []
+def _parents_tuple(parents) -> tuple[int, ...]:
+    """The parents as a checked tuple of ints (`check_parents` once per distinct hierarchy)."""
+    if isinstance(parents, tuple):
+        key = parents
+    else:
+        key = tuple(np.asarray(parents).reshape(-1).tolist())
+    return _checked_parents_tuple(key)
+
+
+@lru_cache(maxsize=64)
+def _checked_parents_tuple(parents: tuple) -> tuple[int, ...]:
+    """`check_parents` once per hierarchy (the stream repeats the same one every message)."""
+    return tuple(check_parents(parents, len(parents)).tolist())
+
+
+def _units(q: list[float], n: int) -> list[tuple[float, float, float, float]]:
+    out = []
+    for i in range(n):
+        x, y, z, w = q[4 * i:4 * i + 4]
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        if abs(norm - 1.0) > 1e-3:
+            raise PoseError(f"orientation of bone {i} is not a unit quaternion (norm {norm:.4g})")
+        out.append((x / norm, y / norm, z / norm, w / norm))
+    return out
+
+
+def _local_unity(p: list[float], q: list[float], parents: tuple[int, ...], relative: bool) -> list[float]:
+    units = _units(q, len(parents))
+    out: list[float] = []
     for i, parent in enumerate(parents):
         px, py, pz = p[3 * i:3 * i + 3]
-        x, y, z, w = _unit(q, i)
+        x, y, z, w = units[i]
         if parent >= 0 and not relative:
-            ax, ay, az, aw = _unit(q, parent)
+            ax, ay, az, aw = units[parent]
             ax, ay, az = -ax, -ay, -az  # conj(q_parent)
             vx, vy, vz = px - p[3 * parent], py - p[3 * parent + 1], pz - p[3 * parent + 2]
             tx, ty, tz = 2.0 * (ay * vz - az * vy), 2.0 * (az * vx - ax * vz), 2.0 * (ax * vy - ay * vx)
@@ -202,6 +225,8 @@ def _local_unity(p: list[float], q: list[float], parents: list[int], relative: b
             pz = vz + aw * tz + (ax * ty - ay * tx)
             x, y, z, w = (aw * x + ax * w + ay * z - az * y, aw * y - ax * z + ay * w + az * x,
                           aw * z + ax * y - ay * x + az * w, aw * w - ax * x - ay * y - az * z)
-        out_p.append((-py * MM_TO_M, pz * MM_TO_M, px * MM_TO_M))
-        out_q.append((y, -z, -x, w) if w >= 0.0 else (-y, z, x, -w))
-    return out_p, out_q
+        if w >= 0.0:
+            out += (-py * MM_TO_M, pz * MM_TO_M, px * MM_TO_M, y, -z, -x, w)
+        else:
+            out += (-py * MM_TO_M, pz * MM_TO_M, px * MM_TO_M, -y, z, x, -w)
+    return out

@@ -8,6 +8,7 @@ numbers, names and poses of different lengths, a stamp that does not fit.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from dataclasses import dataclass
 from functools import lru_cache
@@ -84,9 +85,23 @@ def armature_json(seq: int, stamp_ns: int, frame_id: str, names, positions_m, qu
     filled with %-formatting costs about a third of json.dumps on the nested dicts."""
     names = tuple(str(n) for n in names)
     p, q = _checked(positions_m, quaternions, len(names), rounded=False)  # %.7g rounds
+    return armature_json_values(seq, stamp_ns, str(frame_id), names, np.concatenate((p, q), axis=1).ravel().tolist())
+
+
+def armature_json_values(seq: int, stamp_ns: int, frame_id: str, names: tuple[str, ...], values: list[float]) -> bytes:
+    """`armature_json` from flat floats (px, py, pz, qx, qy, qz, qw per bone), as `unity_local_values`
+    makes them: the gateway's hot path, no array on the way. Checked here all the same: never a NaN out."""
+    n = len(names)
+    if len(values) != BIN_BONE_FLOATS * n:
+        raise PoseError(f"{n} names but {len(values)} pose values (need {BIN_BONE_FLOATS * n})")
+    if n == 0:
+        raise PoseError("no bones")
+    if not all(map(math.isfinite, values)):
+        raise PoseError("non-finite number (NaN or inf) in the pose")
+    if max(map(abs, values[0::7] + values[1::7] + values[2::7])) > 1e6:
+        raise PoseError("position beyond 1000 km: not a pose")
     secs, nsecs = _stamp(stamp_ns)
-    values = np.concatenate((p, q), axis=1).ravel().tolist()
-    return (_armature_template(str(frame_id), names) % (int(seq) % _U32, secs, nsecs, *values)).encode()
+    return (_armature_template(frame_id, names) % (int(seq) % _U32, secs, nsecs, *values)).encode()
 
 
 def armature_binary(seq: int, stamp_ns: int, positions_m, quaternions) -> bytes:

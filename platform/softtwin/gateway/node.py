@@ -19,7 +19,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable, NamedTuple, Protocol
 
 import numpy as np
 import zenoh
@@ -27,8 +27,8 @@ import zenoh
 from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.gateway.coords import PoseError, unity_local_poses
-from softtwin.gateway.formats import armature_binary, armature_json, status_json, topic
+from softtwin.gateway.coords import PoseError, unity_local_values
+from softtwin.gateway.formats import armature_binary, armature_json_values, status_json, topic
 from softtwin.gateway.mqtt_link import Message
 from softtwin.gateway.ratelimit import LatestWins, RateLimitConfig
 from softtwin.gateway.rig_assets import RigAssets
@@ -84,13 +84,20 @@ class _Robot:
     seq: int = 0
     invalid_pose: int = 0
     last_stamp_ns: int = 0
+    frame: str = ""
+    topic_json: str = ""
+    topic_bin: str = ""
+
+    def __post_init__(self) -> None:
+        self.frame = f"{self.name}/base"
+        self.topic_json = topic(self.name, "armature")
+        self.topic_bin = topic(self.name, "armature/bin")
 
 
-@dataclass(frozen=True)
-class _Pose:
+class _Pose(NamedTuple):
     stamp_ns: int
-    positions_m: np.ndarray
-    quaternions: np.ndarray
+    values: list[float]
+    """Flat local Unity poses: px, py, pz, qx, qy, qz, qw per bone (`unity_local_values`)."""
 
 
 @dataclass
@@ -119,9 +126,13 @@ class GatewayNode:
         self._limiter: LatestWins[_Pose] = LatestWins(RateLimitConfig(config.max_rate_hz))
         self._lock = threading.Condition()
         self._robots: dict[str, _Robot] = {}
+        self._by_key: dict[str, _Robot] = {}  # admitted robots by their armature key: the hot path's lookup
         self._diag_pubs: dict[str, StreamPublisher] = {}
         self.counters = GatewayCounters()
         self._rig_names = list(rig.names)
+        self._rig_names_t = tuple(str(n) for n in rig.names)
+        self._rig_parents = tuple(int(x) for x in rig.parents)
+        self._rig_parents_i32 = np.asarray(self._rig_parents, dtype=np.int32).tobytes()
         self._closed = False
         self._stop = threading.Event()
         self._status_pub = session.declare_publisher(keys.status_key(STAGE), encoding=zenoh.Encoding("application/json"))
@@ -165,25 +176,13 @@ class GatewayNode:
     # -- the hot path ---------------------------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        parsed = keys.parse_data_key(key)
-        robot = parsed[0] if parsed else ""
-        try:
-            validate_robot_id(robot)
-        except InvalidRobotId:
-            with self.counters._lock:
-                self.counters.invalid_robot += 1
-                self.counters.last_invalid_key = key[:200]
+        state = self._by_key.get(key)  # a robot admitted before: its id was validated then
+        if state is None:
+            state = self._admit(key)
+            if state is None:
+                return
+        elif self._closed:
             return
-        with self._lock:
-            if self._closed:
-                return
-            if self.config.robots and robot not in self.config.robots:
-                self._count("unknown_robot")
-                return
-            if robot not in self._robots and len(self._robots) >= self.config.max_robots:
-                self._count("robot_limit")
-                return
-            state = self._robot(robot)
         state.counters.record_in()
         try:
             msg = self._codec.decode(sample.payload.to_bytes())
@@ -203,47 +202,74 @@ class GatewayNode:
         with self._lock:
             if self._closed:
                 return
-            out = self._limiter.offer(robot, pose, time.monotonic())
+            out = self._limiter.offer(state.name, pose, time.monotonic())
             if out is None:
                 self._lock.notify()
                 state.counters.record_no_output((time.perf_counter_ns() - t0) / 1e3)
                 return
             self._send(state, out, t0)
 
+    def _admit(self, key: str) -> _Robot | None:
+        """The first sample of a key: the robot id validated, the robot filter and limit applied (counted)."""
+        parsed = keys.parse_data_key(key)
+        robot = parsed[0] if parsed else ""
+        try:
+            validate_robot_id(robot)
+        except InvalidRobotId:
+            with self.counters._lock:
+                self.counters.invalid_robot += 1
+                self.counters.last_invalid_key = key[:200]
+            return None
+        with self._lock:
+            if self._closed:
+                return None
+            if self.config.robots and robot not in self.config.robots:
+                self._count("unknown_robot")
+                return None
+            if robot not in self._robots and len(self._robots) >= self.config.max_robots:
+                self._count("robot_limit")
+                return None
+            state = self._robot(robot)
+            self._by_key[key] = state
+        return state
+
     def _count(self, name: str) -> None:
         with self.counters._lock:
             setattr(self.counters, name, getattr(self.counters, name) + 1)
 
     def _convert(self, msg: dict) -> _Pose:
-        names = list(msg["bone_names"])
-        if names != self._rig_names:
+        names = msg["bone_names"]
+        if not (type(names) is list and names == self._rig_names) and list(names) != self._rig_names:
+            names = list(names)
             raise PoseError(f"{len(names)} bones {names[:3]}... do not match the rig of {self.rig.profile} "
                             f"({len(self._rig_names)} bones)")
-        if list(msg["parent_indices"]) != list(self.rig.parents):
+        parents = msg["parent_indices"]
+        same = isinstance(parents, np.ndarray) and parents.dtype == np.int32 and parents.ndim == 1 \
+            and parents.tobytes() == self._rig_parents_i32  # the decoder's array: one bytes compare
+        if not same and list(parents) != list(self.rig.parents):
             raise PoseError("parent indices do not match the rig")
-        p, q = unity_local_poses(msg["positions_mm"], msg["orientations_xyzw"], msg["parent_indices"],
-                                 bool(msg["relative_to_parent"]))
-        return _Pose(stamp_to_ns(msg["header"]["stamp"]), p, q)
+        values = unity_local_values(msg["positions_mm"], msg["orientations_xyzw"], self._rig_parents,
+                                    bool(msg["relative_to_parent"]))
+        return _Pose(stamp_to_ns(msg["header"]["stamp"]), values)
 
     def _send(self, state: _Robot, pose: _Pose, t0_ns: int) -> None:
         """Encode with the next seq and publish; under self._lock, so a robot's messages stay in order."""
         try:
-            frame = f"{state.name}/base"
             js = None
             if self.config.fmt == "json" or self._fanout is not None:
-                js = armature_json(state.seq, pose.stamp_ns, frame, self._rig_names, pose.positions_m, pose.quaternions)
+                js = armature_json_values(state.seq, pose.stamp_ns, state.frame, self._rig_names_t, pose.values)
             if self.config.fmt == "json":
-                sent = state.link.publish(topic(state.name, "armature"), js)
+                sent = state.link.publish(state.topic_json, js)
             else:
-                sent = state.link.publish(topic(state.name, "armature/bin"),
-                                          armature_binary(state.seq, pose.stamp_ns, pose.positions_m, pose.quaternions))
+                v = np.array(pose.values).reshape(-1, 7)
+                sent = state.link.publish(state.topic_bin, armature_binary(state.seq, pose.stamp_ns, v[:, :3], v[:, 3:]))
         except PoseError as exc:
             state.invalid_pose += 1
             state.counters.record_step_error()
             log.debug("%s: pose refused by the encoder: %s", state.name, exc)
             return
         if js is not None and self._fanout is not None:
-            self._fanout.publish(topic(state.name, "armature"), js)
+            self._fanout.publish(state.topic_json, js)
         step_us = (time.perf_counter_ns() - t0_ns) / 1e3
         if sent:
             state.seq += 1
