@@ -268,3 +268,46 @@ def test_hostile_robot_ids_are_refused_before_any_key_or_file(tmp_path, robot, c
     assert "[a-z0-9_-]" in result.stderr
     assert list(tmp_path.iterdir()) == [], "a file was created for a refused robot id"
     assert not (tmp_path.parent / "x").exists()
+
+
+def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, model):
+    """`softtwin run --robot a --robot b`: one pipeline per robot on one session, own seeds, own keys."""
+    import zenoh
+
+    from softtwin.bus.session import BusConfig, open_session
+    from softtwin.msgs import SchemaRegistry
+
+    port = free_port()
+    seen: dict[str, list] = defaultdict(list)
+    reg = SchemaRegistry.default()
+    session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
+    sub = session.declare_subscriber("softtwin/*/markers", lambda s: seen[str(s.key_expr)].append(
+        reg.decode("softtwin_msgs/msg/MarkerSet", s.payload.to_bytes())["positions"]))
+    try:
+        r = run_softtwin("run", "--robot", "multi-a", "--robot", "multi-b", "--model", str(model), "--rate", "50",
+                         "--duration", "3", "--camera-fps", "0", "--mesh-vertices", "500", "--no-multicast",
+                         "--connect", f"tcp/127.0.0.1:{port}", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                         cwd=tmp_path, timeout=90)
+    finally:
+        sub.undeclare()
+        session.close()
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(summary) == {"multi-a", "multi-b"}
+    for robot, stages in summary.items():
+        assert stages["source"]["out"] >= 0.6 * 50 * 3, (robot, stages["source"])
+        assert stages["ffnn"]["in"] == stages["source"]["out"] and stages["shape"]["in"] == stages["ffnn"]["out"]
+        assert stages["ffnn"]["dropped"] == stages["shape"]["dropped"] == 0
+    a, b = (np.array(seen[f"softtwin/multi-{x}/markers"]) for x in "ab")
+    assert len(a) > 0 and len(b) > 0
+    n = min(len(a), len(b))
+    assert not np.allclose(a[:n], b[:n]), "the two robots' virtual actuators share a seed"
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--robot", "dup", "--robot", "dup"], "--robot given twice: dup"),
+    (["--robot", "a", "--robot", "b", "--source", "serial:/dev/null"], "several --robot need the sim source"),
+])
+def test_several_robots_are_refused_where_they_cannot_share_a_process(tmp_path, flags, message):
+    r = run_softtwin("run", *flags, "--duration", "1", "--no-multicast", cwd=tmp_path, timeout=60)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr

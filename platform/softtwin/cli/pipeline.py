@@ -21,9 +21,14 @@ from softtwin.pipeline.runner import ALL_STAGE_NAMES, Pipeline, PipelineConfig, 
 from softtwin.profiles import ProfileError, load_profile
 
 
-def _common(p: argparse.ArgumentParser, mesh_default: int | None) -> None:
+def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: bool = False) -> None:
     p.add_argument("--profile", default="bellows-finger", help="built-in profile name or a TOML file")
-    p.add_argument("--robot", default=None, help="robot id (default: the profile's id)")
+    if many_robots:
+        p.add_argument("--robot", action="append", default=None,
+                       help="robot id (default: the profile's id); repeat it to serve several robots from this "
+                       "process, one pipeline each on one Zenoh session (with the sim source robot k runs seed + k)")
+    else:
+        p.add_argument("--robot", default=None, help="robot id (default: the profile's id)")
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: the profile's [models] ffnn)")
     p.add_argument("--mesh-vertices", type=int, default=mesh_default,
                    help="procedural mesh density (default: the profile's)" if mesh_default is None
@@ -46,7 +51,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames of a real camera or a video file (at its pace) instead of the virtual camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     add_cpu_latency_argument(p)
-    _common(p, None)
+    _common(p, None, many_robots=True)
 
 
 def add_stage_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,7 +62,7 @@ def add_stage_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-fps", type=float, default=0.0)
     p.add_argument("--duration", type=float, default=None, metavar="S")
     add_cpu_latency_argument(p)
-    _common(p, None)
+    _common(p, None, many_robots=True)
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -77,10 +82,23 @@ def _model_of(args, profile) -> Path | None:
     return path if path is not None and path.is_file() else None
 
 
+def _robots(args, profile) -> list[str]:
+    """The --robot ids (validated, no repeats); several only where each robot can have its own source."""
+    given = args.robot if isinstance(args.robot, list) else ([args.robot] if args.robot else [])
+    robots = [validate_robot_id(r) for r in given] or [validate_robot_id(profile.robot_id)]
+    if len(set(robots)) != len(robots):
+        raise ValueError(f"--robot given twice: {', '.join(sorted({r for r in robots if robots.count(r) > 1}))}")
+    if len(robots) > 1 and (str(getattr(args, "source", "sim")).startswith(("serial:", "replay:"))
+                            or getattr(args, "camera", None)):
+        raise ValueError("several --robot need the sim source (a serial port, a replay or a camera belongs to "
+                         "one robot: run one process per robot)")
+    return robots
+
+
 def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float):
     """`stages` None: the profile's default stages."""
     profile = load_profile(args.profile)
-    robot = validate_robot_id(args.robot or profile.robot_id)
+    robot = _robots(args, profile)[0]
     model = _model_of(args, profile)
     config = PipelineConfig(source=source, model_path=model, curvature_input=getattr(args, "curvature_from", None),
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
@@ -107,10 +125,11 @@ def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineC
     return config if model is None else dataclasses.replace(config, camera_model=model)
 
 
-def _serve(pipeline: Pipeline, duration: float | None, replay_player=None) -> None:
+def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None) -> None:
     stop = stop_event_on_signals()
     deadline = None if duration is None else time.monotonic() + duration
-    pipeline.start()
+    for pipeline in pipelines:
+        pipeline.start()
     if replay_player is not None:
         threading.Thread(target=replay_player.run, daemon=True).start()
     while not stop.wait(0.1):
@@ -122,13 +141,13 @@ def _serve(pipeline: Pipeline, duration: float | None, replay_player=None) -> No
         replay_player.stop()
 
 
-def _drain(pipeline: Pipeline, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
+def _drain(pipelines: list[Pipeline], quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
     """Let the stages finish what is in flight (a frame queued for the footage stage, the last
     sample of a replay): wait until no node has received anything for `quiet_s`, at most `limit_s`."""
     end = time.monotonic() + limit_s
     last, since = None, time.monotonic()
     while time.monotonic() < end:
-        now_in = tuple((n.counters.in_count, n.counters.out_count) for n in pipeline.nodes)
+        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.nodes)
         if now_in != last:
             last, since = now_in, time.monotonic()
         elif time.monotonic() - since >= quiet_s:
@@ -181,28 +200,43 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
         session = open_session(bus_config_from_args(args))
     except (BusConfigError, ValueError, OSError) as exc:
         return fail(str(exc))
+    robots = _robots(args, profile)
+    registry = SchemaRegistry.default()
+    pipelines: list[Pipeline] = []
     try:
-        pipeline = Pipeline(session, profile, robot, SchemaRegistry.default(), config)
+        for k, name in enumerate(robots):
+            pipelines.append(Pipeline(session, profile, name, registry, dataclasses.replace(config, seed=config.seed + k)))
         player = _replay_source(session, args.source, robot) if replay else None
     except Exception as exc:
+        for pipeline in pipelines:
+            pipeline.close()
         session.close()
         return fail(f"cannot start {what}: {exc}")
-    print(banner(profile, robot, config), file=sys.stderr)
-    _serve(pipeline, args.duration, player)
-    source, camera = pipeline.source, pipeline.camera_source
-    pipeline.stop_source()  # its thread has ended: its counts are final
-    _drain(pipeline)
-    # a core's own outcome counts (the arc stage: ok, straight, no_fit, degenerate, rejected) beside the node's
+    for name in robots:
+        print(banner(profile, name, config), file=sys.stderr)
+    _serve(pipelines, args.duration, player)
+    sources = [(p.source, p.camera_source) for p in pipelines]
+    for pipeline in pipelines:
+        pipeline.stop_source()  # its thread has ended: its counts are final
+    _drain(pipelines)
+    summaries = {p.robot: _summary(p, source, camera) for p, (source, camera) in zip(pipelines, sources)}
+    for pipeline in pipelines:
+        pipeline.close()
+    session.close()
+    print(json.dumps(summaries[robot] if len(robots) == 1 else summaries))
+    return 0
+
+
+def _summary(pipeline: Pipeline, source, camera) -> dict:
+    """Per stage: the node's counters and a core's own outcome counts (the arc stage: ok, straight,
+    no_fit, degenerate, rejected); then the source's and the camera's."""
     summary = {n.spec.name: {**n.counters.run_summary(),
                              **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
     if source is not None:
         summary["source"] = getattr(source, "summary", source.counters.run_summary)()
     if camera is not None:
         summary["camera"] = camera.summary()
-    pipeline.close()
-    session.close()
-    print(json.dumps(summary))
-    return 0
+    return summary
 
 
 def run_demo(args: argparse.Namespace) -> int:
