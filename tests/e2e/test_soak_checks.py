@@ -1,12 +1,18 @@
-"""The soak benchmark's verdicts on known inputs: memory growth, sequence gaps, drop counting, bad files."""
+"""The soak benchmark's verdicts on known inputs: memory growth, sequence gaps, drop counting, bad files,
+`softtwin run` summaries judged like the stage layout's, and the counting subscriber's stamp and latency."""
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 from softtwin import keys
+from softtwin.bench.procs import LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms
 from softtwin.bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
-from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth
+from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth, split_run_summaries
+from softtwin.gateway.formats import armature_json
 
 
 def test_rss_growth_compares_medians_of_the_windows():
@@ -75,6 +81,54 @@ def test_drop_report_counts_recording_gaps_and_unrecorded_outputs():
     assert d["sequence_gaps"] == 7 and d["outputs_not_recorded"] == 10 and d["total"] == 17
 
 
+def _run_summaries(robot, ffnn_in=100):
+    """What `softtwin run` prints: one entry per stage (the idle footage one too) and the source's."""
+    split = _summaries(robot, ffnn_in=ffnn_in)
+    doc = {layer: split[layer][f"{robot}/{layer}"] for layer in ("ffnn", "shape", "skin", "source")}
+    doc["footage"] = {"in": 0, "out": 0, "dropped": 0, "decode_errors": 0, "step_errors": 0}
+    return {f"{robot}/run": doc}
+
+
+def test_run_summaries_are_judged_like_the_stage_layout():
+    split = split_run_summaries(_run_summaries("r1"))
+    assert set(split) == {"source", "ffnn", "shape", "skin", "footage"}
+    assert split["ffnn"]["r1/ffnn"]["in"] == 100
+    both = {**_summaries("r1"), **split}
+    d = drop_report(["r1"], both, {"r1": 100}, _timeline("r1"), {}, keys.data_key)
+    assert d["total"] == 0
+    # inside one process: ffnn took in 97 of the source's 100
+    both = {**_summaries("r1"), **split_run_summaries(_run_summaries("r1", ffnn_in=97))}
+    d = drop_report(["r1"], both, {"r1": 100}, _timeline("r1"), {}, keys.data_key)
+    assert d["outputs_not_received"] == 3
+    gone = split_run_summaries({"r2/run": {"error": "exit -9, no summary"}})
+    assert gone["source"]["r2/source"] == {"error": "exit -9, no summary"}
+
+
+def test_drop_report_counts_unparsed_poses():
+    d = drop_report(["r1"], _summaries("r1"), {"r1": 100}, _timeline("r1"), {}, keys.data_key, mqtt_unparsed=2)
+    assert d["mqtt_unparsed"] == 2 and d["total"] == 2
+
+
+def test_armature_stamp_without_parsing_matches_json():
+    rng = np.random.default_rng(1)
+    for stamp_ns in (1_765_000_000_123_456_789, 5, 4_000_000_000 * 10**9 - 1):
+        js = armature_json(7, stamp_ns, "base", ["b0", "b1"], rng.normal(size=(2, 3)), rng.normal(size=(2, 4)))
+        st = json.loads(js)["header"]["stamp"]
+        assert armature_stamp_ns(js) == st["secs"] * 1_000_000_000 + st["nsecs"] == stamp_ns
+    assert armature_stamp_ns(b'{"header":{"stamp":{"nsecs":1,"secs":2}}}') is None  # other order: full parse
+    assert armature_stamp_ns(b"not json") is None
+
+
+def test_latency_percentiles_of_the_histogram():
+    hist = [0] * LATENCY_BINS
+    assert latency_percentiles_ms(hist)["p50_ms"] != latency_percentiles_ms(hist)["p50_ms"]  # NaN when empty
+    hist[20] = 98  # 1.0-1.05 ms
+    hist[100] = 2  # 5.0-5.05 ms
+    p = latency_percentiles_ms(hist)
+    assert p["p50_ms"] == pytest.approx(20.5 * LATENCY_BIN_NS / 1e6)
+    assert p["p99_ms"] == pytest.approx(100.5 * LATENCY_BIN_NS / 1e6)
+
+
 def test_drop_report_survives_missing_summaries():
     d = drop_report(["r1"], {"recorder": {"error": "exit -9, no summary"}}, {}, {}, {}, keys.data_key)
     assert d["recorder_error"] == "exit -9, no summary" and d["per_robot"]["r1"]["source"]["out"] == 0
@@ -101,6 +155,8 @@ def test_soak_config_validates():
         SoakConfig(warmup_s=-5)
     with pytest.raises(ValueError, match="min_available_mib"):
         SoakConfig(min_available_mib=-1)
+    with pytest.raises(ValueError, match="layout must be robot or stage"):
+        SoakConfig(layout="process")
     assert SoakConfig().effective_window_s == 300.0
     assert SoakConfig(minutes=1, warmup_s=0).effective_window_s == 20.0
 

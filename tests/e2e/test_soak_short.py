@@ -1,8 +1,10 @@
-"""`softtwin bench soak` for ~20 s with 2 robots and a split every 5 s: the mechanics of the long soak.
+"""`softtwin bench soak` for ~15 s with 2 robots and a split every 5 s, in both layouts: the mechanics
+of the long soak.
 
-Real processes (source, ffnn, shape, skin per robot, recorder, gateway, mosquitto), no multicast,
-free loopback ports. Checked: every split readable by the reference reader and `softtwin info`, the
-session one timeline, no drop anywhere, RSS samples of every process. No timing thresholds.
+Real processes (per robot one `softtwin run`, or source, ffnn, shape, skin stages; recorder, gateway,
+mosquitto), no multicast, free loopback ports. Checked: every split readable by the reference reader
+and `softtwin info`, the session one timeline, no drop anywhere, every pose's stamp read by the
+counting subscriber, RSS samples of every process. No timing thresholds.
 """
 
 from __future__ import annotations
@@ -15,19 +17,25 @@ from pathlib import Path
 import pytest
 from st_helpers import run_softtwin
 
+from softtwin.bench.soak import format_soak
+
 pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("/usr/sbin/mosquitto").exists(),
                                 reason="needs mosquitto (apt-get install mosquitto)")
 
 
-def test_short_soak_splits_timeline_no_drops(tmp_path):
+@pytest.mark.parametrize("layout, kinds", [("robot", ("run",)), ("stage", ("source", "ffnn", "shape", "skin"))])
+def test_short_soak_splits_timeline_no_drops(tmp_path, layout, kinds):
     work = tmp_path / "soak"
-    p = run_softtwin("bench", "soak", "--minutes", str(20 / 60), "--robots", "2", "--split-minutes", str(5 / 60),
-                     "--rss-period", "1", "--warmup", "2", "--keep", str(work), "--json", timeout=400)
+    p = run_softtwin("bench", "soak", "--minutes", str(15 / 60), "--robots", "2", "--split-minutes", str(5 / 60),
+                     "--rss-period", "1", "--warmup", "2", "--layout", layout, "--keep", str(work), "--json",
+                     timeout=400)
     assert p.returncode == 0, p.stderr[-2000:]
     r = json.loads(p.stdout)
+    assert r["config"]["layout"] == layout
+    assert f"layout {layout} (" in format_soak(r)
 
     splits = r["splits"]
-    assert len(splits) >= 4, [s["path"] for s in splits]  # 20 s + start-up at 5 s per split
+    assert len(splits) >= 3, [s["path"] for s in splits]  # 15 s + start-up at 5 s per split
     for s in splits:
         assert s["readable"], s
         assert s["info_ok"] and s["info_messages"] == s["messages_read"] == s["messages_stated"], s
@@ -50,12 +58,18 @@ def test_short_soak_splits_timeline_no_drops(tmp_path):
         assert row["source"]["out"] > 0 and row["skin"]["out"] > 0
         assert row["gateway"]["mqtt_received"] == row["gateway"]["sent"] == row["shape"]["out"]
         assert row["source"]["recorded"] >= row["source"]["out"]
+        assert row["ffnn"]["in"] == row["source"]["out"] and row["skin"]["in"] == row["shape"]["out"]
+    lat = r["mqtt_latency"]
+    assert lat["unparsed"] == 0 and lat["slow_parsed"] == 0 and lat["p50_ms"] > 0, lat
+    assert r["source_rate_hz"]["median"] > 0
+    if layout == "robot":  # the idle footage stage of `softtwin run`: nothing in, nothing lost
+        assert all(s["in"] == 0 and s["out"] == 0 for s in r["stage_summaries"]["footage"].values())
 
     mem = r["memory"]
-    expected = {f"{robot}/{kind}" for robot in d["per_robot"] for kind in ("source", "ffnn", "shape", "skin")}
+    expected = {f"{robot}/{kind}" for robot in d["per_robot"] for kind in kinds}
     assert expected | {"recorder", "gateway", "mosquitto", "bench"} == set(mem)
     for label, m in mem.items():
-        assert m["samples"] == r["memory_samples"] >= 15, (label, m)
+        assert m["samples"] == r["memory_samples"] >= 10, (label, m)
         assert m["first_mib"] > 0 and m["last_mib"] > 0, (label, m)
     logs = {p.name for p in (work / "logs").glob("*.log")}
     assert {"recorder.log", *(f"{label.replace('/', '_')}.log" for label in expected)} == logs
@@ -73,8 +87,8 @@ def test_soak_with_a_model_that_is_not_onnx_fails_cleanly(tmp_path):
     bad.write_bytes(b"not an onnx model")
     p = run_softtwin("bench", "soak", "--minutes", "0.1", "--robots", "1", "--model", str(bad), timeout=300)
     assert p.returncode == 2, p.stderr[-1000:]
-    assert "softtwin: error:" in p.stderr and "ffnn" in p.stderr and "Traceback" not in p.stderr
-    robot = re.search(r"(soak\d+-r00)/ffnn", p.stderr).group(1)
+    assert "softtwin: error:" in p.stderr and "not a valid ONNX model" in p.stderr and "Traceback" not in p.stderr
+    robot = re.search(r"(soak\d+-r00)/run exited", p.stderr).group(1)
     left = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:

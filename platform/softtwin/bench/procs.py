@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -65,14 +66,56 @@ class Broker:
         self.proc = None
 
 
-class Subscriber:
-    """paho in this process: (robot, stamp_ns, receipt_ns) of every armature, and status messages."""
+_STAMP = re.compile(rb'"stamp":\{"secs":(\d+),"nsecs":(\d+)\}')
+LATENCY_BIN_NS = 50_000
+LATENCY_BINS = 4000  # 50 us bins up to 200 ms; the last bin holds everything later
 
-    def __init__(self, port: int) -> None:
+
+def armature_stamp_ns(payload: bytes) -> int | None:
+    """The header stamp of the gateway's armature JSON without parsing it: a regex over the head only
+    (the stamp comes second in the header), ~25 x cheaper than json.loads of a 1.7 kB pose.
+    None when the head does not look like that, so that a caller can fall back to the full parse."""
+    m = _STAMP.search(payload, 0, 128)
+    return int(m[1]) * 1_000_000_000 + int(m[2]) if m is not None else None
+
+
+def latency_percentiles_ms(hist: list[int], pcts: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
+    """Percentiles of a latency histogram of `LATENCY_BIN_NS` bins (bin centres), NaN when it is empty."""
+    total = sum(hist)
+    out: dict[str, float] = {}
+    for q in pcts:
+        if total == 0:
+            out[f"p{q:g}_ms"] = float("nan")
+            continue
+        rank, seen = q / 100.0 * total, 0
+        for k, n in enumerate(hist):
+            seen += n
+            if seen >= rank and n:
+                out[f"p{q:g}_ms"] = (k + 0.5) * LATENCY_BIN_NS / 1e6
+                break
+    return out
+
+
+class Subscriber:
+    """paho in this process: the armature poses and the status messages of every robot.
+
+    `counting=False`: (robot, stamp_ns, receipt_ns) of every pose, each JSON fully parsed (the gateway
+    bench's latencies per sample). `counting=True` (the soak, 1000 poses/s competing for the cores):
+    per robot a count, and a fixed-size histogram of stamp -> receipt latency (memory flat over a long
+    run); the stamp by `armature_stamp_ns`, the full parse only for a pose whose head does not match,
+    and a pose that does not parse at all counted in `unparsed`."""
+
+    def __init__(self, port: int, counting: bool = False) -> None:
         import paho.mqtt.client as mqtt
 
+        self.counting = counting
         self.rows: list[tuple[str, int, int]] = []
+        self.counts: dict[str, int] = {}
+        self.latency_hist = [0] * LATENCY_BINS
+        self.slow_parsed = 0
+        self.unparsed = 0
         self.status: list[tuple[str, str, int]] = []
+        self._topics: dict[str, tuple[str, bool]] = {}
         self._lock = threading.Lock()
         self._subscribed = threading.Event()
         self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
@@ -80,11 +123,18 @@ class Subscriber:
         self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(
             [("softtwin/+/armature", 0), ("softtwin/+/status", 1)])
         self._client.on_subscribe = lambda *_a: self._subscribed.set()
-        self._client.on_message = self._on_message
+        self._client.on_message = self._on_count if counting else self._on_message
         self._client.connect_async("127.0.0.1", port, keepalive=10)
         self._client.loop_start()
         if not self._subscribed.wait(10):
             raise BenchError("the bench's MQTT subscriber did not subscribe")
+
+    def _topic(self, topic: str) -> tuple[str, bool]:
+        """(robot, is an armature) of a topic, cached: a soak has a few dozen topics."""
+        hit = self._topics.get(topic)
+        if hit is None:
+            hit = self._topics[topic] = (topic.split("/")[1], topic.endswith("/armature"))
+        return hit
 
     def _on_message(self, _c, _u, msg) -> None:
         t = time.time_ns()
@@ -97,14 +147,43 @@ class Subscriber:
             else:
                 self.status.append((robot, doc["state"], t))
 
+    def _on_count(self, _c, _u, msg) -> None:
+        t = time.time_ns()
+        robot, armature = self._topic(msg.topic)
+        if not armature:
+            self._on_message(_c, _u, msg)
+            return
+        payload = msg.payload
+        stamp = armature_stamp_ns(payload)
+        slow = stamp is None
+        if slow:
+            try:
+                st = json.loads(payload)["header"]["stamp"]
+                stamp = int(st["secs"]) * 1_000_000_000 + int(st["nsecs"])
+            except (ValueError, KeyError, TypeError):
+                stamp = None
+        with self._lock:
+            self.counts[robot] = self.counts.get(robot, 0) + 1
+            if stamp is None:
+                self.unparsed += 1
+                return
+            self.slow_parsed += slow
+            self.latency_hist[min(LATENCY_BINS - 1, max(0, (t - stamp) // LATENCY_BIN_NS))] += 1
+
     def count(self) -> int:
         with self._lock:
-            return len(self.rows)
+            return sum(self.counts.values()) if self.counting else len(self.rows)
 
     def take(self) -> list[tuple[str, int, int]]:
         with self._lock:
             rows, self.rows = self.rows, []
         return rows
+
+    def take_counts(self) -> dict[str, int]:
+        """Poses per robot since the last call (counting mode)."""
+        with self._lock:
+            counts, self.counts = self.counts, {}
+        return counts
 
     def online_since(self, robot: str, t_ns: int) -> int | None:
         with self._lock:
@@ -171,8 +250,11 @@ class StageProcs:
                 err = p.stderr.read() if p.stderr else ""
                 raise RuntimeError(f"stage process {label} exited with {p.returncode}: {err.strip()[-400:]}")
 
-    def stop(self) -> dict[str, dict]:
-        """SIGINT (the stages finalize and print their counters), then collect; kill what hangs."""
+    def stop(self, whole: bool = False) -> dict[str, dict]:
+        """SIGINT (the stages finalize and print their counters), then collect; kill what hangs.
+
+        Per process its stage's summary; `whole`: the process's whole summary line (`softtwin run`
+        prints one entry per stage and one for the source)."""
         for _label, p in self.procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -184,8 +266,9 @@ class StageProcs:
                 p.kill()
                 out, _err = p.communicate()
             try:
-                summaries[label] = next(iter(json.loads(out.strip().splitlines()[-1]).values()))
-            except (ValueError, IndexError, StopIteration, AttributeError):
+                doc = json.loads(out.strip().splitlines()[-1])
+                summaries[label] = dict(doc) if whole else next(iter(doc.values()))
+            except (ValueError, IndexError, StopIteration, AttributeError, TypeError):
                 summaries[label] = {"error": f"exit {p.returncode}, no summary"}
         self.procs.clear()
         return summaries

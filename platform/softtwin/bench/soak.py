@@ -1,10 +1,13 @@
 """`softtwin bench soak`: the whole system for a long time, looking for drops and memory growth.
 
-Per robot four processes (`softtwin stage source|ffnn|shape|skin`), one `softtwin record` with
-time splits, one `softtwin gateway` to a mosquitto started here, and an MQTT subscriber in this
-process counting what arrives. Every process listens on its own loopback port (no multicast);
-each stage connects to its upstream, and every process connects to the recorder (peers do not
-forward for each other), shape also to the gateway. The RSS of every process is sampled from /proc.
+Per robot either one `softtwin run` process (layout `robot`: source and every stage in one process,
+Zenoh delivering between them locally) or four (layout `stage`: `softtwin stage
+source|ffnn|shape|skin`, each hop a network transfer); one `softtwin record` with time splits, one
+`softtwin gateway` to a mosquitto started here, and an MQTT subscriber in this process counting
+what arrives (no JSON parse per pose). Every process listens on its own loopback port (no
+multicast); each stage connects to its upstream, and every process connects to the recorder (peers
+do not forward for each other), the one publishing the armature also to the gateway. The RSS and
+CPU time of every process are sampled from /proc.
 
 At the end, in order: sources stopped, then the stages, gateway and recorder (each prints its
 counters), then the session is checked: every split file through the reference `mcap` reader
@@ -26,11 +29,13 @@ from typing import Callable
 
 from softtwin.bench.pipeline import profile_arg
 from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
-                                  listen_ports)
-from softtwin.bench.soak_checks import read_split_file, replay_as_one, rss_growth, softtwin_info
+                                  latency_percentiles_ms, listen_ports)
+from softtwin.bench.soak_checks import (cpu_by_kind, read_split_file, replay_as_one, rss_growth, softtwin_info,
+                                        split_run_summaries)
 
 TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
 LAYERS = ("source", "ffnn", "shape", "skin")
+LAYOUTS = ("robot", "stage")
 
 
 @dataclass(frozen=True)
@@ -50,8 +55,11 @@ class SoakConfig:
     startup_timeout_s: float = 180.0
     min_available_mib: float = 3072.0
     train_samples: int = 300
+    layout: str = "robot"
 
     def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
         for name in ("minutes", "rate_hz", "split_minutes", "rss_period_s", "window_s", "mesh_rate_hz",
                      "startup_timeout_s"):
             if not getattr(self, name) > 0:
@@ -69,17 +77,29 @@ class SoakConfig:
 
 
 class _Layer(StageProcs):
-    """`softtwin stage` processes of one layer; stderr to a log file (a 30-min run would fill a pipe)."""
+    """`softtwin stage` (or `run`) processes of one layer; stderr to a log file (a 30-min run would fill a pipe)."""
 
-    def __init__(self, logs: Path) -> None:
+    def __init__(self, logs: Path, command: str = "stage") -> None:
         super().__init__()
         self.logs = logs
+        self.command = command
 
     def start(self, label: str, args: list[str]) -> None:
         with open(self.logs / f"{label.replace('/', '_')}.log", "w") as err:
-            p = subprocess.Popen([sys.executable, "-m", "softtwin", "stage", *args], stdout=subprocess.PIPE,
+            p = subprocess.Popen([sys.executable, "-m", "softtwin", self.command, *args], stdout=subprocess.PIPE,
                                  stderr=err, text=True, env=child_env())
         self.procs.append((label, p))
+
+    def check_alive(self) -> None:
+        """As `StageProcs.check_alive`, with the last line of the process's log (its stderr is there)."""
+        for label, p in self.procs:
+            if p.poll() is not None:
+                try:
+                    lines = (self.logs / f"{label.replace('/', '_')}.log").read_text().strip().splitlines()
+                except OSError:
+                    lines = []
+                raise RuntimeError(f"stage process {label} exited with {p.returncode}: "
+                                   f"{lines[-1][-400:] if lines else ''}")
 
 
 class _Recorder:
@@ -140,17 +160,6 @@ def _cpu_s(pid: int) -> float:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return float("nan")
-
-
-def cpu_by_kind(t_s: list[float], cpu: dict[str, list[float]]) -> dict[str, float]:
-    """Cores used over the soak, summed per kind of process (source, ffnn, ..., recorder)."""
-    span = t_s[-1] - t_s[0] if len(t_s) > 1 else 0.0
-    out: dict[str, float] = {}
-    for label, v in cpu.items():
-        if span > 0 and len(v) > 1 and v[-1] == v[-1] and v[0] == v[0]:
-            kind = label.split("/")[-1]
-            out[kind] = out.get(kind, 0.0) + (v[-1] - v[0]) / span
-    return out
 
 
 def _robot_names(n: int) -> list[str]:
@@ -223,10 +232,36 @@ def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], 
     return layers
 
 
+def _start_runs(cfg: SoakConfig, model: Path, prof: str, robots: list[str], rec_ep: str, gw_ep: str,
+                logs: Path, alive: Callable[[], None]) -> dict[str, _Layer]:
+    """One `softtwin run` per robot; its source starts once its own stages are declared (same process),
+    so no stage misses a first sample. The footage stage runs too (idle: no camera at `--camera-fps 0`),
+    `run` has no option to leave it out."""
+    layer = _Layer(logs, command="run")
+    ports = listen_ports(len(robots))
+    try:
+        for k, r in enumerate(robots):
+            layer.start(f"{r}/run", ["--robot", r, "--profile", prof, "--no-multicast", "--source", "sim",
+                                     "--seed", str(k), "--rate", f"{cfg.rate_hz:g}", "--camera-fps", "0",
+                                     "--model", str(model), "--mesh-vertices", str(cfg.mesh_vertices),
+                                     "--mesh-rate", f"{cfg.mesh_rate_hz:g}", "--listen", endpoint(ports[k]),
+                                     "--connect", rec_ep, "--connect", gw_ep])
+
+        def all_alive() -> None:
+            alive()
+            layer.check_alive()
+
+        _wait_banners([layer], all_alive, cfg.startup_timeout_s)
+    except BaseException:  # one that does not start: the others are stopped too
+        layer.stop()
+        raise
+    return {"run": layer}
+
+
 class _Sampler:
     """RSS of every process every `period_s`, and what the MQTT subscriber got per robot."""
 
-    def __init__(self, pids: dict[str, int], sub: Subscriber, period_s: float) -> None:
+    def __init__(self, pids: dict[str, int], sub: Subscriber, period_s: float) -> None:  # sub: counting
         self.pids = pids
         self.sub = sub
         self.period_s = period_s
@@ -238,8 +273,8 @@ class _Sampler:
         self.t0 = time.monotonic()
 
     def drain_mqtt(self) -> None:
-        for robot, _stamp, _t in self.sub.take():
-            self.mqtt[robot] = self.mqtt.get(robot, 0) + 1
+        for robot, n in self.sub.take_counts().items():
+            self.mqtt[robot] = self.mqtt.get(robot, 0) + n
 
     def sample(self) -> None:
         self.drain_mqtt()
@@ -275,10 +310,16 @@ def _wait_flowing(sampler: "_Sampler", robots: list[str], alive: Callable[[], No
 
 
 def _stop_all(layers: dict[str, _Layer], gw: Gateway | None, rec: _Recorder | None) -> dict:
-    """Upstream first, so that every message a stage got has reached the recorder before it stops."""
-    out: dict = {}
-    for name in LAYERS:
-        out[name] = layers[name].stop() if name in layers else {}
+    """Upstream first, so that every message a stage got has reached the recorder before it stops.
+
+    The `run` layer's processes stop their source first and drain their stages themselves; their
+    summaries are split per stage (`split_run_summaries`), so both layouts are judged alike."""
+    out: dict = {name: {} for name in LAYERS}
+    for name, layer in layers.items():
+        if name == "run":
+            out.update(split_run_summaries(layer.stop(whole=True)))
+        else:
+            out[name] = layer.stop()
         time.sleep(1.0)
     out["gateway"] = gw.stop() if gw is not None else {}
     out["recorder"] = rec.stop() if rec is not None else {}
@@ -312,15 +353,16 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
         output = work / "soak.mcap"
         layers: dict[str, _Layer] = {}
         gw = rec = sub = sampler = None
-        leftover: list = []
+        leftover: dict[str, int] = {}
         try:
             rec = _Recorder(output, rec_ep, cfg.split_minutes * 60.0, logs)
             gw = Gateway(broker.port, gw_ep, [], robots=tuple(robots))
-            sub = Subscriber(broker.port)
+            sub = Subscriber(broker.port, counting=True)
             _wait_online(sub, robots, gw.check_alive, cfg.startup_timeout_s)
             _wait_port(rec_ep, rec.check_alive, cfg.startup_timeout_s)
             _wait_port(gw_ep, gw.check_alive, cfg.startup_timeout_s)
-            say(f"starting {4 * cfg.robots} stage processes for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...")
+            per = {"robot": "one softtwin run process", "stage": "4 stage processes"}[cfg.layout]
+            say(f"starting {per} per robot for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...")
 
             def alive() -> None:
                 for layer in layers.values():
@@ -328,7 +370,8 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
                 gw.check_alive()
                 rec.check_alive()
 
-            layers = _start_pipeline(cfg, Path(model), profile_arg(prof), robots, rec_ep, gw_ep, logs, alive)
+            start = _start_runs if cfg.layout == "robot" else _start_pipeline
+            layers = start(cfg, Path(model), profile_arg(prof), robots, rec_ep, gw_ep, logs, alive)
 
             pids = {label: p.pid for layer in layers.values() for label, p in layer.procs}
             pids.update(recorder=rec.proc.pid, gateway=gw.proc.pid, mosquitto=broker.proc.pid, bench=os.getpid())
@@ -364,21 +407,24 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
             summaries = _stop_all(layers, gw, rec)
             time.sleep(0.5)
             if sub is not None:
-                leftover = sub.take()
                 sub.close()
+                leftover = sub.take_counts()
+                result["mqtt_latency"] = {**latency_percentiles_ms(sub.latency_hist), "slow_parsed": sub.slow_parsed,
+                                          "unparsed": sub.unparsed}
             broker.kill()
-        for robot, _s, _t in leftover:
-            sampler.mqtt[robot] = sampler.mqtt.get(robot, 0) + 1
+        for robot, n in leftover.items():
+            sampler.mqtt[robot] = sampler.mqtt.get(robot, 0) + n
         result["machine"]["load_avg_1min_at_end"] = os.getloadavg()[0]
         result["machine"]["load_avg_1min_median"] = float(sorted(sampler.loads)[len(sampler.loads) // 2])
         say("checking the session: split files (mcap reader, softtwin info), one timeline ...")
-        result.update(_verdicts(cfg, robots, summaries, sampler, output, result["sources_s"]))
+        result.update(_verdicts(cfg, robots, summaries, sampler, output, result["sources_s"],
+                                result.get("mqtt_latency", {}).get("unparsed", 0)))
         result["kept"] = str(work) if keep is not None else None
     return result
 
 
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
-              sources_s: float) -> dict:
+              sources_s: float, mqtt_unparsed: int) -> dict:
     from softtwin import keys
     from softtwin.bench.soak_checks import drop_report
     from softtwin.tools.mcap_files import RecordingError
@@ -400,7 +446,7 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
         timeline = {"error": str(exc)}
     window = cfg.effective_window_s
     memory = {label: rss_growth(sampler.t_s, v, cfg.warmup_s, window) for label, v in sampler.rss.items()}
-    drops = drop_report(robots, summaries, sampler.mqtt, timeline, session_info, keys.data_key)
+    drops = drop_report(robots, summaries, sampler.mqtt, timeline, session_info, keys.data_key, mqtt_unparsed)
     worst = max(memory.items(), key=lambda kv: kv[1]["growth_pct"] if kv[1]["growth_pct"] == kv[1]["growth_pct"]
                 else -1e9)
     per_kind: dict[str, list[float]] = {}
@@ -408,8 +454,11 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
         per_kind.setdefault(label.split("/")[-1], []).append(m["growth_pct"])
     recorded_rates = timeline.get("per_key_rate_hz", {})
     recorded = sorted(recorded_rates.get(keys.data_key(r, "sensors/raw"), 0.0) for r in robots)
-    rates = sorted(int(summaries.get("source", {}).get(f"{r}/source", {}).get("out") or 0) / max(sources_s, 1e-9)
-                   for r in robots)  # the sources' own count: the recording lacks what the recorder dropped
+    spans = timeline.get("per_key_span_s", {})
+    # the sources' own count (the recording lacks what the recorder dropped) over the recorded span of their
+    # stream (a `softtwin run` starts its source before the bench knows; the bench's own span is a fallback)
+    rates = sorted(max(0, int(summaries.get("source", {}).get(f"{r}/source", {}).get("out") or 0) - 1)
+                   / max(spans.get(keys.data_key(r, "sensors/raw"), sources_s), 1e-9) for r in robots)
     return {"cpu_cores_by_kind": cpu_by_kind(sampler.t_s, sampler.cpu),
             "source_rate_hz": {"min": rates[0], "median": rates[len(rates) // 2], "max": rates[-1],
                                "recorded_median": recorded[len(recorded) // 2]},
@@ -430,13 +479,19 @@ def format_soak(r: dict) -> str:
     c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
     w = r["memory_worst"]
     early = [f"  STOPPED EARLY {r['stopped_early']}"] if r.get("stopped_early") else []
-    lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, source/ffnn/shape/skin processes, "
+    layout = {"robot": "layout robot (one softtwin run process per robot)",
+              "stage": "layout stage (source/ffnn/shape/skin processes per robot)"}[c.get("layout", "stage")]
+    lat = r.get("mqtt_latency", {})
+    lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, {layout}, "
              f"recorder split every {c['split_minutes']:g} min, gateway -> mosquitto, {c['minutes']:g} min "
              f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
              f"{m['load_avg_1min_median']:.1f}, {m['load_avg_1min_at_end']:.1f} at end)",
              f"  drops                 {d['total']:>10}  {_ok(d['total'] == 0)}  (stages {d['stages']}, recorder "
              f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
-             f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent; start-up head {d['head_missed']})",
+             f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent, {d.get('mqtt_unparsed', 0)} unparsed; "
+             f"start-up head {d['head_missed']})",
+             f"  sensor -> MQTT        p50 {lat.get('p50_ms', float('nan')):.2f} ms, p99 {lat.get('p99_ms', float('nan')):.2f} ms "
+             f"(every pose, at this load; {lat.get('slow_parsed', 0)} stamps by the full JSON parse)",
              f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
              f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
              f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",

@@ -138,7 +138,37 @@ def replay_as_one(manifest: Path) -> dict:
     return {"files": len(files), "messages_replayed": n, "messages_stated": stated, "latched_repeats": repeats,
             "count_matches": n == stated - repeats, "time_backwards": backwards, "monotonic": backwards == 0,
             "duration_s": duration_s, "sequences": tally.summary(), "per_key_count": dict(tally.count),
-            "per_key_rate_hz": {k: (tally.count[k] - 1) / ((b - a) / 1e9) for k, (a, b) in span.items() if b > a}}
+            "per_key_rate_hz": {k: (tally.count[k] - 1) / ((b - a) / 1e9) for k, (a, b) in span.items() if b > a},
+            "per_key_span_s": {k: (b - a) / 1e9 for k, (a, b) in span.items() if b > a}}
+
+
+def cpu_by_kind(t_s: list[float], cpu: dict[str, list[float]]) -> dict[str, float]:
+    """Cores used over the soak, summed per kind of process (source, ffnn, ..., recorder)."""
+    span = t_s[-1] - t_s[0] if len(t_s) > 1 else 0.0
+    out: dict[str, float] = {}
+    for label, v in cpu.items():
+        if span > 0 and len(v) > 1 and v[-1] == v[-1] and v[0] == v[0]:
+            kind = label.split("/")[-1]
+            out[kind] = out.get(kind, 0.0) + (v[-1] - v[0]) / span
+    return out
+
+
+def split_run_summaries(runs: dict[str, dict]) -> dict[str, dict[str, dict]]:
+    """`softtwin run` summaries (label `<robot>/run` -> {stage or "source": counters}) as the stage
+    layout's (layer -> `<robot>/<layer>` -> counters), so that one `drop_report` judges both: inside
+    one process "received downstream" is the next stage's `in` against the previous one's `out`.
+    A process without a summary gives its error to every layer of its robot."""
+    out: dict[str, dict[str, dict]] = {}
+    for label, doc in runs.items():
+        robot = label.rsplit("/", 1)[0]
+        if "error" in doc and not isinstance(doc.get("error"), dict):
+            for layer in ("source", "ffnn", "shape", "skin"):
+                out.setdefault(layer, {})[f"{robot}/{layer}"] = dict(doc)
+            continue
+        for layer, counters in doc.items():
+            if isinstance(counters, dict):
+                out.setdefault(layer, {})[f"{robot}/{layer}"] = counters
+    return out
 
 
 def _int(v) -> int:
@@ -149,16 +179,17 @@ def _int(v) -> int:
 
 
 def drop_report(robots: list[str], summaries: dict, mqtt_received: dict[str, int], timeline: dict,
-                session_info: dict, data_key) -> dict:
+                session_info: dict, data_key, mqtt_unparsed: int = 0) -> dict:
     """Every place a message can be lost, counted; `total` is what the zero-drop target is about.
 
     Counted: the stages' own drop/decode/step-error counters, the recorder's drops (its summary and the
     files' stats), sequence gaps inside the recording, poses the gateway sent that MQTT did not deliver,
-    outputs of a stage that the next stage (or the gateway) did not take in, and outputs of a stage
+    outputs of a stage that the next stage (or the gateway) did not take in, outputs of a stage
     that the recording lacks beyond its start-up head (numbers before a key's
-    first recorded sample, reported as `head_missed`)."""
+    first recorded sample, reported as `head_missed`), and poses that reached MQTT but did not
+    parse. The idle footage stage of `softtwin run` counts too (it should have nothing)."""
     stage_drops = {"dropped": 0, "decode_errors": 0, "step_errors": 0}
-    for layer in ("source", "ffnn", "shape", "skin"):
+    for layer in ("source", "ffnn", "shape", "skin", "footage"):
         for s in summaries.get(layer, {}).values():
             for k in stage_drops:
                 stage_drops[k] += _int(s.get(k))
@@ -192,12 +223,13 @@ def drop_report(robots: list[str], summaries: dict, mqtt_received: dict[str, int
     rec_dropped = _int(rec.get("dropped"))
     files_dropped = _int((session_info.get("stats") or {}).get("dropped_total"))
     gaps = _int(seq.get("gaps"))
-    total = (sum(stage_drops.values()) + rec_dropped + gaps + mqtt_lost + unrecorded + not_received
+    total = (sum(stage_drops.values()) + rec_dropped + gaps + mqtt_lost + unrecorded + not_received + mqtt_unparsed
              + sum(row["gateway"]["dropped_disconnected"] + row["gateway"]["refused"] for row in per_robot.values()))
     return {"total": total, "stages": stage_drops, "recorder_dropped": rec_dropped,
             "recorder_error": rec.get("error"), "files_dropped_total": files_dropped,
             "sequence_gaps": gaps, "sequence_reordered": _int(seq.get("reordered")), "head_missed": head,
             "outputs_not_recorded": unrecorded, "outputs_not_received": not_received, "mqtt_lost": mqtt_lost,
+            "mqtt_unparsed": mqtt_unparsed,
             "gateway_sent": sum(row["gateway"]["sent"] for row in per_robot.values()),
             "mqtt_received": sum(row["gateway"]["mqtt_received"] for row in per_robot.values()),
             "per_robot": per_robot}
