@@ -162,7 +162,7 @@ class VirtualActuator:
         if self._pending is False:
             return
         ob = self._pending
-        if ob is None or ob.clearance(self.shape.layer_mm[None])[0] >= 0.0:
+        if ob is None or ob.clearance1(self.shape.layer_mm) >= 0.0:
             self.obstacle = ob
             self._pending = False
 

@@ -21,6 +21,7 @@ unit, not the run, so every run seed sees the same sensor physics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,13 @@ class ColourSensorModel:
         self.scale = (w * (1 - 2 * cfg.margin)) / np.maximum(rmax - rmin, 1e-12)
         self.raw_min = rmin
         self.range_lo, self.range_hi = lo.reshape(-1), hi.reshape(-1)
+        # the same constants as Python lists, for the scalar path of `read` (one sample at 100 Hz)
+        self._rows = [([(j, w) for j, w in enumerate(wr) if w != 0.0], bm, h0, sp, be,
+                       list(zip(ph, self.amplitude.tolist(), lo_, sc, rm)))
+                      for wr, bm, h0, sp, be, ph, lo_, sc, rm in zip(
+                          self.weights.tolist(), self.b_max.tolist(), self.h0.tolist(), self.span.tolist(),
+                          self.beta.tolist(), self.phases.tolist(), self.out_lo.tolist(), self.scale.tolist(),
+                          self.raw_min.tolist())]
 
     def _raw(self, u: np.ndarray) -> np.ndarray:
         """u (..., S) -> raw response (..., S, C)."""
@@ -98,6 +106,22 @@ class ColourSensorModel:
         counts = self.out_lo + self.scale * (self._raw(u) - self.raw_min)
         return counts.reshape(*counts.shape[:-2], self.n_inputs)
 
+    def _expected1(self, angles) -> list[float]:
+        """`expected` of one angle vector, in scalar math (the same numbers)."""
+        out = []
+        cos = math.cos
+        for weights, b_max, h0, span, beta, channels in self._rows:
+            u = 0.0
+            for j, w in weights:
+                u += angles[j] * w
+            u /= b_max
+            uu = u * u
+            h = h0 + span * (u + 0.25 * uu) / 1.25
+            inten = 1.0 + beta * u - 0.1 * uu
+            for phase, amp, lo, scale, raw_min in channels:
+                out.append(lo + scale * (inten * (1.0 + amp * cos(h - phase)) - raw_min))
+        return out
+
     def _spike(self, value: float, j: int, rng: np.random.Generator) -> float:
         """A spike: 2x to 4x the reading, at least twice the top of the channel's range, or saturated."""
         return float(min(self.config.max_count, max(value, 2.0 * self.range_hi[j]) * rng.uniform(1.0, 2.0)))
@@ -106,16 +130,19 @@ class ColourSensorModel:
              ) -> tuple[np.ndarray, bool]:
         """One noisy reading of all sensors: (counts uint16 (n_inputs,), outlier injected)."""
         cfg = self.config
-        mean = self.expected(angles)
-        sd = np.sqrt(cfg.shot_gain * np.maximum(mean, 0.0) + cfg.read_noise_counts ** 2)
-        x = np.rint(mean + sd * rng.standard_normal(mean.shape))
+        if isinstance(angles, np.ndarray):
+            angles = angles.tolist()
+        gain, var0, top = cfg.shot_gain, cfg.read_noise_counts ** 2, cfg.max_count
+        mean = self._expected1(angles)
+        x = [float(round(m + math.sqrt(gain * (m if m > 0.0 else 0.0) + var0) * z))
+             for m, z in zip(mean, rng.standard_normal(len(mean)).tolist())]
         rate = cfg.outlier_rate if outlier_rate is None else outlier_rate
         outlier = False
         if rate > 0 and rng.random() < rate:
             outlier = True
             j = int(rng.integers(self.n_inputs))
             x[j] = 0.0 if rng.random() < 0.5 else self._spike(x[j], j, rng)
-        return np.clip(x, 0, cfg.max_count).astype(np.uint16), outlier
+        return np.array([0.0 if v < 0.0 else (top if v > top else v) for v in x], dtype=np.uint16), outlier
 
     def read_batch(self, angles: np.ndarray, rng: np.random.Generator, outlier_rate: float | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:

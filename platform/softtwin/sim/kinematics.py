@@ -26,6 +26,7 @@ obstacle (vectorised grid search, refined three times) and cached. The state is 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -70,6 +71,8 @@ class Obstacle:
         if self.radius_mm < 0:
             raise ValueError("radius_mm must be >= 0")
         object.__setattr__(self, "point", (float(self.point[0]), float(self.point[1])))
+        object.__setattr__(self, "_c", np.array(self.point))      # not fields: equality stays on the above
+        object.__setattr__(self, "_n", np.array(self.normal, dtype=np.float64))
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Signed clearance of a batch of polylines (B, P, 2): (B,), negative when penetrating.
@@ -84,6 +87,28 @@ class Obstacle:
         t = np.clip(np.einsum("bpi,bpi->bp", w, d) / np.maximum(dd, 1e-12), 0.0, 1.0)
         diff = w - t[..., None] * d
         return np.sqrt(np.einsum("bpi,bpi->bp", diff, diff)).min(axis=1) - self.radius_mm
+
+    def clearance1(self, points) -> float:
+        """`clearance` of one polyline, (P, 2) or P (x, y) pairs, in scalar math: the per-sample path,
+        where numpy's per-call cost on ~40 points is most of the time."""
+        if isinstance(points, np.ndarray):
+            points = points.tolist()
+        cx, cy = self.point
+        if self.kind == "wall":
+            nx, ny = self.normal
+            return min((x - cx) * nx + (y - cy) * ny for x, y in points)
+        best = math.inf
+        ax, ay = points[0]
+        for bx, by in points[1:]:
+            dx, dy, wx, wy = bx - ax, by - ay, cx - ax, cy - ay
+            t = (wx * dx + wy * dy) / max(dx * dx + dy * dy, 1e-12)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            ex, ey = wx - t * dx, wy - t * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best = d2
+            ax, ay = bx, by
+        return math.sqrt(best) - self.radius_mm
 
 
 @dataclass(frozen=True)
@@ -136,6 +161,7 @@ class _Layer:
         self.lengths = np.array([a.base_length_mm] + [a.bellow_pitch_mm] * n + [a.tip_length_mm])
         self.starts = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
         self.total = float(self.lengths.sum())
+        self.lengths_list = [float(v) for v in self.lengths]
         dense = [0.0, a.base_length_mm]
         for k in range(n):
             s0 = a.base_length_mm + k * a.bellow_pitch_mm
@@ -144,14 +170,16 @@ class _Layer:
         self.dense_s = np.array(dense)
 
     def query(self, s: np.ndarray):
-        """Segment index and local arc length of every query (clamped to the actuator)."""
+        """Segment index, local arc length and half the fraction of its segment of every query
+        (clamped to the actuator)."""
         s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.total)
         idx = np.clip(np.searchsorted(self.starts, s, side="right") - 1, 0, len(self.lengths) - 1)
-        return idx, s - self.starts[idx]
+        local = s - self.starts[idx]
+        return idx, local, 0.5 * (local / self.lengths[idx])
 
     def evaluate(self, angles: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
         """angles (B, n) -> positions (B, Q, 2) and headings (B, Q) at the query `q` from `query`."""
-        idx, local = q
+        idx, local, _ = q
         b = angles.shape[0]
         seg_theta = np.zeros((b, self.n + 2))
         seg_theta[:, 1:-1] = angles
@@ -174,12 +202,55 @@ class _Layer:
         pos[..., 1] += ln * np.sin(ang)
         return pos, h0 + th
 
+    def evaluate1(self, angles, q) -> tuple[list[tuple[float, float]], list[float]]:
+        """One angle vector (n,) -> positions [(x, y)] and headings at the query lists `q` from
+        `query_lists`: the numbers of `evaluate`, in scalar math (at 100 Hz on arrays this small,
+        numpy's per-call cost is most of the time)."""
+        theta, head0, sx, sy = [0.0], [0.0], [0.0], [0.0]
+        cum = x = y = 0.0
+        for t in angles:
+            theta.append(t)
+            head0.append(cum)
+            cum += t
+        theta.append(0.0)
+        head0.append(cum)
+        sin, cos = math.sin, math.cos
+        for length, t, h in zip(self.lengths_list, theta, head0):
+            half = 0.5 * t
+            chord = length * (sin(half) / half if abs(half) >= 1e-4 else 1.0 - half * half / 6.0)
+            x += chord * cos(h + half)
+            y += chord * sin(h + half)
+            sx.append(x)
+            sy.append(y)
+        pos, heads = [], []
+        for j, local, half_frac in zip(*q):
+            half = theta[j] * half_frac
+            ln = local * (sin(half) / half) if half else local
+            h = head0[j]
+            ang = h + half
+            pos.append((sx[j] + ln * cos(ang), sy[j] + ln * sin(ang)))
+            heads.append(h + (half + half))
+        return pos, heads
 
-def _last_nonnegative(f, grid: int = 9, tol_mm: float = 1e-4, max_iter: int = 40) -> float:
+    @staticmethod
+    def query_lists(q) -> tuple[list, list, list]:
+        """A `query` as Python lists, for `evaluate1`."""
+        return tuple(a.tolist() for a in q)
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_grid(n: int) -> np.ndarray:
+    xs = np.linspace(0.0, 1.0, n)
+    xs.flags.writeable = False
+    return xs
+
+
+def _last_nonnegative(f, grid: int = 9, tol_mm: float = 1e-4, max_iter: int = 40, f1=None) -> float:
     """Largest x in [0, 1] before the first sign change of a (vectorised) clearance f(x) >= 0 at 0:
     a coarse batch grid finds the first crossing, Illinois regula falsi refines it. The result
-    is always on the feasible side (f >= 0), within `tol_mm` of touching. 0 if f(0) < 0."""
-    xs = np.linspace(0.0, 1.0, grid)
+    is always on the feasible side (f >= 0), within `tol_mm` of touching. 0 if f(0) < 0.
+    `f1(x) -> float`, when given, is f at one x (cheaper than a batch of one)."""
+    xs = _unit_grid(grid)
     fs = f(xs)
     if fs[0] < 0:
         return 0.0
@@ -193,7 +264,7 @@ def _last_nonnegative(f, grid: int = 9, tol_mm: float = 1e-4, max_iter: int = 40
         if fa <= tol_mm or b - a < 1e-12:
             break
         x = (a * fb - b * fa) / (fb - fa)
-        fx = float(f(np.array([x]))[0])
+        fx = f1(x) if f1 is not None else float(f(np.array([x]))[0])
         if fx >= 0:
             a, fa = x, fx
             if side == 1:
@@ -240,10 +311,23 @@ class Kinematics:
         # which bellow holds each dense sample (contact on the base counts as bellow 0, on the tip as the last)
         seg = self._q_dense[0]
         self._dense_bellow = np.clip(seg - 1, 0, self.n - 1)
+        self._bend = list(zip(self.theta_max.tolist(), self.kappa.tolist(), self.gamma.tolist(),
+                              self._tanh_k.tolist()))
+        self._n_bones = len(self._q_bones[0])
+        self._ql_all, self._ql_dense = self.layer.query_lists(self._q_all), self.layer.query_lists(self._q_dense)
+        self._dense_s = self.layer.dense_s.copy()
+        self._dense_s.flags.writeable = False     # shared by every Shape
+
+    def _free1(self, p: float) -> list[float]:
+        """`free_angles` of one pressure in scalar math (the same numbers, without numpy calls)."""
+        u = min(max(p / self.max_pressure_kpa, 0.0), 1.0)
+        return [tm * math.tanh(k * u ** g) / tk for tm, k, g, tk in self._bend]
 
     # ---------------------------------------------------------------- free bending
     def free_angles(self, effective_kpa) -> np.ndarray:
         """Free bending angles for a scalar (n,) or an array (B, n) of effective pressures."""
+        if isinstance(effective_kpa, (float, int)):
+            return np.array(self._free1(float(effective_kpa)))
         p = np.asarray(effective_kpa, dtype=np.float64)
         u = np.clip(p / self.max_pressure_kpa, 0.0, 1.0)[..., None]
         return self.theta_max * np.tanh(self.kappa * u ** self.gamma) / self._tanh_k
@@ -255,15 +339,19 @@ class Kinematics:
 
     def shape(self, angles: np.ndarray, contact: bool = False, effective_kpa: float = 0.0,
               obstacle: Obstacle | None = None) -> Shape:
-        angles = np.asarray(angles, dtype=np.float64).reshape(1, self.n)
-        pos, head = self.layer.evaluate(angles, self._q_all)
-        nd, nm = self._n_dense, self._n_markers
-        layer = pos[:, :nd]
-        markers = pos[:, nd:nd + nm]
-        bones = np.concatenate([pos[0, nd + nm:], head[0, nd + nm:, None]], axis=1)
-        clearance = float(obstacle.clearance(layer)[0]) if obstacle is not None else math.inf
-        return Shape(angles_rad=angles[0].copy(), markers_mm=markers[0], bone_poses=bones, layer_mm=layer[0],
-                     layer_s_mm=self.layer.dense_s.copy(), contact=contact, effective_kpa=float(effective_kpa),
+        angles = np.array(angles, dtype=np.float64).reshape(self.n)
+        return self._shape1(angles, angles.tolist(), contact, effective_kpa, obstacle)
+
+    def _shape1(self, angles: np.ndarray, angle_list: list[float], contact: bool, effective_kpa: float,
+                obstacle: Obstacle | None) -> Shape:
+        pos, heads = self.layer.evaluate1(angle_list, self._ql_all)
+        nd = self._n_dense
+        nm = nd + self._n_markers
+        points = np.array(pos[:nm])
+        bones = np.array([(x, y, h) for (x, y), h in zip(pos[nm:], heads[nm:])])
+        clearance = obstacle.clearance1(pos[:nd]) if obstacle is not None else math.inf
+        return Shape(angles_rad=angles, markers_mm=points[nd:], bone_poses=bones, layer_mm=points[:nd],
+                     layer_s_mm=self._dense_s, contact=contact, effective_kpa=float(effective_kpa),
                      clearance_mm=clearance)
 
     def positions_at(self, angles: np.ndarray, s_mm) -> tuple[np.ndarray, np.ndarray]:
@@ -299,7 +387,7 @@ class Kinematics:
         return ang
 
     def _stages(self, obstacle: Obstacle) -> list[_Stage]:
-        if self._cache is not None and self._cache[0] == obstacle:
+        if self._cache is not None and (self._cache[0] is obstacle or self._cache[0] == obstacle):
             return self._cache[1]
         feas = lambda a: self._feasible(a, obstacle)  # noqa: E731
         pmax = self.max_pressure_kpa
@@ -338,21 +426,35 @@ class Kinematics:
 
     def solve_angles(self, effective_kpa: float, obstacle: Obstacle | None) -> tuple[np.ndarray, bool]:
         """Bellow angles at `effective_kpa` with `obstacle` (or none), and whether it is in contact."""
+        angles, contact = self._solve1(effective_kpa, obstacle)
+        return np.array(angles), contact
+
+    def _solve1(self, effective_kpa: float, obstacle: Obstacle | None) -> tuple[list[float], bool]:
         p = float(min(max(effective_kpa, 0.0), self.max_pressure_kpa))
-        free = self.free_angles(p)
+        free = self._free1(p)
         if obstacle is None:
             return free, False
         stages = self._stages(obstacle)
         if not stages or p < stages[0].p_start:
             return free, False
         st = next((s for s in stages if s.p_start <= p < s.p_end), stages[-1])
-        clear = lambda al: obstacle.clearance(self.dense(self._stage_config(st, np.array([p]), al)))  # noqa: E731
-        alpha = _last_nonnegative(clear, grid=9)
-        return self._stage_config(st, np.array([p]), np.array([alpha]))[0], True
+        k, ref, head = st.k, st.ref.tolist(), free[:st.k]
+
+        def clear(alphas: np.ndarray) -> np.ndarray:     # the stage's configurations for a batch of alphas
+            ang = np.empty((len(alphas), self.n))
+            ang[:, :k] = head
+            ang[:, k:] = alphas[:, None] * st.ref
+            return obstacle.clearance(self.layer.evaluate(ang, self._q_dense)[0])
+
+        def clear1(alpha: float) -> float:
+            return obstacle.clearance1(self.layer.evaluate1(head + [alpha * r for r in ref], self._ql_dense)[0])
+
+        alpha = _last_nonnegative(clear, grid=9, f1=clear1)
+        return head + [alpha * r for r in ref], True
 
     def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
-        angles, contact = self.solve_angles(effective_kpa, obstacle)
-        return self.shape(angles, contact, effective_kpa, obstacle)
+        angles, contact = self._solve1(effective_kpa, obstacle)
+        return self._shape1(np.array(angles), angles, contact, effective_kpa, obstacle)
 
     # ---------------------------------------------------------------- obstacles
     def _valid(self, obstacle: Obstacle, checks: int = 6) -> bool:
