@@ -7,6 +7,7 @@ the sample is taken) and every later stage keeps that stamp.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from typing import Callable
@@ -29,18 +30,36 @@ def sensor_frame(profile: RobotProfile, t_ns: int, index: int, values: np.ndarra
             "units": ["count"] * len(names), "values": np.asarray(values, dtype=np.float64)}
 
 
+class TruthMessages:
+    """Builds the ground-truth messages of virtual-actuator samples; the parts that do not change
+    from sample to sample (ids, names, parents, empty arrays) are made once."""
+
+    def __init__(self, profile: RobotProfile) -> None:
+        hdr = header(0, "base")
+        self._markers = {"header": hdr, "source": "sim", "units": "mm", "dims": 2,
+                         "ids": np.arange(profile.markers.count, dtype=np.uint32),
+                         "positions": np.zeros(0), "confidence": np.zeros(0, dtype=np.float32)}
+        self._armature = armature_message(hdr, profile, np.zeros((0, 3)), np.zeros((0, 4)))
+
+    def __call__(self, sample, hdr: dict | None = None) -> dict[str, dict]:
+        """`hdr`: the sample's header when the caller has made it already."""
+        hdr = header(sample.t_ns, "base") if hdr is None else hdr
+        positions, quats = [], []
+        sin, cos = math.sin, math.cos
+        for x, y, heading in np.asarray(sample.bone_poses, dtype=np.float64).tolist():
+            half = heading / 2
+            positions.append((x, y, 0.0))
+            quats.append((0.0, 0.0, sin(half), cos(half)))
+        markers = {**self._markers, "header": hdr,
+                   "positions": np.asarray(sample.markers_mm, dtype=np.float64).ravel()}
+        armature = {**self._armature, "header": hdr, "positions_mm": np.array(positions).reshape(-1, 3),
+                    "orientations_xyzw": np.array(quats).reshape(-1, 4)}
+        return {"truth/markers": markers, "truth/armature": armature}
+
+
 def truth_messages(profile: RobotProfile, sample) -> dict[str, dict]:
     """Ground truth of a virtual-actuator sample: markers and bone poses in the base frame."""
-    hdr = header(sample.t_ns, "base")
-    markers = {"header": hdr, "source": "sim", "units": "mm", "dims": 2,
-               "ids": np.arange(profile.markers.count, dtype=np.uint32),
-               "positions": np.asarray(sample.markers_mm, dtype=np.float64).ravel(),
-               "confidence": np.zeros(0, dtype=np.float32)}
-    poses = np.asarray(sample.bone_poses, dtype=np.float64)
-    positions = np.column_stack([poses[:, 0], poses[:, 1], np.zeros(len(poses))])
-    half = poses[:, 2] / 2
-    quats = np.column_stack([np.zeros(len(poses)), np.zeros(len(poses)), np.sin(half), np.cos(half)])
-    return {"truth/markers": markers, "truth/armature": armature_message(hdr, profile, positions, quats)}
+    return TruthMessages(profile)(sample)
 
 
 class _Paced:
@@ -88,6 +107,8 @@ class SimSource:
         self.actuator = VirtualActuator(profile, seed=seed)
         self.counters = StageCounters("source", robot)
         self._on_sample = on_sample
+        self._truth = TruthMessages(profile)
+        self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "sim")  # names, units: once
         self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
                       for name in ("sensors/raw", "truth/markers", "truth/armature")}
         self._camera = None
@@ -106,8 +127,10 @@ class SimSource:
         sample = self.actuator.step_auto(1.0 / self.rate_hz, t_ns=t_ns)
         self.counters.record_in()
         t0 = time.perf_counter_ns()
-        self._pubs["sensors/raw"].put(sensor_frame(self.profile, t_ns, i, sample.counts, "sim"))
-        for name, msg in truth_messages(self.profile, sample).items():
+        hdr = header(t_ns, "base")
+        self._pubs["sensors/raw"].put({**self._frame, "header": hdr, "sample_index": i,
+                                       "values": sample.counts.astype(np.float64)})
+        for name, msg in self._truth(sample, hdr).items():
             self._pubs[name].put(msg)
         if self._camera is not None and self._clock.due(t_ns):
             frame = self._camera.render_sample(sample)

@@ -63,8 +63,6 @@ class SimSample:
     """(n_bellows,) bending angle of every bellow (the free pose parameters)."""
     bone_poses: np.ndarray
     """(n_bones, 3) x_mm, y_mm, heading_rad of every profile bone at its rest arc length."""
-    layer_mm: np.ndarray
-    """(P, 2) dense inextensible-layer curve, base to tip end."""
     contact: bool
     chamber_pressure_kpa: float
     commanded_pressure_kpa: float
@@ -72,6 +70,12 @@ class SimSample:
     outlier: bool = False
     """A sensor outlier (spike or dropped channel) was injected into `counts`."""
     obstacle: Obstacle | None = None
+    _shape: Shape | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def layer_mm(self) -> np.ndarray:
+        """(P, 2) dense inextensible-layer curve, base to tip end (computed when first asked for)."""
+        return self._shape.layer_mm
 
 
 @dataclass(frozen=True)
@@ -182,9 +186,9 @@ class VirtualActuator:
         counts, outlier = self.sensors.read(self.shape.angles_rad, self._noise, outlier_rate)
         s = self.shape
         return SimSample(t_ns=int(t_ns), counts=counts, markers_mm=s.markers_mm, bellow_angles_rad=s.angles_rad,
-                         bone_poses=s.bone_poses, layer_mm=s.layer_mm, contact=s.contact,
+                         bone_poses=s.bone_poses, contact=s.contact,
                          chamber_pressure_kpa=chamber, commanded_pressure_kpa=self.pressure.commanded_kpa,
-                         effective_pressure_kpa=eff, outlier=outlier, obstacle=self.obstacle)
+                         effective_pressure_kpa=eff, outlier=outlier, obstacle=self.obstacle, _shape=s)
 
     def step_auto(self, dt_s: float, t_ns: int | None = None) -> SimSample:
         """One step driven by the built-in `CommandGenerator` (pressure programme and obstacles)."""

@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -133,14 +134,34 @@ class Shape:
     """(n_markers, 2) marker positions; marker 0 (on the rigid base) never moves."""
     bone_poses: np.ndarray
     """(n_bones, 3) x_mm, y_mm, heading_rad of the layer at every bone's rest arc length."""
-    layer_mm: np.ndarray
-    """(P, 2) dense layer curve from the base (s=0) to the tip end."""
+    _layer: np.ndarray | Callable[[], np.ndarray] = field(repr=False, compare=False)
+    """`layer_mm`, or the function that computes it on first use."""
     layer_s_mm: np.ndarray
     """(P,) arc length of every layer sample."""
     contact: bool
     effective_kpa: float = 0.0
-    clearance_mm: float = math.inf
-    """Clearance to the obstacle (>= 0 when there is one; inf without)."""
+    obstacle: Obstacle | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def layer_mm(self) -> np.ndarray:
+        """(P, 2) dense layer curve from the base (s=0) to the tip end. Computed when first asked
+        for: without an obstacle the 100 Hz source needs only markers and bones (a third of the points)."""
+        layer = self._layer
+        if callable(layer):
+            layer = layer()
+            object.__setattr__(self, "_layer", layer)
+        return layer
+
+    @property
+    def clearance_mm(self) -> float:
+        """Clearance to the obstacle (>= 0 when there is one; inf without), computed when first asked for."""
+        if self.obstacle is None:
+            return math.inf
+        clearance = self.__dict__.get("_clearance")
+        if clearance is None:
+            clearance = self.obstacle.clearance1(self.layer_mm)
+            object.__setattr__(self, "_clearance", clearance)
+        return clearance
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
@@ -224,6 +245,10 @@ class _Layer:
             sy.append(y)
         pos, heads = [], []
         for j, local, half_frac in zip(*q):
+            if local == 0.0:                  # a segment start (markers, bones, bellow ends): no trig
+                pos.append((sx[j], sy[j]))
+                heads.append(head0[j])
+                continue
             half = theta[j] * half_frac
             ln = local * (sin(half) / half) if half else local
             h = head0[j]
@@ -284,6 +309,7 @@ class _Stage:
     k: int              # first clamped bellow (0-based)
     ref: np.ndarray     # angles of bellows k.. at the stage start (scaled by alpha)
     p_end: float = math.inf
+    alpha: float | None = None   # k == 0: every bellow is clamped, so alpha does not depend on the pressure
 
 
 class Kinematics:
@@ -306,7 +332,6 @@ class Kinematics:
         self._q_markers = self.layer.query(np.array(profile.markers.rest_s_mm))
         self._q_bones = self.layer.query(np.array([b.rest_s_mm for b in profile.bones]))
         self._n_dense, self._n_markers = len(self._q_dense[0]), len(self._q_markers[0])
-        self._q_all = tuple(np.concatenate([a, b, c]) for a, b, c in zip(self._q_dense, self._q_markers, self._q_bones))
         self._cache: tuple[Obstacle, list[_Stage]] | None = None
         # which bellow holds each dense sample (contact on the base counts as bellow 0, on the tip as the last)
         seg = self._q_dense[0]
@@ -314,7 +339,8 @@ class Kinematics:
         self._bend = list(zip(self.theta_max.tolist(), self.kappa.tolist(), self.gamma.tolist(),
                               self._tanh_k.tolist()))
         self._n_bones = len(self._q_bones[0])
-        self._ql_all, self._ql_dense = self.layer.query_lists(self._q_all), self.layer.query_lists(self._q_dense)
+        self._ql_dense = self.layer.query_lists(self._q_dense)
+        self._ql_ends = self.layer.query_lists(tuple(np.concatenate(ab) for ab in zip(self._q_markers, self._q_bones)))
         self._dense_s = self.layer.dense_s.copy()
         self._dense_s.flags.writeable = False     # shared by every Shape
 
@@ -344,15 +370,15 @@ class Kinematics:
 
     def _shape1(self, angles: np.ndarray, angle_list: list[float], contact: bool, effective_kpa: float,
                 obstacle: Obstacle | None) -> Shape:
-        pos, heads = self.layer.evaluate1(angle_list, self._ql_all)
-        nd = self._n_dense
-        nm = nd + self._n_markers
-        points = np.array(pos[:nm])
+        nm = self._n_markers
+        pos, heads = self.layer.evaluate1(angle_list, self._ql_ends)
         bones = np.array([(x, y, h) for (x, y), h in zip(pos[nm:], heads[nm:])])
-        clearance = obstacle.clearance1(pos[:nd]) if obstacle is not None else math.inf
-        return Shape(angles_rad=angles, markers_mm=points[nd:], bone_poses=bones, layer_mm=points[:nd],
-                     layer_s_mm=self._dense_s, contact=contact, effective_kpa=float(effective_kpa),
-                     clearance_mm=clearance)
+        return Shape(angles_rad=angles, markers_mm=np.array(pos[:nm]), bone_poses=bones,
+                     _layer=functools.partial(self._dense1, angle_list), layer_s_mm=self._dense_s, contact=contact,
+                     effective_kpa=float(effective_kpa), obstacle=obstacle)
+
+    def _dense1(self, angle_list: list[float]) -> np.ndarray:
+        return np.array(self.layer.evaluate1(angle_list, self._ql_dense)[0])
 
     def positions_at(self, angles: np.ndarray, s_mm) -> tuple[np.ndarray, np.ndarray]:
         """Layer points and headings at arbitrary arc lengths: (B, Q, 2), (B, Q)."""
@@ -449,7 +475,12 @@ class Kinematics:
         def clear1(alpha: float) -> float:
             return obstacle.clearance1(self.layer.evaluate1(head + [alpha * r for r in ref], self._ql_dense)[0])
 
-        alpha = _last_nonnegative(clear, grid=9, f1=clear1)
+        if k == 0 and st.alpha is not None:
+            alpha = st.alpha
+        else:
+            alpha = _last_nonnegative(clear, grid=9, f1=clear1)
+            if k == 0:
+                st.alpha = alpha
         return head + [alpha * r for r in ref], True
 
     def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
