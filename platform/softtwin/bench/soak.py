@@ -30,12 +30,12 @@ from typing import Callable
 from softtwin.bench.pipeline import profile_arg
 from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
                                   latency_percentiles_ms, listen_ports)
-from softtwin.bench.soak_checks import (cpu_by_kind, read_split_file, replay_as_one, rss_growth, softtwin_info,
-                                        split_run_summaries)
+from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, read_split_file, replay_as_one,
+                                        rss_growth, softtwin_info, split_run_summaries)
 
-TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
 LAYERS = ("source", "ffnn", "shape", "skin")
 LAYOUTS = ("robot", "stage")
+__all__ = ["LAYOUTS", "TARGETS", "SoakConfig", "available_mib", "cpu_by_kind", "format_soak", "rss_kib", "run_soak"]
 
 
 @dataclass(frozen=True)
@@ -410,7 +410,7 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
                 sub.close()
                 leftover = sub.take_counts()
                 result["mqtt_latency"] = {**latency_percentiles_ms(sub.latency_hist), "slow_parsed": sub.slow_parsed,
-                                          "unparsed": sub.unparsed}
+                                          "unparsed": sub.unparsed, "link_error": sub.error}
             broker.kill()
         for robot, n in leftover.items():
             sampler.mqtt[robot] = sampler.mqtt.get(robot, 0) + n
@@ -469,47 +469,3 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
             "memory_worst": {"process": worst[0], **worst[1]},
             "memory_by_kind_max_growth_pct": {k: max(v) for k, v in per_kind.items()},
             "memory_samples": len(sampler.t_s), "stage_summaries": summaries}
-
-
-def _ok(flag: bool) -> str:
-    return "ok" if flag else "FAIL"
-
-
-def format_soak(r: dict) -> str:
-    c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
-    w = r["memory_worst"]
-    early = [f"  STOPPED EARLY {r['stopped_early']}"] if r.get("stopped_early") else []
-    layout = {"robot": "layout robot (one softtwin run process per robot)",
-              "stage": "layout stage (source/ffnn/shape/skin processes per robot)"}[c.get("layout", "stage")]
-    lat = r.get("mqtt_latency", {})
-    lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, {layout}, "
-             f"recorder split every {c['split_minutes']:g} min, gateway -> mosquitto, {c['minutes']:g} min "
-             f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
-             f"{m['load_avg_1min_median']:.1f}, {m['load_avg_1min_at_end']:.1f} at end)",
-             f"  drops                 {d['total']:>10}  {_ok(d['total'] == 0)}  (stages {d['stages']}, recorder "
-             f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
-             f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent, {d.get('mqtt_unparsed', 0)} unparsed; "
-             f"start-up head {d['head_missed']})",
-             f"  sensor -> MQTT        p50 {lat.get('p50_ms', float('nan')):.2f} ms, p99 {lat.get('p99_ms', float('nan')):.2f} ms "
-             f"(every pose, at this load; {lat.get('slow_parsed', 0)} stamps by the full JSON parse)",
-             f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
-             f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
-             f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",
-             f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
-             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; {r['source_rate_hz']['recorded_median']:.1f} Hz "
-             f"recorded); cores used: "
-             + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r["cpu_cores_by_kind"].items())),
-             "  growth by kind (max)  " + ", ".join(f"{k} {v:+.1f} %" for k, v in
-                                                     sorted(r["memory_by_kind_max_growth_pct"].items())),
-             f"  split files           {len(r['splits']):>10}  {_ok(r['all_splits_readable'])}  (mcap reader + softtwin "
-             f"info; {sum(f['size_mb'] for f in r['splits']):.0f} MB, "
-             f"{sum(f['messages_read'] for f in r['splits'])} messages)",
-             f"  one timeline          {tl.get('messages_replayed', 0):>10}  "
-             f"{_ok(bool(tl.get('count_matches')) and bool(tl.get('monotonic')))}  (stated "
-             f"{tl.get('messages_stated')}, {tl.get('time_backwards')} steps back in time, "
-             f"{tl.get('latched_repeats')} latched repeats emitted once, {tl.get('duration_s', 0):.0f} s)"]
-    lines[1:1] = early
-    for f in r["splits"]:
-        lines.append(f"    {Path(f['path']).name}: {f['messages_read']} messages, {f['size_mb']:.1f} MB, "
-                     f"{_ok(f['readable'])}")
-    return "\n".join(lines)

@@ -1,4 +1,5 @@
-"""The soak benchmark's verdicts, apart from the processes: memory growth, sequence gaps, split files.
+"""The soak benchmark's verdicts, apart from the processes: memory growth, sequence gaps, split files,
+and its report (`format_soak`).
 
 Pure functions over samples and files, so `softtwin bench soak` and its test judge the same way.
 """
@@ -11,6 +12,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from softtwin.bench.procs import LATENCY_BIN_NS, LATENCY_BINS
+
+TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
 
 
 def rss_growth(t_s: list[float], rss_kib: list[int], warmup_s: float, window_s: float) -> dict:
@@ -233,3 +238,56 @@ def drop_report(robots: list[str], summaries: dict, mqtt_received: dict[str, int
             "gateway_sent": sum(row["gateway"]["sent"] for row in per_robot.values()),
             "mqtt_received": sum(row["gateway"]["mqtt_received"] for row in per_robot.values()),
             "per_robot": per_robot}
+
+
+def _ok(flag: bool) -> str:
+    return "ok" if flag else "FAIL"
+
+
+def _ms(v: float | None) -> str:
+    """A latency from the histogram; its last bin holds everything later."""
+    if v is None or v != v:
+        return "-"
+    top_ms = LATENCY_BINS * LATENCY_BIN_NS / 1e6
+    return f">= {top_ms - LATENCY_BIN_NS / 1e6:.0f} ms" if v >= top_ms - LATENCY_BIN_NS / 1e6 else f"{v:.2f} ms"
+
+
+def format_soak(r: dict) -> str:
+    c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
+    w = r["memory_worst"]
+    early = [f"  STOPPED EARLY {r['stopped_early']}"] if r.get("stopped_early") else []
+    layout = {"robot": "layout robot (one softtwin run process per robot)",
+              "stage": "layout stage (source/ffnn/shape/skin processes per robot)"}[c.get("layout", "stage")]
+    lat = r.get("mqtt_latency", {})
+    lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, {layout}, "
+             f"recorder split every {c['split_minutes']:g} min, gateway -> mosquitto, {c['minutes']:g} min "
+             f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
+             f"{m['load_avg_1min_median']:.1f}, {m['load_avg_1min_at_end']:.1f} at end)",
+             f"  drops                 {d['total']:>10}  {_ok(d['total'] == 0)}  (stages {d['stages']}, recorder "
+             f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
+             f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent, {d.get('mqtt_unparsed', 0)} unparsed; "
+             f"start-up head {d['head_missed']})",
+             f"  sensor -> MQTT        p50 {_ms(lat.get('p50_ms'))}, p99 {_ms(lat.get('p99_ms'))} (every pose, at this "
+             f"load; {lat.get('slow_parsed', 0)} stamps by the full JSON parse"
+             + (f"; subscriber's link lost: {lat['link_error']})" if lat.get("link_error") else ")"),
+             f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
+             f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
+             f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",
+             f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
+             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; {r['source_rate_hz']['recorded_median']:.1f} Hz "
+             f"recorded); cores used: "
+             + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r["cpu_cores_by_kind"].items())),
+             "  growth by kind (max)  " + ", ".join(f"{k} {v:+.1f} %" for k, v in
+                                                     sorted(r["memory_by_kind_max_growth_pct"].items())),
+             f"  split files           {len(r['splits']):>10}  {_ok(r['all_splits_readable'])}  (mcap reader + softtwin "
+             f"info; {sum(f['size_mb'] for f in r['splits']):.0f} MB, "
+             f"{sum(f['messages_read'] for f in r['splits'])} messages)",
+             f"  one timeline          {tl.get('messages_replayed', 0):>10}  "
+             f"{_ok(bool(tl.get('count_matches')) and bool(tl.get('monotonic')))}  (stated "
+             f"{tl.get('messages_stated')}, {tl.get('time_backwards')} steps back in time, "
+             f"{tl.get('latched_repeats')} latched repeats emitted once, {tl.get('duration_s', 0):.0f} s)"]
+    lines[1:1] = early
+    for f in r["splits"]:
+        lines.append(f"    {Path(f['path']).name}: {f['messages_read']} messages, {f['size_mb']:.1f} MB, "
+                     f"{_ok(f['readable'])}")
+    return "\n".join(lines)
