@@ -163,9 +163,14 @@ def unity_local_values(positions_mm, quaternions_xyzw, parents, relative_to_pare
     handful of bones that is 5x cheaper than numpy's per-call overhead (37 vs 230 us for 7 bones
     here); `to_parent_relative` and the axis functions above are the numpy reference (tested equal).
     Flat floats go straight into the JSON template: no array between conversion and encoding."""
-    par = _parents_tuple(parents)
+    return unity_local_flat(_floats(positions_mm), _floats(quaternions_xyzw), _parents_tuple(parents),
+                            relative_to_parent)
+
+
+def unity_local_flat(p, q, parents: tuple[int, ...], relative_to_parent: bool) -> list[float]:
+    """`unity_local_values` of flat float sequences and a checked parents tuple (`_parents_tuple`)."""
+    par = _checked_parents_tuple(parents)
     n = len(par)
-    p, q = _floats(positions_mm), _floats(quaternions_xyzw)
     if n == 0:
         raise PoseError("no bones")
     if len(p) != 3 * n or len(q) != 4 * n:

@@ -27,8 +27,9 @@ import zenoh
 from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.gateway.coords import PoseError, unity_local_values
+from softtwin.gateway.coords import PoseError, unity_local_flat, unity_local_values
 from softtwin.gateway.formats import armature_binary, armature_json_values, status_json, topic
+from softtwin.gateway.layout import ArmatureLayout, learn_layout
 from softtwin.gateway.mqtt_link import Message
 from softtwin.gateway.ratelimit import LatestWins, RateLimitConfig
 from softtwin.gateway.rig_assets import RigAssets
@@ -87,6 +88,8 @@ class _Robot:
     frame: str = ""
     topic_json: str = ""
     topic_bin: str = ""
+    layout: ArmatureLayout | None = None
+    """Of the robot's last payload that decoded and matched the rig: the next ones read without the decoder."""
 
     def __post_init__(self) -> None:
         self.frame = f"{self.name}/base"
@@ -184,15 +187,25 @@ class GatewayNode:
         elif self._closed:
             return
         state.counters.record_in()
-        try:
-            msg = self._codec.decode(sample.payload.to_bytes())
-        except Exception as exc:  # any malformed bytes: counted, never forwarded
-            state.counters.record_decode_error()
-            log.debug("undecodable armature on %s: %s", key, exc)
-            return
+        data = sample.payload.to_bytes()
+        layout = state.layout
+        known = layout.read(data) if layout is not None else None
+        if known is None:
+            try:
+                msg = self._codec.decode(data)
+            except Exception as exc:  # any malformed bytes: counted, never forwarded
+                state.counters.record_decode_error()
+                log.debug("undecodable armature on %s: %s", key, exc)
+                return
         t0 = time.perf_counter_ns()
         try:
-            pose = self._convert(msg)
+            if known is None:
+                pose = self._convert(msg)
+                state.layout = learn_layout(data, msg)
+            else:
+                sec, nanosec, positions_mm, orientations = known
+                pose = _Pose(stamp_to_ns({"sec": sec, "nanosec": nanosec}),
+                             unity_local_flat(positions_mm, orientations, self._rig_parents, layout.relative_to_parent))
         except (PoseError, ValueError, TypeError, KeyError) as exc:
             with self._lock:
                 state.invalid_pose += 1
