@@ -78,16 +78,15 @@ class Obstacle:
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Signed clearance of a batch of polylines (B, P, 2): (B,), negative when penetrating.
         For a rod the distance to the polyline segments is used, so it cannot slip between samples."""
-        c = np.asarray(self.point)
         if self.kind == "wall":
-            return ((points - c) @ np.asarray(self.normal)).min(axis=1)
+            return ((points - self._c) @ self._n).min(axis=1)
         a = points[:, :-1]
         d = points[:, 1:] - a
-        w = c - a
-        dd = np.einsum("bpi,bpi->bp", d, d)
-        t = np.clip(np.einsum("bpi,bpi->bp", w, d) / np.maximum(dd, 1e-12), 0.0, 1.0)
-        diff = w - t[..., None] * d
-        return np.sqrt(np.einsum("bpi,bpi->bp", diff, diff)).min(axis=1) - self.radius_mm
+        w = self._c - a
+        t = np.einsum("bpi,bpi->bp", w, d) / np.maximum(np.einsum("bpi,bpi->bp", d, d), 1e-12)
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
+        w -= t[..., None] * d
+        return np.sqrt(np.einsum("bpi,bpi->bp", w, w).min(axis=1)) - self.radius_mm
 
     def clearance1(self, points) -> float:
         """`clearance` of one polyline, (P, 2) or P (x, y) pairs, in scalar math: the per-sample path,
@@ -165,11 +164,10 @@ class Shape:
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
-    """sin(x) / x, exact 1 at 0 (Taylor below 1e-4, where the quotient loses digits)."""
-    x = np.asarray(x, dtype=np.float64)
-    small = np.abs(x) < 1e-4
-    safe = np.where(small, 1.0, x)
-    return np.where(small, 1.0 - x * x / 6.0, np.sin(safe) / safe)
+    """sin(x) / x, exact 1 at 0 (elsewhere the quotient is good to an ulp or two, tiny x included)."""
+    out = np.ones(np.shape(x))
+    np.divide(np.sin(x), x, out=out, where=x != 0.0)
+    return out
 
 
 class _Layer:
@@ -198,30 +196,28 @@ class _Layer:
         local = s - self.starts[idx]
         return idx, local, 0.5 * (local / self.lengths[idx])
 
-    def evaluate(self, angles: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
-        """angles (B, n) -> positions (B, Q, 2) and headings (B, Q) at the query `q` from `query`."""
-        idx, local, _ = q
+    def evaluate(self, angles: np.ndarray, q, headings: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """angles (B, n) -> positions (B, Q, 2) and headings (B, Q) (None unless `headings`) at the
+        query `q` from `query`."""
+        idx, local, half_frac = q
         b = angles.shape[0]
         seg_theta = np.zeros((b, self.n + 2))
         seg_theta[:, 1:-1] = angles
-        cum = np.cumsum(seg_theta, axis=1)
-        heading0 = cum - seg_theta
+        heading0 = np.cumsum(seg_theta, axis=1) - seg_theta
         half = 0.5 * seg_theta
         chord = self.lengths * _sinc(half)
         mid = heading0 + half
-        start = np.zeros((b, self.n + 2, 2))
-        np.cumsum(chord * np.cos(mid), axis=1, out=start[:, :, 0])
-        np.cumsum(chord * np.sin(mid), axis=1, out=start[:, :, 1])
-        start[:, 1:] = start[:, :-1].copy()
-        start[:, 0] = 0.0
-        th = seg_theta[:, idx] * (local / self.lengths[idx])
+        start = np.zeros((2, b, self.n + 3))       # start[:, :, j]: where segment j starts
+        np.cumsum(chord * np.cos(mid), axis=1, out=start[0, :, 1:])
+        np.cumsum(chord * np.sin(mid), axis=1, out=start[1, :, 1:])
+        qhalf = seg_theta[:, idx] * half_frac       # half the turn up to each query
         h0 = heading0[:, idx]
-        ln = local * _sinc(0.5 * th)
-        ang = h0 + 0.5 * th
-        pos = start[:, idx]
-        pos[..., 0] += ln * np.cos(ang)
-        pos[..., 1] += ln * np.sin(ang)
-        return pos, h0 + th
+        ln = local * _sinc(qhalf)
+        ang = h0 + qhalf
+        pos = np.empty((b, len(idx), 2))
+        np.add(start[0][:, idx], ln * np.cos(ang), out=pos[..., 0])
+        np.add(start[1][:, idx], ln * np.sin(ang), out=pos[..., 1])
+        return pos, (h0 + (qhalf + qhalf) if headings else None)
 
     def evaluate1(self, angles, q) -> tuple[list[tuple[float, float]], list[float]]:
         """One angle vector (n,) -> positions [(x, y)] and headings at the query lists `q` from
@@ -361,7 +357,7 @@ class Kinematics:
     # ---------------------------------------------------------------- geometry
     def dense(self, angles: np.ndarray) -> np.ndarray:
         """(B, n) -> (B, P, 2) layer samples."""
-        return self.layer.evaluate(np.atleast_2d(angles), self._q_dense)[0]
+        return self.layer.evaluate(np.atleast_2d(angles), self._q_dense, headings=False)[0]
 
     def shape(self, angles: np.ndarray, contact: bool = False, effective_kpa: float = 0.0,
               obstacle: Obstacle | None = None) -> Shape:
@@ -470,7 +466,7 @@ class Kinematics:
             ang = np.empty((len(alphas), self.n))
             ang[:, :k] = head
             ang[:, k:] = alphas[:, None] * st.ref
-            return obstacle.clearance(self.layer.evaluate(ang, self._q_dense)[0])
+            return obstacle.clearance(self.layer.evaluate(ang, self._q_dense, headings=False)[0])
 
         def clear1(alpha: float) -> float:
             return obstacle.clearance1(self.layer.evaluate1(head + [alpha * r for r in ref], self._ql_dense)[0])
