@@ -133,6 +133,7 @@ def test_unknown_robot_is_counted_when_robots_are_given(broker):
     (["--broker", "mqtt://h:1", "--robot", "BAD/../id"], "invalid robot id"),
     (["--broker", "mqtt://h:1", "--max-rate", "-5"], "max-rate"),
     (["--broker", "mqtt://h:1", "--profile", "/nonexistent.toml"], "nonexistent"),
+    (["--broker", "mqtt://h:1", "--cpu-dma-latency", "-3"], "--cpu-dma-latency must be 0..2000000000 us, got -3"),
 ])
 def test_bad_command_lines_fail_with_a_clear_message(args, message):
     r = run_softtwin("gateway", *args, "--no-multicast", timeout=60)

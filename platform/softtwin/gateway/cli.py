@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from softtwin.bus.cpu_latency import CpuLatencyError, add_cpu_latency_argument, request_from_args
 from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
 from softtwin.cli.common import fail, stop_event_on_signals
 from softtwin.gateway.mqtt_link import (MQTT_VERSIONS, MqttConfig, MqttConfigError, MqttLink, parse_broker_url,
@@ -45,6 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--webxr-dir", type=Path, default=None, metavar="DIR",
                    help="folder of the WebXR page served at / (default: the page installed with softtwin)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_cpu_latency_argument(p)
     add_bus_arguments(p)
 
 
@@ -74,6 +76,21 @@ def _start_fanout(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    """The gateway, with the PM QoS request of --cpu-dma-latency held while it runs (if asked for)."""
+    try:
+        cpu_latency = request_from_args(args)
+    except CpuLatencyError as exc:
+        return fail(str(exc))
+    if cpu_latency is not None:
+        print(f"holding /dev/cpu_dma_latency at {cpu_latency.limit_us} us while running", file=sys.stderr)
+    try:
+        return _serve(args)
+    finally:
+        if cpu_latency is not None:
+            cpu_latency.close()
+
+
+def _serve(args: argparse.Namespace) -> int:
     from softtwin.gateway.rig_assets import rig_assets
     from softtwin.msgs import SchemaRegistry
 
