@@ -1,4 +1,8 @@
-"""`softtwin bench record`: recorder and replayer figures beside the bare mcap writer, in one run."""
+"""`softtwin bench record`: recorder and replayer figures beside the bare mcap writer, in one run.
+
+Besides the blasts, the recorder's CPU per message at a realistic mixed load (the streams of N robots
+at 100 Hz, in a `softtwin record` process) and its memory with a blocked writer and a full queue.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +11,16 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from softtwin import keys
 from softtwin.bench.ports import free_port
+from softtwin.bus.attachment import seq_attachment
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.recorder import Recorder, RecorderConfig
@@ -158,6 +165,137 @@ def seek_time(folder: Path, size_gb: float) -> dict:
             "seek_to_first_ms": seek_s * 1e3, "state_keys": len(state), "first_at_ns": first.log_time_ns - middle}
 
 
+# per robot: (stream, payload bytes, samples per 100 Hz tick); about the sizes the pipeline publishes
+MIXED_STREAMS = (("sensors/raw", 420, 1), ("truth/markers", 300, 1), ("truth/armature", 520, 1),
+                 ("markers", 300, 1), ("spline", 2600, 1), ("armature", 520, 1), ("mesh", 24_064, 0.1))
+
+
+def mixed_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -> dict:
+    """The recorded streams of `robots` robots at `rate_hz` (mesh at a tenth; 0: as fast as BLOCK allows).
+    Run in its own process: `python -m softtwin.bench.record CONNECT ROBOTS RATE_HZ SECONDS`."""
+    import zenoh
+
+    session = open_session(BusConfig(connect=(connect,), listen=(), multicast=False))
+    rng = np.random.default_rng(7)
+    pubs = []
+    for r in range(robots):
+        for name, size, every in MIXED_STREAMS:
+            enc = f"application/cdr;{keys.stream(name).type_name}"
+            pub = session.declare_publisher(keys.data_key(f"r{r}", name), encoding=zenoh.Encoding(enc),
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
+            pubs.append((pub, rng.bytes(size), round(1 / every)))
+    deadline = time.monotonic() + 10
+    while not all(p.matching_status.matching for p, _, _ in pubs) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.2)
+    period = 1.0 / rate_hz if rate_hz > 0 else 0.0
+    sent, tick = 0, 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for pub, body, step in pubs:
+            if tick % step == 0:
+                pub.put(body, attachment=seq_attachment(tick // step))
+                sent += 1
+        tick += 1
+        if period:
+            due = t0 + tick * period
+            while (now := time.perf_counter()) < due:
+                time.sleep(max(0.0, due - now - 0.0002))
+    elapsed = time.perf_counter() - t0
+    session.close()
+    return {"sent": sent, "elapsed_s": elapsed}
+
+
+def _start_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "softtwin.bench.record", connect, str(robots), str(rate_hz),
+                             str(seconds)], stdout=subprocess.PIPE, text=True)
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_bytes(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+def recorder_cpu_mixed(folder: Path, robots: int = 10, rate_hz: float = 100.0, seconds: float = 20.0,
+                       warmup_s: float = 5.0, env: dict | None = None) -> dict:
+    """CPU seconds per 100 k messages of a `softtwin record` process fed the mixed load (every thread:
+    receive callbacks, writer, status), from /proc over a window of the publisher's steady rate."""
+    port = free_port()
+    rec = subprocess.Popen([sys.executable, "-m", "softtwin", "record", "softtwin/**", "-o", str(folder / "mixed.mcap"),
+                            "--quiet", "--no-multicast", "--listen", f"tcp/127.0.0.1:{port}"],
+                           env=env or dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.0)
+    pub = _start_publisher(f"tcp/127.0.0.1:{port}", robots, rate_hz, warmup_s + seconds + 1)
+    time.sleep(warmup_s)
+    t1, cpu1 = time.monotonic(), _proc_cpu_s(rec.pid)
+    time.sleep(seconds)
+    t2, cpu2, rss = time.monotonic(), _proc_cpu_s(rec.pid), _rss_bytes(rec.pid)
+    sent = json.loads(pub.communicate(timeout=60)[0].strip().splitlines()[-1])
+    rec.terminate()
+    out, err = rec.communicate(timeout=60)
+    if not out.strip():
+        raise RuntimeError(f"softtwin record printed no summary: {err[-2000:]}")
+    final = json.loads(out.strip().splitlines()[-1])
+    msgs = sent["sent"] / sent["elapsed_s"] * (t2 - t1)
+    return {"robots": robots, "rate_hz": rate_hz, "window_s": t2 - t1, "msg_per_s": msgs / (t2 - t1),
+            "cpu_cores": (cpu2 - cpu1) / (t2 - t1), "cpu_s_per_100k": (cpu2 - cpu1) / msgs * 1e5,
+            "sent": sent["sent"], "received": final.get("received"), "written": final.get("written"),
+            "dropped": final.get("dropped"), "rss_mb": rss / 1e6}
+
+
+def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, robots: int = 10,
+                            timeout_s: float = 120.0) -> dict:
+    """RSS of a Recorder whose writer is blocked, fed the mixed load at full rate until its queue is full:
+    what the queue costs beyond the payload it holds."""
+    from softtwin.record.recorder import Recorder, RecorderConfig
+
+    port = free_port()
+    session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
+    cfg = RecorderConfig(writer=WriterConfig(output=folder / "blocked.mcap", fsync=False),
+                         keyexprs=("softtwin/**",), queue_max_messages=queue_max_messages,
+                         query_latched_timeout_s=0.05)
+    rec = Recorder(session, cfg, SchemaRegistry.default())
+    release = threading.Event()
+    write = rec._writer.write
+
+    def blocked_write(received) -> None:
+        release.wait()
+        write(received)
+
+    rec._writer.write = blocked_write
+    time.sleep(0.2)
+    rss0 = _rss_bytes(os.getpid())
+    pub = _start_publisher(f"tcp/127.0.0.1:{port}", robots, 0.0, timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = rec.status()
+        if st["dropped"] > 0 or st["queue_depth"] >= queue_max_messages:
+            break
+        time.sleep(0.2)
+    time.sleep(0.5)
+    st = rec.status()
+    rss = _rss_bytes(os.getpid())
+    with rec._lock:
+        payload = sum(len(entry[2]) for entry in rec._queue)
+    pub.terminate()
+    pub.wait(timeout=10)
+    release.set()
+    rec.stop()
+    session.close()
+    depth = max(st["queue_depth"], 1)
+    return {"queue_depth": st["queue_depth"], "queued_payload_mb": payload / 1e6,
+            "queue_bytes_counted_mb": st["queue_bytes"] / 1e6, "rss_growth_mb": (rss - rss0) / 1e6,
+            "rss_mb": rss / 1e6, "rss_per_entry_b": (rss - rss0 - payload) / depth,
+            "dropped_queue_full": st["dropped"]}
+
+
 def run_record_bench(small_count: int = 300_000, big_count: int = 400, seek_gb: float = 1.0,
                      folder: Path | None = None, progress=print) -> dict:
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
@@ -175,8 +313,16 @@ def run_record_bench(small_count: int = 300_000, big_count: int = 400, seek_gb: 
             progress(f"record {label}: recorder over Zenoh from another process ...")
             rec = recorder_over_zenoh(tmp, count, size, comp, fsync)
             results[label] = {"bare_mcap": bare, "recorder": rec, "ratio": rec["msg_per_s"] / bare["msg_per_s"]}
+        progress("recorder CPU per message at the mixed load of 10 robots at 100 Hz ...")
+        results["mixed_cpu"] = recorder_cpu_mixed(tmp)
+        progress("recorder memory with its writer blocked, fed until its queue is full ...")
+        results["blocked_memory"] = recorder_memory_blocked(tmp)
         progress("replay lateness at 1 kHz ...")
         results["replay_1khz"] = replay_lateness(tmp)
         progress(f"seek into the middle of a {seek_gb:g} GB recording ...")
         results["seek"] = seek_time(tmp, seek_gb)
     return results
+
+
+if __name__ == "__main__":
+    print(json.dumps(mixed_publisher(sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]))))

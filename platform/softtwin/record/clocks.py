@@ -36,12 +36,20 @@ class ClockOffsets:
         self._samples: dict[str, int] = {}
         self._lock = threading.Lock()  # summary() may run on another thread than note()
 
+    @property
+    def every(self) -> int:
+        return self._every
+
     def note(self, timestamp, key: str, log_time_ns: int, publish_ns: int) -> None:
         """Called for every written sample with its Zenoh timestamp; keeps one in `every`."""
         self._count += 1
         if timestamp is None or self._count % self._every:
             return
-        source = str(timestamp.get_id())
+        self.note_source(str(timestamp.get_id()), key, log_time_ns, publish_ns)
+
+    def note_source(self, source: str, key: str, log_time_ns: int, publish_ns: int) -> None:
+        """Keep one offset of `source` (the HLC id); for callers that pick one sample in `every` themselves
+        (the recorder does, in its receive callback, so that only those carry the id)."""
         with self._lock:
             window = self._offsets.get(source)
             if window is None:

@@ -38,8 +38,15 @@ _PUT = zenoh.SampleKind.PUT
 # The writer lets a batch build up before taking the GIL: writing one message per
 # callback makes the GIL bounce between the Zenoh thread and the writer (measured:
 # 85 k msg/s of 64 B with a busy writer; see README figures for the batched rate).
+# It sleeps on a condition the callback signals (at the first sample when idle, at
+# _BATCH samples while a batch builds), not by polling.
 _BATCH = 1024
-_BATCH_WAIT_S = 0.003
+_BATCH_WAIT_S = 0.01
+#: what a queued sample costs beyond its payload bytes, counted against the byte bound: the Received
+#: tuple, its ints, the bytes objects' headers, the attachment, the deque slot and the allocator's
+#: rounding (measured with `softtwin bench record`, blocked_memory: see the README figures)
+ENTRY_OVERHEAD_BYTES = 320
+_new_received = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -87,12 +94,17 @@ class Recorder:
         self._include = [zenoh.KeyExpr(e) for e in config.keyexprs]
         self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
         self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
-        self._accept: dict[str, bool] = {}
+        # per key seen: None if not recorded, else [key, last Encoding, its str] (one str per key, not per sample)
+        self._routes: dict[str, list | None] = {}
+        self._clock_every = 8
+        self._clock_tick = 0
         self._max_messages = config.queue_max_messages
         self._max_bytes = config.queue_max_bytes
         self._latched_cache: dict[str, bool] = {}
         self._queue: deque = deque()
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._wake_depth = 0  # while the writer waits: the queue depth at which a callback wakes it
         self.received: Counter[str] = Counter()
         self.dropped_queue_full: Counter[str] = Counter()
         self.skipped_replayed = 0
@@ -103,7 +115,7 @@ class Recorder:
         self.error: str | None = None
         self.dropped_write_error = 0
         self._finalized_after_error = False
-        self.clock_offsets = ClockOffsets()
+        self.clock_offsets = ClockOffsets(self._clock_every)
         self._commands: deque[_Command] = deque()
         self._stopping = threading.Event()
         self._started_monotonic = time.monotonic()
@@ -115,19 +127,18 @@ class Recorder:
         self.resumed = self._writer.resumed
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
-        self._subs = [session.declare_subscriber(e, self._on_sample)
-                      for e in config.keyexprs]
+        self._subs = [session.declare_subscriber(e, self._on_sample) for e in config.keyexprs]
         self._query_latched()
 
     # -- receive side (zenoh threads) ---------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """The hot path: stamp, filter, copy the bytes, enqueue; everything else happens in the writer."""
+        """The hot path: stamp, filter, copy into plain values, enqueue; everything else happens in the writer."""
         log_time_ns = self._clock_ns()
         key = str(sample.key_expr)
-        accept = self._accept.get(key)
-        if accept is None:
-            accept = self._accept[key] = self._accepts(key)
-        if not accept:
+        route = self._routes.get(key, False)
+        if route is False:
+            route = self._routes[key] = [key, None, ""] if self._accepts(key) else None
+        if route is None:
             return
         attachment = sample.attachment
         if attachment is not None:
@@ -140,8 +151,24 @@ class Recorder:
                 attachment = unwrap_replayed(attachment)[1]
         if sample.kind != _PUT:
             return
+        key = route[0]
         payload = sample.payload.to_bytes()
-        size = len(payload)
+        encoding = sample.encoding
+        if encoding == route[1]:
+            encoding_str = route[2]
+        else:
+            encoding_str = str(encoding)
+            route[1:] = encoding, encoding_str
+        timestamp = sample.timestamp
+        source_id = None
+        if timestamp is None:
+            publish_ns = log_time_ns
+        else:
+            publish_ns = timestamp.get_time_as_ntp64().as_nanos()
+            self._clock_tick += 1
+            if not self._clock_tick % self._clock_every:
+                source_id = str(timestamp.get_id())
+        size = len(payload) + ENTRY_OVERHEAD_BYTES
         with self._lock:
             self.received[key] += 1
             depth = len(self._queue)
@@ -150,9 +177,13 @@ class Recorder:
                 self.dropped_queue_full[key] += 1
                 return
             self._bytes_in += size
-            self._queue.append((log_time_ns, key, payload, sample.encoding, attachment, sample.timestamp))
+            self._queue.append(_new_received(Received, (log_time_ns, key, payload, encoding_str, attachment,
+                                                        publish_ns, source_id)))
             if depth >= self.queue_high_water:
                 self.queue_high_water = depth + 1
+            if self._wake_depth and depth >= self._wake_depth - 1:
+                self._wake_depth = 0
+                self._wake.notify()
 
     def _accepts(self, key: str) -> bool:
         ke = zenoh.KeyExpr(key)
@@ -200,39 +231,56 @@ class Recorder:
                 if self._stopping.is_set() and not self._commands:
                     break
                 self._guard(lambda: w.flush_if_due(time.monotonic()))
-                time.sleep(0.002)
+                self._wait_for(1, w.flush_due_in_s(time.monotonic()))
                 continue
             if self.error is not None:
                 self._discard(queue)
                 continue
             if len(queue) < _BATCH and not self._stopping.is_set():
-                time.sleep(_BATCH_WAIT_S)
+                self._wait_for(_BATCH, _BATCH_WAIT_S)
             self._guard(lambda: self._write_batch(queue))
+
+    def _wait_for(self, depth: int, timeout_s: float) -> None:
+        """Sleep until the queue holds `depth` samples, a command or stop comes, or `timeout_s` passes."""
+        with self._lock:
+            if len(self._queue) >= depth or self._commands or self._stopping.is_set():
+                return
+            self._wake_depth = depth
+            self._wake.wait(max(timeout_s, 0.001))
+            self._wake_depth = 0
+
+    def _signal(self) -> None:
+        with self._lock:
+            self._wake.notify()
 
     def _write_batch(self, queue: deque, max_messages: int = 4 * _BATCH, max_bytes: int = 4 << 20) -> None:
         """Write up to a batch from the queue, then do the time- and size-driven file work once."""
         w = self._writer
         write = w.write
-        note_clock = self.clock_offsets.note
-        written_bytes = 0
+        note_clock = self.clock_offsets.note_source
+        popleft = queue.popleft
+        written_bytes = counted_bytes = 0
         for _ in range(max_messages):
             try:
-                log_time_ns, key, payload, encoding, attachment, timestamp = queue.popleft()
+                rec = popleft()
             except IndexError:
                 break
-            written_bytes += len(payload)
-            publish_ns = timestamp.get_time_as_ntp64().as_nanos() if timestamp is not None else log_time_ns
+            size = len(rec[2])
+            written_bytes += size
+            counted_bytes += size + ENTRY_OVERHEAD_BYTES
             try:
-                write(Received(log_time_ns, key, payload, str(encoding), attachment, publish_ns))
+                write(rec)
             except TypeChanged as exc:
                 log.warning("%s", exc)
             except OSError:
+                self._bytes_out += counted_bytes
                 self.dropped_write_error += 1
                 raise
-            note_clock(timestamp, key, log_time_ns, publish_ns)
+            if rec[6] is not None:
+                note_clock(rec[6], rec[1], rec[0], rec[5])
             if written_bytes >= max_bytes:
                 break
-        self._bytes_out += written_bytes
+        self._bytes_out += counted_bytes
         if w.due_split():
             w.split(self.stats())
         w.flush_if_due(time.monotonic())
@@ -240,7 +288,7 @@ class Recorder:
     def _discard(self, queue: deque) -> None:
         """After a write error nothing more can be written: account for what was queued."""
         while queue:
-            self._bytes_out += len(queue.popleft()[2])
+            self._bytes_out += len(queue.popleft()[2]) + ENTRY_OVERHEAD_BYTES
             self.dropped_write_error += 1
 
     def _guard(self, action) -> None:
@@ -297,6 +345,7 @@ class Recorder:
         if not self._thread.is_alive():
             return {"error": "recorder already stopped"}
         self._commands.append(cmd)
+        self._signal()
         if not cmd.done.wait(timeout_s):
             return {"error": f"{verb} timed out after {timeout_s} s"}
         return cmd.result

@@ -69,7 +69,9 @@ class WriterConfig:
 
 
 class Received(NamedTuple):
-    """One Zenoh sample as the receive callback saw it (a tuple: built per message on the hot path)."""
+    """One Zenoh sample as the receive callback saw it (a tuple: built per message on the hot path).
+    Plain Python values only: it waits in the recorder's queue, where a Zenoh object would keep the
+    receive buffer it points into alive."""
 
     log_time_ns: int
     key: str
@@ -77,6 +79,8 @@ class Received(NamedTuple):
     encoding: str
     attachment: bytes | None
     publish_time_ns: int
+    #: the publishing session's HLC id, on the samples the clock offsets are measured with (else None)
+    source_id: str | None = None
 
 
 class TypeChanged(ValueError):
@@ -302,6 +306,10 @@ class SessionWriter:
             return True
         return (self.config.split_duration_s is not None
                 and time.monotonic() - f.opened_monotonic >= self.config.split_duration_s)
+
+    def flush_due_in_s(self, now_monotonic: float) -> float:
+        """Seconds until the next flush is due (0 when it is)."""
+        return max(0.0, self._last_flush + self.config.flush_interval_s - now_monotonic)
 
     def flush_if_due(self, now_monotonic: float) -> bool:
         if now_monotonic - self._last_flush < self.config.flush_interval_s:
