@@ -98,6 +98,31 @@ def latency_percentiles_ms(hist: list[int], pcts: tuple[float, ...] = (50.0, 99.
     return out
 
 
+def mqtt_packets(buf: bytes | bytearray) -> tuple[list[tuple[int, int, bytes]], int]:
+    """The whole MQTT packets at the start of `buf` as (type, flags, body), and the bytes they take;
+    a packet cut off by the end of `buf` is left for the next read."""
+    out: list[tuple[int, int, bytes]] = []
+    pos, n = 0, len(buf)
+    while n - pos >= 2:
+        i, length, shift = pos + 1, 0, 0
+        while i < n:
+            b = buf[i]
+            length |= (b & 127) << shift
+            shift += 7
+            i += 1
+            if b < 128:
+                break
+        else:
+            break
+        if shift > 28:
+            raise ValueError("malformed MQTT remaining length")
+        if i + length > n:
+            break
+        out.append((buf[pos] >> 4, buf[pos] & 15, bytes(buf[i:i + length])))
+        pos = i + length
+    return out, pos
+
+
 class RawMqttSubscriber:
     """A minimal MQTT 3.1.1 subscriber on one socket, for counting at 1000 poses/s: one recv per wake-up
     and every whole packet parsed from it, where paho makes several recv calls and a message object
@@ -155,22 +180,8 @@ class RawMqttSubscriber:
 
     def _packets(self, buf: bytearray) -> int:
         """Handle every whole packet in `buf`; returns the bytes used."""
-        pos, n = 0, len(buf)
-        while n - pos >= 2:
-            i, length, shift = pos + 1, 0, 0
-            while i < n:
-                b = buf[i]
-                length |= (b & 127) << shift
-                shift += 7
-                i += 1
-                if b < 128:
-                    break
-            else:
-                return pos
-            if i + length > n:
-                return pos
-            kind, flags, body = buf[pos] >> 4, buf[pos] & 15, bytes(buf[i:i + length])
-            pos = i + length
+        packets, used = mqtt_packets(buf)
+        for kind, flags, body in packets:
             if kind == 3:  # PUBLISH
                 tl = (body[0] << 8) | body[1]
                 off = 2 + tl
@@ -184,7 +195,7 @@ class RawMqttSubscriber:
                 if any(code >= 0x80 for code in body[2:]):
                     raise ValueError("the broker refused a subscription")
                 self.subscribed.set()
-        return pos
+        return used
 
     def close(self) -> None:
         self._stopping = True
