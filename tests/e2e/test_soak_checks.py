@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from softtwin import keys
-from softtwin.bench.procs import (LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms,
-                                  mqtt_packets)
+from softtwin.bench.procs import LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms
 from softtwin.bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
 from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth, split_run_summaries
 from softtwin.gateway.formats import armature_json
@@ -118,33 +117,6 @@ def test_armature_stamp_without_parsing_matches_json():
         assert armature_stamp_ns(js) == st["secs"] * 1_000_000_000 + st["nsecs"] == stamp_ns
     assert armature_stamp_ns(b'{"header":{"stamp":{"nsecs":1,"secs":2}}}') is None  # other order: full parse
     assert armature_stamp_ns(b"not json") is None
-
-
-def _publish(topic: bytes, payload: bytes, qos: int = 0) -> bytes:
-    body = len(topic).to_bytes(2, "big") + topic + (b"\x00\x07" if qos else b"") + payload
-    n, head = len(body), bytearray([0x30 | qos << 1])
-    while True:
-        n, digit = divmod(n, 128)
-        head.append(digit | (128 if n else 0))
-        if not n:
-            return bytes(head) + body
-
-
-def test_mqtt_packets_whole_ones_only_across_reads():
-    big = _publish(b"softtwin/r1/armature", b"x" * 20_000)  # a 3-byte remaining length
-    small = _publish(b"softtwin/r1/status", b'{"state":"online"}', qos=1)
-    stream = big + small + b"\xd0\x00"  # PINGRESP
-    got, buf = [], bytearray()
-    for k in range(0, len(stream), 777):  # reads cut packets anywhere, the length field too
-        buf += stream[k:k + 777]
-        packets, used = mqtt_packets(buf)
-        del buf[:used]
-        got += packets
-    assert not buf
-    assert [(kind, flags) for kind, flags, _ in got] == [(3, 0), (3, 2), (13, 0)]
-    assert got[0][2] == big[4:] and got[1][2].endswith(b'{"state":"online"}')
-    with pytest.raises(ValueError, match="remaining length"):
-        mqtt_packets(b"\x30\xff\xff\xff\xff\x01")
 
 
 def test_latency_percentiles_of_the_histogram():

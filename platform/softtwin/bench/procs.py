@@ -11,13 +11,11 @@ import os
 import re
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable
 
 MOSQUITTO = "/usr/sbin/mosquitto"
 
@@ -98,125 +96,16 @@ def latency_percentiles_ms(hist: list[int], pcts: tuple[float, ...] = (50.0, 99.
     return out
 
 
-def mqtt_packets(buf: bytes | bytearray) -> tuple[list[tuple[int, int, bytes]], int]:
-    """The whole MQTT packets at the start of `buf` as (type, flags, body), and the bytes they take;
-    a packet cut off by the end of `buf` is left for the next read."""
-    out: list[tuple[int, int, bytes]] = []
-    pos, n = 0, len(buf)
-    while n - pos >= 2:
-        i, length, shift = pos + 1, 0, 0
-        while i < n:
-            b = buf[i]
-            length |= (b & 127) << shift
-            shift += 7
-            i += 1
-            if b < 128:
-                break
-        else:
-            break
-        if shift > 28:
-            raise ValueError("malformed MQTT remaining length")
-        if i + length > n:
-            break
-        out.append((buf[pos] >> 4, buf[pos] & 15, bytes(buf[i:i + length])))
-        pos = i + length
-    return out, pos
-
-
-class RawMqttSubscriber:
-    """A minimal MQTT 3.1.1 subscriber on one socket, for counting at 1000 poses/s: one recv per wake-up
-    and every whole packet parsed from it, where paho makes several recv calls and a message object
-    per packet. QoS 1 publishes are acknowledged, PINGREQ every `keepalive_s / 2`. No reconnect: a
-    lost connection ends the thread and is kept in `error` (the soak's broker is never restarted)."""
-
-    def __init__(self, port: int, client_id: str, topics: list[tuple[str, int]],
-                 on_publish: Callable[[bytes, bytes], None], keepalive_s: int = 30) -> None:
-        self.error: str | None = None
-        self.subscribed = threading.Event()
-        self._on_publish = on_publish
-        self._keepalive_s = keepalive_s
-        self._send_lock = threading.Lock()
-        self._stopping = False
-        self._sock = socket.create_connection(("127.0.0.1", port), timeout=10)
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        cid = client_id.encode()
-        self._send(0x10, b"\x00\x04MQTT\x04\x02" + struct.pack(">HH", keepalive_s, len(cid)) + cid)
-        self._send(0x82, struct.pack(">H", 1) + b"".join(struct.pack(">H", len(f)) + f.encode() + bytes([q])
-                                                         for f, q in topics))
-        self._last_tx = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="bench-mqtt", daemon=True)
-        self._thread.start()
-
-    def _send(self, first: int, body: bytes) -> None:
-        n, head = len(body), bytearray([first])
-        while True:
-            n, digit = divmod(n, 128)
-            head.append(digit | (128 if n else 0))
-            if not n:
-                break
-        with self._send_lock:
-            self._sock.sendall(bytes(head) + body)
-        self._last_tx = time.monotonic()
-
-    def _run(self) -> None:
-        self._sock.settimeout(self._keepalive_s / 4)
-        buf = bytearray()
-        try:
-            while not self._stopping:
-                try:
-                    chunk = self._sock.recv(1 << 18)
-                except socket.timeout:
-                    chunk = None
-                if chunk == b"":
-                    raise OSError("the broker closed the connection")
-                if time.monotonic() - self._last_tx > self._keepalive_s / 2:
-                    self._send(0xC0, b"")
-                if chunk:
-                    buf += chunk
-                    del buf[:self._packets(buf)]
-        except (OSError, ValueError) as exc:
-            if not self._stopping:
-                self.error = f"{type(exc).__name__}: {exc}"
-
-    def _packets(self, buf: bytearray) -> int:
-        """Handle every whole packet in `buf`; returns the bytes used."""
-        packets, used = mqtt_packets(buf)
-        for kind, flags, body in packets:
-            if kind == 3:  # PUBLISH
-                tl = (body[0] << 8) | body[1]
-                off = 2 + tl
-                if flags & 6:  # QoS 1 (we subscribe at most 1): acknowledge its packet id
-                    self._send(0x40, body[off:off + 2])
-                    off += 2
-                self._on_publish(body[2:2 + tl], body[off:])
-            elif kind == 2 and len(body) >= 2 and body[1] != 0:
-                raise ValueError(f"the broker refused the connection (CONNACK {body[1]})")
-            elif kind == 9:  # SUBACK
-                if any(code >= 0x80 for code in body[2:]):
-                    raise ValueError("the broker refused a subscription")
-                self.subscribed.set()
-        return used
-
-    def close(self) -> None:
-        self._stopping = True
-        try:
-            self._send(0xE0, b"")
-            self._sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        self._thread.join(timeout=5)
-        self._sock.close()
-
-
 class Subscriber:
     """The armature poses and the status messages of every robot, in this process.
 
     `counting=False`: paho, (robot, stamp_ns, receipt_ns) of every pose, each JSON fully parsed (the
     gateway bench's latencies per sample; paho reconnects after a broker restart). `counting=True`
-    (the soak, 1000 poses/s competing for the cores): `RawMqttSubscriber`, per robot a count and a
-    fixed-size histogram of stamp -> receipt latency (memory flat over a long run); the stamp by
-    `armature_stamp_ns`, the full parse only for a pose whose head does not match, a pose that does
-    not parse at all counted in `unparsed`, a lost connection in `error`."""
+    (the soak, 1000 poses/s competing for the cores): per robot a count and a fixed-size histogram of
+    stamp -> receipt latency (memory flat over a long run); the stamp by `armature_stamp_ns`, the full
+    parse only for a pose whose head does not match, a pose that does not parse at all counted in
+    `unparsed`, lost connections in `error`. Counting without json.loads takes paho's cost at
+    1000 poses/s from 5.6-8.1 % to 5.4-5.8 % of a core."""
 
     TOPICS = [("softtwin/+/armature", 0), ("softtwin/+/status", 1)]
 
@@ -228,35 +117,35 @@ class Subscriber:
         self.slow_parsed = 0
         self.unparsed = 0
         self.status: list[tuple[str, str, int]] = []
-        self._topics: dict[bytes, tuple[str, bool]] = {}
+        self._topics: dict[str, tuple[str, bool]] = {}
         self._lock = threading.Lock()
-        self._raw: RawMqttSubscriber | None = None
-        self._client = None
-        if counting:
-            try:
-                self._raw = RawMqttSubscriber(port, f"bench-{os.getpid()}", self.TOPICS, self._on_count)
-            except OSError as exc:
-                raise BenchError(f"the bench's MQTT subscriber cannot connect: {exc}") from exc
-            subscribed = self._raw.subscribed
-        else:
-            import paho.mqtt.client as mqtt
+        self._closing = False
+        self.disconnects = 0
+        import paho.mqtt.client as mqtt
 
-            subscribed = threading.Event()
-            self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
-            self._client.reconnect_delay_set(0.02, 0.05)
-            self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(self.TOPICS)
-            self._client.on_subscribe = lambda *_a: subscribed.set()
-            self._client.on_message = self._on_message
-            self._client.connect_async("127.0.0.1", port, keepalive=10)
-            self._client.loop_start()
+        subscribed = threading.Event()
+        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
+        self._client.reconnect_delay_set(0.02, 0.05)
+        self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(self.TOPICS)
+        self._client.on_subscribe = lambda *_a: subscribed.set()
+        self._client.on_message = self._on_count_message if counting else self._on_message
+        self._client.on_disconnect = self._on_disconnect
+        self._client.connect_async("127.0.0.1", port, keepalive=10)
+        self._client.loop_start()
         if not subscribed.wait(10):
             self.close()
             raise BenchError("the bench's MQTT subscriber did not subscribe")
 
+    def _on_disconnect(self, *_a) -> None:
+        if not self._closing:
+            with self._lock:
+                self.disconnects += 1
+
     @property
     def error(self) -> str | None:
-        """Why the counting subscriber's connection ended (None while it is up, and in paho mode)."""
-        return self._raw.error if self._raw is not None else None
+        """The connection losses of the subscriber, if any (paho reconnects; what the broker dropped
+        meanwhile shows as MQTT lost)."""
+        return f"{self.disconnects} connection losses" if self.disconnects else None
 
     def _on_message(self, _c, _u, msg) -> None:
         t = time.time_ns()
@@ -269,12 +158,12 @@ class Subscriber:
             else:
                 self.status.append((robot, doc["state"], t))
 
-    def _on_count(self, topic: bytes, payload: bytes) -> None:
+    def _on_count_message(self, _c, _u, msg) -> None:
         t = time.time_ns()
+        topic, payload = msg.topic, msg.payload
         hit = self._topics.get(topic)
         if hit is None:  # (robot, is an armature), cached: a soak has a few dozen topics
-            name = topic.decode("utf-8", "replace")
-            hit = self._topics[topic] = (name.split("/")[1], name.endswith("/armature"))
+            hit = self._topics[topic] = (topic.split("/")[1], topic.endswith("/armature"))
         robot, armature = hit
         if not armature:
             try:
@@ -321,11 +210,9 @@ class Subscriber:
         return hits[0] if hits else None
 
     def close(self) -> None:
-        if self._raw is not None:
-            self._raw.close()
-        if self._client is not None:
-            self._client.disconnect()
-            self._client.loop_stop()
+        self._closing = True
+        self._client.disconnect()
+        self._client.loop_stop()
 
 
 class Gateway:
