@@ -337,6 +337,7 @@ class Kinematics:
         self._n_bones = len(self._q_bones[0])
         self._ql_dense = self.layer.query_lists(self._q_dense)
         self._ql_ends = self.layer.query_lists(tuple(np.concatenate(ab) for ab in zip(self._q_markers, self._q_bones)))
+        self._splits: dict[int, tuple] = {}
         self._dense_s = self.layer.dense_s.copy()
         self._dense_s.flags.writeable = False     # shared by every Shape
 
@@ -468,8 +469,14 @@ class Kinematics:
             ang[:, k:] = alphas[:, None] * st.ref
             return obstacle.clearance(self.layer.evaluate(ang, self._q_dense, headings=False)[0])
 
+        # the base and the free bellows before k do not move with alpha: their part of the clearance
+        # once (the same numbers as over the whole layer: a min of the two parts)
+        q_fixed, q_moving = self._split_dense(k)
+        fixed = obstacle.clearance1(self.layer.evaluate1(free, q_fixed)[0])
+
         def clear1(alpha: float) -> float:
-            return obstacle.clearance1(self.layer.evaluate1(head + [alpha * r for r in ref], self._ql_dense)[0])
+            moving = self.layer.evaluate1(head + [alpha * r for r in ref], q_moving)[0]
+            return min(fixed, obstacle.clearance1(moving))
 
         if k == 0 and st.alpha is not None:
             alpha = st.alpha
@@ -478,6 +485,14 @@ class Kinematics:
             if k == 0:
                 st.alpha = alpha
         return head + [alpha * r for r in ref], True
+
+    def _split_dense(self, k: int) -> tuple[tuple[list, ...], tuple[list, ...]]:
+        """The dense queries on the base and bellows < k, and those from the last of them on."""
+        split = self._splits.get(k)
+        if split is None:
+            i = int(np.searchsorted(self._q_dense[0], k + 1))    # the first on bellow k (segment k + 1)
+            split = self._splits[k] = tuple(q[:i] for q in self._ql_dense), tuple(q[i - 1:] for q in self._ql_dense)
+        return split
 
     def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
         angles, contact = self._solve1(effective_kpa, obstacle)

@@ -45,6 +45,7 @@ class PressureModel:
         self.config = config or PressureConfig()
         self.max_pressure_kpa = float(max_pressure_kpa)
         self._w0 = 1.0 - sum(self.config.play_weights)
+        self._radii_weights = tuple(zip(self.config.play_radii_kpa, self.config.play_weights))
         self.reset()
 
     def reset(self, pressure_kpa: float = 0.0) -> None:
@@ -77,8 +78,11 @@ class PressureModel:
         self.chamber_kpa = p
         # the play operators are rate independent: a monotone chamber path between two steps
         # (the exact first-order response is monotone) gives the same result as the end point
-        scale = self._radius_scale(p)
-        for i, r in enumerate(self.config.play_radii_kpa):
+        scale = math.tanh(3.0 * p / self.max_pressure_kpa)
+        plays = self._plays
+        played = 0.0      # the sum in `effective_kpa`, in its order
+        for i, (r, w) in enumerate(self._radii_weights):
             rr = r * scale
-            self._plays[i] = min(max(self._plays[i], p - rr), p + rr)
-        return p, self.effective_kpa
+            y = plays[i] = min(max(plays[i], p - rr), p + rr)
+            played += w * y
+        return p, self._w0 * p + played
