@@ -45,7 +45,7 @@ _BATCH_WAIT_S = 0.01
 #: what a queued sample costs beyond its payload bytes, counted against the byte bound: the Received
 #: tuple, its ints, the bytes objects' headers, the attachment, the deque slot and the allocator's
 #: rounding (measured with `softtwin bench record`, blocked_memory: see the README figures)
-ENTRY_OVERHEAD_BYTES = 320
+ENTRY_OVERHEAD_BYTES = 448
 _new_received = tuple.__new__
 
 

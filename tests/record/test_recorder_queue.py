@@ -1,0 +1,88 @@
+"""The recorder's queue over real Zenoh in one process: plain values only, the byte bound counting each
+entry's overhead, drops by key when full, and a writer woken by the callback (no polling) once freed."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+from mcap.reader import make_reader
+
+from softtwin.bus.attachment import seq_attachment
+from softtwin.record.recorder import ENTRY_OVERHEAD_BYTES, Recorder, RecorderConfig
+from softtwin.record.writer import Received, WriterConfig
+
+KEY = "softtwin/q1/sensors/raw"
+ENCODING = "application/cdr;softtwin_msgs/msg/SensorFrame"
+
+
+def _wait(predicate, timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def test_full_queue_holds_plain_values_within_its_byte_bound_then_drains(tmp_path, zenoh_pair, registry):
+    a, b, _ = zenoh_pair
+    bound = 41 * (64 + ENTRY_OVERHEAD_BYTES)  # 40 queued + the one the writer holds (counted until written)
+    cfg = RecorderConfig(writer=WriterConfig(output=tmp_path / "q.mcap", fsync=False), keyexprs=("softtwin/**",),
+                         queue_max_bytes=bound, query_latched_timeout_s=0.05)
+    rec = Recorder(a, cfg, registry)
+    release = threading.Event()
+    write = rec._writer.write
+
+    def blocked(received: Received) -> None:
+        release.wait()
+        write(received)
+
+    rec._writer.write = blocked
+    pub = b.declare_publisher(KEY, encoding=zenoh.Encoding(ENCODING), congestion_control=zenoh.CongestionControl.BLOCK)
+    assert _wait(lambda: pub.matching_status.matching)
+    pub.put(bytes(64), attachment=seq_attachment(0))  # taken by the writer, which then blocks in write
+    assert _wait(lambda: rec.status()["received"] == 1 and rec.status()["queue_depth"] == 0)
+    for i in range(1, 101):
+        pub.put(bytes(64), attachment=seq_attachment(i))
+    assert _wait(lambda: rec.status()["received"] == 101)
+    st = rec.status()
+    # the byte bound counts payload plus overhead: 40 entries fit, the rest is dropped and counted by key
+    assert st["queue_depth"] == 40 and st["queue_bytes"] == bound
+    assert rec.dropped_queue_full == {KEY: 60}
+    with rec._lock:
+        entries = list(rec._queue)
+    for entry in entries:  # no Zenoh object in the queue: they would keep receive buffers alive
+        assert type(entry) is Received
+        assert {type(v) for v in entry} <= {int, str, bytes, type(None)}
+        assert entry.encoding == ENCODING and entry.key == KEY and entry.publish_time_ns > 0
+    sources = {e.source_id for e in entries if e.source_id is not None}
+    assert len(sources) == 1 and sum(e.source_id is not None for e in entries) in (4, 5, 6)
+
+    release.set()  # the writer goes on; nothing polls: it waits for the callback's signal or the flush
+    assert _wait(lambda: rec.status()["written"] == 41 and rec.status()["queue_bytes"] == 0)
+    pub.put(bytes(64), attachment=seq_attachment(101))  # an idle writer is woken by the sample
+    assert _wait(lambda: rec.status()["written"] == 42)
+    result = rec.stop()
+    assert result["error"] is None
+    stats = rec.stats()
+    assert stats["dropped_queue_full"] == "60" and stats["dropped." + KEY] == "60"
+    assert stats["queue_high_water"] == "40" and "clock_offsets" in stats
+    with open(result["files"][0], "rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    assert len(messages) == 42
+    assert [m.sequence for _, _, m in messages] == [0, *range(1, 41), 101]
+    pub.undeclare()
+
+
+def test_message_bound_and_stop_while_the_writer_waits(tmp_path, zenoh_pair, registry):
+    a, b, _ = zenoh_pair
+    cfg = RecorderConfig(writer=WriterConfig(output=tmp_path / "m.mcap", fsync=False, flush_interval_s=60),
+                         keyexprs=("softtwin/**",), queue_max_messages=5, query_latched_timeout_s=0.05)
+    rec = Recorder(a, cfg, registry)
+    time.sleep(0.1)
+    started = time.monotonic()
+    result = rec.stop()  # the writer sleeps until its next flush (60 s): stop must wake it
+    assert result["error"] is None and time.monotonic() - started < 30
+    assert rec.stopped
