@@ -285,7 +285,8 @@ def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, mo
         reg.decode("softtwin_msgs/msg/MarkerSet", s.payload.to_bytes())["positions"]))
     try:
         r = run_softtwin("run", "--robot", "multi-a", "--robot", "multi-b", "--model", str(model), "--rate", "50",
-                         "--duration", "3", "--camera-fps", "0", "--mesh-vertices", "500", "--no-multicast",
+                         "--duration", "3", "--camera-fps", "0", "--mesh-vertices", "500", "--stages", "ffnn,shape,skin",
+                         "--no-multicast",
                          "--connect", f"tcp/127.0.0.1:{port}", "--listen", f"tcp/127.0.0.1:{free_port()}",
                          cwd=tmp_path, timeout=90)
     finally:
@@ -295,6 +296,7 @@ def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, mo
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(summary) == {"multi-a", "multi-b"}
     for robot, stages in summary.items():
+        assert set(stages) == {"source", "ffnn", "shape", "skin"}, "--stages leaves the footage stage out"
         assert stages["source"]["out"] >= 0.6 * 50 * 3, (robot, stages["source"])
         assert stages["ffnn"]["in"] == stages["source"]["out"] and stages["shape"]["in"] == stages["ffnn"]["out"]
         assert stages["ffnn"]["dropped"] == stages["shape"]["dropped"] == 0
@@ -307,6 +309,8 @@ def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, mo
 @pytest.mark.parametrize("flags, message", [
     (["--robot", "dup", "--robot", "dup"], "--robot given twice: dup"),
     (["--robot", "a", "--robot", "b", "--source", "serial:/dev/null"], "several --robot need the sim source"),
+    (["--stages", "ffnn,bogus"], "unknown stage(s) bogus"),
+    (["--stages", ","], "--stages names no stage"),
 ])
 def test_several_robots_are_refused_where_they_cannot_share_a_process(tmp_path, flags, message):
     r = run_softtwin("run", *flags, "--duration", "1", "--no-multicast", cwd=tmp_path, timeout=60)

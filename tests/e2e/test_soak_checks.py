@@ -175,3 +175,27 @@ def test_proc_readings_of_this_process_and_of_a_gone_one():
     p = subprocess.Popen(["true"])
     p.wait()
     assert rss_kib(p.pid) is None
+
+
+def test_run_processes_of_several_robots_are_judged_per_robot():
+    from softtwin.bench.soak import run_groups
+    from softtwin.bench.soak_checks import per_robot_run_summaries
+
+    assert run_groups(["a", "b", "c", "d", "e"], 2) == [["a", "b"], ["c", "d"], ["e"]]
+    counters = {"source": {"out": 5}, "ffnn": {"in": 5, "out": 5}}
+    runs = {"a+1/run": {"a": counters, "b": counters}, "c/run": counters, "d+1/run": {"error": "exit 1, no summary"},
+            "f+1/run": {"f": counters}}
+    robots_of = {"a+1/run": ["a", "b"], "c/run": ["c"], "d+1/run": ["d", "e"], "f+1/run": ["f", "g"]}
+    out = per_robot_run_summaries(runs, robots_of)
+    assert out["a/run"] == out["b/run"] == out["c/run"] == counters
+    assert out["d/run"]["error"] == out["e/run"]["error"] == "exit 1, no summary"
+    assert out["g/run"] == {"error": "no summary for g"}
+    assert split_run_summaries(out)["ffnn"]["b/ffnn"] == {"in": 5, "out": 5}
+
+
+def test_several_robots_per_process_only_with_the_robot_layout():
+    SoakConfig(robots_per_process=5)
+    with pytest.raises(ValueError, match="robots_per_process"):
+        SoakConfig(robots_per_process=2, layout="stage")
+    with pytest.raises(ValueError, match="robots_per_process"):
+        SoakConfig(robots_per_process=0)

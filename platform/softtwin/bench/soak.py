@@ -30,8 +30,8 @@ from typing import Callable
 from softtwin.bench.pipeline import profile_arg
 from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
                                   latency_percentiles_ms, listen_ports)
-from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, read_split_file, replay_as_one,
-                                        rss_growth, softtwin_info, split_run_summaries)
+from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
+                                        replay_as_one, rss_growth, softtwin_info, split_run_summaries)
 
 LAYERS = ("source", "ffnn", "shape", "skin")
 LAYOUTS = ("robot", "stage")
@@ -56,10 +56,15 @@ class SoakConfig:
     min_available_mib: float = 3072.0
     train_samples: int = 300
     layout: str = "robot"
+    robots_per_process: int = 1
+    """Layout `robot`: robots served by one `softtwin run --robot A --robot B ...` (one pipeline each)."""
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
+        if self.robots_per_process < 1 or (self.robots_per_process > 1 and self.layout != "robot"):
+            raise ValueError(f"robots_per_process must be >= 1, and above 1 only with layout robot, got "
+                             f"{self.robots_per_process} with {self.layout}")
         for name in ("minutes", "rate_hz", "split_minutes", "rss_period_s", "window_s", "mesh_rate_hz",
                      "startup_timeout_s"):
             if not getattr(self, name) > 0:
@@ -83,6 +88,7 @@ class _Layer(StageProcs):
         super().__init__()
         self.logs = logs
         self.command = command
+        self.robots_of: dict[str, list[str]] = {}
 
     def start(self, label: str, args: list[str]) -> None:
         with open(self.logs / f"{label.replace('/', '_')}.log", "w") as err:
@@ -232,20 +238,31 @@ def _start_pipeline(cfg: SoakConfig, model: Path, prof: str, robots: list[str], 
     return layers
 
 
+def run_groups(robots: list[str], per_process: int) -> list[list[str]]:
+    """The robots of each `softtwin run` process, in order."""
+    return [robots[k:k + per_process] for k in range(0, len(robots), per_process)]
+
+
 def _start_runs(cfg: SoakConfig, model: Path, prof: str, robots: list[str], rec_ep: str, gw_ep: str,
                 logs: Path, alive: Callable[[], None]) -> dict[str, _Layer]:
-    """One `softtwin run` per robot; its source starts once its own stages are declared (same process),
-    so no stage misses a first sample. The footage stage runs too (idle: no camera at `--camera-fps 0`),
-    `run` has no option to leave it out."""
+    """`softtwin run` processes of `robots_per_process` robots each (robot k with seed k); a source
+    starts once the stages of its process are declared, so no stage misses a first sample. Only
+    ffnn, shape and skin run (`--stages`): no camera, so no footage stage."""
     layer = _Layer(logs, command="run")
-    ports = listen_ports(len(robots))
+    groups = run_groups(robots, cfg.robots_per_process)
+    ports = listen_ports(len(groups))
     try:
-        for k, r in enumerate(robots):
-            layer.start(f"{r}/run", ["--robot", r, "--profile", prof, "--no-multicast", "--source", "sim",
-                                     "--seed", str(k), "--rate", f"{cfg.rate_hz:g}", "--camera-fps", "0",
-                                     "--model", str(model), "--mesh-vertices", str(cfg.mesh_vertices),
-                                     "--mesh-rate", f"{cfg.mesh_rate_hz:g}", "--listen", endpoint(ports[k]),
-                                     "--connect", rec_ep, "--connect", gw_ep])
+        first = 0
+        for k, group in enumerate(groups):
+            label = f"{group[0]}/run" if len(group) == 1 else f"{group[0]}+{len(group) - 1}/run"
+            layer.start(label, [arg for r in group for arg in ("--robot", r)]
+                        + ["--profile", prof, "--no-multicast", "--source", "sim", "--seed", str(first),
+                           "--rate", f"{cfg.rate_hz:g}", "--camera-fps", "0", "--stages", "ffnn,shape,skin",
+                           "--model", str(model), "--mesh-vertices", str(cfg.mesh_vertices),
+                           "--mesh-rate", f"{cfg.mesh_rate_hz:g}", "--listen", endpoint(ports[k]),
+                           "--connect", rec_ep, "--connect", gw_ep])
+            layer.robots_of[label] = group
+            first += len(group)
 
         def all_alive() -> None:
             alive()
@@ -317,7 +334,7 @@ def _stop_all(layers: dict[str, _Layer], gw: Gateway | None, rec: _Recorder | No
     out: dict = {name: {} for name in LAYERS}
     for name, layer in layers.items():
         if name == "run":
-            out.update(split_run_summaries(layer.stop(whole=True)))
+            out.update(split_run_summaries(per_robot_run_summaries(layer.stop(whole=True), layer.robots_of)))
         else:
             out[name] = layer.stop()
         time.sleep(1.0)
@@ -362,7 +379,9 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
             _wait_port(rec_ep, rec.check_alive, cfg.startup_timeout_s)
             _wait_port(gw_ep, gw.check_alive, cfg.startup_timeout_s)
             per = {"robot": "one softtwin run process", "stage": "4 stage processes"}[cfg.layout]
-            say(f"starting {per} per robot for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...")
+            per = per if cfg.robots_per_process == 1 else f"one softtwin run process per {cfg.robots_per_process} robots"
+            say(f"starting {per} per robot for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...".replace(
+                "robots per robot", "robots"))
 
             def alive() -> None:
                 for layer in layers.values():

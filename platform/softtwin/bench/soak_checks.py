@@ -158,6 +158,23 @@ def cpu_by_kind(t_s: list[float], cpu: dict[str, list[float]]) -> dict[str, floa
     return out
 
 
+def per_robot_run_summaries(runs: dict[str, dict], robots_of: dict[str, list[str]]) -> dict[str, dict]:
+    """Summaries of `softtwin run` processes serving several robots (robot -> {stage: counters}) as
+    one per robot (label `<robot>/run`); a process without a summary gives its error to each robot."""
+    out: dict[str, dict] = {}
+    for label, doc in runs.items():
+        robots = robots_of.get(label, [])
+        if len(robots) < 2:
+            out[label] = doc
+            continue
+        for r in robots:
+            if "error" in doc and not isinstance(doc.get("error"), dict):
+                out[f"{r}/run"] = dict(doc)
+            else:
+                out[f"{r}/run"] = doc.get(r) if isinstance(doc.get(r), dict) else {"error": f"no summary for {r}"}
+    return out
+
+
 def split_run_summaries(runs: dict[str, dict]) -> dict[str, dict[str, dict]]:
     """`softtwin run` summaries (label `<robot>/run` -> {stage or "source": counters}) as the stage
     layout's (layer -> `<robot>/<layer>` -> counters), so that one `drop_report` judges both: inside
@@ -256,7 +273,9 @@ def format_soak(r: dict) -> str:
     c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
     w = r["memory_worst"]
     early = [f"  STOPPED EARLY {r['stopped_early']}"] if r.get("stopped_early") else []
-    layout = {"robot": "layout robot (one softtwin run process per robot)",
+    per = c.get("robots_per_process", 1)
+    layout = {"robot": "layout robot (one softtwin run process per robot)" if per == 1 else
+              f"layout robot (one softtwin run process per {per} robots)",
               "stage": "layout stage (source/ffnn/shape/skin processes per robot)"}[c.get("layout", "stage")]
     lat = r.get("mqtt_latency", {})
     lines = [f"softtwin bench soak: {c['robots']} robots x {c['rate_hz']:g} Hz, {layout}, "

@@ -105,6 +105,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     soak.add_argument("--layout", choices=("robot", "stage"), default="robot",
                       help="robot: one `softtwin run` process per robot (default); stage: one `softtwin stage` "
                       "process per stage (source, ffnn, shape, skin) per robot")
+    soak.add_argument("--robots-per-process", type=int, default=1, metavar="N",
+                      help="layout robot: N robots per `softtwin run` process (one pipeline each, default 1)")
+    add_cpu_latency_argument(soak)
     soak.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
     soak.add_argument("--keep", type=Path, default=None, metavar="DIR",
                       help="work folder to keep (recording, logs); default a temporary one, removed")
@@ -228,7 +231,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         try:
             cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
                              split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
-                             layout=args.layout)
+                             layout=args.layout, robots_per_process=args.robots_per_process)
             results = run_soak(cfg, model=args.model, keep=args.keep, say=lambda m: print(m, file=sys.stderr))
         except (ValueError, BenchError, RuntimeError) as exc:
             print(f"softtwin: error: {exc}", file=sys.stderr)

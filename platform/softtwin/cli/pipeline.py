@@ -50,6 +50,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default=None, metavar="device:N|video:FILE",
                    help="frames of a real camera or a video file (at its pace) instead of the virtual camera")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--stages", default=None, metavar="A,B,...",
+                   help="the stages to run, comma-separated (default: all of the profile's; e.g. ffnn,shape,skin "
+                   "leaves the footage stage out where no camera runs)")
     add_cpu_latency_argument(p)
     _common(p, None, many_robots=True)
 
@@ -166,7 +169,10 @@ def _replay_source(session, source: str, robot: str):
 
 def run(args: argparse.Namespace) -> int:
     replay = args.source.startswith("replay:")
-    return _run_pipeline(args, None, "none" if replay else args.source, replay, "the pipeline",
+    stages = None if args.stages is None else tuple(dict.fromkeys(x.strip() for x in args.stages.split(",") if x.strip()))
+    if stages == ():
+        return fail("--stages names no stage")
+    return _run_pipeline(args, stages, "none" if replay else args.source, replay, "the pipeline",
                          lambda profile, robot, config: f"running {profile.name} as {robot}: source {args.source}, "
                          f"stages {', '.join(config.stages)}; keys softtwin/{robot}/...; Ctrl-C to stop")
 
