@@ -23,12 +23,14 @@ pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("
                                 reason="needs mosquitto (apt-get install mosquitto)")
 
 
-@pytest.mark.parametrize("layout, kinds", [("robot", ("run",)), ("stage", ("source", "ffnn", "shape", "skin"))])
-def test_short_soak_splits_timeline_no_drops(tmp_path, layout, kinds):
+@pytest.mark.parametrize("layout, per_process, kinds", [("robot", 2, ("run",)),
+                                                      ("stage", 1, ("source", "ffnn", "shape", "skin"))])
+def test_short_soak_splits_timeline_no_drops(tmp_path, layout, per_process, kinds):
+    """The robot layout with both robots in one `softtwin run` (one pipeline each)."""
     work = tmp_path / "soak"
     p = run_softtwin("bench", "soak", "--minutes", str(15 / 60), "--robots", "2", "--split-minutes", str(5 / 60),
-                     "--rss-period", "1", "--warmup", "2", "--layout", layout, "--keep", str(work), "--json",
-                     timeout=400)
+                     "--rss-period", "1", "--warmup", "2", "--layout", layout, "--robots-per-process",
+                     str(per_process), "--keep", str(work), "--json", timeout=400)
     assert p.returncode == 0, p.stderr[-2000:]
     r = json.loads(p.stdout)
     assert r["config"]["layout"] == layout
@@ -62,11 +64,12 @@ def test_short_soak_splits_timeline_no_drops(tmp_path, layout, kinds):
     lat = r["mqtt_latency"]
     assert lat["unparsed"] == 0 and lat["slow_parsed"] == 0 and lat["p50_ms"] > 0, lat
     assert r["source_rate_hz"]["median"] > 0
-    if layout == "robot":  # the idle footage stage of `softtwin run`: nothing in, nothing lost
-        assert all(s["in"] == 0 and s["out"] == 0 for s in r["stage_summaries"]["footage"].values())
+    assert "footage" not in r["stage_summaries"], "no camera, no footage stage (`run --stages`)"
 
     mem = r["memory"]
-    expected = {f"{robot}/{kind}" for robot in d["per_robot"] for kind in kinds}
+    robots = sorted(d["per_robot"])
+    expected = ({f"{robots[0]}+1/run"} if per_process == 2 else
+                {f"{robot}/{kind}" for robot in robots for kind in kinds})
     assert expected | {"recorder", "gateway", "mosquitto", "bench"} == set(mem)
     for label, m in mem.items():
         assert m["samples"] == r["memory_samples"] >= 10, (label, m)
