@@ -118,6 +118,7 @@ class Recorder:
         self.clock_offsets = ClockOffsets(self._clock_every)
         self._commands: deque[_Command] = deque()
         self._stopping = threading.Event()
+        self._refusing = False  # the callbacks' copy of _stopping: a plain attribute is cheaper to read
         self._started_monotonic = time.monotonic()
         meta = dict(session_metadata or {})
         meta.setdefault("config", json.dumps(_config_dict(config), sort_keys=True))
@@ -173,7 +174,7 @@ class Recorder:
             self.received[key] += 1
             depth = len(self._queue)
             if (depth >= self._max_messages or self._bytes_in - self._bytes_out + size > self._max_bytes
-                    or self._stopping.is_set()):
+                    or self._refusing):
                 self.dropped_queue_full[key] += 1
                 return
             self._bytes_in += size
@@ -359,6 +360,7 @@ class Recorder:
         for sub in self._subs:
             sub.undeclare()
         self._subs = []
+        self._refusing = True
         self._stopping.set()
         result = self._submit("stop")
         self._thread.join(timeout=30)
