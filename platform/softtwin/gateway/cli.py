@@ -115,8 +115,9 @@ def _serve(args: argparse.Namespace) -> int:
     except ValueError as exc:
         session.close()
         return fail(str(exc))
-    # The hot path hands each pose from Zenoh's receive thread to paho's network thread; a thread that
-    # wants the GIL waits up to the switch interval (5 ms by default) while another one runs Python code.
+    # Poses step in Zenoh's receive threads (two), beside the diagnostics and MQTT network threads; a
+    # thread that wants the GIL waits up to the switch interval (5 ms by default) while another one runs
+    # Python code.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     stop = stop_event_on_signals()
     node = GatewayNode(session, config, rig, SchemaRegistry.default(), link_factory, fanout=fanout)

@@ -205,10 +205,10 @@ class MqttLink:
         pending = getattr(sock, "pending", None)
         ready = bool(pending and pending())  # TLS: bytes already decrypted wait in the SSL object
         try:
-            r, w, _ = select.select([sock, self._wake_r], [sock] if self._client.want_write() else [], [],
-                                    0.0 if ready else 1.0)
+            r = select.select([sock, self._wake_r], [sock] if self._client.want_write() else [], [],
+                              0.0 if ready else 1.0)[0]
         except (OSError, ValueError, TypeError):  # closed meanwhile by a failed write in a publisher
-            r, w = [], []
+            r = []
         if self._wake_r in r:
             try:
                 self._wake_r.recv(4096)

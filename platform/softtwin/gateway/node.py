@@ -1,11 +1,13 @@
 """The gateway's Zenoh side: armature streams in, validated local Unity poses out to MQTT (and a WebSocket).
 
 One wildcard subscriber on `softtwin/*/armature` steps in Zenoh's receive thread: the robot id of
-the key is validated (and, with `--robot`, must be one of those), the payload decoded, the pose
-checked against the rig and converted, then offered to the latest-wins rate limit; what may go is
-published at once, what is held goes from the flusher thread when its slot comes. Anything that
-fails is counted (per robot on `softtwin/<robot>/diag/gateway`, gateway-wide on
-`softtwin/@status/gateway`, and in the exit summary) and never forwarded.
+the key is validated once per key (and, with `--robot`, must be one of those), the payload decoded
+(or read straight out when all but its numbers equal the robot's last accepted payload: layout.py), the
+pose checked against the rig and converted to flat floats, then offered to the latest-wins rate limit;
+what may go is published at once (written to the broker's socket in this thread), what is held goes
+from the flusher thread when its slot comes. Anything that fails is counted (per robot on
+`softtwin/<robot>/diag/gateway`, gateway-wide on `softtwin/@status/gateway`, and in the exit summary)
+and never forwarded.
 
 Each robot gets its own MQTT connection, because a last-will belongs to a connection: when the
 gateway dies, the broker marks each of its robots offline.
