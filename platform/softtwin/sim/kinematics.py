@@ -27,6 +27,7 @@ obstacle (vectorised grid search, refined three times) and cached. The state is 
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -219,10 +220,8 @@ class _Layer:
         np.add(start[1][:, idx], ln * np.sin(ang), out=pos[..., 1])
         return pos, (h0 + (qhalf + qhalf) if headings else None)
 
-    def evaluate1(self, angles, q) -> tuple[list[tuple[float, float]], list[float]]:
-        """One angle vector (n,) -> positions [(x, y)] and headings at the query lists `q` from
-        `query_lists`: the numbers of `evaluate`, in scalar math (at 100 Hz on arrays this small,
-        numpy's per-call cost is most of the time)."""
+    def _chain1(self, angles) -> tuple[list[float], list[float], list[float], list[float]]:
+        """Turn, start heading and start point of every segment of one angle vector (n,)."""
         theta, head0, sx, sy = [0.0], [0.0], [0.0], [0.0]
         cum = x = y = 0.0
         for t in angles:
@@ -234,11 +233,19 @@ class _Layer:
         sin, cos = math.sin, math.cos
         for length, t, h in zip(self.lengths_list, theta, head0):
             half = 0.5 * t
-            chord = length * (sin(half) / half if abs(half) >= 1e-4 else 1.0 - half * half / 6.0)
+            chord = length * (sin(half) / half) if half else length
             x += chord * cos(h + half)
             y += chord * sin(h + half)
             sx.append(x)
             sy.append(y)
+        return theta, head0, sx, sy
+
+    def evaluate1(self, angles, q) -> tuple[list[tuple[float, float]], list[float]]:
+        """One angle vector (n,) -> positions [(x, y)] and headings at the query lists `q` from
+        `query_lists`: the numbers of `evaluate`, in scalar math (at 100 Hz on arrays this small,
+        numpy's per-call cost is most of the time)."""
+        theta, head0, sx, sy = self._chain1(angles)
+        sin, cos = math.sin, math.cos
         pos, heads = [], []
         for j, local, half_frac in zip(*q):
             if local == 0.0:                  # a segment start (markers, bones, bellow ends): no trig
@@ -253,10 +260,35 @@ class _Layer:
             heads.append(h + (half + half))
         return pos, heads
 
+    def points1(self, angles, groups) -> list[tuple[float, float]]:
+        """`evaluate1`'s positions (the same numbers) at queries grouped by segment (`query_groups`)."""
+        theta, head0, sx, sy = self._chain1(angles)
+        sin, cos = math.sin, math.cos
+        out = []
+        append = out.append
+        for j, items in groups:
+            t, h, x0, y0 = theta[j], head0[j], sx[j], sy[j]
+            for local, half_frac in items:
+                if local == 0.0:
+                    append((x0, y0))
+                    continue
+                half = t * half_frac
+                ln = local * (sin(half) / half) if half else local
+                ang = h + half
+                append((x0 + ln * cos(ang), y0 + ln * sin(ang)))
+        return out
+
     @staticmethod
     def query_lists(q) -> tuple[list, list, list]:
         """A `query` as Python lists, for `evaluate1`."""
         return tuple(a.tolist() for a in q)
+
+    @staticmethod
+    def query_groups(q) -> list[tuple[int, list[tuple[float, float]]]]:
+        """A `query` (or its lists) as runs of one segment, in query order, for `points1`."""
+        idx, local, half_frac = (list(a) for a in q)
+        return [(int(j), [(lo, hf) for _, lo, hf in run])
+                for j, run in itertools.groupby(zip(idx, local, half_frac), key=lambda r: r[0])]
 
 
 @functools.lru_cache(maxsize=8)
@@ -335,7 +367,7 @@ class Kinematics:
         self._bend = list(zip(self.theta_max.tolist(), self.kappa.tolist(), self.gamma.tolist(),
                               self._tanh_k.tolist()))
         self._n_bones = len(self._q_bones[0])
-        self._ql_dense = self.layer.query_lists(self._q_dense)
+        self._g_dense = self.layer.query_groups(self._q_dense)
         self._ql_ends = self.layer.query_lists(tuple(np.concatenate(ab) for ab in zip(self._q_markers, self._q_bones)))
         self._splits: dict[int, tuple] = {}
         self._dense_s = self.layer.dense_s.copy()
@@ -375,7 +407,7 @@ class Kinematics:
                      effective_kpa=float(effective_kpa), obstacle=obstacle)
 
     def _dense1(self, angle_list: list[float]) -> np.ndarray:
-        return np.array(self.layer.evaluate1(angle_list, self._ql_dense)[0])
+        return np.array(self.layer.points1(angle_list, self._g_dense))
 
     def positions_at(self, angles: np.ndarray, s_mm) -> tuple[np.ndarray, np.ndarray]:
         """Layer points and headings at arbitrary arc lengths: (B, Q, 2), (B, Q)."""
@@ -462,6 +494,8 @@ class Kinematics:
             return free, False
         st = next((s for s in stages if s.p_start <= p < s.p_end), stages[-1])
         k, ref, head = st.k, st.ref.tolist(), free[:st.k]
+        if k == 0 and st.alpha is not None:
+            return [st.alpha * r for r in ref], True
 
         def clear(alphas: np.ndarray) -> np.ndarray:     # the stage's configurations for a batch of alphas
             ang = np.empty((len(alphas), self.n))
@@ -472,26 +506,25 @@ class Kinematics:
         # the base and the free bellows before k do not move with alpha: their part of the clearance
         # once (the same numbers as over the whole layer: a min of the two parts)
         q_fixed, q_moving = self._split_dense(k)
-        fixed = obstacle.clearance1(self.layer.evaluate1(free, q_fixed)[0])
+        fixed = obstacle.clearance1(self.layer.points1(free, q_fixed))
 
         def clear1(alpha: float) -> float:
-            moving = self.layer.evaluate1(head + [alpha * r for r in ref], q_moving)[0]
+            moving = self.layer.points1(head + [alpha * r for r in ref], q_moving)
             return min(fixed, obstacle.clearance1(moving))
 
-        if k == 0 and st.alpha is not None:
-            alpha = st.alpha
-        else:
-            alpha = _last_nonnegative(clear, grid=9, f1=clear1)
-            if k == 0:
-                st.alpha = alpha
+        alpha = _last_nonnegative(clear, grid=9, f1=clear1)
+        if k == 0:
+            st.alpha = alpha
         return head + [alpha * r for r in ref], True
 
-    def _split_dense(self, k: int) -> tuple[tuple[list, ...], tuple[list, ...]]:
-        """The dense queries on the base and bellows < k, and those from the last of them on."""
+    def _split_dense(self, k: int) -> tuple[list, list]:
+        """The dense queries (`query_groups`) on the base and bellows < k, and those from the last of them on."""
         split = self._splits.get(k)
         if split is None:
             i = int(np.searchsorted(self._q_dense[0], k + 1))    # the first on bellow k (segment k + 1)
-            split = self._splits[k] = tuple(q[:i] for q in self._ql_dense), tuple(q[i - 1:] for q in self._ql_dense)
+            ql = self.layer.query_lists(self._q_dense)
+            split = self._splits[k] = (self.layer.query_groups(q[:i] for q in ql),
+                                       self.layer.query_groups(q[i - 1:] for q in ql))
         return split
 
     def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
