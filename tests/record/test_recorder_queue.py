@@ -76,13 +76,24 @@ def test_full_queue_holds_plain_values_within_its_byte_bound_then_drains(tmp_pat
     pub.undeclare()
 
 
-def test_message_bound_and_stop_while_the_writer_waits(tmp_path, zenoh_pair, registry):
+def test_a_changed_encoding_is_seen_then_stop_wakes_a_waiting_writer(tmp_path, zenoh_pair, registry):
     a, b, _ = zenoh_pair
     cfg = RecorderConfig(writer=WriterConfig(output=tmp_path / "m.mcap", fsync=False, flush_interval_s=60),
-                         keyexprs=("softtwin/**",), queue_max_messages=5, query_latched_timeout_s=0.05)
+                         keyexprs=("softtwin/**",), query_latched_timeout_s=0.05)
     rec = Recorder(a, cfg, registry)
+    cdr = b.declare_publisher(KEY, encoding=zenoh.Encoding(ENCODING))
+    other = b.declare_publisher(KEY, encoding=zenoh.Encoding("application/json"))
+    assert _wait(lambda: cdr.matching_status.matching and other.matching_status.matching)
+    cdr.put(bytes(64), attachment=seq_attachment(0))
+    assert _wait(lambda: rec.status()["written"] == 1)
+    other.put(b"{}", attachment=seq_attachment(1))  # the per-key encoding cache must not hide the change
+    cdr.put(bytes(64), attachment=seq_attachment(2))
+    assert _wait(lambda: rec.status()["written"] + rec.status()["dropped"] == 3)
+    assert rec.stats()["dropped_type_change"] == "1" and rec.status()["written"] == 2
     time.sleep(0.1)
     started = time.monotonic()
     result = rec.stop()  # the writer sleeps until its next flush (60 s): stop must wake it
     assert result["error"] is None and time.monotonic() - started < 30
     assert rec.stopped
+    cdr.undeclare()
+    other.undeclare()

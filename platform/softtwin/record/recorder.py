@@ -94,7 +94,8 @@ class Recorder:
         self._include = [zenoh.KeyExpr(e) for e in config.keyexprs]
         self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
         self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
-        # per key seen: None if not recorded, else [key, last Encoding, its str] (one str per key, not per sample)
+        # per key seen: None if not recorded, else [key, (last Encoding, its str)]: one str per key, not per
+        # sample (str(encoding) is the callback's dearest step); the pair is swapped whole, so threads agree
         self._routes: dict[str, list | None] = {}
         self._clock_every = 8
         self._clock_tick = 0
@@ -138,7 +139,7 @@ class Recorder:
         key = str(sample.key_expr)
         route = self._routes.get(key, False)
         if route is False:
-            route = self._routes[key] = [key, None, ""] if self._accepts(key) else None
+            route = self._routes[key] = [key, (None, "")] if self._accepts(key) else None
         if route is None:
             return
         attachment = sample.attachment
@@ -155,11 +156,12 @@ class Recorder:
         key = route[0]
         payload = sample.payload.to_bytes()
         encoding = sample.encoding
-        if encoding == route[1]:
-            encoding_str = route[2]
+        last = route[1]
+        if encoding == last[0]:
+            encoding_str = last[1]
         else:
             encoding_str = str(encoding)
-            route[1:] = encoding, encoding_str
+            route[1] = (encoding, encoding_str)
         timestamp = sample.timestamp
         source_id = None
         if timestamp is None:
@@ -232,7 +234,7 @@ class Recorder:
                 if self._stopping.is_set() and not self._commands:
                     break
                 self._guard(lambda: w.flush_if_due(time.monotonic()))
-                self._wait_for(1, w.flush_due_in_s(time.monotonic()))
+                self._wait_for(1, w.flush_due_in_s(time.monotonic()) if self.error is None else 1.0)
                 continue
             if self.error is not None:
                 self._discard(queue)
