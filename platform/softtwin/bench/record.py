@@ -216,9 +216,10 @@ def _proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _rss_bytes(pid: int) -> int:
+def _rss_bytes(pid: int, field: str = "VmRSS") -> int:
+    """RSS from /proc; `RssAnon` leaves out mapped files and the shared memory Zenoh maps per publisher."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(field + ":"):
             return int(line.split()[1]) * 1024
     return 0
 
@@ -251,9 +252,10 @@ def recorder_cpu_mixed(folder: Path, robots: int = 10, rate_hz: float = 100.0, s
 
 
 def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, robots: int = 10,
-                            timeout_s: float = 120.0) -> dict:
-    """RSS of a Recorder whose writer is blocked, fed the mixed load at full rate until its queue is full:
-    what the queue costs beyond the payload it holds."""
+                            publishers: int = 1, rate_hz: float = 0.0, timeout_s: float = 120.0) -> dict:
+    """RSS of a Recorder whose writer is blocked, fed the mixed load (by `publishers` processes of `robots`
+    robots each, at `rate_hz` or full rate) until its queue is full: what the queue costs beyond its payload.
+    Many slow links are the soak's case: few samples per Zenoh receive batch."""
     from softtwin.record.recorder import Recorder, RecorderConfig
 
     port = free_port()
@@ -271,8 +273,8 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
 
     rec._writer.write = blocked_write
     time.sleep(0.2)
-    rss0 = _rss_bytes(os.getpid())
-    pub = _start_publisher(f"tcp/127.0.0.1:{port}", robots, 0.0, timeout_s)
+    rss0, anon0 = _rss_bytes(os.getpid()), _rss_bytes(os.getpid(), "RssAnon")
+    pubs = [_start_publisher(f"tcp/127.0.0.1:{port}", robots, rate_hz, timeout_s) for _ in range(publishers)]
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         st = rec.status()
@@ -281,18 +283,20 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
         time.sleep(0.2)
     time.sleep(0.5)
     st = rec.status()
-    rss = _rss_bytes(os.getpid())
+    rss, anon = _rss_bytes(os.getpid()), _rss_bytes(os.getpid(), "RssAnon")
     with rec._lock:
         payload = sum(len(entry[2]) for entry in rec._queue)
-    pub.terminate()
-    pub.wait(timeout=10)
+    for pub in pubs:
+        pub.terminate()
+        pub.wait(timeout=10)
     release.set()
     rec.stop()
     session.close()
     depth = max(st["queue_depth"], 1)
     return {"queue_depth": st["queue_depth"], "queued_payload_mb": payload / 1e6,
             "queue_bytes_counted_mb": st["queue_bytes"] / 1e6, "rss_growth_mb": (rss - rss0) / 1e6,
-            "rss_mb": rss / 1e6, "rss_per_entry_b": (rss - rss0 - payload) / depth,
+            "rss_mb": rss / 1e6, "anon_growth_mb": (anon - anon0) / 1e6,
+            "anon_per_entry_b": (anon - anon0 - payload) / depth,
             "dropped_queue_full": st["dropped"]}
 
 
