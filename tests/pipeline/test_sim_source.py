@@ -7,7 +7,6 @@ import threading
 import time
 
 import numpy as np
-
 from softtwin import keys
 from softtwin.msgs import header_ns
 from softtwin.pipeline.sources import SimSource, sensor_frame, truth_messages
