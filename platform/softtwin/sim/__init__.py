@@ -2,6 +2,7 @@
 
 - `pressure`: commanded -> chamber pressure (first order) -> effective pressure (hysteresis)
 - `kinematics`: bending with an inextensible layer, obstacle contact, markers and bone poses
+- `layer`: the layer's closed-form geometry (a batch path in numpy, a one-sample path in scalar math)
 - `colour_sensor`: RGBC counts from the local bending (cross-talk, shot noise, outliers)
 - `actuator`: `VirtualActuator`, `SimSample`, `CommandGenerator`, `SimConfig`
 - `dataset`: `make_calibration_dataset`, `write_calibration_dataset`
