@@ -129,7 +129,11 @@ class Recorder:
         self.resumed = self._writer.resumed
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
-        self._subs = [session.declare_subscriber(e, self._on_sample) for e in config.keyexprs]
+        # each subscriber's drop callback runs once its last sample went through _on_sample (zenoh-python
+        # hands samples to a Python thread: some may still be on their way when undeclare returns)
+        self._subs_done = threading.Semaphore(0)
+        self._subs = [session.declare_subscriber(e, zenoh.handlers.Callback(self._on_sample, self._subs_done.release))
+                      for e in config.keyexprs]
         self._query_latched()
 
     # -- receive side (zenoh threads) ---------------------------------------
@@ -361,6 +365,9 @@ class Recorder:
         """Stop receiving, write what is queued, finalize every file; returns the file list."""
         for sub in self._subs:
             sub.undeclare()
+        deadline = time.monotonic() + 2.0
+        for _ in self._subs:  # what was received before the undeclare is recorded, not refused
+            self._subs_done.acquire(timeout=max(0.0, deadline - time.monotonic()))
         self._subs = []
         self._refusing = True
         self._stopping.set()
