@@ -1,7 +1,9 @@
 """The recorder node: Zenoh receive callback -> bounded queue -> one writer thread.
 
-`log_time` is stamped in the receive callback. The queue is bounded in
-messages and bytes; when full, the incoming sample is dropped (drop-newest:
+`log_time` is stamped in the receive callback. The queue holds plain Python
+values only (a Zenoh object would keep its receive buffer alive) and is bounded
+in messages and bytes, each entry counted as its payload plus
+ENTRY_OVERHEAD_BYTES so that the byte bound is about its RSS; when full, the incoming sample is dropped (drop-newest:
 what is queued is already ordered and closest to being written) and counted
 per key; the counts go on the status key and into `softtwin.stats` of every
 file. Replayed samples (see bus.attachment) are skipped and counted unless
