@@ -3,9 +3,8 @@
 The connection runs its own network thread (paho's external-loop API, not `loop_start`), so that
 `publish` writes the packet to the socket in the caller's thread: with `loop_start`, every publish
 woke paho's thread through a socket pair and that thread wrote it, two thread switches and a
-select per pose under one GIL. QoS 0 poses go out as ready-made PUBLISH packets (plain TCP, MQTT
-3.1.1), the rest through paho. Our thread only reads (acks, pings), keeps the connection alive and
-writes what paho queued behind a full socket; one lock orders it with the publishers. It reconnects with
+select per pose under one GIL. Our thread only reads (acks, pings), keeps the connection alive and
+writes what a full socket left behind; one lock orders it with the publishers. It reconnects with
 exponential backoff, capped at `reconnect_max_s` (0.5 s by default, so the link is back within about
 half a second of the broker's return). Publishing is gated on our own connected flag: a QoS 0 publish
 while disconnected is dropped and counted, never queued (paho would otherwise queue it and flush a
@@ -123,8 +122,7 @@ def publish_packet(topic: bytes, payload: bytes, retain: bool) -> bytes:
 
 
 class MqttLink:
-    """A connection that keeps itself up; `publish` never queues while down, and waits for the network only
-    to finish a packet a full socket cut short (at most STALL_S, then the link is dropped and rebuilt)."""
+    """A connection that keeps itself up; `publish` never blocks on the network and never queues while down."""
 
     def __init__(self, config: MqttConfig, client_id: str, will: Message | None = None,
                  on_connect_messages: Callable[[], list[Message]] = lambda: []) -> None:
