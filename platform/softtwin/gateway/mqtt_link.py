@@ -19,7 +19,6 @@ import select
 import socket
 import ssl
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -105,22 +104,6 @@ def _no_delay(sock) -> None:
         pass
 
 
-_MAX_REMAINING = 268_435_455  # the largest MQTT remaining length (4-byte varint)
-STALL_S = 1.0
-
-
-def publish_packet(topic: bytes, payload: bytes, retain: bool) -> bytes:
-    """An MQTT 3.1.1 QoS 0 PUBLISH (fixed header, remaining length, topic, payload): what paho builds."""
-    n = 2 + len(topic) + len(payload)
-    head = bytearray((0x31 if retain else 0x30,))
-    while True:
-        n, byte = divmod(n, 128)
-        head.append(byte | 0x80 if n else byte)
-        if not n:
-            break
-    return bytes(head) + len(topic).to_bytes(2, "big") + topic + payload
-
-
 class MqttLink:
     """A connection that keeps itself up; `publish` never blocks on the network and never queues while down."""
 
@@ -136,10 +119,6 @@ class MqttLink:
         self._closing = False
         self._backoff_s = config.reconnect_min_s
         self._thread: threading.Thread | None = None
-        # QoS 0 poses are written as ready-made packets (paho's publish costs about 10x the send): plain
-        # TCP, MQTT 3.1.1; TLS and MQTT 5 go through paho
-        self._raw = config.mqtt_version == "3.1.1" and not config.tls
-        self._topics: dict[str, bytes] = {}
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
@@ -180,62 +159,18 @@ class MqttLink:
     def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool:
         """Write the message to the connection now; False (counted) when down: nothing is kept for later."""
         if self._connected.is_set():  # checked before the lock too: a (re)connect in progress holds it
-            backlog = False
             with self._io:
-                if not self._connected.is_set():
-                    sent = False
-                elif qos == 0 and self._raw and type(payload) is bytes and not self._client.want_write():
-                    sent = self._write_publish(topic, payload, retain)
-                else:
-                    sent = self._client.publish(topic, payload, qos=qos, retain=retain).rc == mqtt.MQTT_ERR_SUCCESS
-                    backlog = self._client.want_write()
+                info = self._client.publish(topic, payload, qos=qos, retain=retain) if self._connected.is_set() else None
+                backlog = info is not None and self._client.want_write()
             if backlog:  # a full socket kept part of it: the network thread writes the rest when it drains
                 self._wake()
-            if sent:
+            if info is not None and info.rc == mqtt.MQTT_ERR_SUCCESS:
                 with self._lock:
                     self.published += 1
                 return True
         with self._lock:
             self.dropped_disconnected += 1
         return False
-
-    def _write_publish(self, topic: str, payload: bytes, retain: bool) -> bool:
-        """The PUBLISH written to the socket here (under self._io, nothing of paho's queued before it)."""
-        t = self._topics.get(topic)
-        if t is None:
-            if not topic or "+" in topic or "#" in topic or len(topic.encode("utf-8")) > 0xFFFF:
-                return self._client.publish(topic, payload, retain=retain).rc == mqtt.MQTT_ERR_SUCCESS  # paho refuses
-            t = self._topics[topic] = topic.encode("utf-8")
-        sock = self._client.socket()
-        if sock is None or 2 + len(t) + len(payload) > _MAX_REMAINING:
-            return self._client.publish(topic, payload, retain=retain).rc == mqtt.MQTT_ERR_SUCCESS
-        packet = publish_packet(t, payload, retain)
-        try:
-            sent = sock.send(packet)
-        except BlockingIOError:
-            sent = 0
-        except OSError:  # the link is gone: paho's own write finds that too and handles the loss
-            return self._client.publish(topic, payload, retain=retain).rc == mqtt.MQTT_ERR_SUCCESS
-        return sent == len(packet) or self._write_rest(sock, memoryview(packet)[sent:])
-
-    def _write_rest(self, sock, rest: memoryview) -> bool:
-        """A full socket took part of a packet: the rest must follow before anything else, so wait for it
-        (up to STALL_S); a broker that stops reading that long loses the connection (paho reconnects)."""
-        deadline = time.monotonic() + STALL_S
-        while rest:
-            left = deadline - time.monotonic()
-            try:
-                if left <= 0 or not select.select([], [sock], [], left)[1]:
-                    self._error(f"broker {self.config.host}:{self.config.port} stopped reading for {STALL_S:g} s; "
-                                f"reconnecting")
-                    sock.shutdown(socket.SHUT_RDWR)
-                    return False
-                rest = rest[sock.send(rest):]
-            except BlockingIOError:
-                continue
-            except (OSError, ValueError):  # gone meanwhile: paho notices at its next read
-                return False
-        return True
 
     # -- the network thread ---------------------------------------------------------------------
     def _wake(self) -> None:

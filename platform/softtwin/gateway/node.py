@@ -277,8 +277,7 @@ class GatewayNode:
                 sent = state.link.publish(state.topic_json, js)
             else:
                 v = np.array(pose.values).reshape(-1, 7)
-                binary = armature_binary(state.seq, pose.stamp_ns, v[:, :3], v[:, 3:])
-                sent = state.link.publish(state.topic_bin, binary)
+                sent = state.link.publish(state.topic_bin, armature_binary(state.seq, pose.stamp_ns, v[:, :3], v[:, 3:]))
         except PoseError as exc:
             state.invalid_pose += 1
             state.counters.record_step_error()
