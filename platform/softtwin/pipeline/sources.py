@@ -63,11 +63,9 @@ def truth_messages(profile: RobotProfile, sample) -> dict[str, dict]:
 
 
 class _Paced:
-    """A loop at a fixed rate on an absolute schedule (no drift), stoppable. Waits up to
-    `SLEEP_MAX_S` sleep (at 100 Hz an Event.wait costs ~20 us of CPU more a tick), so `stop`
-    may take that long; longer waits stay on the stop event."""
-
-    SLEEP_MAX_S = 0.05
+    """A loop at a fixed rate on an absolute schedule (no drift), stoppable. It waits on the stop
+    event, not `time.sleep`: under libfaketime (the clock-offset fault test) Python's sleep can fail
+    with EINVAL, and a stop is immediate."""
 
     def __init__(self, rate_hz: float, tick: Callable[[int], None], name: str) -> None:
         self._period = 1.0 / rate_hz
@@ -88,10 +86,8 @@ class _Paced:
                 log.exception("source tick failed")
             i += 1
             delay = t0 + i * self._period - time.perf_counter()
-            if delay > self.SLEEP_MAX_S:
+            if delay > 0:
                 self._stop.wait(delay)
-            elif delay > 0:
-                time.sleep(delay)
             elif delay < -1.0:
                 t0 = time.perf_counter() - i * self._period
 
