@@ -279,6 +279,17 @@ def format_results(results: dict) -> str:
                          f"{b['msg_per_s']:>10.0f} msg/s {b['mb_per_s']:>7.1f} MB/s | ratio {r['ratio']:.2f}")
     if "disk_fsync" in results:
         lines.append(f"disk: {results['disk_fsync']['mb_per_s']:.0f} MB/s sequential with fsync once a second")
+    if "mixed_cpu" in results:
+        r = results["mixed_cpu"]
+        lines.append(f"mixed load of {r['robots']} robots x {r['rate_hz']:g} Hz ({r['msg_per_s']:.0f} msg/s): recorder "
+                     f"{r['cpu_s_per_100k']:.2f} CPU s per 100 k messages ({r['cpu_cores']:.2f} cores), dropped "
+                     f"{r['dropped']}, RSS {r['rss_mb']:.0f} MB")
+    if "blocked_memory" in results:
+        r = results["blocked_memory"]
+        lines.append(f"writer blocked until the queue is full: {r['queue_depth']} queued, payload "
+                     f"{r['queued_payload_mb']:.0f} MB, bound counted {r['queue_bytes_counted_mb']:.0f} MB, anonymous RSS "
+                     f"+{r['anon_growth_mb']:.0f} MB ({r['anon_per_entry_b']:.0f} B per entry beyond the payload), "
+                     f"{r['dropped_queue_full']} dropped at the bound")
     if "replay_1khz" in results:
         r = results["replay_1khz"]
         lines.append(f"replay 1 kHz: lateness p50 {r['lateness_p50_us']:.0f} us, p99 {r['lateness_p99_us']:.0f} us, "
