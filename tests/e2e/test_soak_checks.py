@@ -199,3 +199,13 @@ def test_several_robots_per_process_only_with_the_robot_layout():
         SoakConfig(robots_per_process=2, layout="stage")
     with pytest.raises(ValueError, match="robots_per_process"):
         SoakConfig(robots_per_process=0)
+
+
+def test_rss_max_per_split_period_and_the_default_warmup():
+    from softtwin.bench.soak_checks import rss_max_by_period
+
+    t = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0]
+    assert rss_max_by_period(t, [1024, 2048, 3072, 3072, 4096, 1024], 10.0) == [2.0, 3.0, 4.0]
+    assert SoakConfig(minutes=30, split_minutes=5).effective_warmup_s == 360.0
+    assert SoakConfig(minutes=3, split_minutes=5).effective_warmup_s == 60.0  # a third of a short run
+    assert SoakConfig(minutes=30, warmup_s=20).effective_warmup_s == 20.0

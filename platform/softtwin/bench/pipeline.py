@@ -5,7 +5,9 @@ Measured in one run (`run_pipeline_bench`):
 a. **steps**: the stage cores' `step` per call on realistic messages (virtual-actuator frames,
    the network's markers, the shape stage's armature): ffnn, shape, skin at `skin_vertices`
    (100 k by default), and the holistic variant (a 16-10-F network straight to the free pose
-   parameters, then forward kinematics to the bone poses); median and p99 in us.
+   parameters, then forward kinematics to the bone poses); median and p99 in us. ffnn and shape also
+   once per 5 ms (each call after a sleep, as at 200 Hz): what a cold CPU costs, the case
+   `--cpu-dma-latency` is for.
 b. **in_process**: sensor to armature in one process, by calling the cores directly: decode the
    SensorFrame bytes -> ffnn -> shape -> encode the ArmaturePose (and, as the live nodes do,
    also encoding markers and spline); p50/p99 in us.
@@ -114,6 +116,20 @@ def _per_call(fn, items: list, calls: int, warmup: int = 200) -> list[int]:
     return out
 
 
+def _per_call_after_idle(fn, items: list, calls: int, idle_s: float = 0.005) -> list[int]:
+    """Each call after `idle_s` of sleep, as a stage at 200 Hz sees its samples: the CPU may have gone to
+    a sleep state and other work may have taken the caches meanwhile."""
+    out = []
+    clock = time.perf_counter_ns
+    for k in range(calls):
+        time.sleep(idle_s)
+        item = items[k % len(items)]
+        t0 = clock()
+        fn(item)
+        out.append(clock() - t0)
+    return out
+
+
 def _holistic(profile, inputs: _Inputs, calls: int, workdir: Path) -> dict:
     """A 16-10-F network to the free pose parameters (random weights: the cost does not depend on them),
     then forward kinematics to the bone poses."""
@@ -144,7 +160,9 @@ def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls:
     from softtwin.pipeline.cores import SkinConfig, SkinStageCore
 
     res = {"ffnn": _pcts(_per_call(inputs.ffnn.step, inputs.frames, calls)),
-           "shape": _pcts(_per_call(inputs.shape.step, inputs.markers, calls))}
+           "shape": _pcts(_per_call(inputs.shape.step, inputs.markers, calls)),
+           "ffnn_after_idle": _pcts(_per_call_after_idle(inputs.ffnn.step, inputs.frames, min(calls, 400))),
+           "shape_after_idle": _pcts(_per_call_after_idle(inputs.shape.step, inputs.markers, min(calls, 400)))}
     skin = SkinStageCore(profile, SkinConfig(skin_vertices, max_rate_hz=1e6))
     arm = []
     for k, a in enumerate(inputs.armatures[:max(skin_calls, 1)]):  # increasing stamps: the rate limit never skips
@@ -424,6 +442,9 @@ def format_pipeline_bench(r: dict) -> str:
                      f"{_us(s['ffnn']['p50_us'])} / {_us(s['ffnn']['p99_us'])}", "< 20 us"))
         rows.append(("spline + bones (shape step)", f"{paper['spline_bones_ms']:.2f} ms",
                      f"{_us(s['shape']['p50_us'])} / {_us(s['shape']['p99_us'])}", "< 50 us"))
+        if "ffnn_after_idle" in s:
+            rows.append(("  ffnn / shape step after a 5 ms idle gap (cold CPU)", "-",
+                         f"{_us(s['ffnn_after_idle']['p50_us'])} / {_us(s['shape_after_idle']['p50_us'])} (p50)", ""))
         h = s["holistic"]
         rows.append((f"holistic network (16-10-{h['free_parameters']} + FK)", f"{paper['holistic_ms']:.2f} ms",
                      f"{_us(h['p50_us'])} / {_us(h['p99_us'])}", ""))

@@ -31,7 +31,8 @@ from softtwin.bench.pipeline import profile_arg
 from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
                                   latency_percentiles_ms, listen_ports)
 from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
-                                        replay_as_one, rss_growth, softtwin_info, split_run_summaries)
+                                        replay_as_one, rss_growth, rss_max_by_period, softtwin_info,
+                                        split_run_summaries)
 
 LAYERS = ("source", "ffnn", "shape", "skin")
 LAYOUTS = ("robot", "stage")
@@ -40,14 +41,19 @@ __all__ = ["LAYOUTS", "TARGETS", "SoakConfig", "available_mib", "cpu_by_kind", "
 
 @dataclass(frozen=True)
 class SoakConfig:
-    """What runs and for how long; memory windows default to 5 min (shorter runs: a third of the run)."""
+    """What runs and for how long; memory windows default to 5 min (shorter runs: a third of the run).
+
+    The first memory window starts after the first split has closed (plus a minute) unless `warmup_s`
+    says otherwise: the MCAP writer's summary of an open file (a ChunkIndex per 256 KiB chunk, with the
+    message-index offsets of every channel) grows until the file is closed, so the recorder's RSS rises
+    through its first split and is flat from then on (`max_by_split_mib` shows it per split period)."""
 
     minutes: float = 30.0
     robots: int = 10
     rate_hz: float = 100.0
     split_minutes: float = 5.0
     rss_period_s: float = 10.0
-    warmup_s: float = 60.0
+    warmup_s: float | None = None
     window_s: float = 300.0
     mesh_vertices: int = 2000
     mesh_rate_hz: float = 10.0
@@ -73,12 +79,18 @@ class SoakConfig:
             raise ValueError(f"robots must be 1..50, got {self.robots}")
         if self.min_available_mib < 0:
             raise ValueError(f"min_available_mib must not be negative, got {self.min_available_mib}")
-        if self.warmup_s < 0:
+        if self.warmup_s is not None and self.warmup_s < 0:
             raise ValueError(f"warmup_s must not be negative, got {self.warmup_s}")
 
     @property
+    def effective_warmup_s(self) -> float:
+        if self.warmup_s is not None:
+            return self.warmup_s
+        return min(self.split_minutes * 60.0 + 60.0, self.minutes * 60.0 / 3.0)
+
+    @property
     def effective_window_s(self) -> float:
-        return min(self.window_s, max(self.rss_period_s, (self.minutes * 60.0 - self.warmup_s) / 3.0))
+        return min(self.window_s, max(self.rss_period_s, (self.minutes * 60.0 - self.effective_warmup_s) / 3.0))
 
 
 class _Layer(StageProcs):
@@ -464,7 +476,9 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
     except RecordingError as exc:
         timeline = {"error": str(exc)}
     window = cfg.effective_window_s
-    memory = {label: rss_growth(sampler.t_s, v, cfg.warmup_s, window) for label, v in sampler.rss.items()}
+    memory = {label: {**rss_growth(sampler.t_s, v, cfg.effective_warmup_s, window),
+                      "max_by_split_mib": rss_max_by_period(sampler.t_s, v, cfg.split_minutes * 60.0)}
+              for label, v in sampler.rss.items()}
     drops = drop_report(robots, summaries, sampler.mqtt, timeline, session_info, keys.data_key, mqtt_unparsed)
     worst = max(memory.items(), key=lambda kv: kv[1]["growth_pct"] if kv[1]["growth_pct"] == kv[1]["growth_pct"]
                 else -1e9)
@@ -485,6 +499,7 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
             "session_info": {k: session_info.get(k) for k in ("message_count", "duration_s", "finalized", "error")},
             "timeline": {k: v for k, v in timeline.items() if not k.startswith("per_key")},
             "drops": drops, "memory": memory, "memory_window_s": window,
+            "memory_warmup_s": cfg.effective_warmup_s,
             "memory_worst": {"process": worst[0], **worst[1]},
             "memory_by_kind_max_growth_pct": {k: max(v) for k, v in per_kind.items()},
             "memory_samples": len(sampler.t_s), "stage_summaries": summaries}

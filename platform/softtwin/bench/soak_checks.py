@@ -36,6 +36,16 @@ def rss_growth(t_s: list[float], rss_kib: list[int], warmup_s: float, window_s: 
             "growth_pct": 100.0 * (b - a) / a if a > 0 else float("nan")}
 
 
+def rss_max_by_period(t_s: list[float], rss_kib: list[int], period_s: float) -> list[float]:
+    """The largest RSS (MiB) in each `period_s` of the run (a split period): a leak keeps rising from one
+    to the next, a structure bounded per file levels off."""
+    out: dict[int, float] = {}
+    for t, v in zip(t_s, rss_kib):
+        k = int(t // period_s)
+        out[k] = max(out.get(k, 0.0), v / 1024)
+    return [round(out[k], 1) for k in sorted(out)]
+
+
 class SequenceTally:
     """Per key: count, first/last sequence and interior gaps (missing numbers between two received ones).
 
@@ -291,7 +301,12 @@ def format_soak(r: dict) -> str:
              + (f"; subscriber's link lost: {lat['link_error']})" if lat.get("link_error") else ")"),
              f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
              f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
-             f"windows, {r['memory_samples']} samples of {len(r['memory'])} processes)",
+             f"windows from {r.get('memory_warmup_s', c.get('warmup_s') or 0):.0f} s, {r['memory_samples']} samples of "
+             f"{len(r['memory'])} processes)",
+             "  RSS max per split period (MiB): " + "; ".join(
+                 f"{label} " + ", ".join(f"{x:.0f}" for x in mem.get("max_by_split_mib", []))
+                 for label, mem in sorted(r["memory"].items()) if label in ("recorder", "gateway") or
+                 label.endswith("/run")),
              f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
              f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; {r['source_rate_hz']['recorded_median']:.1f} Hz "
              f"recorded); cores used: "

@@ -100,8 +100,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     soak.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sensor rate per robot (default 100)")
     soak.add_argument("--split-minutes", type=float, default=5.0, help="recorder split duration (default 5)")
     soak.add_argument("--rss-period", type=float, default=10.0, metavar="S", help="RSS sampling period (default 10)")
-    soak.add_argument("--warmup", type=float, default=60.0, metavar="S",
-                      help="start of the first memory window (default 60 s)")
+    soak.add_argument("--warmup", type=float, default=None, metavar="S",
+                      help="start of the first memory window (default: when the first split has closed, plus 60 s; "
+                      "at most a third of the run)")
     soak.add_argument("--layout", choices=("robot", "stage"), default="robot",
                       help="robot: one `softtwin run` process per robot (default); stage: one `softtwin stage` "
                       "process per stage (source, ffnn, shape, skin) per robot")
