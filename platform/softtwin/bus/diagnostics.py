@@ -2,14 +2,45 @@
 
 from __future__ import annotations
 
+import math
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 _WINDOW_SAMPLES = 8192
-_RUN_SAMPLES = 100_000
+_BIN_MIN_US = 0.1
+_BIN_RATIO = 1.02
+_BINS = 1000  # 0.1 us x 1.02^1000: up to 40 s
+_LOG_RATIO = math.log(_BIN_RATIO)
+
+
+class StepHistogram:
+    """Step times over the whole run in fixed memory: log-spaced bins 2 % wide from 0.1 us to 40 s.
+
+    A list of every step time (it was a 100 k deque per counter) grew a `softtwin run` serving 5 robots
+    by 50 MB over a 30-minute soak and never stopped for a stage at 10 Hz."""
+
+    def __init__(self) -> None:
+        self.counts = [0] * _BINS
+        self.n = 0
+
+    def add(self, step_us: float) -> None:
+        if step_us > _BIN_MIN_US:
+            x = math.log(step_us / _BIN_MIN_US) / _LOG_RATIO
+            k = int(x) if x < _BINS else _BINS - 1  # inf too (a NaN fails the test above: first bin)
+        else:
+            k = 0
+        self.counts[k] += 1
+        self.n += 1
+
+    def percentile(self, q: float) -> float:
+        """The q-th percentile, as the geometric middle of its bin (within 1 %); 0.0 when empty."""
+        if not self.n:
+            return 0.0
+        rank = max(1, math.ceil(q / 100.0 * self.n))
+        k = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return _BIN_MIN_US * _BIN_RATIO ** (k + 0.5) if k > 0 else _BIN_MIN_US
 
 
 @dataclass
@@ -28,7 +59,7 @@ class StageCounters:
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _window_in: int = 0
     _window_out: int = 0
-    _run_step_us: deque = field(default_factory=lambda: deque(maxlen=_RUN_SAMPLES))
+    _run_steps: StepHistogram = field(default_factory=StepHistogram)
 
     def record_in(self) -> None:
         with self._lock:
@@ -39,7 +70,7 @@ class StageCounters:
         with self._lock:
             self.out_count += 1
             self._window_out += 1
-            self._run_step_us.append(step_us)
+            self._run_steps.add(step_us)
             if len(self._step_us) < _WINDOW_SAMPLES:
                 self._step_us.append(step_us)
                 if latency_us is not None:
@@ -51,12 +82,12 @@ class StageCounters:
                 self._step_us.append(step_us)
 
     def run_summary(self) -> dict:
-        """Step-time percentiles over the whole run (the last 100 k outputs)."""
+        """Step-time percentiles over the whole run (every output, to within 1 %)."""
         with self._lock:
-            steps = np.asarray(self._run_step_us) if self._run_step_us else None
+            p50, p99 = self._run_steps.percentile(50), self._run_steps.percentile(99)
         return {"stage": self.stage, "in": self.in_count, "out": self.out_count, "dropped": self.dropped_count,
                 "decode_errors": self.decode_error_count, "step_errors": self.step_error_count,
-                "step_p50_us": _pct(steps, 50), "step_p99_us": _pct(steps, 99)}
+                "step_p50_us": p50, "step_p99_us": p99}
 
     def record_drop(self) -> None:
         with self._lock:

@@ -19,7 +19,6 @@ import json
 import logging
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Protocol
 
@@ -41,7 +40,6 @@ from softtwin.msgs import ARMATURE_POSE, header, stamp_to_ns
 log = logging.getLogger(__name__)
 STAGE = "gateway"
 FORMATS = ("json", "binary")
-RUN_STEP_SAMPLES = 2048
 
 
 class Link(Protocol):
@@ -165,9 +163,7 @@ class GatewayNode:
         if state is None:
             will = (topic(name, "status"), self._status(name, False), 1, True)
             link = self._link_factory(name, will, lambda: self._messages_on_connect(name))
-            # run-long step times in a short deque: the default keeps 100 k per robot, which over a
-            # 10-minute run at 100 Hz showed as steady RSS growth (softtwin bench gateway)
-            state = _Robot(name, link, StageCounters(STAGE, name, _run_step_us=deque(maxlen=RUN_STEP_SAMPLES)))
+            state = _Robot(name, link, StageCounters(STAGE, name))
             self._robots[name] = state
             self._diag_pubs[name] = StreamPublisher(self._session, keys.diag_key(name, STAGE), keys.DIAG_TYPE,
                                                     self._registry)
