@@ -240,17 +240,29 @@ class Gateway:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            out, _err = self.proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _err = self.proc.communicate()
-        try:
-            return json.loads(out.strip().splitlines()[-1])
-        except (ValueError, IndexError):
-            return {"error": f"exit {self.proc.returncode}, no summary"}
+        interrupt(self.proc)
+        doc, _err = collect_summary(self.proc, 20)
+        return doc if doc is not None else {"error": f"exit {self.proc.returncode}, no summary"}
+
+
+def interrupt(proc: subprocess.Popen) -> None:
+    """SIGINT to a softtwin command still running: it finalizes and prints its JSON summary."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+
+
+def collect_summary(proc: subprocess.Popen, timeout_s: float) -> tuple[object | None, str]:
+    """Wait for the process (killed past `timeout_s`); its last stdout line as JSON (None when there is
+    none, or it is not JSON) and its stderr."""
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    try:
+        return json.loads((out or "").strip().splitlines()[-1]), err or ""
+    except (ValueError, IndexError):
+        return None, err or ""
 
 
 class StageProcs:
@@ -276,19 +288,13 @@ class StageProcs:
         Per process its stage's summary; `whole`: the process's whole summary line (`softtwin run`
         prints one entry per stage and one for the source)."""
         for _label, p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
+            interrupt(p)
         summaries: dict[str, dict] = {}
         for label, p in self.procs:
+            doc, _err = collect_summary(p, 15)
             try:
-                out, _err = p.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                out, _err = p.communicate()
-            try:
-                doc = json.loads(out.strip().splitlines()[-1])
                 summaries[label] = dict(doc) if whole else next(iter(doc.values()))
-            except (ValueError, IndexError, StopIteration, AttributeError, TypeError):
+            except (ValueError, StopIteration, AttributeError, TypeError):
                 summaries[label] = {"error": f"exit {p.returncode}, no summary"}
         self.procs.clear()
         return summaries

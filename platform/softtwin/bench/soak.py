@@ -18,7 +18,6 @@ per-key sequence gaps).
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -28,8 +27,8 @@ from pathlib import Path
 from typing import Callable
 
 from softtwin.bench.pipeline import profile_arg
-from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, endpoint,
-                                  latency_percentiles_ms, listen_ports)
+from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, collect_summary,
+                                  endpoint, interrupt, latency_percentiles_ms, listen_ports)
 from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
                                         replay_as_one, rss_growth, rss_max_by_period, softtwin_info,
                                         split_run_summaries)
@@ -134,19 +133,9 @@ class _Recorder:
             raise BenchError(f"the recorder exited with {self.proc.returncode}")
 
     def stop(self) -> dict:
-        import json
-
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = self.proc.communicate(timeout=600)  # a recorder behind drains its queue first
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _ = self.proc.communicate()
-        try:
-            return json.loads(out.strip().splitlines()[-1])
-        except (ValueError, IndexError):
-            return {"error": f"exit {self.proc.returncode}, no summary"}
+        interrupt(self.proc)
+        doc, _err = collect_summary(self.proc, 600)  # a recorder behind drains its queue first
+        return doc if doc is not None else {"error": f"exit {self.proc.returncode}, no summary"}
 
 
 def rss_kib(pid: int) -> int | None:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -169,6 +168,7 @@ def _cpu_s(pid: int) -> float:
 
 def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path, sink: str) -> dict:
     from softtwin.bench.pipeline import _paced_run
+    from softtwin.bench.procs import collect_summary, interrupt
 
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     sink_args = ["--save", str(rrd)] if sink == "save" else ["--serve", "--web-port", "0", "--grpc-port", "0"]
@@ -188,17 +188,10 @@ def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str
         result = _paced_run(feeder, robots, counts, rate_hz, seconds)
         cpu = (_cpu_s(view.pid) - cpu0) / (time.monotonic() - w0)
     finally:
-        if view.poll() is None:
-            view.send_signal(signal.SIGINT)
-        try:
-            out, err = view.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            view.kill()
-            out, err = view.communicate()
-    try:
-        summary = json.loads(out.strip().splitlines()[-1])
-    except (ValueError, IndexError):
-        raise RuntimeError(f"softtwin view --live gave no summary: {err.strip()[-400:]}") from None
+        interrupt(view)
+        summary, err = collect_summary(view, 60)
+    if summary is None:
+        raise RuntimeError(f"softtwin view --live gave no summary: {err.strip()[-400:]}")
     result["viewer"] = {**{k: summary[k] for k in ("received", "logged_messages", "mesh_logged", "mesh_hz",
                                                    "mesh_decimated", "dropped_replaced", "dropped_queue_full",
                                                    "undecodable", "seconds")},
