@@ -97,3 +97,51 @@ def test_a_changed_encoding_is_seen_then_stop_wakes_a_waiting_writer(tmp_path, z
     assert rec.stopped
     cdr.undeclare()
     other.undeclare()
+
+
+def test_a_split_gives_freed_heap_back_once_the_writer_has_caught_up(tmp_path, zenoh_pair, registry, monkeypatch):
+    """After a split the recorder calls malloc_trim once, when its queue is empty (not in the middle of
+    the backlog that grew while the file was finalized), and not again until the next split."""
+    import softtwin.record.recorder as recorder_module
+
+    trims: list[int] = []
+    a, b, _ = zenoh_pair
+    cfg = RecorderConfig(writer=WriterConfig(output=tmp_path / "t.mcap", fsync=False, split_size_bytes=1 << 20),
+                         keyexprs=("softtwin/**",), query_latched_timeout_s=0.05)
+    rec = Recorder(a, cfg, registry)
+    monkeypatch.setattr(recorder_module, "release_free_heap", lambda: trims.append(len(rec._queue)) or True)
+    pub = b.declare_publisher(KEY, encoding=zenoh.Encoding(ENCODING), congestion_control=zenoh.CongestionControl.BLOCK)
+    assert _wait(lambda: pub.matching_status.matching)
+    pub.put(bytes(64), attachment=seq_attachment(0))
+    assert _wait(lambda: rec.status()["written"] == 1)
+    time.sleep(0.2)
+    assert trims == []  # no split yet: nothing to give back
+    assert len(rec.split()["finished"]) == 1
+    pub.put(bytes(64), attachment=seq_attachment(1))
+    assert _wait(lambda: rec.status()["written"] == 2 and trims)
+    time.sleep(0.2)
+    assert trims == [0]
+    rec.stop()
+    pub.undeclare()
+
+
+def test_release_free_heap_gives_back_what_glibc_kept():
+    """80 MB freed below a block still in use stays in the process until the trim returns its pages."""
+    import pytest
+
+    from softtwin.record import heap
+
+    if heap._malloc_trim() is None:
+        pytest.skip("this C library has no malloc_trim")
+
+    def rss_mib() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096 / 2**20
+
+    blocks = [bytes(4000) + bytes([i % 256]) for i in range(20_000)]
+    kept = blocks[-1]  # in use at the top of the heap: glibc cannot shrink the heap from its end
+    del blocks
+    before = rss_mib()
+    assert heap.release_free_heap() is True
+    assert before - rss_mib() > 40
+    assert len(kept) == 4001

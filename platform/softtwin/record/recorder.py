@@ -33,6 +33,7 @@ import zenoh
 from softtwin import keys
 from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
 from softtwin.record.clocks import ClockOffsets
+from softtwin.record.heap import release_free_heap
 from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,7 @@ class Recorder:
         self._bytes_in = 0
         self._bytes_out = 0
         self.queue_high_water = 0
+        self._trim_heap_pending = False  # a split freed its indexes: trim once the writer has caught up
         self.error: str | None = None
         self.dropped_write_error = 0
         self._finalized_after_error = False
@@ -239,6 +241,9 @@ class Recorder:
             if not queue:
                 if self._stopping.is_set() and not self._commands:
                     break
+                if self._trim_heap_pending:
+                    self._trim_heap_pending = False
+                    release_free_heap()
                 self._guard(lambda: w.flush_if_due(time.monotonic()))
                 self._wait_for(1, w.flush_due_in_s(time.monotonic()) if self.error is None else 1.0)
                 continue
@@ -291,8 +296,12 @@ class Recorder:
                 break
         self._bytes_out += counted_bytes
         if w.due_split():
-            w.split(self.stats())
+            self._split()
         w.flush_if_due(time.monotonic())
+
+    def _split(self) -> None:
+        self._writer.split(self.stats())
+        self._trim_heap_pending = True
 
     def _discard(self, queue: deque) -> None:
         """After a write error nothing more can be written: account for what was queued."""
@@ -330,7 +339,7 @@ class Recorder:
         if cmd.verb == "split":
             if self.error is None:
                 before = list(w.files)
-                self._guard(lambda: w.split(self.stats()))
+                self._guard(self._split)
                 cmd.result = {"finished": [str(p) for p in w.files if p not in before]}
         elif cmd.verb == "stop":
             while self._queue and self.error is None:
