@@ -23,7 +23,7 @@ from st_helpers import run_softtwin, softtwin_cmd
 pytestmark = pytest.mark.e2e
 HERE = Path(__file__).parent
 DISK_MB = 8
-FILLER_MB = 5  # someone else's data: the recording gets the rest
+FILLER_MB = 3  # someone else's data: the recording gets the rest
 
 
 @pytest.fixture
@@ -78,7 +78,7 @@ def test_disk_full_finalizes_what_it_has_and_says_why(small_disk):
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "samples missing inside the file"
     assert "ENOSPC" in stats_record["error"]
     assert int(stats_record["written_total"]) == summary_section.statistics.message_count
-    assert out.stat().st_size > (DISK_MB - FILLER_MB - 3) << 20, "stopped long before the disk was full"
+    assert out.stat().st_size > (DISK_MB - FILLER_MB - 4) << 20, "stopped long before the disk was full"
 
     info = run_softtwin("info", str(out))
     assert info.returncode == 0, info.stderr

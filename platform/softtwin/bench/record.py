@@ -24,7 +24,7 @@ from softtwin.bus.attachment import seq_attachment
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.recorder import Recorder, RecorderConfig
-from softtwin.record.writer import WriterConfig
+from softtwin.record.writer import DEFAULT_CHUNK_SIZE_BYTES, WriterConfig
 
 
 def bare_mcap(path: Path, count: int, size: int, compression: str) -> dict:
@@ -33,7 +33,7 @@ def bare_mcap(path: Path, count: int, size: int, compression: str) -> dict:
     payload = np.random.default_rng(size).bytes(size)
     t0 = time.perf_counter()
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=256 * 1024, compression=comp)
+        w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE_BYTES, compression=comp)
         w.start()
         cid = w.register_channel("softtwin/bench/blast", "zenoh/bytes", 0)
         for i in range(count):
@@ -104,7 +104,7 @@ def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0)
     path = folder / "lateness.mcap"
     n = int(rate_hz * seconds)
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=256 * 1024)
+        w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE_BYTES)
         w.start()
         cid = w.register_channel("softtwin/bench/lateness", "zenoh/bytes", 0)
         for i in range(n):
@@ -141,7 +141,7 @@ def seek_time(folder: Path, size_gb: float) -> dict:
     block = rng.bytes(payload_size * 16)
     t0 = time.perf_counter()
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.NONE)
+        w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE_BYTES, compression=CompressionType.NONE)
         w.start()
         cids = [w.register_channel(f"softtwin/bench/k{k}", "zenoh/bytes", 0) for k in range(4)]
         for i in range(n):

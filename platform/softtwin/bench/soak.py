@@ -43,9 +43,9 @@ class SoakConfig:
     """What runs and for how long; memory windows default to 5 min (shorter runs: a third of the run).
 
     The first memory window starts after the first split has closed (plus a minute) unless `warmup_s`
-    says otherwise: the MCAP writer's summary of an open file (a ChunkIndex per 256 KiB chunk, with the
+    says otherwise: the MCAP writer's summary of an open file (a ChunkIndex per chunk, with the
     message-index offsets of every channel) grows until the file is closed, so the recorder's RSS rises
-    through its first split and is flat from then on (`max_by_split_mib` shows it per split period)."""
+    through each split and falls when it closes (`max_by_split_mib` shows it per split period)."""
 
     minutes: float = 30.0
     robots: int = 10

@@ -18,7 +18,7 @@ from softtwin.record.files import OutputError
 from softtwin.record.leftovers import recover_leftovers
 from softtwin.record.recorder import Recorder, RecorderConfig
 from softtwin.record.service import RecorderService
-from softtwin.record.writer import WriterConfig
+from softtwin.record.writer import DEFAULT_CHUNK_SIZE_BYTES, WriterConfig
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,8 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-size", type=float, default=None, metavar="MB", help="start a new file after MB megabytes")
     p.add_argument("--split-duration", type=float, default=None, metavar="S", help="start a new file every S seconds")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    p.add_argument("--chunk-size", type=int, default=256, metavar="KB",
-                   help="MCAP chunk size (default 256 KB; small chunks make seeking fast)")
+    p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE_BYTES // 1024, metavar="KB",
+                   help=f"MCAP chunk size (default {DEFAULT_CHUNK_SIZE_BYTES // 1024} KB; smaller chunks seek "
+                        "faster, larger ones keep a smaller index in memory until the file closes)")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close, flush and fsync the open chunk every S seconds: the crash loss bound (default 1)")
     p.add_argument("--no-fsync", action="store_true", help="flush without fsync (faster, loses more on power loss)")

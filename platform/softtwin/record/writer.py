@@ -33,6 +33,9 @@ log = logging.getLogger(__name__)
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _HANDLE_BUFFER = 1 << 20
 _SPACE_CHECK_BYTES = 64 * 1024  # free space is looked at after this many payload bytes (statvfs: ~1 us)
+#: the mcap library's own default. The writer keeps a chunk index per chunk of the open file: at 10 robots
+#: a 5-minute file held 17 MiB of them with 256 KiB chunks, 6 MiB with 1 MiB (3 % smaller, 6 % less CPU)
+DEFAULT_CHUNK_SIZE_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -41,7 +44,7 @@ class WriterConfig:
     split_size_bytes: int | None = None
     split_duration_s: float | None = None
     compression: str = "zstd"
-    chunk_size_bytes: int = 256 * 1024
+    chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES
     flush_interval_s: float = 1.0
     fsync: bool = True
     #: continue an unfinished session with this output (its recorder died) instead of refusing the name
