@@ -31,8 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-duration", type=float, default=None, metavar="S", help="start a new file every S seconds")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
     p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE_BYTES // 1024, metavar="KB",
-                   help=f"MCAP chunk size (default {DEFAULT_CHUNK_SIZE_BYTES // 1024} KB; smaller chunks seek "
-                        "faster, larger ones keep a smaller index in memory until the file closes)")
+                   help=f"MCAP chunk size (default {DEFAULT_CHUNK_SIZE_BYTES // 1024} KB; the recorder keeps one "
+                        "index per chunk in memory until the file closes, and a reader opens every one)")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close, flush and fsync the open chunk every S seconds: the crash loss bound (default 1)")
     p.add_argument("--no-fsync", action="store_true", help="flush without fsync (faster, loses more on power loss)")
