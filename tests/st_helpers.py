@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
 
 from softtwin.bench.ports import free_port
+from softtwin.view.serve import rerun_executable
 
 
 def softtwin_cmd(*args: str) -> list[str]:
@@ -33,7 +33,9 @@ def run_softtwin(*args: str, timeout: float = 120, cwd: Path | None = None) -> s
                           env=dict(os.environ))
 
 
-RERUN = shutil.which("rerun")
+# The venv's own `rerun` binary (found through the rerun-sdk package, as `softtwin view` finds it), never PATH:
+# the README's test command runs `.venv/bin/python -m pytest` without the venv on PATH.
+RERUN = rerun_executable()
 CHUNK_LINE = re.compile(r"^Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - ", re.M)
 
 

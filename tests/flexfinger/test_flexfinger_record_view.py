@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import time
@@ -22,7 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 from softtwin.bench.ports import free_port
 from softtwin.profiles import load_profile
 from softtwin.shape.constant_curvature import CURVATURE_PARAMETER
-from st_helpers import rrd_rows, run_softtwin, softtwin_cmd
+from st_helpers import RERUN, rrd_rows, run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 ROBOT = "flexrec"
@@ -79,7 +78,7 @@ def test_run_record_view(tmp_path):
         assert abs(k - k_true) <= 0.05 * abs(k_true) + 5e-4, (k, k_true)
     assert {stamp(d) for _, d in per_topic["mesh"]} <= {stamp(d) for _, d in per_topic["armature"]}
 
-    if shutil.which("rerun") is None:
+    if RERUN is None:
         pytest.skip("the rerun CLI is not installed: the .rrd is not checked")
     rrd = tmp_path / "flex.rrd"
     view = run_softtwin("view", str(out), "--save", str(rrd), "--robot", ROBOT, timeout=120)

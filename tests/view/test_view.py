@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 import sys
 from collections import Counter
@@ -16,9 +15,8 @@ from softtwin.keys import parse_data_key
 from softtwin.bench.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
-from st_helpers import CHUNK_LINE, rrd_rows
+from st_helpers import CHUNK_LINE, RERUN, rrd_rows
 
-RERUN = shutil.which("rerun")
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
 
 @pytest.fixture(scope="module")
