@@ -13,7 +13,7 @@ from softtwin.bus.attachment import SEQ_MODULO, seq_attachment
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.files import OutputError
 from softtwin.record.writer import DiskFull, Received, SessionWriter, WriterConfig
-from softtwin.tools.recover import recover
+from softtwin.mcapio.recover import recover
 
 KEY = "softtwin/f1/sensors/raw"
 T0 = 1_700_000_000_000_000_000

@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 
 from softtwin.bench.ports import free_port
 from softtwin.replay.timeline import Timeline
-from softtwin.tools.mcap_files import session_files
+from softtwin.mcapio.sessions import session_files
 from st_helpers import run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e

@@ -151,7 +151,7 @@ def test_split_by_size_repeats_latched_and_replays_as_one_timeline(tmp_path, reg
 
 
 def test_flushed_active_file_is_recoverable(tmp_path, registry):
-    from softtwin.tools.recover import recover
+    from softtwin.mcapio.recover import recover
 
     w = make_writer(tmp_path, registry, flush_interval_s=0.001)
     for i in range(200):

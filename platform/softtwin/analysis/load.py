@@ -67,7 +67,7 @@ class SessionData:
 
 def _open(sources: list[Path]):
     from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import RecordingError
+    from softtwin.mcapio.records import RecordingError
 
     for src in sources:
         if not Path(src).exists():

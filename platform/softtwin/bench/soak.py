@@ -447,7 +447,7 @@ def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sam
               sources_s: float, mqtt_unparsed: int) -> dict:
     from softtwin import keys
     from softtwin.bench.soak_checks import drop_report
-    from softtwin.tools.mcap_files import RecordingError
+    from softtwin.mcapio.records import RecordingError
 
     manifest = output.with_name(output.stem + ".session.json")
     splits = sorted(output.parent.glob(f"{output.stem}-[0-9][0-9][0-9][0-9].mcap"))

@@ -17,7 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     from softtwin.gateway import cli as gateway
     from softtwin.station import cli as station_cli
     from softtwin.statemodel import cli as statemodel_cli
-    from softtwin.tools import info, recover
+    from softtwin.cli import info, recover
     from softtwin.view import cli as view
 
     parser = argparse.ArgumentParser(

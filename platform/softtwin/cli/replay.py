@@ -13,7 +13,7 @@ from softtwin.cli.common import fail, stop_event_on_signals
 from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.service import ReplayService
 from softtwin.replay.timeline import Timeline
-from softtwin.tools.mcap_files import RecordingError
+from softtwin.mcapio.records import RecordingError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

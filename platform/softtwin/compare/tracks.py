@@ -114,7 +114,7 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
     from tqdm import tqdm
 
     from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import RecordingError
+    from softtwin.mcapio.records import RecordingError
 
     try:
         timeline = Timeline(list(sources), include=("softtwin/**",))

@@ -145,7 +145,7 @@ def software_versions() -> dict[str, str]:
 
 def _open_timeline(sources: list[Path]):
     from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import RecordingError
+    from softtwin.mcapio.records import RecordingError
 
     for src in sources:
         if not src.exists():

@@ -6,8 +6,8 @@ import logging
 from pathlib import Path
 
 from softtwin.record.files import ACTIVE_SUFFIX, is_locked
-from softtwin.tools.mcap_files import RecordingError
-from softtwin.tools.recover import recover
+from softtwin.mcapio.records import RecordingError
+from softtwin.mcapio.recover import recover
 
 log = logging.getLogger(__name__)
 

@@ -20,7 +20,8 @@ from mcap.reader import make_reader
 
 from softtwin.bus.attachment import SEQ_LAYOUT, seq_attachment
 from softtwin.record import layout
-from softtwin.tools.mcap_files import RecordingError, session_files
+from softtwin.mcapio.records import RecordingError
+from softtwin.mcapio.sessions import session_files
 
 
 

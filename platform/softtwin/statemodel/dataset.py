@@ -157,7 +157,7 @@ def series_from_messages(name: str, sensors: list[dict], radii: list[dict], trut
 def load_series(path: Path, robot: str | None = None, tolerance_ns: int = 5_000_000) -> Series:
     """Read one recording (a file or a split session) into a Series; errors are DatasetError."""
     from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import RecordingError
+    from softtwin.mcapio.records import RecordingError
 
     path = Path(path)
     if not path.exists():

@@ -172,7 +172,8 @@ def _run_files(args: argparse.Namespace, server) -> int:
     from softtwin import keys
     from softtwin.cli.common import stop_event_on_signals
     from softtwin.replay.timeline import Timeline
-    from softtwin.tools.mcap_files import MAGIC, MANIFEST_SUFFIX, RecordingError
+    from softtwin.mcapio.records import MAGIC, RecordingError
+    from softtwin.mcapio.sessions import MANIFEST_SUFFIX
     from softtwin.view.convert import camera_projector, convert, softtwin_topics
     from softtwin.view.serve import ViewerSinkError, open_stream
 

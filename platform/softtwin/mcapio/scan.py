@@ -1,9 +1,8 @@
-"""Opening an MCAP file and walking its top-level records without raising.
+"""Tolerant scanning: the top-level records of an MCAP file one by one.
 
-:func:`open_mcap` turns a missing, empty or non-MCAP file into a
-:class:`~softtwin.tools.mcap_format.RecordingError` for a person; :class:`RecordScanner`
-checks only the record framing and stops cleanly (offset and reason) at the first
-truncated or implausible record, which is what lets info and recover read unfinished files.
+:class:`RecordScanner` stops cleanly, with a reason and an offset, at the first truncated or corrupt
+record, which is what a crashed recorder leaves behind; :func:`open_mcap` refuses what is not MCAP
+with a message for a person.
 """
 
 from __future__ import annotations
@@ -16,8 +15,7 @@ from typing import BinaryIO, Iterator, NamedTuple
 from mcap.opcode import Opcode
 from mcap.records import Footer
 
-from .mcap_format import MAGIC, RECORD_HEADER_SIZE, CorruptRecord, RecordingError, opcode_name
-from .mcap_parse import parse_record
+from .records import MAGIC, RECORD_HEADER_SIZE, CorruptRecordError, RecordingError, opcode_name, parse_record
 
 _KNOWN_OPCODES = {int(op) for op in Opcode}
 
@@ -146,7 +144,7 @@ class RecordScanner:
                     self.stop_reason = "complete (footer and closing magic present)"
                     try:
                         self.footer = parse_record(Opcode.FOOTER, body)
-                    except CorruptRecord:
+                    except CorruptRecordError:
                         pass
                 else:
                     self.stop_reason = f"footer at offset {pos - RECORD_HEADER_SIZE - length} without the closing magic"

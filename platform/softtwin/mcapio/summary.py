@@ -1,8 +1,7 @@
-"""The summary section of a finalized file, and records read at an indexed offset.
+"""The summary section of a finalized MCAP file, read without a full scan.
 
-This is the fast path of ``softtwin info`` (no full read) and the source of lost
-definitions for ``softtwin recover``; every problem becomes a reason string or a
-:class:`~softtwin.tools.mcap_format.CorruptRecord`, never an exception from ``mcap``.
+``softtwin info`` describes a finalized file from it (statistics, chunk, attachment and metadata
+indexes, plus the message indexes that give exact first and last times per channel).
 """
 
 from __future__ import annotations
@@ -13,20 +12,10 @@ from dataclasses import dataclass
 from typing import BinaryIO
 
 from mcap.opcode import Opcode
-from mcap.records import (
-    AttachmentIndex,
-    Channel,
-    ChunkIndex,
-    Footer,
-    MessageIndex,
-    MetadataIndex,
-    Schema,
-    Statistics,
-)
+from mcap.records import AttachmentIndex, Channel, ChunkIndex, Footer, MessageIndex, MetadataIndex, Schema, Statistics
 from mcap.summary import Summary
 
-from .mcap_format import FOOTER_RECORD_SIZE, MAGIC, RECORD_HEADER_SIZE, CorruptRecord, opcode_name
-from .mcap_parse import parse_record
+from .records import FOOTER_RECORD_SIZE, MAGIC, RECORD_HEADER_SIZE, CorruptRecordError, opcode_name, parse_record
 
 
 @dataclass
@@ -73,11 +62,11 @@ def read_summary(f: BinaryIO, size: int) -> SummaryResult:
     try:
         while pos < len(data):
             if len(data) - pos < RECORD_HEADER_SIZE:
-                raise CorruptRecord("summary ends inside a record header")
+                raise CorruptRecordError("summary ends inside a record header")
             opcode, length = struct.unpack_from("<BQ", data, pos)
             body = data[pos + RECORD_HEADER_SIZE : pos + RECORD_HEADER_SIZE + length]
             if len(body) != length:
-                raise CorruptRecord("summary record runs past the footer")
+                raise CorruptRecordError("summary record runs past the footer")
             rec = parse_record(opcode, body)
             if isinstance(rec, Statistics):
                 summary.statistics = rec
@@ -92,21 +81,21 @@ def read_summary(f: BinaryIO, size: int) -> SummaryResult:
             elif isinstance(rec, MetadataIndex):
                 summary.metadata_indexes.append(rec)
             pos += RECORD_HEADER_SIZE + length
-    except CorruptRecord as e:
+    except CorruptRecordError as e:
         return SummaryResult(None, footer, True, f"the summary section is corrupt ({e})")
     return SummaryResult(summary, footer, True, "")
 
 
 def read_record_at(f: BinaryIO, offset: int, size: int, expected: int):
-    """Read and parse the record of opcode ``expected`` at ``offset``; CorruptRecord if not."""
+    """Read and parse the record of opcode ``expected`` at ``offset``; CorruptRecordError if not."""
     if offset < len(MAGIC) or offset + RECORD_HEADER_SIZE > size:
-        raise CorruptRecord(f"record offset {offset} outside the file")
+        raise CorruptRecordError(f"record offset {offset} outside the file")
     f.seek(offset)
     opcode, length = struct.unpack("<BQ", f.read(RECORD_HEADER_SIZE))
     if opcode != expected:
-        raise CorruptRecord(f"expected a {opcode_name(expected)} record at offset {offset}, found {opcode_name(opcode)}")
+        raise CorruptRecordError(f"expected a {opcode_name(expected)} record at offset {offset}, found {opcode_name(opcode)}")
     if offset + RECORD_HEADER_SIZE + length > size:
-        raise CorruptRecord(f"record at offset {offset} runs past the end of the file")
+        raise CorruptRecordError(f"record at offset {offset} runs past the end of the file")
     return parse_record(opcode, f.read(length))
 
 

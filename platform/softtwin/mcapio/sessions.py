@@ -1,7 +1,7 @@
 """The files of one recording: a single file, a split-session manifest or a folder.
 
-Kept apart from the MCAP readers because it only looks at names and the manifest JSON,
-never inside an MCAP file; info, recover and the replayer all resolve a recording here.
+Only names and the manifest JSON, never the inside of an MCAP file; info, recover and the replayer
+all resolve a recording here, so a split session is one timeline everywhere.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .mcap_format import RecordingError
+from .records import RecordingError
 
 MANIFEST_SUFFIX = ".session.json"
 ACTIVE_SUFFIX = ".active"

@@ -1,8 +1,7 @@
-"""The output side of ``softtwin recover``: an MCAP writer that keeps every index.
+"""The output side of recovery: an MCAP writer that keeps every index.
 
-:class:`IndexedWriter` copies chunks byte for byte (re-encoding only what readers would
-reject), gathers loose messages into chunks and writes the full summary and footer. It
-decides nothing about what to keep; that is :mod:`softtwin.tools.recover_plan`.
+Copies chunks byte for byte (re-encoding only what readers would reject), gathers loose messages into
+chunks and writes the full summary and footer; what to keep is decided in :mod:`.recover`.
 """
 
 from __future__ import annotations
@@ -12,7 +11,6 @@ import zlib
 from collections import defaultdict
 from typing import BinaryIO
 
-from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -33,7 +31,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from .mcap_files import MAGIC, DecodedChunk, MessageHead, RawRecord, compress
+from .records import MAGIC, DecodedChunk, MessageHead, compress
+from .scan import RawRecord
 
 #: size of the chunks built for messages found outside chunks
 LOOSE_CHUNK_SIZE = 256 * 1024
@@ -43,6 +42,33 @@ def _record_bytes(rec) -> bytes:
     rb = RecordBuilder()
     rec.write(rb)
     return rb.end()
+
+
+class _LooseChunk:
+    """Messages found outside any chunk, gathered into one uncompressed chunk with its index."""
+
+    def __init__(self) -> None:
+        self._records = RecordBuilder()
+        self.index: dict[int, list[tuple[int, int]]] = {}
+        self.start_time: int | None = None
+        self.end_time: int | None = None
+
+    @property
+    def size(self) -> int:
+        return self._records.count
+
+    def add(self, msg: Message) -> None:
+        self.index.setdefault(msg.channel_id, []).append((msg.log_time, self._records.count))
+        msg.write(self._records)
+        t = msg.log_time
+        self.start_time = t if self.start_time is None else min(self.start_time, t)
+        self.end_time = t if self.end_time is None else max(self.end_time, t)
+
+    def chunk(self) -> Chunk:
+        data = self._records.end()
+        return Chunk(compression="", data=data, message_start_time=self.start_time or 0,
+                     message_end_time=self.end_time or 0, uncompressed_crc=zlib.crc32(data),
+                     uncompressed_size=len(data))
 
 
 class IndexedWriter:
@@ -60,7 +86,7 @@ class IndexedWriter:
         self.message_count = 0
         self.start_time: int | None = None
         self.end_time: int | None = None
-        self._loose = ChunkBuilder()
+        self._loose = _LooseChunk()
         #: chunks whose content was intact but whose compressed form had to be re-encoded
         self.reencoded = 0
 
@@ -158,27 +184,18 @@ class IndexedWriter:
 
     def add_loose_message(self, msg: Message) -> None:
         """A message found outside any chunk: gathered into an uncompressed chunk."""
-        self._loose.add_message(msg)
+        self._loose.add(msg)
         self._note_message(msg)
-        if self._loose.count >= LOOSE_CHUNK_SIZE:
+        if self._loose.size >= LOOSE_CHUNK_SIZE:
             self.flush_loose()
 
     def flush_loose(self) -> None:
-        b = self._loose
-        if b.num_messages == 0:
+        loose = self._loose
+        if not loose.index:
             return
-        data = b.end()
-        chunk = Chunk(
-            compression="",
-            data=data,
-            message_start_time=b.message_start_time,
-            message_end_time=b.message_end_time,
-            uncompressed_crc=zlib.crc32(data),
-            uncompressed_size=len(data),
-        )
-        index = {cid: list(mi.records) for cid, mi in b.message_indices.items()}
-        b.reset()
-        self._write_chunk(_record_bytes(chunk), chunk, index)
+        self._loose = _LooseChunk()
+        chunk = loose.chunk()
+        self._write_chunk(_record_bytes(chunk), chunk, loose.index)
 
     # other records ----------------------------------------------------------
     def add_metadata(self, md: Metadata) -> None:

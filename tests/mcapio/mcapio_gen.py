@@ -1,6 +1,6 @@
 """Generate softtwin-style MCAP recordings for the tool tests, and read back ground truth.
 
-Imported by the tests of this folder (``from tools_mcapgen import ...``); the unusual
+Imported by the tests of this folder (``from mcapio_gen import ...``); the unusual
 module name keeps it from clashing with helpers of other test folders.
 """
 
@@ -16,7 +16,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from softtwin.tools.mcap_files import parse_chunk
+from softtwin.mcapio.records import parse_chunk
 
 BASE_NS = 1_700_000_000_000_000_000  # 2023-11-14T22:13:20Z
 STRING_SCHEMA = b"string data\n"

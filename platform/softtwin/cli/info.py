@@ -1,14 +1,25 @@
-"""Rendering a :class:`RecordingInfo`: a terminal table and a JSON-ready dict.
+"""``softtwin info``: what is in a recording, as a terminal table or JSON.
 
-Only presentation lives here (sizes, times, column alignment); nothing reads a file.
+Presentation only (sizes, times, alignment); the reading is :mod:`softtwin.mcapio.inspection`.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from datetime import datetime, timedelta, timezone
+from pathlib import Path
 
-from .info_model import NOT_FINALIZED, SESSION_METADATA, STATS_METADATA, ChannelInfo, RecordingInfo
+from softtwin.mcapio.inspection import (
+    NOT_FINALIZED,
+    SESSION_METADATA,
+    STATS_METADATA,
+    ChannelInfo,
+    RecordingInfo,
+    inspect_recording,
+)
+from softtwin.mcapio.records import RecordingError
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
 
@@ -239,3 +250,31 @@ def info_as_dict(info: RecordingInfo) -> dict:
         ],
         "notes": list(info.notes),
     }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``softtwin info FILE... [--json]``."""
+    parser.description = (
+        "Describe a recording: files, duration, channels (count, rate, first/last time), session "
+        "metadata, recorder stats with drops, attachments. FILE may be .mcap files, a split-session "
+        "manifest NAME.session.json or a session folder; several are shown as one timeline."
+    )
+    parser.add_argument("paths", nargs="+", type=Path, metavar="FILE",
+                        help=".mcap / .mcap.active file, NAME.session.json manifest or session folder")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        info = inspect_recording(args.paths)
+    except RecordingError as e:
+        print(f"softtwin info: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"softtwin info: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    if getattr(args, "json", False):
+        print(json.dumps(info_as_dict(info), indent=2))
+    else:
+        sys.stdout.write(format_info(info))
+    return 0

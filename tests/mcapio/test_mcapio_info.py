@@ -6,11 +6,13 @@ import argparse
 import json
 
 import pytest
-from tools_mcapgen import BASE_NS, cut, truth, write_manifest, write_recording
+from mcapio_gen import BASE_NS, cut, truth, write_manifest, write_recording
 
-from softtwin.tools.info import NOT_FINALIZED, add_arguments, format_info, info_as_dict, inspect_recording, iso_utc, run
-from softtwin.tools.mcap_files import RecordingError, session_files
-from softtwin.tools.recover import recover
+from softtwin.mcapio.inspection import NOT_FINALIZED, inspect_recording
+from softtwin.cli.info import add_arguments, format_info, info_as_dict, iso_utc, run
+from softtwin.mcapio.records import RecordingError
+from softtwin.mcapio.sessions import session_files
+from softtwin.mcapio.recover import recover
 
 STATS = {
     "received_total": "130",

@@ -9,18 +9,13 @@ import random
 import struct
 
 import pytest
-from tools_mcapgen import cut, read_all, truth, write_recording
+from mcapio_gen import cut, read_all, truth, write_recording
 
-from softtwin.tools.info import format_info, info_as_dict, inspect_recording
-from softtwin.tools.mcap_files import OutputExistsError, RecordingError
-from softtwin.tools.recover import (
-    PLACEHOLDER_TOPIC_PREFIX,
-    RECOVERY_METADATA,
-    add_arguments,
-    default_destination,
-    recover,
-    run,
-)
+from softtwin.cli.info import format_info, info_as_dict
+from softtwin.mcapio.inspection import inspect_recording
+from softtwin.mcapio.records import OutputExistsError, RecordingError
+from softtwin.mcapio.recover import PLACEHOLDER_TOPIC_PREFIX, RECOVERY_METADATA, default_destination, recover
+from softtwin.cli.recover import add_arguments, run
 
 
 def expected_at(t, n: int):
