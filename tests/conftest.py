@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 
 pytest_plugins = ["pytester"]

@@ -9,7 +9,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.view.serve import rerun_executable
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from camvideo_helpers import corrupt_frames, jpeg_offsets, write_virtual_video
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.camera import capture
 from softtwin.camera.capture import CaptureError, CaptureStats
 from softtwin.cli.main import main

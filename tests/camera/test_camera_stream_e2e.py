@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 
 from softtwin import keys
 from softtwin.camera.model import CameraModel, model_from_recording
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry, stamp_to_ns
 from st_helpers import softtwin_cmd

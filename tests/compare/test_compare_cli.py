@@ -12,7 +12,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.cli.main import main
 from st_helpers import RERUN, rrd_rows
 

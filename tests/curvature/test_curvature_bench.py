@@ -6,7 +6,7 @@ import json
 
 from st_helpers import run_softtwin
 
-from softtwin.curvature.bench import format_radius_bench
+from softtwin_bench.curvature import format_radius_bench
 from softtwin.curvature.extract import STEPS
 
 

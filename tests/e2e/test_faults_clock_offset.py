@@ -26,7 +26,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from st_helpers import softtwin_cmd
 
 pytestmark = pytest.mark.e2e

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from st_helpers import run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e

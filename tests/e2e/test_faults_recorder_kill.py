@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.replay.timeline import Timeline
 from softtwin.mcapio.sessions import session_files
 from st_helpers import run_softtwin, softtwin_cmd

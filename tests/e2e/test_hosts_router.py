@@ -15,7 +15,7 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.cli.main import main
 from st_helpers import softtwin_cmd
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from softtwin.bench.router import RouterBenchConfig, format_router_bench, run_router_bench
+from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
 
 pytestmark = pytest.mark.e2e
 

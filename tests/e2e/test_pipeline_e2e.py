@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from st_helpers import run_softtwin, softtwin_cmd
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 
 pytestmark = pytest.mark.e2e
 ROBOT = "f1"

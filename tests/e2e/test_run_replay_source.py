@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
 from st_helpers import run_softtwin

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 from netns_hosts import HostProcess
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.security import (

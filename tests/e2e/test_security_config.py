@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.config_file import load_zenoh_config
 from softtwin.bus.security import (
     NodeSecurity,
@@ -156,7 +156,7 @@ def test_router_with_a_missing_certificate_is_one_clear_error(tmp_path, files):
 
 
 def test_bench_security_runs_every_case_and_loses_nothing():
-    from softtwin.bench.security import (
+    from softtwin_bench.security import (
         CASES,
         SecurityBenchConfig,
         format_security_bench,

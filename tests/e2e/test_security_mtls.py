@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from netns_hosts import HostProcess
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
 from softtwin.bus.security import (
     NodeSecurity,

@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from netns_hosts import HostProcess
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from st_helpers import softtwin_cmd
 

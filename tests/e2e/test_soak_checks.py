@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from softtwin import keys
-from softtwin.bench.procs import LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms
-from softtwin.bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
-from softtwin.bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth, split_run_summaries
+from softtwin_bench.procs import LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms
+from softtwin_bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
+from softtwin_bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth, split_run_summaries
 from softtwin.gateway.formats import armature_json
 
 
@@ -178,8 +178,8 @@ def test_proc_readings_of_this_process_and_of_a_gone_one():
 
 
 def test_run_processes_of_several_robots_are_judged_per_robot():
-    from softtwin.bench.soak import run_groups
-    from softtwin.bench.soak_checks import per_robot_run_summaries
+    from softtwin_bench.soak import run_groups
+    from softtwin_bench.soak_checks import per_robot_run_summaries
 
     assert run_groups(["a", "b", "c", "d", "e"], 2) == [["a", "b"], ["c", "d"], ["e"]]
     counters = {"source": {"out": 5}, "ffnn": {"in": 5, "out": 5}}
@@ -202,7 +202,7 @@ def test_several_robots_per_process_only_with_the_robot_layout():
 
 
 def test_rss_max_per_split_period_and_the_default_warmup():
-    from softtwin.bench.soak_checks import rss_max_by_period
+    from softtwin_bench.soak_checks import rss_max_by_period
 
     t = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0]
     assert rss_max_by_period(t, [1024, 2048, 3072, 3072, 4096, 1024], 10.0) == [2.0, 3.0, 4.0]

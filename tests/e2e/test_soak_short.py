@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from st_helpers import run_softtwin
 
-from softtwin.bench.soak import format_soak
+from softtwin_bench.soak import format_soak
 
 pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("/usr/sbin/mosquitto").exists(),
                                 reason="needs mosquitto (apt-get install mosquitto)")

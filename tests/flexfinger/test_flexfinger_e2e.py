@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from softtwin import keys, msgs
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.profiles import load_profile

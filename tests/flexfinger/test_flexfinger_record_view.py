@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.profiles import load_profile
 from softtwin.shape.constant_curvature import CURVATURE_PARAMETER
 from st_helpers import RERUN, rrd_rows, run_softtwin, softtwin_cmd

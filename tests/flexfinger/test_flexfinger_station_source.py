@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from softtwin import keys, msgs
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.pipeline.station_source import StationSource, station_frame
 from softtwin.profiles import load_profile

@@ -61,7 +61,7 @@ def test_cli_on_real_footage(capsys):
 
 
 def test_bench_figures():
-    from softtwin.footage.bench import run_footage_bench
+    from softtwin_bench.footage import run_footage_bench
 
     r = run_footage_bench(seconds=0.3)
     for key in ("640x480", "1280x720"):

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.camera.model import ATTACHMENT_NAME, CameraModel, model_from_session
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile

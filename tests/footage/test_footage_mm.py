@@ -110,7 +110,7 @@ def test_runner_wiring(tmp_path):
 
 
 def test_mm_bench_figures():
-    from softtwin.footage.bench import run_mm_bench
+    from softtwin_bench.footage import run_mm_bench
 
     r = run_mm_bench(seconds=0.05, n_frames=20)
     assert r["frames"] == r["frames_in_mm"] == 20

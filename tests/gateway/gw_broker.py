@@ -15,7 +15,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 
 MOSQUITTO = "/usr/sbin/mosquitto"
 USERS = {"gateway": "gw-secret-1", "headset": "hs-secret-2"}

@@ -17,7 +17,7 @@ import numpy as np
 import paho.mqtt.client as mqtt
 
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import ARMATURE_POSE, SchemaRegistry, header

@@ -17,7 +17,7 @@ import gw_broker
 from gw_procs import PROFILE, ArmatureFeed, Collector, Proc, gateway_cmd, random_pose, wait_status
 from st_helpers import run_softtwin
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.msgs import STAGE_DIAGNOSTICS, header
 
 pytestmark = pytest.mark.skipif(not gw_broker.available(), reason="mosquitto/openssl not installed")

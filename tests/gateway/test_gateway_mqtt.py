@@ -22,7 +22,7 @@ import gw_broker
 from gw_procs import (PROFILE, ArmatureFeed, Collector, Proc, gateway_cmd, mosquitto_sub, random_pose,
                       wait_status)
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.gateway.coords import unity_local_poses
 from softtwin.gateway.formats import parse_binary
 from softtwin.msgs import ARMATURE_POSE, STAGE_DIAGNOSTICS, stamp_to_ns

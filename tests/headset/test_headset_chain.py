@@ -15,7 +15,7 @@ import pytest
 from headset_helpers import bones_differ, chromium_page, decode_png, mesh_region_change
 from st_helpers import softtwin_cmd
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 
 pytestmark = pytest.mark.e2e
 ROBOT = "hx1"

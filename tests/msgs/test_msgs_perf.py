@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from softtwin import msgs
-from softtwin.bench.codec import run_codec_bench
+from softtwin_bench.codec import run_codec_bench
 
 
 def _best_us(fn, n):

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
+from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
 from softtwin.profiles import load_profile
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
+from softtwin_bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
 
 
 def test_skinning_bench_small(tmp_path):

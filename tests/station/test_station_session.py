@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry, stamp_to_ns
 from softtwin.profiles import load_profile
@@ -163,7 +163,7 @@ def test_realtime_scheduling_is_applied_or_reported_and_restored(tmp_path):
 
 
 def test_bench_session_reports_its_figures():
-    from softtwin.station.bench import format_session_bench, run_session_bench
+    from softtwin_bench.station import format_session_bench, run_session_bench
 
     r = run_session_bench(1.0, cases=("none",))
     c = r["none"]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from st_helpers import softtwin_cmd
 from test_view import RERUN, rrd_rows
 

@@ -134,15 +134,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_bench(args: argparse.Namespace) -> int:
     if args.bench == "codec":
-        from softtwin.bench.codec import run_codec_bench
+        from softtwin_bench.codec import run_codec_bench
         results = {"codec": run_codec_bench()}
     elif args.bench == "network":
-        from softtwin.bench.network import format_network_bench, run_network_bench
+        from softtwin_bench.network import format_network_bench, run_network_bench
         results = run_network_bench()
         print(json.dumps(results, indent=2) if args.json else format_network_bench(results))
         return 0
     elif args.bench == "footage":
-        from softtwin.footage.bench import run_footage_bench
+        from softtwin_bench.footage import run_footage_bench
         results = run_footage_bench(args.seconds)
         if args.json:
             print(json.dumps(results, indent=2))
@@ -158,7 +158,7 @@ def _run_bench(args: argparse.Namespace) -> int:
                   f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, max {mm['max_error_mm']:.4f}")
         return 0
     elif args.bench == "radius":
-        from softtwin.curvature.bench import format_radius_bench, run_radius_bench
+        from softtwin_bench.curvature import format_radius_bench, run_radius_bench
         if not args.seconds > 0:
             print("softtwin: error: --seconds must be positive", file=sys.stderr)
             return 2
@@ -166,7 +166,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_radius_bench(results))
         return 0
     elif args.bench == "session":
-        from softtwin.station.bench import format_session_bench, run_session_bench
+        from softtwin_bench.station import format_session_bench, run_session_bench
         cases = tuple(x.strip() for x in args.cases.split(",") if x.strip())
         if not args.seconds > 0 or not cases or any(c not in ("none", "sim") for c in cases):
             print("softtwin: error: --seconds must be positive and --cases a list of none, sim", file=sys.stderr)
@@ -176,7 +176,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_session_bench(results))
         return 0
     elif args.bench == "skinning":
-        from softtwin.bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
+        from softtwin_bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
         counts = tuple(n for n in (10_000, 100_000, 1_000_000) if n <= args.max_vertices)
         results = run_skinning_bench(vertex_counts=counts)
         shape = run_shape_bench()
@@ -189,12 +189,12 @@ def _run_bench(args: argparse.Namespace) -> int:
             print(f"plot: {args.plot}")
         return 0
     elif args.bench == "websocket":
-        from softtwin.bench.websocket import format_websocket_bench, run_websocket_bench
+        from softtwin_bench.websocket import format_websocket_bench, run_websocket_bench
         results = run_websocket_bench(seconds=args.seconds, many=args.clients)
         print(json.dumps(results, indent=2) if args.json else format_websocket_bench(results))
         return 0
     elif args.bench == "view":
-        from softtwin.bench.view import format_view_bench, run_view_bench
+        from softtwin_bench.view import format_view_bench, run_view_bench
         results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
                                  parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
                                  phase_s=args.phase_seconds, rounds=args.rounds, rate_hz=args.rate,
@@ -203,7 +203,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_view_bench(results))
         return 0
     elif args.bench == "router":
-        from softtwin.bench.router import RouterBenchConfig, format_router_bench, run_router_bench
+        from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
         try:
             cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
         except ValueError as exc:
@@ -213,7 +213,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_router_bench(results))
         return 0
     elif args.bench == "security":
-        from softtwin.bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
+        from softtwin_bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
         try:
             cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
         except ValueError as exc:
@@ -227,8 +227,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_security_bench(results))
         return 0
     elif args.bench == "soak":
-        from softtwin.bench.gateway import BenchError
-        from softtwin.bench.soak import SoakConfig, format_soak, run_soak
+        from softtwin_bench.gateway import BenchError
+        from softtwin_bench.soak import SoakConfig, format_soak, run_soak
         try:
             cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
                              split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
@@ -240,14 +240,14 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_soak(results))
         return 0
     elif args.bench == "pipeline":
-        from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench
+        from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench
         results = run_pipeline_bench(args.model, seconds=args.seconds, rate_hz=args.rate, robots=args.robots,
                                      robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
                                      skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
         return 0
     elif args.bench == "gateway":
-        from softtwin.bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
+        from softtwin_bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
         try:
             results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
                                         robot_rate_hz=args.robot_rate, minutes=args.minutes,
@@ -258,8 +258,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2) if args.json else format_gateway_bench(results))
         return 0
     else:
-        from softtwin.bench.codec import run_codec_bench
-        from softtwin.bench.record import run_record_bench
+        from softtwin_bench.codec import run_codec_bench
+        from softtwin_bench.record import run_record_bench
         results = run_record_bench(args.count, args.big_count, args.seek_gb,
                                    progress=lambda m: print(m, file=sys.stderr))
         results["codec"] = run_codec_bench()

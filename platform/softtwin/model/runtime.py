@@ -3,7 +3,7 @@
 Single sample: one session with one intra-op thread (a thread pool only adds wake-up latency for a
 16-10-12 network), a preallocated (1, n_in) input and (1, n_out) output bound once with IO binding,
 so a call is a copy into the bound buffer plus `run_with_iobinding`. Measured on the 2018 network:
-`sess.run` 9.2 us, IO binding 6.4 us (see `softtwin.bench.network`). Batch: a second session,
+`sess.run` 9.2 us, IO binding 6.4 us (see `softtwin_bench.network`). Batch: a second session,
 created on first use, with `batch_threads` intra-op threads and no spinning between calls (it
 shares 2 cores with the other stages).
 """

@@ -84,7 +84,7 @@ class WebViewerServer:
     """`rerun --serve-web --bind 127.0.0.1` in its own process group: gRPC proxy + web viewer on loopback."""
 
     def __init__(self, config: ServeConfig) -> None:
-        from softtwin.bench.ports import free_port
+        from softtwin.bus.ports import free_port
 
         self.config = config
         self.grpc_port = config.grpc_port or free_port()

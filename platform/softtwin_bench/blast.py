@@ -1,6 +1,6 @@
 """A publisher process for benchmarks and tests: N samples of S bytes on K keys, as fast as BLOCK allows.
 
-Run as `python -m softtwin.bench.blast --connect ENDPOINT --count N --size S [--rate HZ]`;
+Run as `python -m softtwin_bench.blast --connect ENDPOINT --count N --size S [--rate HZ]`;
 prints one JSON line with what it sent.
 """
 
@@ -20,7 +20,7 @@ from softtwin.bus.session import BusConfig, open_session
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m softtwin.bench.blast")
+    p = argparse.ArgumentParser(prog="python -m softtwin_bench.blast")
     p.add_argument("--connect", action="append", default=[])
     p.add_argument("--listen", action="append", default=None)
     p.add_argument("--keys", default="softtwin/bench/blast", help="comma-separated keys, published in turn")

@@ -38,7 +38,7 @@ from typing import Callable
 
 import numpy as np
 
-from softtwin.bench.procs import StageProcs, endpoint, listen_ports
+from softtwin_bench.procs import StageProcs, endpoint, listen_ports
 
 PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
 TARGETS = {"network_us": 20.0, "spline_bones_us": 50.0, "in_process_p50_us": 100.0, "zenoh_p50_us": 1000.0,

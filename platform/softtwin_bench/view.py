@@ -167,8 +167,8 @@ def _cpu_s(pid: int) -> float:
 
 
 def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path, sink: str) -> dict:
-    from softtwin.bench.pipeline import _paced_run
-    from softtwin.bench.procs import collect_summary, interrupt
+    from softtwin_bench.pipeline import _paced_run
+    from softtwin_bench.procs import collect_summary, interrupt
 
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     sink_args = ["--save", str(rrd)] if sink == "save" else ["--serve", "--web-port", "0", "--grpc-port", "0"]
@@ -205,8 +205,8 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
                    rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
-    from softtwin.bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
-    from softtwin.bench.procs import StageProcs, endpoint, listen_ports
+    from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
+    from softtwin_bench.procs import StageProcs, endpoint, listen_ports
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.profiles import load_profile
 

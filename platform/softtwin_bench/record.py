@@ -19,7 +19,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.attachment import seq_attachment
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
@@ -72,7 +72,7 @@ def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, f
                          keyexprs=("softtwin/bench/**",), query_latched_timeout_s=0.05)
     rec = Recorder(session, cfg, SchemaRegistry.default())
     env = dict(os.environ)
-    proc = subprocess.Popen([sys.executable, "-m", "softtwin.bench.blast", "--connect", f"tcp/127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, "-m", "softtwin_bench.blast", "--connect", f"tcp/127.0.0.1:{port}",
                              "--count", str(count), "--size", str(size)], stdout=subprocess.PIPE, env=env, text=True)
     first = None
     while first is None and proc.poll() is None:
@@ -172,7 +172,7 @@ MIXED_STREAMS = (("sensors/raw", 420, 1), ("truth/markers", 300, 1), ("truth/arm
 
 def mixed_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -> dict:
     """The recorded streams of `robots` robots at `rate_hz` (mesh at a tenth; 0: as fast as BLOCK allows).
-    Run in its own process: `python -m softtwin.bench.record CONNECT ROBOTS RATE_HZ SECONDS`."""
+    Run in its own process: `python -m softtwin_bench.record CONNECT ROBOTS RATE_HZ SECONDS`."""
     import zenoh
 
     session = open_session(BusConfig(connect=(connect,), listen=(), multicast=False))
@@ -207,7 +207,7 @@ def mixed_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -
 
 
 def _start_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "softtwin.bench.record", connect, str(robots), str(rate_hz),
+    return subprocess.Popen([sys.executable, "-m", "softtwin_bench.record", connect, str(robots), str(rate_hz),
                              str(seconds)], stdout=subprocess.PIPE, text=True)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-SHARED_JSON = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "softgripper-2018" / "ffnn-16-10-12.json"
+SHARED_JSON = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "softgripper-2018" / "ffnn-16-10-12.json"
 
 
 def _network():

@@ -35,7 +35,7 @@ class Broker:
     def __init__(self, folder: Path, mosquitto: str = MOSQUITTO) -> None:
         if not Path(mosquitto).exists():
             raise BenchError(f"no mosquitto at {mosquitto} (Debian: apt-get install mosquitto)")
-        from softtwin.bench.ports import free_port
+        from softtwin.bus.ports import free_port
 
         self.mosquitto = mosquitto
         self.port = free_port()

@@ -26,10 +26,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-from softtwin.bench.pipeline import profile_arg
-from softtwin.bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, collect_summary,
+from softtwin_bench.pipeline import profile_arg
+from softtwin_bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, collect_summary,
                                   endpoint, interrupt, latency_percentiles_ms, listen_ports)
-from softtwin.bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
+from softtwin_bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
                                         replay_as_one, rss_growth, rss_max_by_period, softtwin_info,
                                         split_run_summaries)
 
@@ -446,7 +446,7 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
               sources_s: float, mqtt_unparsed: int) -> dict:
     from softtwin import keys
-    from softtwin.bench.soak_checks import drop_report
+    from softtwin_bench.soak_checks import drop_report
     from softtwin.mcapio.records import RecordingError
 
     manifest = output.with_name(output.stem + ".session.json")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 
 _KEY = "softtwin/@bench/router"

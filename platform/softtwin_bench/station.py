@@ -18,7 +18,7 @@ TARGET_P99_MS = 2.0
 
 def run_session_bench(seconds: float = 20.0, rate_hz: float = 10.0, cases: tuple[str, ...] = ("none", "sim"),
                       realtime_priority: int | None = None, say=lambda m: None) -> dict:
-    from softtwin.bench.ports import free_port
+    from softtwin.bus.ports import free_port
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import SchemaRegistry
     from softtwin.profiles import load_profile

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.bench.procs import LATENCY_BIN_NS, LATENCY_BINS
+from softtwin_bench.procs import LATENCY_BIN_NS, LATENCY_BINS
 
 TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
 

@@ -24,7 +24,7 @@ import numpy as np
 import zenoh
 
 from softtwin import keys
-from softtwin.bench.ports import free_port
+from softtwin.bus.ports import free_port
 from softtwin.bus.certs import make_ca, make_leaf
 from softtwin.bus.security import (
     NodeSecurity,

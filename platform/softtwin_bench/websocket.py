@@ -45,7 +45,7 @@ def _finger_pose():
 
 
 def _start_clients(url: str, n: int) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "softtwin.bench.websocket", "--client", url, "--clients", str(n)],
+    return subprocess.Popen([sys.executable, "-m", "softtwin_bench.websocket", "--client", url, "--clients", str(n)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -138,7 +138,7 @@ async def _clients(url: str, n: int) -> dict:
 
 
 def _client_main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="python -m softtwin.bench.websocket")
+    ap = argparse.ArgumentParser(prog="python -m softtwin_bench.websocket")
     ap.add_argument("--client", required=True, metavar="URL")
     ap.add_argument("--clients", type=int, default=1)
     args = ap.parse_args(argv)
