@@ -2,7 +2,6 @@ import json
 import time
 
 import pytest
-
 from softtwin.bus.session import BusConfig, BusConfigError
 
 

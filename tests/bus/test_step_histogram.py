@@ -1,7 +1,6 @@
 """Run-long step-time percentiles in fixed memory."""
 
 import numpy as np
-
 from softtwin.bus.diagnostics import StageCounters, StepHistogram
 
 

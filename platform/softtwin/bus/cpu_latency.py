@@ -12,7 +12,6 @@ needs write access to the device (root, or a udev rule granting it).
 
 from __future__ import annotations
 
-import argparse
 import os
 import struct
 from pathlib import Path
@@ -62,16 +61,3 @@ class CpuLatencyRequest:
 
     def __exit__(self, *_exc) -> None:
         self.close()
-
-
-def add_cpu_latency_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
-                        help="while running, hold a PM QoS request that keeps this machine's idle CPUs out of "
-                             "sleep states slower than US microseconds to leave (0: poll); lowers per-message "
-                             "latency, costs power; needs write access to /dev/cpu_dma_latency")
-
-
-def request_from_args(args: argparse.Namespace, device: Path = DEVICE) -> CpuLatencyRequest | None:
-    """The request the flag asks for (None without the flag); CpuLatencyError when it cannot be held."""
-    limit = getattr(args, "cpu_dma_latency", None)
-    return None if limit is None else CpuLatencyRequest(limit, device)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from softtwin.bus.cpu_latency import add_cpu_latency_argument
+from softtwin.cli.bus_args import add_cpu_latency_argument
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -117,10 +117,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The benchmark, with the PM QoS request of --cpu-dma-latency held around it (it acts machine-wide)."""
-    from softtwin.bus.cpu_latency import CpuLatencyError, request_from_args
+    from softtwin.bus.cpu_latency import CpuLatencyError
+    from softtwin.cli.bus_args import cpu_latency_request_from_args
 
     try:
-        request = request_from_args(args)
+        request = cpu_latency_request_from_args(args)
     except CpuLatencyError as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
         return 2

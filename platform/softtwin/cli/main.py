@@ -9,16 +9,27 @@ from softtwin.cli import common
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from softtwin.analysis import cli as analysis_cli
-    from softtwin.camera import cli as camera_cli
-    from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess, router
-    from softtwin.compare import cli as compare
-    from softtwin.footage import cli as footage
-    from softtwin.gateway import cli as gateway
-    from softtwin.station import cli as station_cli
-    from softtwin.statemodel import cli as statemodel_cli
-    from softtwin.cli import info, recover
-    from softtwin.view import cli as view
+    from softtwin.cli import (
+        analyze,
+        bench,
+        calibrate,
+        camera,
+        compare,
+        dataset,
+        emulate_board,
+        footage,
+        gateway,
+        info,
+        pipeline,
+        record,
+        recover,
+        replay,
+        reprocess,
+        router,
+        session,
+        train_lstm,
+        view,
+    )
 
     parser = argparse.ArgumentParser(
         prog="softtwin", description="Live, recordable and replayable 3D twins of sensorized soft robots.")
@@ -43,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
          "convert a MATLAB-exported network (JSON) to ONNX"),
         ("emulate-board", emulate_board.add_arguments, emulate_board.run,
          "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
-        ("camera", camera_cli.add_arguments, camera_cli.run,
+        ("camera", camera.add_arguments, camera.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),
         ("view", view.add_arguments, view.run, "a recording in Rerun: --save an .rrd with the blueprint, or spawn a viewer"),
         ("compare", compare.add_arguments, compare.run,
@@ -52,11 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
          "ground truth from footage: red marker centres of still images (pixels, ordered along the strip)"),
         ("gateway", gateway.add_arguments, gateway.run,
          "armature poses from Zenoh to MQTT for headsets (Unity/HoloLens): JSON or binary, retained rig and status"),
-        ("session", station_cli.add_arguments, station_cli.run,
+        ("session", session.add_arguments, session.run,
          "pressure station session: reference sequence, every modality sampled at 10 Hz by request, recorded to MCAP"),
-        ("train-lstm", statemodel_cli.add_arguments, statemodel_cli.run,
+        ("train-lstm", train_lstm.add_arguments, train_lstm.run,
          "learned state model: LSTM from pressure and strain history to curvature, vs a feed-forward baseline, ONNX"),
-        ("analyze", analysis_cli.add_arguments, analysis_cli.run,
+        ("analyze", analyze.add_arguments, analyze.run,
          "a station session: outliers removed per modality (Hampel), modalities over time, hysteresis loops, CSV/HTML"),
         ("router", router.add_arguments, router.run,
          "a Zenoh router: hosts (robot, compute, storage) meet through it; prints its locators, peers joining"),

@@ -12,8 +12,14 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from softtwin import keys
-from softtwin.bus.cpu_latency import CpuLatencyError, add_cpu_latency_argument, request_from_args
-from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
+from softtwin.bus.cpu_latency import CpuLatencyError
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import (
+    add_bus_arguments,
+    add_cpu_latency_argument,
+    bus_config_from_args,
+    cpu_latency_request_from_args,
+)
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotId, validate_robot_id
 from softtwin.msgs import SchemaRegistry
@@ -189,7 +195,7 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
-        cpu_latency = request_from_args(args)
+        cpu_latency = cpu_latency_request_from_args(args)
     except (ProfileError, InvalidRobotId, CpuLatencyError, ValueError, OSError) as exc:
         return fail(str(exc))
     if cpu_latency is not None:

@@ -11,7 +11,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from softtwin import keys
-from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.files import OutputError

@@ -8,12 +8,13 @@ import sys
 import threading
 from pathlib import Path
 
-from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, stop_event_on_signals
+from softtwin.mcapio.records import RecordingError
 from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.service import ReplayService
 from softtwin.replay.timeline import Timeline
-from softtwin.mcapio.records import RecordingError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,15 +10,26 @@ import sys
 import time
 from pathlib import Path
 
-from softtwin.bus.cpu_latency import CpuLatencyError, add_cpu_latency_argument, request_from_args
-from softtwin.bus.session import BusConfigError, add_bus_arguments, bus_config_from_args, open_session
+from softtwin.bus.cpu_latency import CpuLatencyError
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import (
+    add_bus_arguments,
+    add_cpu_latency_argument,
+    bus_config_from_args,
+    cpu_latency_request_from_args,
+)
 from softtwin.cli.common import fail, stop_event_on_signals
-from softtwin.gateway.mqtt_link import (MQTT_VERSIONS, MqttConfig, MqttConfigError, MqttLink, parse_broker_url,
-                                        read_password_file)
+from softtwin.gateway.mqtt_link import (
+    MQTT_VERSIONS,
+    MqttConfig,
+    MqttConfigError,
+    MqttLink,
+    parse_broker_url,
+    read_password_file,
+)
 from softtwin.gateway.node import FORMATS, GatewayConfig, GatewayNode
 from softtwin.ids import InvalidRobotId
 from softtwin.profiles import ProfileError, load_profile
-
 
 SWITCH_INTERVAL_S = 0.0005
 
@@ -78,7 +89,7 @@ def _start_fanout(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     """The gateway, with the PM QoS request of --cpu-dma-latency held while it runs (if asked for)."""
     try:
-        cpu_latency = request_from_args(args)
+        cpu_latency = cpu_latency_request_from_args(args)
     except CpuLatencyError as exc:
         return fail(str(exc))
     if cpu_latency is not None:

@@ -60,7 +60,7 @@ def _add_model_parser(sub) -> None:
 
 
 def _add_stream_parser(sub) -> None:
-    from softtwin.bus.session import add_bus_arguments
+    from softtwin.cli.bus_args import add_bus_arguments
 
     st = sub.add_parser(
         "stream", help="frames of a camera device or a video file on camera/image (JPEG, capture times)",
@@ -192,8 +192,9 @@ def run_stream(args: argparse.Namespace) -> int:
 
     from softtwin import keys
     from softtwin.bus.publisher import StreamPublisher
-    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.bus.session import BusConfigError, open_session
     from softtwin.camera import capture
+    from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import stop_event_on_signals
     from softtwin.ids import InvalidRobotId, validate_robot_id
     from softtwin.msgs import SchemaRegistry, header

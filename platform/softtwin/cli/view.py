@@ -15,7 +15,7 @@ import threading
 import time
 from pathlib import Path
 
-from softtwin.bus.session import add_bus_arguments
+from softtwin.cli.bus_args import add_bus_arguments
 from softtwin.ids import validate_robot_id
 
 
@@ -98,7 +98,8 @@ def _wait(stop, duration_s: float | None, server, tick=None) -> None:
 
 
 def _run_live(args: argparse.Namespace, server) -> int:
-    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.bus.session import BusConfigError, open_session
+    from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import stop_event_on_signals
     from softtwin.view.convert import Converter
     from softtwin.view.live import LiveConfig, LiveViewer, yield_cpu
@@ -171,9 +172,9 @@ def _run_live(args: argparse.Namespace, server) -> int:
 def _run_files(args: argparse.Namespace, server) -> int:
     from softtwin import keys
     from softtwin.cli.common import stop_event_on_signals
-    from softtwin.replay.timeline import Timeline
     from softtwin.mcapio.records import MAGIC, RecordingError
     from softtwin.mcapio.sessions import MANIFEST_SUFFIX
+    from softtwin.replay.timeline import Timeline
     from softtwin.view.convert import camera_projector, convert, softtwin_topics
     from softtwin.view.serve import ViewerSinkError, open_stream
 

@@ -12,7 +12,7 @@ from softtwin.station.references import KINDS, ReferenceConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from softtwin.bus.session import add_bus_arguments
+    from softtwin.cli.bus_args import add_bus_arguments
 
     parser.add_argument("--profile", default="flex-finger", help="robot profile, built-in name or TOML path "
                         "(a station profile: sensors.kind = station; default flex-finger)")
@@ -91,7 +91,8 @@ def format_summary(s: dict, files: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.bus.session import BusConfigError, open_session
+    from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
     from softtwin.ids import InvalidRobotId, validate_robot_id
     from softtwin.msgs import SchemaRegistry
