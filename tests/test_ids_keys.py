@@ -1,23 +1,23 @@
 import pytest
 
 from softtwin import keys
-from softtwin.ids import InvalidRobotId, validate_robot_id
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
 
 HOSTILE = ["a/**", "../x", "$*", "", "a" * 65, "A", "f 1", "*", "**", "a/b", "..", "x$", "f1\n", "é", "a?b", "a#b"]
 
 
 @pytest.mark.parametrize("robot", HOSTILE)
 def test_hostile_robot_ids_refused(robot):
-    with pytest.raises(InvalidRobotId, match="robot id"):
+    with pytest.raises(InvalidRobotIdError, match="robot id"):
         validate_robot_id(robot)
-    with pytest.raises(InvalidRobotId):
+    with pytest.raises(InvalidRobotIdError):
         keys.data_key(robot, "armature")
-    with pytest.raises(InvalidRobotId):
+    with pytest.raises(InvalidRobotIdError):
         keys.robot_keys(robot)
 
 
 def test_non_string_robot_id_refused():
-    with pytest.raises(InvalidRobotId, match="string"):
+    with pytest.raises(InvalidRobotIdError, match="string"):
         validate_robot_id(None)
 
 

@@ -16,11 +16,12 @@ import sys
 import threading
 import time
 from pathlib import Path
+from softtwin.errors import SofttwinError
 
 MOSQUITTO = "/usr/sbin/mosquitto"
 
 
-class BenchError(RuntimeError):
+class BenchError(SofttwinError, RuntimeError):
     """The benchmark cannot run here (no mosquitto, a process that does not start)."""
 
 

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from softtwin.bus.attachment import SEQ_MODULO, seq_attachment
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.files import OutputError
-from softtwin.record.writer import DiskFull, Received, SessionWriter, WriterConfig
+from softtwin.record.writer import DiskFullError, Received, SessionWriter, WriterConfig
 from softtwin.mcapio.recover import recover
 
 KEY = "softtwin/f1/sensors/raw"
@@ -101,7 +101,7 @@ def test_resume_refuses_a_corrupt_manifest_and_a_file_still_being_written(tmp_pa
 
 
 def test_a_reserve_larger_than_the_disk_is_refused_before_any_file_is_made(tmp_path, registry):
-    with pytest.raises(DiskFull) as caught:
+    with pytest.raises(DiskFullError) as caught:
         _writer(tmp_path / "big.mcap", registry, disk_reserve_bytes=1 << 60)
     assert caught.value.errno == errno.ENOSPC and "disk full (ENOSPC)" in str(caught.value)
     assert list(tmp_path.iterdir()) == []

@@ -12,7 +12,7 @@ from mcap_ros2.decoder import DecoderFactory
 from softtwin.bus.attachment import seq_attachment
 from softtwin.record import layout
 from softtwin.record.files import OutputError
-from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
+from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
 from softtwin.replay.timeline import Timeline
 
 T0 = 1_700_000_000_000_000_000
@@ -103,7 +103,7 @@ def test_unknown_payload_is_marked_not_mislabelled(tmp_path, registry):
 def test_type_change_refused_and_counted(tmp_path, registry):
     w = make_writer(tmp_path, registry)
     w.write(sensor_sample(registry, 0))
-    with pytest.raises(TypeChanged, match="differs"):
+    with pytest.raises(TypeChangedError, match="differs"):
         w.write(Received(T0 + 5, "softtwin/f1/sensors/raw", b"zz", "application/json", None, T0))
     w.write(sensor_sample(registry, 1))
     assert w.type_changes["softtwin/f1/sensors/raw"] == 1

@@ -18,6 +18,7 @@ import numpy as np
 from softtwin import keys
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.errors import SofttwinError
 
 SENSOR_CHANNELS = ("pressure", "strain")
 """Channels a station session must have; valve_duty and reference are read when present."""
@@ -26,7 +27,7 @@ CURVATURE_STREAMS = {"camera/radius": "camera", "truth/radius": "truth", "radius
 MIN_SAMPLES = 10
 
 
-class AnalysisError(ValueError):
+class AnalysisError(SofttwinError, ValueError):
     """A recording that cannot be analysed, with a message meant for a person."""
 
 

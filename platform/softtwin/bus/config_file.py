@@ -15,6 +15,7 @@ import re
 from pathlib import Path
 
 import zenoh
+from softtwin.errors import SofttwinError
 
 SUFFIXES = (".json5", ".json", ".yaml", ".yml")
 
@@ -25,7 +26,7 @@ _LEADING_COMMENTS = re.compile(r"^(?:\s+|//[^\n]*|/\*.*?\*/)*", re.S)
 _ENDPOINT = re.compile(r"Endpoints must be of the form [^:]*: (\S*)")
 
 
-class ZenohConfigFileError(ValueError):
+class ZenohConfigFileError(SofttwinError, ValueError):
     """The file cannot make a zenoh.Config; the text is one line with the file, place and cause."""
 
 

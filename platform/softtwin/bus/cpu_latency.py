@@ -15,12 +15,13 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
+from softtwin.errors import SofttwinError
 
 DEVICE = Path("/dev/cpu_dma_latency")
 MAX_US = 2_000_000_000
 
 
-class CpuLatencyError(RuntimeError):
+class CpuLatencyError(SofttwinError, RuntimeError):
     """The request cannot be made here (no device, no permission, a limit out of range)."""
 
 

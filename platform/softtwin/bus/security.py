@@ -26,6 +26,7 @@ from pathlib import Path
 
 from softtwin import keys
 from softtwin.ids import validate_robot_id
+from softtwin.errors import SofttwinError
 
 ANY_ROBOT = "*"
 _IDENTITY = re.compile(r"[A-Za-z0-9_.-]{1,64}")
@@ -48,7 +49,7 @@ _SERVE = ((("declare_queryable", "reply"), "ingress", True),
           (("query",), "egress", True))
 
 
-class SecurityConfigError(ValueError):
+class SecurityConfigError(SofttwinError, ValueError):
     """A security setting that cannot make a working Zenoh config."""
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import zenoh
 
 from softtwin.bus.config_file import ZenohConfigFileError, load_zenoh_config, plain
+from softtwin.errors import SofttwinError
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
@@ -28,7 +29,7 @@ HLC_MAX_DELTA_MS = "10000"  # accept source clocks up to 10 s ahead (measured: t
 _ENDPOINT_PROTOCOLS = ("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/", "ws/")
 
 
-class BusConfigError(ValueError):
+class BusConfigError(SofttwinError, ValueError):
     """Flags or a config file that cannot make a valid Zenoh session."""
 
 

@@ -15,6 +15,7 @@ from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
+from softtwin.errors import SofttwinError
 
 FORMAT = "softtwin.camera-calibration"
 VERSION = 1
@@ -23,7 +24,7 @@ DEFAULT_FLAGS = cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
 
 
-class CalibrationError(ValueError):
+class CalibrationError(SofttwinError, ValueError):
     """A one-line, user-facing reason why calibration (or loading one) failed."""
 
 

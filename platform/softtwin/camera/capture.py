@@ -25,6 +25,7 @@ from typing import Callable, Iterator
 
 import cv2
 import numpy as np
+from softtwin.errors import SofttwinError
 
 MAX_CONSECUTIVE_FAILURES = 30
 """Failed reads in a row after which a video has ended (or a device is gone)."""
@@ -36,7 +37,7 @@ TEXT_CODECS = ("ansi", "bin", "xbin", "idf", "tty")
 """FFmpeg 'decoders' that render text files as video: refused as not a video."""
 
 
-class CaptureError(ValueError):
+class CaptureError(SofttwinError, ValueError):
     """A one-line, user-facing reason why a camera or video cannot be read."""
 
 

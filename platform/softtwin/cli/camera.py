@@ -196,7 +196,7 @@ def run_stream(args: argparse.Namespace) -> int:
     from softtwin.camera import capture
     from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import stop_event_on_signals
-    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.ids import InvalidRobotIdError, validate_robot_id
     from softtwin.msgs import SchemaRegistry, header
 
     if not 1 <= args.quality <= 100:
@@ -218,7 +218,7 @@ def run_stream(args: argparse.Namespace) -> int:
         else:
             cap, raw = capture.open_video(args.video)
             what = f"{args.video} ({'JPEG passed through' if raw else 'decoded, re-encoded as JPEG'})"
-    except (capture.CaptureError, InvalidRobotId, BusConfigError) as e:
+    except (capture.CaptureError, InvalidRobotIdError, BusConfigError) as e:
         return _fail(str(e))
     stop = stop_event_on_signals()
     stats = capture.CaptureStats()

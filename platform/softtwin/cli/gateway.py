@@ -28,7 +28,7 @@ from softtwin.gateway.mqtt_link import (
     read_password_file,
 )
 from softtwin.gateway.node import FORMATS, GatewayConfig, GatewayNode
-from softtwin.ids import InvalidRobotId
+from softtwin.ids import InvalidRobotIdError
 from softtwin.profiles import ProfileError, load_profile
 
 SWITCH_INTERVAL_S = 0.0005
@@ -115,7 +115,7 @@ def _serve(args: argparse.Namespace) -> int:
             raise ValueError("--rig-vertices must be at least 100")
         rig = rig_assets(profile, args.rig_vertices)
         session = open_session(bus_config_from_args(args))
-    except (MqttConfigError, InvalidRobotId, ProfileError, BusConfigError, ValueError, OSError) as exc:
+    except (MqttConfigError, InvalidRobotIdError, ProfileError, BusConfigError, ValueError, OSError) as exc:
         return fail(str(exc))
 
     def link_factory(robot, will, on_connect):

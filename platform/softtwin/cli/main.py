@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from softtwin.cli import common
+from softtwin.errors import SofttwinError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,6 +91,13 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except SofttwinError as exc:
+        print(f"softtwin {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"softtwin {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from softtwin.cli.bus_args import (
     cpu_latency_request_from_args,
 )
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-from softtwin.ids import InvalidRobotId, validate_robot_id
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.runner import ALL_STAGE_NAMES, Pipeline, PipelineConfig, default_stages
 from softtwin.profiles import ProfileError, load_profile
@@ -196,7 +196,7 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
         cpu_latency = cpu_latency_request_from_args(args)
-    except (ProfileError, InvalidRobotId, CpuLatencyError, ValueError, OSError) as exc:
+    except (ProfileError, InvalidRobotIdError, CpuLatencyError, ValueError, OSError) as exc:
         return fail(str(exc))
     if cpu_latency is not None:
         print(f"holding /dev/cpu_dma_latency at {cpu_latency.limit_us} us while running", file=sys.stderr)
@@ -259,7 +259,7 @@ def run_demo(args: argparse.Namespace) -> int:
         output = args.output or Path("recordings") / f"demo-{datetime.now(timezone.utc):%Y%m%d-%H%M%S}.mcap"
         demo = DemoConfig(duration_s=args.duration, output=output)
         bus = bus_config_from_args(args)
-    except (ProfileError, InvalidRobotId, BusConfigError, ValueError) as exc:
+    except (ProfileError, InvalidRobotIdError, BusConfigError, ValueError) as exc:
         return fail(str(exc))
     if profile.is_constant_curvature:
         return fail(f"softtwin demo runs the bellows finger's virtual actuator and network; for {profile.name} use "

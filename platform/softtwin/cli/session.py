@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from softtwin.bus.session import BusConfigError, open_session
     from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.ids import InvalidRobotIdError, validate_robot_id
     from softtwin.msgs import SchemaRegistry
     from softtwin.profiles import ProfileError, load_profile
     from softtwin.station.session import SessionConfig, StationSession
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
             station = StationSession(session, profile, robot, config, SchemaRegistry.default(), meta)
-        except (ValueError, InvalidRobotId, OSError) as exc:
+        except (ValueError, InvalidRobotIdError, OSError) as exc:
             return fail(str(exc))
         print(f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references from "
               f"{station.source}, camera {args.camera}, recording to {output}", file=sys.stderr, flush=True)

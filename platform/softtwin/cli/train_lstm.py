@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.ids import InvalidRobotIdError, validate_robot_id
     from softtwin.statemodel.dataset import DatasetError
     from softtwin.statemodel.split import SplitConfig
     from softtwin.statemodel.train import TrainConfig, TrainError
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
         config = TrainConfig(epochs=args.epochs, hidden=args.hidden, window=args.window, seed=args.seed)
         if args.robot is not None:
             validate_robot_id(args.robot)
-    except (ValueError, InvalidRobotId) as exc:
+    except (ValueError, InvalidRobotIdError) as exc:
         return fail(str(exc))
     if args.output.suffix != ".onnx":
         return fail(f"-o must name an .onnx file, got {args.output}")

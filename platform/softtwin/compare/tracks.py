@@ -17,6 +17,7 @@ import numpy as np
 from softtwin import keys
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.errors import SofttwinError
 
 PREDICTION_STREAMS = ("markers", "reprocessed/markers")
 TRUTH_STREAMS = ("truth/markers", "footage/markers_mm")
@@ -24,7 +25,7 @@ _WANTED = {"markers", "spline", "sensors/raw", "truth/markers", "footage/markers
            "reprocessed/markers", "reprocessed/spline", "camera/image"}
 
 
-class CompareError(ValueError):
+class CompareError(SofttwinError, ValueError):
     """A comparison that cannot be made, with a message meant for a person."""
 
 

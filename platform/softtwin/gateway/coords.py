@@ -19,6 +19,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from softtwin.errors import SofttwinError
 
 MM_TO_M = 0.001
 SOFTTWIN_TO_UNITY = np.array([[0.0, -1.0, 0.0],
@@ -26,7 +27,7 @@ SOFTTWIN_TO_UNITY = np.array([[0.0, -1.0, 0.0],
                               [1.0, 0.0, 0.0]])
 
 
-class PoseError(ValueError):
+class PoseError(SofttwinError, ValueError):
     """A pose that cannot be sent: non-finite numbers, inconsistent sizes, a broken hierarchy."""
 
 

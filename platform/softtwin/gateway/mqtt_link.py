@@ -25,6 +25,7 @@ from typing import Callable
 from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
+from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +33,7 @@ MQTT_VERSIONS = {"3.1.1": mqtt.MQTTv311, "5": mqtt.MQTTv5}
 Message = tuple[str, bytes, int, bool]  # topic, payload, qos, retain
 
 
-class MqttConfigError(ValueError):
+class MqttConfigError(SofttwinError, ValueError):
     """Flags or files that cannot make an MQTT connection."""
 
 

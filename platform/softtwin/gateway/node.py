@@ -34,7 +34,7 @@ from softtwin.gateway.layout import ArmatureLayout, learn_layout
 from softtwin.gateway.mqtt_link import Message
 from softtwin.gateway.ratelimit import LatestWins, RateLimitConfig
 from softtwin.gateway.rig_assets import RigAssets
-from softtwin.ids import InvalidRobotId, validate_robot_id
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import ARMATURE_POSE, header, stamp_to_ns
 
 log = logging.getLogger(__name__)
@@ -226,7 +226,7 @@ class GatewayNode:
         robot = parsed[0] if parsed else ""
         try:
             validate_robot_id(robot)
-        except InvalidRobotId:
+        except InvalidRobotIdError:
             with self.counters._lock:
                 self.counters.invalid_robot += 1
                 self.counters.last_invalid_key = key[:200]

@@ -27,6 +27,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from softtwin.errors import SofttwinError
 
 WS_PATH = "/ws"
 MAX_CLIENT_FRAME_BYTES = 64 * 1024
@@ -40,7 +41,7 @@ _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; 
                   ".svg": "image/svg+xml", ".md": "text/plain; charset=utf-8"}
 
 
-class FanoutError(RuntimeError):
+class FanoutError(SofttwinError, RuntimeError):
     """The endpoint could not start (port taken, bad host) or was used wrongly."""
 
 

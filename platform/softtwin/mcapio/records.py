@@ -33,6 +33,7 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+from softtwin.errors import SofttwinError
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEADER_SIZE = 9  # opcode (1) + length (8)
@@ -42,7 +43,7 @@ FOOTER_RECORD_SIZE = RECORD_HEADER_SIZE + 8 + 8 + 4
 ATTACHMENT_TOPIC_PREFIX = "softtwin.attachment/"
 
 
-class RecordingError(Exception):
+class RecordingError(SofttwinError):
     """A recording the tools cannot use; the message says what is wrong, for a person."""
 
 
@@ -50,7 +51,7 @@ class OutputExistsError(RecordingError, FileExistsError):
     """The output file of a tool already exists (the tools never overwrite)."""
 
 
-class CorruptRecordError(ValueError):
+class CorruptRecordError(SofttwinError, ValueError):
     """A record (or chunk) whose bytes do not parse; the message says why."""
 
 

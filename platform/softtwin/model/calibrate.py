@@ -30,13 +30,14 @@ import numpy as np
 from softtwin.model.dataset import Dataset
 from softtwin.model.network import MlpNetwork
 from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainResult, trainbr
+from softtwin.errors import SofttwinError
 
 CARD_FORMAT = "softtwin.model-card/1"
 BoneErrorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(predicted outputs (N, n_out), pose targets (N, n_pose)) -> bone position errors (N, n_bones) in mm."""
 
 
-class CalibrationError(ValueError):
+class CalibrationError(SofttwinError, ValueError):
     """A calibration that cannot run (bad split, missing pose targets, ...)."""
 
 

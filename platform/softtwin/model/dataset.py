@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from softtwin.errors import SofttwinError
 
 
-class DatasetError(ValueError):
+class DatasetError(SofttwinError, ValueError):
     """A dataset file that is missing, malformed or inconsistent."""
 
 

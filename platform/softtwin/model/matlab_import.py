@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.model.network import MinMaxScaling, MlpNetwork, NetworkError
+from softtwin.errors import SofttwinError
 
 
-class MatlabImportError(ValueError):
+class MatlabImportError(SofttwinError, ValueError):
     """A network JSON file that is missing, unreadable or malformed."""
 
 

@@ -13,9 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from softtwin.errors import SofttwinError
 
 
-class NetworkError(ValueError):
+class NetworkError(SofttwinError, ValueError):
     """Arrays that do not make a network (wrong shapes, non-finite values, zero gains)."""
 
 

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+from softtwin.errors import SofttwinError
 
 
-class ModelLoadError(ValueError):
+class ModelLoadError(SofttwinError, ValueError):
     """A model file that is missing, corrupt, or does not fit the robot profile."""
 
 

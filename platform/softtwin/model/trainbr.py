@@ -34,9 +34,10 @@ import scipy.linalg
 
 from softtwin.model._blas import limit_blas_threads
 from softtwin.model.network import MinMaxScaling, MlpNetwork
+from softtwin.errors import SofttwinError
 
 
-class TrainingError(ValueError):
+class TrainingError(SofttwinError, ValueError):
     """Training data that cannot be trained on (shapes, NaN, too few samples)."""
 
 

@@ -1,13 +1,14 @@
 """Exceptions of the message layer."""
 
 from __future__ import annotations
+from softtwin.errors import SofttwinError
 
 
-class SchemaError(ValueError):
+class SchemaError(SofttwinError, ValueError):
     """A .msg definition is malformed, or references a type that is not loaded."""
 
 
-class MessageError(ValueError):
+class MessageError(SofttwinError, ValueError):
     """A message does not fit its type: unknown field, wrong type, wrong length, bad bytes.
 
     ``path`` names the field (``["header", "stamp", "sec"]``, ``["bones[2]", "x"]``);

@@ -38,7 +38,8 @@ from softtwin.bus.attachment import seq_attachment
 from softtwin.profiles import ProfileError, RobotProfile, load_profile
 from softtwin.record import layout
 from softtwin.record.files import OutputError, SessionPaths
-from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
+from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
+from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +49,7 @@ TIME_POLICY = ("log_time and publish_time of a reprocessed message are those of 
                "from; header stamps are the sensor sample's, propagated by the stage cores")
 
 
-class ReprocessError(ValueError):
+class ReprocessError(SofttwinError, ValueError):
     """A reprocessing run that cannot start or finish, with a message meant for a person."""
 
 
@@ -204,14 +205,14 @@ def _resolve_profile(profile, source_session: dict[str, str]) -> RobotProfile:
 
 
 def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
-    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.ids import InvalidRobotIdError, validate_robot_id
 
     topics = timeline.topics()
     have = sorted({parsed[0] for t in topics if (parsed := keys.parse_data_key(t)) and parsed[1] == input_stream})
     if robot is not None:
         try:
             validate_robot_id(robot)
-        except InvalidRobotId as exc:
+        except InvalidRobotIdError as exc:
             raise ReprocessError(str(exc)) from None
         if robot not in have:
             raise ReprocessError(f"the recording has no {keys.data_key(robot, input_stream)}"
@@ -430,7 +431,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                     writer.write(Received(sample.log_time_ns, sample.key, sample.payload, sample.encoding,
                                           sample.attachment, sample.publish_time_ns))
                     report.copied += 1
-                except TypeChanged as exc:  # files of different sessions with another type on one key
+                except TypeChangedError as exc:  # files of different sessions with another type on one key
                     report.refused_type_change += 1
                     log.warning("%s", exc)
                 if sample.key == input_key:

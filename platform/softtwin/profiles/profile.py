@@ -23,9 +23,10 @@ from importlib import resources
 from pathlib import Path
 
 from softtwin.ids import validate_robot_id
+from softtwin.errors import SofttwinError
 
 
-class ProfileError(ValueError):
+class ProfileError(SofttwinError, ValueError):
     """A profile that is missing a field or describes an impossible robot."""
 
 

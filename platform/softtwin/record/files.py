@@ -13,12 +13,13 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from softtwin.errors import SofttwinError
 
 ACTIVE_SUFFIX = ".active"
 MANIFEST_SUFFIX = ".session.json"
 
 
-class OutputError(ValueError):
+class OutputError(SofttwinError, ValueError):
     """An output path that cannot be used without losing or overwriting something."""
 
 

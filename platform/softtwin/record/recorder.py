@@ -11,7 +11,7 @@ file. Replayed samples (see bus.attachment) are skipped and counted unless
 
 A write error (a full disk, an unplugged disk) stops writing: the files are
 finalized at once with what they hold (a full disk is caught before it leaves
-no room for that, see writer.DiskFull), the reason is in `error` (status key,
+no room for that, see writer.DiskFullError), the reason is in `error` (status key,
 stats, the command's exit message) and later samples are counted as
 `dropped_write_error`.
 """
@@ -34,7 +34,7 @@ from softtwin import keys
 from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.heap import release_free_heap
-from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterConfig
+from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
 
 log = logging.getLogger(__name__)
 _PUT = zenoh.SampleKind.PUT
@@ -284,7 +284,7 @@ class Recorder:
             counted_bytes += size + ENTRY_OVERHEAD_BYTES
             try:
                 write(rec)
-            except TypeChanged as exc:
+            except TypeChangedError as exc:
                 log.warning("%s", exc)
             except OSError:
                 self._bytes_out += counted_bytes

@@ -6,7 +6,7 @@ Bounded loss on a crash: the open chunk is closed, flushed and fsynced every
 last flush interval plus those still queued. A full disk never leaves a file
 that cannot be read: before the free space falls below what finalizing needs
 (the open chunk, the write buffer, the summary and `disk_reserve_bytes`),
-`write` raises DiskFull and the file can still be finished.
+`write` raises DiskFullError and the file can still be finished.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
 from softtwin.record import layout
 from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
 from softtwin.record.resume import Resume, find_unfinished
+from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)
 
@@ -86,11 +87,11 @@ class Received(NamedTuple):
     source_id: str | None = None
 
 
-class TypeChanged(ValueError):
+class TypeChangedError(SofttwinError, ValueError):
     """A sample whose encoding differs from the one its channel was created with."""
 
 
-class DiskFull(OSError):
+class DiskFullError(SofttwinError, OSError):
     """Writing more would leave too little room to finalize the file (errno ENOSPC)."""
 
     def __init__(self, folder: Path, free_bytes: int, needed_bytes: int) -> None:
@@ -219,7 +220,7 @@ class SessionWriter:
 
     # -- messages ----------------------------------------------------------
     def write(self, rec: Received) -> None:
-        """Write one sample; raises TypeChanged if its encoding differs from its channel's."""
+        """Write one sample; raises TypeChangedError if its encoding differs from its channel's."""
         key = rec.key
         spec = self._channels.get(key)
         if spec is None:
@@ -230,7 +231,7 @@ class SessionWriter:
         elif spec.zenoh_encoding != rec.encoding:
             self.type_changes[key] += 1
             self.type_changes_total += 1
-            raise TypeChanged(f"{key}: encoding {rec.encoding!r} differs from the channel's "
+            raise TypeChangedError(f"{key}: encoding {rec.encoding!r} differs from the channel's "
                               f"{spec.zenoh_encoding!r}; sample refused")
         size = len(rec.payload)
         self._unchecked_bytes += size
@@ -333,7 +334,7 @@ class SessionWriter:
         free = st.f_bavail * st.f_frsize
         needed = incoming_bytes + self.finish_reserve_bytes()
         if free < needed:
-            raise DiskFull(folder, free, needed)
+            raise DiskFullError(folder, free, needed)
 
     def _file_flush(self) -> None:
         f = self._file

@@ -68,12 +68,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from softtwin.shape.spline import _ONES, END_CONDITIONS, ArcLengthSpline, fit_spline
+from softtwin.errors import SofttwinError
 
 POSE_FIELDS = ("x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
 IDENTITY_XYZW = (0.0, 0.0, 0.0, 1.0)
 
 
-class ShapeConfigError(ValueError):
+class ShapeConfigError(SofttwinError, ValueError):
     """A profile whose bones cannot be placed on the marker spline."""
 
 

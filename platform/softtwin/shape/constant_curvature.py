@@ -31,12 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.shape.armature import POSE_FIELDS
+from softtwin.errors import SofttwinError
 
 STATUS_OK, STATUS_NO_FIT, STATUS_STRAIGHT, STATUS_DEGENERATE = 0, 1, 2, 3
 CURVATURE_PARAMETER = "arc.curvature_per_mm"
 
 
-class ConstantCurvatureError(ValueError):
+class ConstantCurvatureError(SofttwinError, ValueError):
     """A bone layout or a curvature the constant-curvature armature cannot place."""
 
 

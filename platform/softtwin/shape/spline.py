@@ -39,11 +39,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
+from softtwin.errors import SofttwinError
 
 END_CONDITIONS = ("not-a-knot", "natural")
 
 
-class SplineError(ValueError):
+class SplineError(SofttwinError, ValueError):
     """Markers that no spline can go through (too few, not finite, coincident)."""
 
 

@@ -36,6 +36,7 @@ import numpy as np
 
 from softtwin.shape.armature import matrix_quaternions
 from softtwin.skin.rig import Rig, RigError, normalize_influences
+from softtwin.errors import SofttwinError
 
 SOFTTWIN_TO_GLTF = np.eye(3)
 MM_TO_M = 0.001
@@ -50,7 +51,7 @@ _COMPONENT_OF = {np.dtype(v): k for k, v in _COMPONENTS.items()}
 _SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
-class GltfError(ValueError):
+class GltfError(SofttwinError, ValueError):
     """A file that is not a glTF 2.0 binary, or not a skinned one this reader can use."""
 
 

@@ -6,11 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from softtwin.errors import SofttwinError
 
 MAX_INFLUENCES = 4
 
 
-class RigError(ValueError):
+class RigError(SofttwinError, ValueError):
     """A rig whose arrays do not fit together."""
 
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.msgs import CURVATURE, SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.errors import SofttwinError
 
 INPUT_CHANNELS = ("pressure", "strain")
 INPUT_UNITS = ("bar", "V")
@@ -34,7 +35,7 @@ MAX_LOST_SAMPLES = 5
 slightly longer step); more, or a counter that does not increase (a reboot), is a gap: reset."""
 
 
-class DatasetError(ValueError):
+class DatasetError(SofttwinError, ValueError):
     """Recordings that cannot be turned into a dataset, said for a person."""
 
 

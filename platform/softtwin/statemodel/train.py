@@ -20,11 +20,12 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from softtwin.statemodel.split import Block, Normaliser, Split
+from softtwin.errors import SofttwinError
 
 TORCH_HINT = "pip install 'softtwin[train]' (or: pip install torch==2.13.0)"
 
 
-class TrainError(RuntimeError):
+class TrainError(SofttwinError, RuntimeError):
     """Training that cannot run (no PyTorch, bad settings), said for a person."""
 
 

@@ -20,11 +20,12 @@ import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
+from softtwin.errors import SofttwinError
 
 LOOPBACK = "127.0.0.1"
 
 
-class ViewerSinkError(RuntimeError):
+class ViewerSinkError(SofttwinError, RuntimeError):
     """A sink that cannot be opened (no display, no viewer binary, a port in use), said for a person."""
 
 
