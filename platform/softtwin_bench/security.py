@@ -30,10 +30,10 @@ from softtwin.bus.security import (
     NodeSecurity,
     TlsFiles,
     node_config,
-    softtwin_policy,
     write_config,
     write_dictionary,
 )
+from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, open_session
 
 CASES = ("tcp", "tls", "tls+auth+acl")

@@ -1,7 +1,7 @@
 """TLS links, user/password authentication and access control through a real `softtwin router`.
 
 One router per module listens on `tls/127.0.0.1:P` with a CA, a user/password file and the
-softtwin policy (`softtwin.bus.security.softtwin_policy`); every node is a client of it with its
+softtwin policy (`softtwin.pipeline.policy.softtwin_policy`); every node is a client of it with its
 own `--zenoh-config` file. Certificates and passwords are made by the test (openssl CLI).
 """
 
@@ -24,10 +24,10 @@ from softtwin.bus.security import (
     NodeSecurity,
     TlsFiles,
     node_config,
-    softtwin_policy,
     write_config,
     write_dictionary,
 )
+from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
 from softtwin.msgs import SchemaRegistry
 from st_helpers import softtwin_cmd

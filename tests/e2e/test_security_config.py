@@ -20,12 +20,12 @@ from softtwin.bus.security import (
     TlsFiles,
     access_control_section,
     node_config,
-    softtwin_policy,
     stream_pattern,
     tls_section,
     write_config,
     write_dictionary,
 )
+from softtwin.pipeline.policy import softtwin_policy
 from st_helpers import softtwin_cmd
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "security"

@@ -20,9 +20,9 @@ from softtwin.bus.security import (
     NodeSecurity,
     TlsFiles,
     node_config,
-    softtwin_policy,
     write_config,
 )
+from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
 from st_helpers import softtwin_cmd
 

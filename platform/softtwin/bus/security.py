@@ -113,7 +113,7 @@ class Policy:
         raise SecurityConfigError(f"no role {name!r}; roles: {', '.join(r.name for r in self.roles)}")
 
 
-def _identities(name: str, mtls: bool) -> dict[str, tuple[str, ...]]:
+def role_identities(name: str, mtls: bool) -> dict[str, tuple[str, ...]]:
     return {"cert_common_names": (name,)} if mtls else {"usernames": (name,)}
 
 
@@ -123,27 +123,7 @@ def stage_role(stage: str, inputs: Iterable[str], outputs: Iterable[str], latche
     publish = [stream_pattern(s, robot) for s in (*outputs, *latched)]
     publish.append(stream_pattern(f"diag/{stage}", robot))
     return Role(stage, publish=tuple(publish), subscribe=tuple(stream_pattern(s, robot) for s in inputs),
-                **_identities(stage, mtls))
-
-
-def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
-    """The deployment of the README: the robot host publishes sensor streams, each stage its own
-    streams, the gateway reads armatures only, the recorder reads everything."""
-    from softtwin.pipeline.runner import STAGES
-
-    roles = [
-        Role("robot", publish=(stream_pattern("sensors/**", robot), stream_pattern("camera/**", robot),
-                               stream_pattern("truth/**", robot), stream_pattern("diag/source", robot)),
-             **_identities("robot", mtls)),
-        Role("recorder", subscribe=(keys.ALL_DATA,), publish=(keys.status_key("recorder"),),
-             serve=(f"{keys.ROOT}/@ctl/recorder/**",), **_identities("recorder", mtls)),
-        Role("gateway", subscribe=(stream_pattern("armature", robot), stream_pattern("diag/gateway", robot)),
-             publish=(stream_pattern("diag/gateway", robot),), **_identities("gateway", mtls)),
-    ]
-    for name, spec in STAGES.items():
-        latched = ("mesh/topology",) if name == "skin" else ()
-        roles.append(stage_role(name, (spec.input_stream,), spec.output_streams, latched, robot, mtls))
-    return Policy(tuple(roles))
+                **role_identities(stage, mtls))
 
 
 def access_control_section(policy: Policy) -> dict:
