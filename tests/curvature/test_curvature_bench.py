@@ -1,4 +1,4 @@
-"""`softtwin bench radius` runs and reports every step (no timing thresholds: figures go in the README)."""
+"""`softtwin bench radius` runs and reports every step (no timing thresholds: figures go in docs/benchmarks.md)."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ vanish, no reset: a pulled cable) while the source keeps sampling at 50 Hz, once
 default lease (the cut is bridged: nothing lost) and once with a 2 s lease (the transports
 close: frames lost, counted, everyone reconnects by themselves). Checked:
 - nobody is restarted: the stages and the recorder go on by themselves after the restore, and
-  sensor frames are recorded again after it (how soon is measured, see README "Faults");
+  sensor frames are recorded again after it (how soon is measured, see docs/benchmarks.md, "faults");
 - the recording shows the cut: a hole of about the cut's length in the sensor frames' log times;
 - the loss is accounted for: the recorder's sequence-gap counter equals the sequence numbers
   missing from the file, and recorded frames plus counted gaps are every frame the source sent;

@@ -126,7 +126,7 @@ def stage_role(stage: str, inputs: Iterable[str], outputs: Iterable[str], latche
 
 
 def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
-    """The deployment of the README: the robot host publishes sensor streams, each stage its own
+    """The deployment of docs/distributed.md: the robot host publishes sensor streams, each stage its own
     streams, the gateway reads armatures only, the recorder reads everything."""
     from softtwin.pipeline.runner import STAGES
 

@@ -4,7 +4,7 @@ Default: an embedded peer that listens on an ephemeral loopback port and
 scouts by multicast on the loopback interface, so two softtwin commands in
 two terminals find each other with no flags and nothing listens beyond this
 machine. Measured here: multicast scouting on `lo` works between processes
-(see README, "Finding each other"). Tests turn multicast off and connect to
+(see docs/distributed.md, "Finding each other"). Tests turn multicast off and connect to
 explicit free ports.
 
 With `--zenoh-config FILE` the file is the base (zenoh's own defaults fill what

@@ -40,14 +40,14 @@ log = logging.getLogger(__name__)
 _PUT = zenoh.SampleKind.PUT
 # The writer lets a batch build up before taking the GIL: writing one message per
 # callback makes the GIL bounce between the Zenoh thread and the writer (measured:
-# 85 k msg/s of 64 B with a busy writer; see README figures for the batched rate).
+# 85 k msg/s of 64 B with a busy writer; see docs/benchmarks.md for the batched rate).
 # It sleeps on a condition the callback signals (at the first sample when idle, at
 # _BATCH samples while a batch builds), not by polling.
 _BATCH = 1024
 _BATCH_WAIT_S = 0.01
 #: what a queued sample costs beyond its payload bytes, counted against the byte bound: the Received
 #: tuple, its ints, the bytes objects' headers, the attachment, the deque slot and the allocator's
-#: rounding (measured with `softtwin bench record`, blocked_memory: see the README figures)
+#: rounding (measured with `softtwin bench record`, blocked_memory: see docs/benchmarks.md)
 ENTRY_OVERHEAD_BYTES = 448
 _new_received = tuple.__new__
 

@@ -23,7 +23,7 @@ that stopped answering); in every case the recording is finalized.
 
 With ``realtime_priority`` this process (and the emulated board) run with SCHED_FIFO: on a loaded
 machine the wake-up of a normal thread waits behind every runnable task (see :meth:`_enter_realtime`
-and the figures of ``softtwin bench session`` in the README).
+and the figures of ``softtwin bench session`` in docs/benchmarks.md).
 """
 
 from __future__ import annotations
