@@ -12,7 +12,7 @@ from softtwin.pipeline.runner import STAGES
 
 
 def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
-    """The deployment of the README: the robot host publishes sensor streams, each stage its own
+    """The deployment of docs/distributed.md: the robot host publishes sensor streams, each stage its own
     streams, the gateway reads armatures only, the recorder reads everything."""
     roles = [
         Role("robot", publish=(stream_pattern("sensors/**", robot), stream_pattern("camera/**", robot),
