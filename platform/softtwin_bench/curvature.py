@@ -5,7 +5,7 @@ and straight), JPEG-encoded and decoded once, as the stage sees them. The proces
 CPU (`sched_setaffinity`, restored afterwards) and OpenCV to one thread, so the figure is one
 core's. Reported per variant: frames/s and ms per frame of the extraction from a decoded frame,
 the mean ms of every step (all CPU time of the benchmark's thread, so other processes on a shared
-core do not count; the wall-clock rate is given beside it), and the whole stage step (`RadiusCore.step`: JPEG decode to grey + extraction
+core do not count; the wall-clock rate is given beside it), and the whole stage step (`CurvatureCore.step`: JPEG decode to grey + extraction
 + message) per frame; the worst radius error against the rendered truth.
 Variants: the default (undistort the skeleton points, erosion sized to the finger) and the
 original's order (undistort the frame, square 31x31 erosion).
@@ -93,7 +93,7 @@ def _run_variant(extractor, core, jpegs, images, seconds: float) -> dict:
 
 def run_radius_bench(seconds: float = 2.0) -> dict:
     from softtwin.curvature.extract import ExtractConfig, RadiusExtractor
-    from softtwin.curvature.stage import RadiusCore
+    from softtwin.curvature.stage import CurvatureCore
 
     if not seconds > 0:
         raise ValueError("seconds must be positive")
@@ -110,7 +110,7 @@ def run_radius_bench(seconds: float = 2.0) -> dict:
                     "original order": ExtractConfig.scaled_original(cam.image_size[0], undistort="image")}
         for name, cfg in variants.items():
             out[name] = _run_variant(RadiusExtractor(cam.camera_model, cfg),
-                                     RadiusCore(cfg, cam.camera_model), jpegs, images, seconds)
+                                     CurvatureCore(cfg, cam.camera_model), jpegs, images, seconds)
         return out
     finally:
         cv2.setNumThreads(threads)

@@ -67,13 +67,13 @@ class _Inputs:
     def __init__(self, profile, model: Path, n: int, seed: int = 0) -> None:
         from softtwin.model.ffnn_stage import FfnnCore
         from softtwin.msgs import SENSOR_FRAME, SchemaRegistry
-        from softtwin.pipeline.cores import ShapeStageCore
-        from softtwin.pipeline.sources import sensor_frame
+        from softtwin.shape.stage import ShapeCore
+        from softtwin.sources.live import sensor_frame
         from softtwin.sim.actuator import VirtualActuator
 
         self.registry = reg = SchemaRegistry.default()
         self.ffnn = FfnnCore(profile, model_path=model)
-        self.shape = ShapeStageCore(profile)
+        self.shape = ShapeCore(profile)
         act = VirtualActuator(profile, seed=seed)
         self.counts: list[np.ndarray] = []
         self.frames: list[dict] = []
@@ -136,9 +136,9 @@ def _holistic(profile, inputs: _Inputs, calls: int, workdir: Path) -> dict:
     from softtwin.model.network import MinMaxScaling, MlpNetwork
     from softtwin.model.onnx_export import export_onnx
     from softtwin.model.runtime import NetworkRuntime
-    from softtwin.shape import ShapeCore
+    from softtwin.shape import ArmatureSolver
 
-    shape = ShapeCore(profile)
+    shape = ArmatureSolver(profile)
     n_free = len(shape.layout.free_names)
     r = np.asarray(profile.sensors.range_counts, dtype=np.float64)
     rng = np.random.default_rng(0)
@@ -157,13 +157,14 @@ def _holistic(profile, inputs: _Inputs, calls: int, workdir: Path) -> dict:
 
 
 def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, workdir: Path) -> dict:
-    from softtwin.pipeline.cores import SkinConfig, SkinStageCore
+    from softtwin.skin.stage import SkinConfig, SkinCore
+    from softtwin.rigs import mesh_rig
 
     res = {"ffnn": _pcts(_per_call(inputs.ffnn.step, inputs.frames, calls)),
            "shape": _pcts(_per_call(inputs.shape.step, inputs.markers, calls)),
            "ffnn_after_idle": _pcts(_per_call_after_idle(inputs.ffnn.step, inputs.frames, min(calls, 400))),
            "shape_after_idle": _pcts(_per_call_after_idle(inputs.shape.step, inputs.markers, min(calls, 400)))}
-    skin = SkinStageCore(profile, SkinConfig(skin_vertices, max_rate_hz=1e6))
+    skin = SkinCore(profile, SkinConfig(skin_vertices, max_rate_hz=1e6), mesh_rig(profile, skin_vertices))
     arm = []
     for k, a in enumerate(inputs.armatures[:max(skin_calls, 1)]):  # increasing stamps: the rate limit never skips
         arm.append(dict(a, header={"stamp": {"sec": 1_800_000_000 + k, "nanosec": 0}, "frame_id": "base"}))

@@ -49,11 +49,11 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
     ``progress(str)`` is called before each measurement if given.
     """
     from softtwin.profiles import load_profile
-    from softtwin.shape import ShapeCore, pose_matrices
+    from softtwin.shape import ArmatureSolver, pose_matrices
     from softtwin.skin import LinearBlendSkinning, bellows_rig
 
     prof = profile or load_profile("bellows-finger")
-    core = ShapeCore(prof)
+    core = ArmatureSolver(prof)
     rng = np.random.default_rng(seed)
     pos, quat = core.pose_from_free(np.cumsum(rng.uniform(0.0, 0.45, len(core.layout.free_names))))
     pose = pose_matrices(pos, quat)
@@ -148,17 +148,17 @@ def plot_skinning(results: dict, path_png) -> str:
 def run_shape_bench(profile=None, number: int = 1000, repeat: int = 15, seed: int = 0,
                     radius_mm: float = 50.0) -> dict:
     """Spline + bone placement cost in us per call (median over ``repeat`` batches of ``number``
-    calls of ``ShapeCore.solve``), for markers on an arc of ``radius_mm`` with 0.05 mm noise, next
+    calls of ``ArmatureSolver.solve``), for markers on an arc of ``radius_mm`` with 0.05 mm noise, next
     to scipy's CubicSpline construction and evaluation for the same markers."""
     from scipy.interpolate import CubicSpline
 
     from softtwin.profiles import load_profile
-    from softtwin.shape import ShapeCore, fit_spline
+    from softtwin.shape import ArmatureSolver, fit_spline
 
     prof = profile or load_profile("bellows-finger")
-    core = ShapeCore(prof)
-    no_samples = ShapeCore(prof, sample_count=0)
-    two_refinements = ShapeCore(prof, refinements=2)
+    core = ArmatureSolver(prof)
+    no_samples = ArmatureSolver(prof, sample_count=0)
+    two_refinements = ArmatureSolver(prof, refinements=2)
     rng = np.random.default_rng(seed)
     s = np.asarray(prof.markers.rest_s_mm) - prof.markers.rest_s_mm[0]
     markers = np.c_[prof.markers.rest_s_mm[0] + radius_mm * np.sin(s / radius_mm),

@@ -43,8 +43,10 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
     from softtwin.bus.attachment import seq_attachment
     from softtwin.bus.diagnostics import StageCounters
     from softtwin.msgs import SchemaRegistry, header
-    from softtwin.pipeline.runner import STAGES, PipelineConfig, make_core
-    from softtwin.pipeline.sources import sensor_frame, truth_messages
+    from softtwin.pipeline.runner import make_core
+    from softtwin.rigs.bellows import BELLOWS_STAGES
+    from softtwin.rigs.config import PipelineConfig
+    from softtwin.sources.live import sensor_frame, truth_messages
     from softtwin.profiles import load_profile
     from softtwin.record.writer import Received, SessionWriter, WriterConfig
     from softtwin.sim.actuator import VirtualActuator
@@ -54,8 +56,8 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
     reg = SchemaRegistry.default()
     config = PipelineConfig(source="sim", model_path=Path(model), mesh_vertices=mesh_vertices,
                             camera_fps=camera_fps, seed=seed)
-    cores = {name: make_core(name, profile, config) for name in STAGES}
-    counters = {name: StageCounters(name, robot) for name in STAGES}
+    cores = {name: make_core(name, profile, config) for name in BELLOWS_STAGES}
+    counters = {name: StageCounters(name, robot) for name in BELLOWS_STAGES}
     meta = {"profile": profile.name, "robot": robot, "generator": "softtwin bench view",
             "pipeline": json.dumps({"source": "sim", "model": str(model), "mesh_vertices": mesh_vertices})}
     writer = SessionWriter(WriterConfig(output=path, fsync=False), reg, str(uuid.uuid4()), meta)
@@ -82,7 +84,7 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
     def run(stage: str, payload: bytes, t_ns: int, tick_clock: int) -> dict:
         """Decode the input as a node does, step, record the counters, emit the outputs; log time = sample
         time + the compute time spent so far in this tick (a plausible receive time)."""
-        core, c, spec = cores[stage], counters[stage], STAGES[stage]
+        core, c, spec = cores[stage], counters[stage], BELLOWS_STAGES[stage]
         c.record_in()
         message = reg.decode(keys.stream(spec.input_stream).type_name, payload)
         s0 = time.perf_counter_ns()

@@ -34,10 +34,10 @@ def _payload(seq: int, stamp_ns: int, names, p, q) -> bytes:
 def _finger_pose():
     from softtwin.gateway.coords import unity_local_poses
     from softtwin.profiles import load_profile
-    from softtwin.shape import ShapeCore
+    from softtwin.shape import ArmatureSolver
 
     profile = load_profile("bellows-finger")
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     free = 0.5 * np.arange(1, len(core.layout.free_names) + 1) / len(core.layout.free_names)
     pos, quat = core.pose_from_free(free)
     p, q = unity_local_poses(pos, quat, profile.parent_indices, relative_to_parent=False)

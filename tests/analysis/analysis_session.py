@@ -44,7 +44,7 @@ def small_camera():
 def simulate(levels_bar=(0.0, 0.3, 0.6, 0.9, 1.2, 1.5, 1.2, 0.9, 0.6, 0.3, 0.0), hold_s: float = 6.0,
              inject: bool = True, seed: int = 3):
     """(sensor messages, camera radius messages, truth messages, Injected)."""
-    from softtwin.curvature.stage import RadiusCore
+    from softtwin.curvature.stage import CurvatureCore
     from softtwin.sim.camera import encode_jpeg
     from softtwin.station.firmware import FirmwareConfig, StationFirmware
     from softtwin.station.plant import PlantConfig
@@ -52,7 +52,7 @@ def simulate(levels_bar=(0.0, 0.3, 0.6, 0.9, 1.2, 1.5, 1.2, 0.9, 0.6, 0.3, 0.0),
     plant = PlantConfig(pressure_glitch_per_s=0.0, strain_glitch_per_s=0.0, seed=seed)
     fw = StationFirmware(FirmwareConfig(plant=plant))
     cam = small_camera()
-    core = RadiusCore(camera_model=cam.camera_model)
+    core = CurvatureCore(camera_model=cam.camera_model)
     n = int(round(len(levels_bar) * hold_s * 10))
     rng = np.random.default_rng(seed)
     inj = Injected({}, {}, {})

@@ -44,7 +44,7 @@ def test_bad_camera_specs(tmp_path):
     from softtwin.camera.capture import CaptureError
     from softtwin.msgs import SchemaRegistry
     from softtwin.pipeline.runner import PipelineConfig
-    from softtwin.pipeline.sources import CameraSource
+    from softtwin.sources.live import CameraSource
 
     with pytest.raises(ValueError, match="device:N or video:FILE"):
         PipelineConfig(camera="webcam")

@@ -8,7 +8,7 @@ import pytest
 from softtwin import msgs
 from softtwin.curvature.fit import DEGENERATE, OK, STRAIGHT
 from softtwin.curvature.render import FlexCamera
-from softtwin.curvature.stage import RadiusCore
+from softtwin.curvature.stage import CurvatureCore
 from softtwin.sim.camera import encode_jpeg
 
 
@@ -23,7 +23,7 @@ def _frame(cam, k, t_ns, fmt="jpeg"):
 
 def test_frames_give_curvature_messages_with_the_frame_stamp(cam):
     reg = msgs.SchemaRegistry.default()
-    core = RadiusCore(camera_model=cam.camera_model)
+    core = CurvatureCore(camera_model=cam.camera_model)
     assert core.outputs == ("camera/radius",)
     t0 = 1_765_000_000_123_456_789
     for i, radius_mm in enumerate((45.0, 90.0, 180.0)):
@@ -41,13 +41,13 @@ def test_frames_give_curvature_messages_with_the_frame_stamp(cam):
 
 
 def test_default_camera_model_is_the_flex_cameras(cam):
-    out = RadiusCore().step(_frame(cam, 1 / 70, 5))
+    out = CurvatureCore().step(_frame(cam, 1 / 70, 5))
     assert out["status"] == OK and abs(out["radius_mm"] - 70) < 1.4
 
 
 def test_garbage_frames_are_degenerate_and_counted(cam):
     reg = msgs.SchemaRegistry.default()
-    core = RadiusCore(camera_model=cam.camera_model)
+    core = CurvatureCore(camera_model=cam.camera_model)
     bad = [{"header": msgs.header(1, "camera"), "format": "jpeg", "data": b""},
            {"header": msgs.header(2, "camera"), "format": "jpeg", "data": b"\xff\xd8\xff\xe0 not really a jpeg"},
            {"header": msgs.header(3, "camera"), "format": "jpeg", "data": np.arange(50, dtype=np.uint8)},

@@ -283,7 +283,7 @@ def _armature_msg(i: int) -> dict:
     """A valid armature of the bellows finger, every bone rotated a little more each time."""
     import numpy as np
     from softtwin.msgs import header
-    from softtwin.pipeline.cores import armature_message
+    from softtwin.shape.stage import armature_message
     from softtwin.profiles import load_profile
     profile = load_profile("bellows-finger")
     n = len(profile.bone_names)

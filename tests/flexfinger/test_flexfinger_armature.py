@@ -11,7 +11,7 @@ from softtwin.profiles import load_profile
 from softtwin.shape.armature import quaternion_x_axis
 from softtwin.shape.constant_curvature import (CURVATURE_PARAMETER, STATUS_DEGENERATE, STATUS_NO_FIT, STATUS_OK,
                                                STATUS_STRAIGHT, ArcConfig, ConstantCurvatureArmature,
-                                               ConstantCurvatureError, CurvatureArmatureCore, arc_points)
+                                               ConstantCurvatureError, ArcCore, arc_points)
 
 PROFILE = load_profile("flex-finger")
 S0, L = PROFILE.actuator.arc_start_mm, PROFILE.actuator.chamber_length_mm   # 10, 100 mm
@@ -24,7 +24,7 @@ def curvature_msg(status=STATUS_OK, k=0.0, radius=0.0, t_ns=1_700_000_000_123_45
 
 @pytest.fixture()
 def core():
-    return CurvatureArmatureCore.from_profile(PROFILE)
+    return ArcCore.from_profile(PROFILE)
 
 
 @pytest.mark.parametrize("k", [0.03, 0.01, 1e-3, 1e-9, -0.02, 0.062])

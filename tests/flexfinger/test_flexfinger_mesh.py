@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from softtwin.pipeline.cores import SkinConfig, SkinStageCore
+from softtwin.skin.stage import SkinConfig, SkinCore
 from softtwin.profiles import load_profile
-from softtwin.shape.constant_curvature import ArcConfig, ConstantCurvatureArmature, CurvatureArmatureCore, arc_points
+from softtwin.shape.constant_curvature import ArcConfig, ConstantCurvatureArmature, ArcCore, arc_points
 from softtwin.skin import LinearBlendSkinning, RigError
 from softtwin.skin.flex_mesh import flex_mesh, flex_rig
 from softtwin.skin.gltf import vertex_normals
 from softtwin.skin.mesh import signed_volume
-from softtwin.skin.profile_rig import profile_rig
+from softtwin.rigs import mesh_rig
 
 PROFILE = load_profile("flex-finger")
 ACT = PROFILE.actuator
@@ -131,8 +131,8 @@ def test_rigid_parts_move_rigidly(rig):
 
 
 def test_skin_stage_core_uses_the_finger_rig():
-    arc = CurvatureArmatureCore.from_profile(PROFILE)
-    skin = SkinStageCore(PROFILE, SkinConfig(5_000, 30.0))
+    arc = ArcCore.from_profile(PROFILE)
+    skin = SkinCore(PROFILE, SkinConfig(5_000, 30.0), mesh_rig(PROFILE, 5_000))
     assert skin.rig.name == "flex-finger-procedural" and skin.mesh_id.startswith("flex-finger-")
     msg = {"header": {"stamp": {"sec": 5, "nanosec": 0}, "frame_id": "camera"}, "status": 0,
            "curvature_per_mm": 0.02, "radius_mm": 50.0}
@@ -144,5 +144,5 @@ def test_skin_stage_core_uses_the_finger_rig():
 
 
 def test_profile_rig_dispatches_on_the_kind():
-    assert profile_rig(PROFILE, 1_000).name == "flex-finger-procedural"
-    assert profile_rig(load_profile("bellows-finger"), 1_000).name == "bellows-finger-procedural"
+    assert mesh_rig(PROFILE, 1_000).name == "flex-finger-procedural"
+    assert mesh_rig(load_profile("bellows-finger"), 1_000).name == "bellows-finger-procedural"

@@ -17,7 +17,7 @@ def builtin() -> dict:
 
 def test_flex_finger_loads():
     p = load_profile("flex-finger")
-    assert p.robot_id == "flex1" and p.is_constant_curvature and p.markers is None
+    assert p.robot_id == "flex1" and p.actuator.kind == "single-chamber" and p.markers is None
     assert isinstance(p.sensors, StationSensorSpec) and isinstance(p.actuator, ChamberSpec)
     assert p.sensors.channel_names == ["board_time", "pressure", "strain", "valve_duty", "reference"]
     assert list(p.sensors.units) == ["s", "bar", "V", "1", "bar"]
@@ -27,7 +27,7 @@ def test_flex_finger_loads():
     assert p.bone_names[0] == "base" and p.bone_names[-1] == "tip" and len(p.bones) == 12
     assert p.serial.baud == 115200 and p.sensor_rate_hz == 10.0
     assert p.model_path("state").name == "flex-finger-state.onnx"
-    assert not load_profile("bellows-finger").is_constant_curvature
+    assert load_profile("bellows-finger").actuator.kind == "bellows"
 
 
 def test_unknown_channel_named():

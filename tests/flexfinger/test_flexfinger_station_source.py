@@ -14,7 +14,7 @@ import pytest
 from softtwin import keys, msgs
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
-from softtwin.pipeline.station_source import StationSource, station_frame
+from softtwin.sources.station import StationSource, station_frame
 from softtwin.profiles import load_profile
 from softtwin.station.firmware import Fault
 

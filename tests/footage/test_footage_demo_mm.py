@@ -78,7 +78,7 @@ def test_replay_source_uses_the_recorded_camera_model(demo, tmp_path):
 
     from softtwin.camera.model import model_from_recording
     from softtwin.cli.pipeline import _setup
-    from softtwin.pipeline.runner import camera_model_of
+    from softtwin.rigs.config import camera_model_of
 
     model, rec, demo_summary = demo
     frames = {s["stage"]: s for s in demo_summary["stages"]}["footage"]["in"]

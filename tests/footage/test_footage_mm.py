@@ -7,7 +7,9 @@ from softtwin import keys
 from softtwin.camera.model import CameraModel
 from softtwin.footage.stage import FootageCore, MmConfig
 from softtwin.msgs import SchemaRegistry, header
-from softtwin.pipeline.runner import STAGES, PipelineConfig, camera_model_of, make_core
+from softtwin.pipeline.runner import make_core
+from softtwin.rigs.bellows import BELLOWS_STAGES
+from softtwin.rigs.config import PipelineConfig, camera_model_of
 from softtwin.profiles import load_profile
 from softtwin.sim.actuator import VirtualActuator
 from softtwin.sim.camera import CameraConfig, CameraRenderer, encode_jpeg
@@ -94,7 +96,7 @@ def test_frame_of_another_size_is_not_converted():
 
 
 def test_runner_wiring(tmp_path):
-    assert STAGES["footage"].output_streams == ("footage/markers", "footage/markers_mm")
+    assert BELLOWS_STAGES["footage"].output_streams == ("footage/markers", "footage/markers_mm")
     assert keys.stream("footage/markers_mm").recorded
     sim = make_core("footage", PROFILE, PipelineConfig(source="sim", stages=("footage",)))
     assert sim.camera_model is not None and sim.camera_model.origin == "sim"

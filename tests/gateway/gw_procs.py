@@ -21,7 +21,7 @@ from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import ARMATURE_POSE, SchemaRegistry, header
-from softtwin.pipeline.cores import armature_message
+from softtwin.shape.stage import armature_message
 from softtwin.profiles import load_profile
 
 PROFILE = load_profile("bellows-finger")

@@ -1,7 +1,7 @@
 """The rigs softtwin exports as .glb pass the Khronos glTF-Validator with no error and no warning.
 
 The .glb is the one `softtwin demo` and `softtwin reprocess` attach to recordings and `softtwin gateway
---websocket` serves (`rig_to_glb_bytes(profile_rig(profile))`), for both built-in profiles. The
+--websocket` serves (`rig_to_glb_bytes(mesh_rig(profile))`), for both built-in profiles. The
 validator is the npm package `gltf-validator` pinned in `tests/gltf/package.json` + lock, installed by
 `.ci/run` with `npm ci` into `tests/gltf/node_modules` and run with Debian's Node; it is looked up
 there, never on PATH.
@@ -18,7 +18,7 @@ import pytest
 
 from softtwin.profiles import load_profile
 from softtwin.skin.gltf import rig_to_glb_bytes
-from softtwin.skin.profile_rig import profile_rig
+from softtwin.rigs import mesh_rig
 
 HERE = Path(__file__).resolve().parent
 VALIDATOR = HERE / "node_modules" / "gltf-validator" / "package.json"
@@ -39,7 +39,7 @@ def _node() -> str:
                                                      ("flex-finger", None), ("flex-finger", 2000)])
 def test_exported_rig_passes_the_gltf_validator(tmp_path, profile_name, vertices):
     node = _node()
-    rig = profile_rig(load_profile(profile_name), vertices=vertices)
+    rig = mesh_rig(load_profile(profile_name), vertices=vertices)
     glb = tmp_path / f"{profile_name}-rig.glb"
     glb.write_bytes(rig_to_glb_bytes(rig))
 
@@ -57,7 +57,7 @@ def test_exported_rig_passes_the_gltf_validator(tmp_path, profile_name, vertices
 def test_validator_reports_errors_on_a_broken_glb(tmp_path):
     """The check can fail: a glb whose accessor points past its buffer is an error to the validator."""
     node = _node()
-    data = bytearray(rig_to_glb_bytes(profile_rig(load_profile("bellows-finger"), vertices=2000)))
+    data = bytearray(rig_to_glb_bytes(mesh_rig(load_profile("bellows-finger"), vertices=2000)))
     json_len = int.from_bytes(data[12:16], "little")
     doc = json.loads(data[20:20 + json_len])
     doc["accessors"][0]["count"] *= 1000

@@ -12,7 +12,7 @@ import pytest
 from softtwin.gateway.coords import to_parent_relative, unity_local_poses
 from softtwin.gateway.formats import armature_json
 from softtwin.profiles import load_profile
-from softtwin.shape import ShapeCore
+from softtwin.shape import ArmatureSolver
 from softtwin.skin.gltf import MM_TO_M, SOFTTWIN_TO_GLTF
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -28,7 +28,7 @@ class FingerPoses:
 
     def __init__(self) -> None:
         self.profile = load_profile(PROFILE)
-        self.core = ShapeCore(self.profile)
+        self.core = ArmatureSolver(self.profile)
         self.names = tuple(self.profile.bone_names)
         self.parents = tuple(self.profile.parent_indices)
 

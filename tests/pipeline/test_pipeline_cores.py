@@ -18,8 +18,10 @@ import zenoh
 from softtwin import keys, msgs
 from softtwin.bus.node import StageNode
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.pipeline.cores import ShapeStageCore, SkinConfig, SkinStageCore
-from softtwin.pipeline.runner import STAGES
+from softtwin.shape.stage import ShapeCore
+from softtwin.skin.stage import SkinConfig, SkinCore
+from softtwin.rigs import mesh_rig
+from softtwin.rigs.bellows import BELLOWS_STAGES
 from softtwin.profiles import load_profile
 
 REF_JSON = Path(__file__).resolve().parents[1] / "data" / "model" / "ffnn-16-10-12.json"
@@ -39,7 +41,7 @@ def reg():
 
 @pytest.fixture(scope="module")
 def skin(profile):
-    return SkinStageCore(profile, SkinConfig(vertices=2000, max_rate_hz=30.0))
+    return SkinCore(profile, SkinConfig(vertices=2000, max_rate_hz=30.0), mesh_rig(profile, 2000))
 
 
 def roundtrip(reg, type_name: str, message: dict) -> dict:
@@ -83,9 +85,9 @@ def check_encodes(reg, type_name: str, message: dict) -> dict:
 # --- shape ---------------------------------------------------------------------------------------
 
 def test_shape_on_straight_markers_gives_rest_bones_and_a_consistent_spline(profile, reg):
-    core = ShapeStageCore(profile)
+    core = ShapeCore(profile)
     out = core.step(roundtrip(reg, msgs.MARKER_SET, marker_msg(straight(profile), t_ns=T0 + 123)))
-    assert set(out) == set(STAGES["shape"].output_streams) == {"spline", "armature"}
+    assert set(out) == set(BELLOWS_STAGES["shape"].output_streams) == {"spline", "armature"}
     spline, arm = out["spline"], out["armature"]
     for m in (spline, arm):
         assert msgs.stamp_to_ns(m["header"]["stamp"]) == T0 + 123          # acquisition stamp propagated
@@ -125,7 +127,7 @@ def test_shape_on_straight_markers_gives_rest_bones_and_a_consistent_spline(prof
 
 @pytest.mark.parametrize("radius", [50.0, 120.0])
 def test_shape_on_a_constant_curvature_arc_gives_the_exact_bone_angles(profile, reg, radius):
-    core = ShapeStageCore(profile)
+    core = ShapeCore(profile)
     out = core.step(roundtrip(reg, msgs.MARKER_SET, marker_msg(arc(profile, radius))))
     arm = check_encodes(reg, msgs.ARMATURE_POSE, out["armature"])
     check_encodes(reg, msgs.SPLINE, out["spline"])
@@ -164,7 +166,7 @@ GARBAGE_MARKERS = {
 
 @pytest.mark.parametrize("case", list(GARBAGE_MARKERS))
 def test_shape_rejects_and_counts_garbage_and_keeps_going(profile, reg, case):
-    core = ShapeStageCore(profile)
+    core = ShapeCore(profile)
     bad = roundtrip(reg, msgs.MARKER_SET, GARBAGE_MARKERS[case](profile))
     assert core.step(bad) is None
     assert core.step(bad) is None
@@ -196,7 +198,7 @@ def rotated_armature(profile, t_ns: int, angle: float) -> dict:
 
 
 def test_skin_topology_message_and_rest_and_rigid_poses(profile, reg):
-    core = SkinStageCore(profile, SkinConfig(vertices=2000))
+    core = SkinCore(profile, SkinConfig(vertices=2000), mesh_rig(profile, 2000))
     topo = check_encodes(reg, msgs.MESH_TOPOLOGY, core.topology_message(msgs.header(T0, "base")))
     nv = topo["vertex_count"]
     assert nv >= 2000 * 0.9 and topo["mesh_id"] == core.mesh_id
@@ -220,7 +222,7 @@ def test_skin_topology_message_and_rest_and_rigid_poses(profile, reg):
 
 
 def test_skin_rate_limit_by_header_stamp_latest_pose_wins(profile):
-    core = SkinStageCore(profile, SkinConfig(vertices=2000, max_rate_hz=30.0))   # period 33.3 ms
+    core = SkinCore(profile, SkinConfig(vertices=2000, max_rate_hz=30.0), mesh_rig(profile, 2000))   # period 33.3 ms
     ms = 1_000_000
     emitted = []
     for t_ms in (0, 10, 20, 30, 34, 40, 50, 66, 67, 68, 102):
@@ -231,7 +233,7 @@ def test_skin_rate_limit_by_header_stamp_latest_pose_wins(profile):
     assert [t for t, _ in emitted] == [0, 34, 68, 102]
     assert core.skipped == 7 and core.rejected == 0
     # the mesh is that of the pose that passed (not of an earlier, held-back one)
-    ref = SkinStageCore(profile, SkinConfig(vertices=2000))
+    ref = SkinCore(profile, SkinConfig(vertices=2000), mesh_rig(profile, 2000))
     for t_ms, verts in emitted:
         want = ref.step(rotated_armature(profile, T0 + t_ms * ms, angle=t_ms * 1e-3))["positions_mm"]
         np.testing.assert_array_equal(verts, want)
@@ -262,7 +264,7 @@ GARBAGE_POSES = {
 
 @pytest.mark.parametrize("case", list(GARBAGE_POSES))
 def test_skin_rejects_and_counts_garbage_and_keeps_going(profile, reg, skin, case):
-    core = SkinStageCore(profile, SkinConfig(vertices=2000))
+    core = SkinCore(profile, SkinConfig(vertices=2000), mesh_rig(profile, 2000))
     bad = roundtrip(reg, msgs.ARMATURE_POSE, GARBAGE_POSES[case](profile))
     assert core.step(bad) is None and core.step(bad) is None
     assert core.rejected == 2
@@ -336,7 +338,7 @@ def test_node_counts_undecodable_payloads_keeps_going_and_publishes_diagnostics(
     from softtwin.model.ffnn_stage import FfnnCore
 
     a, b, _ = zenoh_pair
-    node = StageNode(a, STAGES["ffnn"], FfnnCore(profile, model_path=ref_model), ROBOT, reg)
+    node = StageNode(a, BELLOWS_STAGES["ffnn"], FfnnCore(profile, model_path=ref_model), ROBOT, reg)
     try:
         markers = Collector(b, keys.data_key(ROBOT, "markers"), reg, msgs.MARKER_SET)
         diag = Collector(b, keys.diag_key(ROBOT, "ffnn"), reg, msgs.STAGE_DIAGNOSTICS)
@@ -377,7 +379,7 @@ class FlakyCore:
     """The real shape core, except that it raises on a chosen stamp or returns an unencodable message."""
 
     def __init__(self, profile, raise_on: int, unencodable_on: int) -> None:
-        self.core = ShapeStageCore(profile)
+        self.core = ShapeCore(profile)
         self.raise_on, self.unencodable_on = raise_on, unencodable_on
 
     def step(self, message: dict):
@@ -392,7 +394,7 @@ class FlakyCore:
 
 def test_node_counts_a_raising_core_as_step_error_and_keeps_going(zenoh_pair, profile, reg):
     a, b, _ = zenoh_pair
-    node = StageNode(a, STAGES["shape"], FlakyCore(profile, raise_on=T0 + 2, unencodable_on=T0 + 3), ROBOT, reg,
+    node = StageNode(a, BELLOWS_STAGES["shape"], FlakyCore(profile, raise_on=T0 + 2, unencodable_on=T0 + 3), ROBOT, reg,
                      diag_period_s=0.2)
     try:
         arm = Collector(b, keys.data_key(ROBOT, "armature"), reg, msgs.ARMATURE_POSE)
@@ -419,7 +421,7 @@ class SlowCore:
     """The real shape core behind a slow step, so a sample is in flight when the node closes."""
 
     def __init__(self, profile, delay_s: float) -> None:
-        self.core = ShapeStageCore(profile)
+        self.core = ShapeCore(profile)
         self.delay_s = delay_s
         self.entered = threading.Event()
 
@@ -432,7 +434,7 @@ class SlowCore:
 def test_node_close_while_a_sample_is_in_flight_waits_for_it_and_does_not_raise(zenoh_pair, profile, reg):
     a, b, _ = zenoh_pair
     core = SlowCore(profile, delay_s=0.4)
-    node = StageNode(a, STAGES["shape"], core, ROBOT, reg)
+    node = StageNode(a, BELLOWS_STAGES["shape"], core, ROBOT, reg)
     arm = Collector(b, keys.data_key(ROBOT, "armature"), reg, msgs.ARMATURE_POSE)
     pub = StreamPublisher(b, keys.data_key(ROBOT, "markers"), msgs.MARKER_SET, reg)
     assert wait_until(lambda: pub.matched)

@@ -9,7 +9,7 @@ import time
 import numpy as np
 from softtwin import keys
 from softtwin.msgs import header_ns
-from softtwin.pipeline.sources import SimSource, sensor_frame, truth_messages
+from softtwin.sources.live import SimSource, sensor_frame, truth_messages
 from softtwin.profiles.profile import load_profile
 
 STREAMS = {"sensors/raw": "values", "truth/markers": "positions", "truth/armature": "orientations_xyzw"}

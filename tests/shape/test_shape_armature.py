@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from softtwin.profiles import load_profile
-from softtwin.shape import PoseLayout, ShapeConfig, ShapeConfigError, ShapeCore, pose_matrices
+from softtwin.shape import PoseLayout, ShapeConfig, ShapeConfigError, ArmatureSolver, pose_matrices
 from softtwin.shape.armature import (free_from_quaternions, matrix_quaternions, quaternion_matrices,
                                      quaternion_x_axis, quaternions_from_free)
 
@@ -16,7 +16,7 @@ def profile():
 
 @pytest.fixture(scope="module")
 def core(profile):
-    return ShapeCore(profile)
+    return ArmatureSolver(profile)
 
 
 def marker_s(profile):
@@ -137,7 +137,7 @@ def test_3d_markers_in_the_bending_plane_match_2d(core, profile):
 
 
 def test_3d_profile_free_vector_and_tilted_bending_plane(profile):
-    core3 = ShapeCore(profile, planar=False)
+    core3 = ArmatureSolver(profile, planar=False)
     assert core3.layout.free_names[:2] == ("bellow_1.ry_rad", "bellow_1.rz_rad")
     assert len(core3.layout.free_names) == 12
     # the arc in a plane tilted by 30 degrees about x: the tangents leave the xy plane
@@ -153,7 +153,7 @@ def test_3d_profile_free_vector_and_tilted_bending_plane(profile):
     # planar markers in a 3D profile: ry = 0, rz = theta
     r2 = core3.solve(m2)
     np.testing.assert_allclose(r2.free[0::2], 0.0, atol=1e-12)
-    np.testing.assert_allclose(r2.free[1::2], ShapeCore(profile).solve(m2).free, atol=1e-12)
+    np.testing.assert_allclose(r2.free[1::2], ArmatureSolver(profile).solve(m2).free, atol=1e-12)
 
 
 def test_quaternion_helpers_round_trip():
@@ -201,7 +201,7 @@ def test_bones_beyond_a_short_spline_continue_straight(core, profile):
 def test_minimal_config_two_markers_one_sampled_bone():
     cfg = ShapeConfig(bone_names=("root", "seg", "end"), parents=(-1, 0, 1), bone_rest_s_mm=(0.0, 10.0, 30.0),
                       bone_rigid=(True, False, True), marker_rest_s_mm=(10.0, 30.0), sample_count=0)
-    core = ShapeCore(config=cfg)
+    core = ArmatureSolver(config=cfg)
     th = 0.3
     r = core.solve(np.array([[10.0, 0.0], [10.0 + 20 * np.cos(th), 20 * np.sin(th)]]))
     np.testing.assert_allclose(r.free, [th, th], atol=1e-12)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from softtwin.pipeline.sources import sensor_frame, truth_messages
+from softtwin.sources.live import sensor_frame, truth_messages
 from softtwin.profiles.profile import load_profile
 from softtwin.sim.actuator import VirtualActuator
 

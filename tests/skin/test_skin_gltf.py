@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from softtwin.profiles import load_profile
-from softtwin.shape import ShapeCore, pose_matrices
+from softtwin.shape import ArmatureSolver, pose_matrices
 from softtwin.skin import GltfError, LinearBlendSkinning, bellows_rig, export_glb, import_glb
 from softtwin.skin.gltf import rig_from_glb_bytes, rig_to_glb_bytes
 
@@ -46,7 +46,7 @@ def make_glb(doc, blob=b""):
 
 
 def random_pose(profile, seed):
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     rng = np.random.default_rng(seed)
     pos, quat = core.pose_from_free(np.cumsum(rng.uniform(-0.1, 0.45, 6)))
     pos = pos + rng.normal(0, 1.0, pos.shape)

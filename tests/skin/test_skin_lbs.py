@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from softtwin.profiles import load_profile
-from softtwin.shape import ShapeCore, pose_matrices
+from softtwin.shape import ArmatureSolver, pose_matrices
 from softtwin.skin import LinearBlendSkinning, Rig, RigError, bellows_rig, normalize_influences
 
 
@@ -62,7 +62,7 @@ def rig(profile):
 
 def test_rest_pose_reproduces_the_rest_mesh(rig, profile):
     lbs = LinearBlendSkinning(rig)
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     rest = core.solve(np.c_[np.array(profile.markers.rest_s_mm), np.zeros(6)])
     out = lbs.deform_pose(rest.bone_positions_mm, rest.bone_quaternions_xyzw)
     np.testing.assert_allclose(out, rig.rest_positions_mm, atol=1e-4)
@@ -70,7 +70,7 @@ def test_rest_pose_reproduces_the_rest_mesh(rig, profile):
 
 
 def test_dense_product_matches_the_per_influence_loop(rig, profile):
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     rng = np.random.default_rng(0)
     pos, quat = core.pose_from_free(np.cumsum(rng.uniform(0, 0.45, 6)))
     pose = pose_matrices(pos, quat)
@@ -83,7 +83,7 @@ def test_dense_product_matches_the_per_influence_loop(rig, profile):
 
 
 def test_rigid_parts_move_rigidly(rig, profile):
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     pos, quat = core.pose_from_free(np.linspace(0.2, 1.2, 6))
     pose = pose_matrices(pos, quat)
     out = LinearBlendSkinning(rig).deform(pose)
@@ -117,7 +117,7 @@ def test_rig_validation():
 
 @pytest.mark.parametrize("method", ["dense", "blocks"])
 def test_methods_agree_with_the_reference(rig, profile, method):
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     pos, quat = core.pose_from_free(np.linspace(0.3, 2.0, 6))
     pose = pose_matrices(pos, quat)
     lbs = LinearBlendSkinning(rig, method=method, min_run=256)

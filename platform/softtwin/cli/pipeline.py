@@ -23,8 +23,10 @@ from softtwin.cli.bus_args import (
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import ALL_STAGE_NAMES, Pipeline, PipelineConfig, default_stages
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages
+from softtwin.rigs import ALL_STAGE_NAMES
 from softtwin.profiles import ProfileError, load_profile
+from softtwin.rigs import rig_for
 
 
 def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: bool = False) -> None:
@@ -83,12 +85,8 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _model_of(args, profile) -> Path | None:
-    """--model, else the profile's model; a single-chamber robot's state model only if it exists
-    (without one its armature follows the camera)."""
-    if args.model is not None or not profile.is_constant_curvature:
-        return args.model or profile.model_path("ffnn")
-    path = profile.model_path("state")
-    return path if path is not None and path.is_file() else None
+    """--model, else the model the robot's rig runs by default."""
+    return args.model if args.model is not None else rig_for(profile).default_model(profile)
 
 
 def _robots(args, profile) -> list[str]:
@@ -117,7 +115,7 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
     if "footage" in config.stages or "curvature" in config.stages:
-        from softtwin.pipeline.runner import camera_model_of
+        from softtwin.rigs.config import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
         if config.camera_model is None and str(getattr(args, "source", "")).startswith("replay:"):
             config = _recorded_camera_model(config, Path(args.source[len("replay:"):]))
@@ -261,7 +259,7 @@ def run_demo(args: argparse.Namespace) -> int:
         bus = bus_config_from_args(args)
     except (ProfileError, InvalidRobotIdError, BusConfigError, ValueError) as exc:
         return fail(str(exc))
-    if profile.is_constant_curvature:
+    if not rig_for(profile).has_demo:
         return fail(f"softtwin demo runs the bellows finger's virtual actuator and network; for {profile.name} use "
                     f"`softtwin session --profile {profile.name}` or `softtwin run --profile {profile.name}`")
     meta = {**software_versions(), **host_metadata(), "command": " ".join(sys.argv)}

@@ -66,7 +66,7 @@ def recording_model(tracks: RecordingTracks, model: Path | None, folder: Path) -
 def shuffled_control(tracks: RecordingTracks, profile: RobotProfile, model: Path | None = None,
                      seed: int = 0) -> Control:
     from softtwin.model.ffnn_stage import FfnnConfig, FfnnCore
-    from softtwin.pipeline.cores import ShapeStageCore
+    from softtwin.shape.stage import ShapeCore
 
     if tracks.sensors is None or not tracks.sensors.messages:
         raise CompareError("no sensors/raw stream in the recording: the shuffled control needs the raw counts")
@@ -77,7 +77,7 @@ def shuffled_control(tracks: RecordingTracks, profile: RobotProfile, model: Path
             ffnn = FfnnCore(profile, config=config)
         except Exception as exc:
             raise CompareError(f"cannot load model {name}: {type(exc).__name__}: {exc}") from None
-        shape = ShapeStageCore(profile)
+        shape = ShapeCore(profile)
         perm = derangement(len(ffnn.model_channels), seed)
         stamps, ids, pts, s_stamps, s_pts = [], [], [], [], []
         for msg in tracks.sensors.messages:

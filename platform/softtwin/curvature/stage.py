@@ -45,7 +45,7 @@ def curvature_message(header: dict, result: RadiusResult, source: str = SOURCE) 
             "centre_px": np.asarray(result.centre_px if ok and result.centre_px is not None else (), dtype=np.float64)}
 
 
-class RadiusCore:
+class CurvatureCore:
     """Camera frames -> radius of curvature, for one calibrated camera.
 
     `camera_model` defaults to the flex finger's virtual camera (`FlexCamera().camera_model`)."""

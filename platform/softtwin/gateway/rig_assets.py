@@ -43,9 +43,9 @@ class RigAssets:
 def rig_assets(profile, vertices: int | None = None) -> RigAssets:
     """The assets of a profile's procedural rig (bind pose = rest pose of the armature)."""
     from softtwin.skin.gltf import rig_to_glb_bytes
-    from softtwin.skin.profile_rig import profile_rig
+    from softtwin.rigs import mesh_rig
 
-    rig = profile_rig(profile, vertices=vertices)
+    rig = mesh_rig(profile, vertices=vertices)
     bind = rig.bind_matrices
     p, q = unity_local_poses(bind[:, :3, 3], matrix_quaternions(bind[:, :3, :3]), rig.parents,
                              relative_to_parent=False)

@@ -17,10 +17,10 @@ def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], n
     Predicted bones come from the shape stage on the predicted markers; true
     bones from the virtual actuator's kinematics at the bones' rest arc lengths.
     """
-    from softtwin.shape import ShapeCore
+    from softtwin.shape import ArmatureSolver
     from softtwin.sim.kinematics import Kinematics
 
-    shape = ShapeCore(profile)
+    shape = ArmatureSolver(profile)
     kin = Kinematics(profile)
     rest_s = np.array([b.rest_s_mm for b in profile.bones])
     dims = profile.markers.dims

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from softtwin import keys
 from softtwin.bus.security import ANY_ROBOT, Policy, Role, role_identities, stage_role, stream_pattern
-from softtwin.pipeline.runner import STAGES
+from softtwin.rigs.bellows import BELLOWS_STAGES
 
 
 def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
@@ -23,7 +23,7 @@ def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
         Role("gateway", subscribe=(stream_pattern("armature", robot), stream_pattern("diag/gateway", robot)),
              publish=(stream_pattern("diag/gateway", robot),), **role_identities("gateway", mtls)),
     ]
-    for name, spec in STAGES.items():
+    for name, spec in BELLOWS_STAGES.items():
         latched = ("mesh/topology",) if name == "skin" else ()
         roles.append(stage_role(name, (spec.input_stream,), spec.output_streams, latched, robot, mtls))
     return Policy(tuple(roles))

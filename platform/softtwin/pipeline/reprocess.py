@@ -270,7 +270,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
     line). `progress` shows a tqdm bar over the messages on stderr.
     """
     from softtwin.msgs import SchemaRegistry
-    from softtwin.pipeline.runner import STAGES
+    from softtwin.rigs.bellows import BELLOWS_STAGES
 
     t_start = time.perf_counter()
     if isinstance(sources, (str, Path)):
@@ -311,7 +311,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                                  f"reprocess the original recording instead")
         source_files, source_session = _source_metadata(timeline)
         prof = _resolve_profile(profile, source_session)
-        input_stream = STAGES[stages[0]].input_stream
+        input_stream = BELLOWS_STAGES[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
         cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz)
@@ -320,7 +320,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         registry = SchemaRegistry.default()
         input_key = keys.data_key(robot, input_stream)
         input_type = keys.stream(input_stream).type_name
-        out_streams = [s for name in stages for s in STAGES[name].output_streams]
+        out_streams = [s for name in stages for s in BELLOWS_STAGES[name].output_streams]
         out_keys = {s: keys.reprocessed_key(robot, s) for s in out_streams}
         out_types = {s: keys.stream(s).type_name for s in out_streams}
         if "skin" in stages:
@@ -371,8 +371,8 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         report.tallies = tallies
         written_new: Counter[str] = Counter()
         seqs: Counter[str] = Counter()
-        chain = [(name, cores[name], STAGES[name]) for name in stages]
-        next_input = {name: (STAGES[stages[i + 1]].input_stream if i + 1 < len(stages) else None)
+        chain = [(name, cores[name], BELLOWS_STAGES[name]) for name in stages]
+        next_input = {name: (BELLOWS_STAGES[stages[i + 1]].input_stream if i + 1 < len(stages) else None)
                       for i, name in enumerate(stages)}
         topology_written = False
 

@@ -139,6 +139,7 @@ class ActuatorSpec:
     height_mm: float
     max_pressure_kpa: float
     max_bend_rad_per_bellow: float
+    kind: str = "bellows"
 
     def __post_init__(self) -> None:
         _require(self.bellows >= 1, "actuator.bellows must be >= 1")
@@ -242,7 +243,7 @@ class RobotProfile:
             _require(b.parent < i and (b.parent >= 0 or i == 0),
                      f"bone {b.name}: parent must be an earlier bone (the first bone is the root, parent -1)")
             _require(0 <= b.rest_s_mm <= self.actuator.length_mm, f"bone {b.name}: rest_s_mm outside the actuator")
-        if self.is_constant_curvature:
+        if isinstance(self.actuator, ChamberSpec):
             _check_chamber_bones(self.bones, self.actuator)
         else:
             _require(isinstance(self.sensors, SensorSpec), "a bellows actuator needs colour sensors (sensors.count)")
@@ -250,14 +251,9 @@ class RobotProfile:
         if self.markers is not None:
             _require(self.markers.rest_s_mm[-1] <= self.actuator.length_mm + 1e-9, "markers beyond the actuator's tip")
 
-    @property
-    def is_constant_curvature(self) -> bool:
-        """A single-chamber robot: one arc, no markers (see the module docstring)."""
-        return isinstance(self.actuator, ChamberSpec)
-
     def require_bellows(self, what: str) -> "RobotProfile":
         """This profile if it is a bellows robot, else a ProfileError saying `what` needs one."""
-        _require(not self.is_constant_curvature,
+        _require(isinstance(self.actuator, ActuatorSpec),
                  f"{what} needs a bellows profile (colour sensors, markers, e.g. bellows-finger); "
                  f"{self.name} is a single-chamber robot")
         return self

@@ -1,6 +1,6 @@
 """The shape stage: an arc-length spline through the markers and the bones placed on it.
 
-``ShapeCore(profile).solve(markers_mm)`` is the stage's pure core; see ``armature`` for the frame,
+``ArmatureSolver(profile).solve(markers_mm)`` is the array-level algorithm, ``stage.ArmatureSolver`` the stage's core; see ``armature`` for the frame,
 quaternion and packing conventions and ``spline`` for the fit.
 """
 
@@ -9,11 +9,11 @@ from softtwin.shape.armature import (
     PoseLayout,
     ShapeConfig,
     ShapeConfigError,
-    ShapeCore,
+    ArmatureSolver,
     ShapeResult,
     pose_matrices,
 )
 from softtwin.shape.spline import ArcLengthSpline, SplineError, fit_spline
 
-__all__ = ["POSE_FIELDS", "ArcLengthSpline", "PoseLayout", "ShapeConfig", "ShapeConfigError", "ShapeCore",
+__all__ = ["POSE_FIELDS", "ArcLengthSpline", "PoseLayout", "ShapeConfig", "ShapeConfigError", "ArmatureSolver",
            "ShapeResult", "SplineError", "fit_spline", "pose_matrices"]

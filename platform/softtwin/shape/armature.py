@@ -53,7 +53,7 @@ the rigid tip, whose orientation follows the last tangent and so changes too), i
 ``PoseLayout.free_indices`` gives their indices in the packed vector; they duplicate information
 in the quaternions (``theta = 2 atan2(qz, qw)``), which is what the end-to-end network learns.
 
-``ShapeCore.pose_from_free`` is the inverse used after the end-to-end network: forward kinematics
+``ArmatureSolver.pose_from_free`` is the inverse used after the end-to-end network: forward kinematics
 of the chain from marker 0's rest position with each pair of consecutive bones joined by a
 constant-curvature arc of their rest arc-length distance (chord ``du * sinc(dtheta / 2)`` along the
 mean direction). It is exact for a piecewise constant-curvature actuator and within ~0.1 mm of the
@@ -355,15 +355,15 @@ def matrix_quaternions(rotations) -> np.ndarray:
     return out
 
 
-class ShapeCore:
-    """The shape stage's pure core: markers -> spline samples, bone poses, packed and free vectors.
+class ArmatureSolver:
+    """The array-level shape algorithm: markers -> spline samples, bone poses, packed and free vectors.
 
-    ``ShapeCore(profile)`` or ``ShapeCore(config=ShapeConfig(...))``."""
+    ``ArmatureSolver(profile)`` or ``ArmatureSolver(config=ShapeConfig(...))``."""
 
     def __init__(self, profile=None, *, config: ShapeConfig | None = None, **overrides) -> None:
         if config is None:
             if profile is None:
-                raise TypeError("ShapeCore needs a profile or a config")
+                raise TypeError("ArmatureSolver needs a profile or a config")
             config = ShapeConfig.from_profile(profile, **overrides)
         elif overrides:
             config = replace(config, **overrides)

@@ -18,7 +18,7 @@ point at arc length ``u`` along the chamber lies at
 At ``k = 0`` every bone is at ``(rest_s_mm, 0, 0)`` with identity orientation: the bind pose of the
 procedural rig (``softtwin.skin.flex_mesh``).
 
-``CurvatureArmatureCore.step`` is the stage core (`radius` or `camera/radius` Curvature ->
+``ArcCore.step`` is the stage core (`radius` or `camera/radius` Curvature ->
 `armature` ArmaturePose). STRAIGHT gives the straight pose; NO_FIT and DEGENERATE give no output
 (the last pose stays on the bus) and are counted, as are malformed messages.
 """
@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.profiles.profile import ChamberSpec
 from softtwin.shape.armature import POSE_FIELDS
 from softtwin.errors import SofttwinError
 
@@ -69,7 +70,7 @@ class ArcConfig:
 
     @classmethod
     def from_profile(cls, profile) -> "ArcConfig":
-        if not getattr(profile, "is_constant_curvature", False):
+        if not isinstance(profile.actuator, ChamberSpec):
             raise ConstantCurvatureError(f"profile {profile.name} is not a single-chamber (constant-curvature) robot")
         act = profile.actuator
         return cls(bone_names=tuple(profile.bone_names), parents=tuple(profile.parent_indices),
@@ -154,7 +155,7 @@ def curvature_of(message: dict) -> float | None:
     return k
 
 
-class CurvatureArmatureCore:
+class ArcCore:
     """Curvature -> ArmaturePose, the stage core; every output keeps the input's stamp."""
 
     outputs = ("armature",)
@@ -169,7 +170,7 @@ class CurvatureArmatureCore:
         self.outcome_counts = {"ok": 0, "straight": 0, "no_fit": 0, "degenerate": 0, "rejected": 0}
 
     @classmethod
-    def from_profile(cls, profile) -> "CurvatureArmatureCore":
+    def from_profile(cls, profile) -> "ArcCore":
         return cls(ArcConfig.from_profile(profile))
 
     def step(self, message: dict) -> dict | None:

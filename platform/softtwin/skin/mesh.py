@@ -166,7 +166,7 @@ def ramp_weights(x_mm, bones, ramp_mm: float, max_influences: int = 4):
 def bellows_rig(profile, vertices: int | None = None, ramp_mm: float | None = None,
                 max_influences: int = 4) -> Rig:
     """The procedural rig of a bellows profile: mesh, ramp weights and the bones' bind pose (each
-    bone at ``(rest_s_mm, 0, 0)`` with identity orientation, as ``ShapeCore`` puts them at rest).
+    bone at ``(rest_s_mm, 0, 0)`` with identity orientation, as ``ArmatureSolver`` puts them at rest).
 
     ``vertices`` defaults to ``profile.mesh.vertices``; ``ramp_mm`` to 40 % of the bellow pitch."""
     act = profile.actuator

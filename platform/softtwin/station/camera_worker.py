@@ -3,7 +3,7 @@
 Rendering a 1280x720 frame, its JPEG and the radius fit take 20-40 ms on an idle core here and
 over 100 ms on a loaded one: in the loop's thread they would delay the next sample request, and in
 another thread of the same process they hold the GIL when the request is due. So a ``spawn`` child
-(:class:`CameraWorker`) owns the virtual camera (``FlexCamera``) and the ``RadiusCore``: the loop
+(:class:`CameraWorker`) owns the virtual camera (``FlexCamera``) and the ``CurvatureCore``: the loop
 submits ``(stamp, true curvature)`` for the virtual camera or ``(stamp, JPEG)`` for a real one, and
 collects ``(stamp, JPEG, Curvature message)`` in submission order, every result carrying the stamp
 of the sample it belongs to. At most ``max_pending`` jobs wait; a job beyond that is dropped and
@@ -46,9 +46,9 @@ def _child_main(conn, spec: WorkerSpec) -> None:
 
             model = CameraModel.from_json(spec.camera_model_json)
         if spec.radius and model is not None:
-            from softtwin.curvature.stage import RadiusCore
+            from softtwin.curvature.stage import CurvatureCore
 
-            core = RadiusCore(camera_model=model)
+            core = CurvatureCore(camera_model=model)
         if camera is not None:  # warm up: the first render and fit load code and caches
             jpeg = encode_jpeg(camera.render(0.01, spec.length_mm), spec.quality)
             if core is not None:

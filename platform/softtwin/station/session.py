@@ -10,7 +10,7 @@ is not made up, the grid stays). At each tick, in this order:
    taken without waiting: normally at once, else a tick later) goes out as ``truth/radius``; the camera frame for that stamp is handed to the camera worker
    process (:mod:`softtwin.station.camera_worker`: the virtual camera renders that true state, or a
    real camera's latest frame is taken), which returns the JPEG and its radius
-   (``softtwin.curvature.stage.RadiusCore``), published as ``camera/image`` and ``camera/radius``
+   (``softtwin.curvature.stage.CurvatureCore``), published as ``camera/image`` and ``camera/radius``
    with the sample's stamp a tick or two later;
 4. then, when the sequence moved on, the new reference is sent (after the sample, so the exchange
    never delays a stamp; the board reports the reference it uses in the next sample).

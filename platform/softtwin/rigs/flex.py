@@ -1,6 +1,6 @@
-"""The stages of a single-chamber (constant-curvature) robot such as `flex-finger`.
+"""The single-chamber (constant-curvature) finger with a flex sensor (`flex-finger`): its stages and source.
 
-    camera/image --[curvature: RadiusCore]--> camera/radius --+
+    camera/image --[curvature: CurvatureCore]--> camera/radius --+
     sensors/raw  --[state: LSTM, ONNX]-----> radius ----------+--[arc]--> armature --[skin]--> mesh
 
 `arc` (the constant-curvature armature, ``softtwin.shape.constant_curvature``) reads the learned
@@ -11,7 +11,12 @@ with the finger's procedural rig.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from softtwin.bus.node import StageSpec
+from softtwin.profiles import RobotProfile
+from softtwin.rigs.config import PipelineConfig, camera_model_of
+from softtwin.skin.rig import Rig as MeshRig
 
 FLEX_STAGE_NAMES = ("curvature", "state", "arc", "skin")
 CURVATURE_INPUTS = ("radius", "camera/radius")
@@ -43,18 +48,18 @@ def _camera_model(config):
     default, the flex finger's virtual camera."""
     if config.camera_model is None or config.camera_model == "sim":
         return None
-    from softtwin.pipeline.runner import camera_model_of
     return camera_model_of(config)
 
 
 def make_flex_core(name: str, profile, config):
     """The pure core of one flex stage, configured from the profile."""
     if name == "arc":
-        from softtwin.shape.constant_curvature import CurvatureArmatureCore
-        return CurvatureArmatureCore.from_profile(profile)
+        from softtwin.shape.constant_curvature import ArcCore
+        return ArcCore.from_profile(profile)
     if name == "skin":
-        from softtwin.pipeline.cores import SkinConfig, SkinStageCore
-        return SkinStageCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz))
+        from softtwin.skin.stage import SkinConfig, SkinCore
+        return SkinCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz),
+                        flex_mesh_rig(profile, config.mesh_vertices))
     if name == "state":
         if config.model_path is None:
             raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
@@ -62,8 +67,8 @@ def make_flex_core(name: str, profile, config):
         from softtwin.statemodel.stage import StateConfig, StateCore
         return StateCore(StateConfig(model_path=config.model_path))
     if name == "curvature":
-        from softtwin.curvature.stage import RadiusCore
-        return RadiusCore(camera_model=_camera_model(config))
+        from softtwin.curvature.stage import CurvatureCore
+        return CurvatureCore(camera_model=_camera_model(config))
     raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
 
 
@@ -74,7 +79,7 @@ def make_flex_source(session, profile, robot: str, registry, config):
     replays."""
     if config.source == "none" or config.source.startswith("replay:"):
         return None
-    from softtwin.pipeline.station_source import StationSource
+    from softtwin.sources.station import StationSource
 
     if config.source == "sim":
         return StationSource(session, profile, robot, registry, port=None, rate_hz=config.rate_hz,
@@ -84,3 +89,35 @@ def make_flex_source(session, profile, robot: str, registry, config):
                              rate_hz=config.rate_hz, camera=False, seed=config.seed)
     raise ValueError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
                      f"replay:FILE or none, got {config.source!r}")
+
+
+def flex_mesh_rig(profile: RobotProfile, vertices: int | None = None) -> MeshRig:
+    from softtwin.skin.flex_mesh import flex_rig
+    return flex_rig(profile, vertices)
+
+
+class FlexRig:
+    kind = "single-chamber"
+    stage_names = FLEX_STAGE_NAMES
+    has_demo = False
+
+    def default_model(self, profile: RobotProfile) -> Path | None:
+        """The state model only if it exists: without one the armature follows the camera."""
+        path = profile.model_path("state")
+        return path if path is not None and path.is_file() else None
+
+    def stage_specs(self, config: PipelineConfig) -> dict[str, StageSpec]:
+        return flex_stage_specs(config)
+
+    def default_stages(self, config: PipelineConfig) -> tuple[str, ...]:
+        return default_flex_stages(config)
+
+    def make_core(self, name: str, profile: RobotProfile, config: PipelineConfig):
+        return make_flex_core(name, profile, config)
+
+    def make_source(self, session, profile: RobotProfile, robot: str, registry, config: PipelineConfig,
+                    on_sim_sample=None):
+        return make_flex_source(session, profile, robot, registry, config)
+
+    def mesh_rig(self, profile: RobotProfile, vertices: int | None = None) -> MeshRig:
+        return flex_mesh_rig(profile, vertices)

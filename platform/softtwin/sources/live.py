@@ -18,7 +18,7 @@ from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
-from softtwin.pipeline.cores import armature_message
+from softtwin.shape.stage import armature_message
 from softtwin.profiles import RobotProfile
 
 log = logging.getLogger(__name__)

@@ -27,7 +27,7 @@ from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
-from softtwin.pipeline.sources import _Paced
+from softtwin.sources.live import _Paced
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,63 @@
+"""What to run for one robot (`PipelineConfig`), the typed form of `softtwin run`'s flags.
+
+Below the runner and the rig plug-ins, which both read it; `camera_model_of` resolves its camera
+model the same way for every rig.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """What to run for one robot."""
+
+    source: str = "sim"
+    model_path: Path | None = None
+    mesh_vertices: int = 100_000
+    mesh_rate_hz: float = 30.0
+    camera_fps: float = 30.0
+    seed: int = 0
+    rate_hz: float | None = None
+    stages: tuple[str, ...] = ("ffnn", "shape", "skin")
+    camera_model: object = None
+    """For the footage stage: "sim" (the virtual camera), a camera model JSON file, a CameraModel
+    (e.g. the one recorded with a replayed session), or None: the
+    virtual camera's model with the sim source (and no --camera), else markers in pixels only."""
+    camera: str | None = None
+    """A real camera instead of the virtual one: "device:N" or "video:FILE" (see CameraSource)."""
+    curvature_input: str | None = None
+    """Single-chamber robots: the stream the `arc` stage reads, "radius" (the state model's) or
+    "camera/radius"; None: "radius" when a model is given, else "camera/radius"."""
+
+    def __post_init__(self) -> None:
+        if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
+            raise ValueError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
+        from softtwin.rigs import ALL_STAGE_NAMES
+        from softtwin.rigs.flex import CURVATURE_INPUTS
+
+        unknown = set(self.stages) - set(ALL_STAGE_NAMES)
+        if unknown:
+            raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(ALL_STAGE_NAMES)}")
+        if self.curvature_input not in (None, *CURVATURE_INPUTS):
+            raise ValueError(f"the arc stage reads {' or '.join(CURVATURE_INPUTS)}, got {self.curvature_input!r}")
+        if self.rate_hz is not None and self.rate_hz <= 0:
+            raise ValueError("rate must be positive")
+        if self.camera is not None and not self.camera.startswith(("device:", "video:")):
+            raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
+
+
+def camera_model_of(config: PipelineConfig):
+    """The camera model the footage stage maps pixels to mm with (None: pixels only)."""
+    from softtwin.camera.model import CameraModel
+
+    if isinstance(config.camera_model, CameraModel):
+        return config.camera_model
+    if config.camera_model == "sim" or (config.camera_model is None and config.source == "sim"
+                                        and config.camera is None):
+        return CameraModel.for_sim()
+    if config.camera_model is None:
+        return None
+    return CameraModel.load(config.camera_model)
