@@ -20,11 +20,12 @@ the next request, so the rest of a broken answer can never be read as the start 
 
 When the device disappears (SerialException, OSError or termios.error: unplugged USB, closed
 pty) the port is closed and reopened by URL with exponential backoff
-(``reconnect_min_s`` doubling up to ``reconnect_max_s``); meanwhile each call waits at most
-``timeout_s`` and returns a DEVICE_GONE error, so the loop neither spins nor stops. Frames resume
-by themselves when the device returns; the outage is counted (``disconnects``, ``reconnects``,
-``gap_s``, ``last_gap_s``). Note that an Arduino resets when its port is opened and may need a
-second or two before it answers; those requests count as timeouts.
+(:class:`~softtwin.serialio.client.ReconnectingPort`, shared with the pressure station); meanwhile
+each call waits at most ``timeout_s`` and returns a DEVICE_GONE error, so the loop neither spins
+nor stops. Frames resume by themselves when the device returns; the outage is counted
+(``disconnects``, ``reconnects``, ``gap_s``, ``last_gap_s``). Note that an Arduino resets when its
+port is opened and may need a second or two before it answers; those requests count as timeouts.
+:meth:`SensorBoard.close` from another thread lets the frame in flight finish, then closes the port.
 
 The URL goes to ``serial.serial_for_url``: a device path, a pty path, or ``loop://`` and the
 other pyserial URL handlers.
@@ -33,21 +34,13 @@ other pyserial URL handlers.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass
 from typing import Any, Callable
 
-import serial
-
 from softtwin.acquisition.board_protocol import BoardProtocol, Frame, FrameError, Reason, parse_response
-
-try:  # tcflush on a hung-up pty raises termios.error, which is not an OSError
-    import termios
-    _DEVICE_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, termios.error)
-except ImportError:  # pragma: no cover - Windows
-    _DEVICE_ERRORS = (serial.SerialException, OSError)
+from softtwin.serialio.client import DEVICE_ERRORS, LinkCounters, ReconnectingPort
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +48,7 @@ _BUFFER_FRAMES = 16  # a reply longer than this many maximal frames is cut and r
 
 
 @dataclass
-class BoardCounters:
+class BoardCounters(LinkCounters):
     """What a SensorBoard has seen; plain ints and floats, for the diagnostics key.
 
     ``requests`` counts request bytes written; ``frames`` good frames; ``dropped`` every call that
@@ -74,12 +67,6 @@ class BoardCounters:
     timeout: int = 0
     boot_message: int = 0
     device_gone: int = 0
-    connects: int = 0          # successful opens, the first one included
-    disconnects: int = 0       # the device went away while open
-    reconnects: int = 0        # successful opens after a disconnect
-    open_failures: int = 0
-    gap_s: float = 0.0         # total time between a disconnect and the next successful open
-    last_gap_s: float = 0.0
     last_read_s: float = 0.0   # request to last byte of the latest good frame
     last_error: str = ""
 
@@ -120,7 +107,7 @@ class _DropLog:
         self._window_start = now
 
 
-class SensorBoard:
+class SensorBoard(ReconnectingPort):
     """A 2018-protocol sensor board on a serial URL; see the module docstring.
 
     ``protocol`` defaults to the 2018 board (use :meth:`from_profile`); ``reconnect_min_s`` /
@@ -135,27 +122,15 @@ class SensorBoard:
     def __init__(self, url: str, protocol: BoardProtocol | None = None, *, reconnect_min_s: float = 0.05,
                  reconnect_max_s: float = 2.0, log_interval_s: float = 10.0, quiet_s: float | None = None,
                  opener: Callable[..., Any] | None = None, exclusive: bool = False) -> None:
-        self.url = url
-        self.protocol = protocol or BoardProtocol()
-        self.counters = BoardCounters()
-        self.reconnect_min_s = reconnect_min_s
-        self.reconnect_max_s = max(reconnect_max_s, reconnect_min_s)
+        self.protocol = p = protocol or BoardProtocol()
+        super().__init__(url, label=f"sensor board {url}", baud=p.baud, timeout_s=p.timeout_s,
+                         counters=BoardCounters(), reconnect_min_s=reconnect_min_s, reconnect_max_s=reconnect_max_s,
+                         log_interval_s=log_interval_s, opener=opener, exclusive=exclusive)
+        self.counters: BoardCounters
         # after a bad answer, wait for this much silence: two maximal lines at the line's speed
-        p = self.protocol
         self.quiet_s = quiet_s if quiet_s is not None else max(0.01, 2 * p.line_bytes() * 10 / p.baud)
-        self._opener = opener or serial.serial_for_url
-        self._exclusive = exclusive
-        self._ser: Any = None
-        self._closed = False
-        self._wake = threading.Event()
-        self._backoff = reconnect_min_s
-        self._next_attempt = 0.0
-        self._gone_since: float | None = None
-        self._drops = _DropLog(f"sensor board {url}", log_interval_s)
-        self._open_log_at = -float("inf")
-        self._log_interval_s = log_interval_s
+        self._drops = _DropLog(self.label, log_interval_s)
         self._max_buffer = _BUFFER_FRAMES * p.frame_bytes()
-        self._timeout_set: float | None = None
         if p.timeout_s < 1.5 * p.frame_time_s():
             log.warning("sensor board %s: timeout %.3f s is short for a %.3f s frame at %d baud; late answers "
                         "will be dropped as timeouts", url, p.timeout_s, p.frame_time_s(), p.baud)
@@ -170,95 +145,7 @@ class SensorBoard:
                         profile.name, profile.sensor_rate_hz, proto.baud, limit, proto.frame_bytes())
         return cls(url, proto, **kwargs)
 
-    # --- connection ------------------------------------------------------------------------------
-    @property
-    def connected(self) -> bool:
-        return self._ser is not None
-
-    def open(self) -> bool:
-        """Try to open the port now (ignoring the backoff); True when open."""
-        self._next_attempt = 0.0
-        return self._try_open(wait=False)
-
-    def close(self) -> None:
-        """Close the port and make any waiting read_frame return; later calls return DEVICE_GONE."""
-        self._closed = True
-        self._wake.set()
-        self._close_port()
-
-    def __enter__(self) -> SensorBoard:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _close_port(self) -> None:
-        ser, self._ser = self._ser, None
-        self._timeout_set = None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:  # noqa: BLE001 - closing a dead port may fail in any way
-                pass
-
-    def _try_open(self, wait: bool = True) -> bool:
-        if self._closed:
-            return False
-        if self._ser is not None:
-            return True
-        now = time.monotonic()
-        if now < self._next_attempt:
-            if not wait:
-                return False
-            self._wake.wait(min(self._next_attempt - now, self.protocol.timeout_s))
-            if self._closed or time.monotonic() < self._next_attempt:
-                return False
-        p = self.protocol
-        try:
-            kwargs: dict[str, Any] = {"baudrate": p.baud, "timeout": p.timeout_s, "write_timeout": p.timeout_s}
-            if self._exclusive:
-                kwargs["exclusive"] = True
-            self._ser = self._opener(self.url, **kwargs)
-        except _DEVICE_ERRORS + (ValueError,) as exc:
-            self.counters.open_failures += 1
-            self._next_attempt = time.monotonic() + self._backoff
-            self._backoff = min(self._backoff * 2, self.reconnect_max_s)
-            now = time.monotonic()
-            if now - self._open_log_at >= self._log_interval_s:
-                log.warning("sensor board %s: cannot open (%s); retrying every <= %.1f s", self.url, exc,
-                            self.reconnect_max_s)
-                self._open_log_at = now
-            return False
-        self._timeout_set = p.timeout_s
-        self._backoff = self.reconnect_min_s
-        self.counters.connects += 1
-        if self._gone_since is not None:
-            gap = time.monotonic() - self._gone_since
-            self._gone_since = None
-            self.counters.reconnects += 1
-            self.counters.gap_s += gap
-            self.counters.last_gap_s = gap
-            log.warning("sensor board %s: reconnected after %.2f s", self.url, gap)
-        self._open_log_at = -float("inf")
-        return True
-
-    def _lost(self, exc: BaseException) -> None:
-        self._close_port()
-        if self._closed:
-            return
-        self.counters.disconnects += 1
-        self._gone_since = time.monotonic()
-        self._backoff = self.reconnect_min_s
-        self._next_attempt = self._gone_since + self._backoff
-        log.warning("sensor board %s: device gone (%s); reconnecting", self.url, exc)
-
     # --- reading ---------------------------------------------------------------------------------
-    def _set_timeout(self, seconds: float) -> None:
-        # pyserial reconfigures the port (tcsetattr) on every timeout change; skip tiny changes
-        if self._timeout_set is None or abs(self._timeout_set - seconds) > 0.002:
-            self._ser.timeout = seconds
-            self._timeout_set = seconds
-
     def _read_answer(self, deadline: float) -> bytes:
         ser, eol, need = self._ser, self.protocol.line_ending, self.protocol.sensors
         buf = bytearray()
@@ -300,29 +187,33 @@ class SensorBoard:
 
     def read_frame(self) -> Frame | FrameError:
         """Request one frame and wait for it (at most ``timeout_s``, plus a short drain after a bad answer)."""
-        if not self._try_open():
-            detail = "board closed" if self._closed else f"{self.url} is not available (reconnecting)"
-            return self._drop(FrameError(Reason.DEVICE_GONE, detail, stamp_ns=time.time_ns()))
+        with self._port(wait=True) as ser:
+            if ser is None:
+                detail = "board closed" if self.closed else f"{self.url} is not available (reconnecting)"
+                return self._drop(FrameError(Reason.DEVICE_GONE, detail, stamp_ns=time.time_ns()))
+            return self._request(ser)
+
+    def _request(self, ser: Any) -> Frame | FrameError:
         p = self.protocol
         stamp_ns = time.time_ns()
         t0 = time.perf_counter()
         try:
-            self._ser.reset_input_buffer()
-            self._ser.write(p.request)
+            ser.reset_input_buffer()
+            ser.write(p.request)
             self.counters.requests += 1
             data = self._read_answer(t0 + p.timeout_s)
-        except _DEVICE_ERRORS as exc:
+        except DEVICE_ERRORS as exc:
             self._lost(exc)
             return self._drop(FrameError(Reason.DEVICE_GONE, f"{type(exc).__name__}: {exc}", stamp_ns=stamp_ns))
         except Exception as exc:  # noqa: BLE001 - e.g. a pyserial handler bug; keep the loop alive
-            log.exception("sensor board %s: unexpected error while reading", self.url)
+            log.exception("%s: unexpected error while reading", self.label)
             self._lost(exc)
             return self._drop(FrameError(Reason.DEVICE_GONE, f"{type(exc).__name__}: {exc}", stamp_ns=stamp_ns))
         elapsed = time.perf_counter() - t0
         try:
             result = parse_response(data, p, stamp_ns)
         except Exception as exc:  # noqa: BLE001 - the parser is fuzzed never to raise; belt and braces
-            log.exception("sensor board %s: parser error", self.url)
+            log.exception("%s: parser error", self.label)
             result = FrameError(Reason.GARBAGE, f"parser error {type(exc).__name__}: {exc}", None, data[:64], stamp_ns)
         if isinstance(result, Frame):
             self.counters.frames += 1
@@ -331,6 +222,6 @@ class SensorBoard:
         if data:  # let the rest of a broken or late answer pass, so it cannot start the next frame
             try:
                 self._drain(p.timeout_s)
-            except _DEVICE_ERRORS as exc:
+            except DEVICE_ERRORS as exc:
                 self._lost(exc)
         return self._drop(result)

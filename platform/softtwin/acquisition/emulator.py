@@ -5,13 +5,13 @@
     emu.inject(Fault.GARBAGE)                                # the next answer carries line noise
     emu.unplug(1.0)                                          # the device vanishes for a second
 
-or from a shell, until Ctrl-C: ``softtwin emulate-board --link /tmp/board --fault-rate 0.05``
-(also ``python -m softtwin.acquisition.emulator``), then e.g.
-``python -m serial.tools.miniterm /tmp/board 9600`` and type ``a``.
+or from a shell, until Ctrl-C: ``softtwin emulate-board --link /tmp/board --fault-rate 0.05``,
+then e.g. ``python -m serial.tools.miniterm /tmp/board 9600`` and type ``a``.
 
-The emulator owns the master side of a pty (``os.openpty``) and serves it from a thread; the
-slave side is reached through a symlink (``link``; a private temporary one when none is given),
-which is the stable :attr:`BoardEmulator.path` to open. Like the firmware it answers the request
+The pty, the firmware thread, the fault queue and the unplug are
+:class:`~softtwin.serialio.emulator.PtyEmulator`'s (shared with the pressure station); the slave
+side is reached through a symlink (``link``; a private temporary one when none is given), which
+is the stable :attr:`BoardEmulator.path` to open. Like the firmware it answers the request
 byte with one ``R,G,B,C`` line per sensor (the real firmware answers any byte; the emulator only
 the profile's request byte, so actuator commands can share the line). Counts come from a
 pluggable function of time (:data:`CountsSource`; the default, :func:`smooth_counts`, is a
@@ -41,10 +41,8 @@ from __future__ import annotations
 import enum
 import logging
 import os
-import select
-import threading
 import time
-from collections import Counter, deque
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -52,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from softtwin.acquisition.board_protocol import BoardProtocol, Reason
-from softtwin.acquisition.pty_link import PtyLink
+from softtwin.serialio.emulator import PtyEmulator
 
 log = logging.getLogger(__name__)
 
@@ -112,8 +110,10 @@ def smooth_counts(ranges: Sequence[tuple[float, float]], seed: int = 0, period_s
     return counts
 
 
-class BoardEmulator:
+class BoardEmulator(PtyEmulator[Fault]):
     """The 2018 sensor board (and optionally the actuator board) on a pty; see the module docstring."""
+
+    thread_name = "board-emulator"
 
     def __init__(self, protocol: BoardProtocol | None = None, *, ranges: Sequence[tuple[float, float]] | None = None,
                  counts: CountsSource | None = None, link: str | os.PathLike | None = None, fault_rate: float = 0.0,
@@ -121,121 +121,38 @@ class BoardEmulator:
                  reply_delay_s: float = 0.0, unplug_s: float = 1.0, actuator: bool = False,
                  history: int = 10_000, on_setpoint: Callable[[str, int], None] | None = None) -> None:
         self.protocol = p = protocol or BoardProtocol()
-        if not 0.0 <= fault_rate <= 1.0:
-            raise ValueError("fault_rate must be in [0, 1]")
         if actuator and p.request in (b"A", b"P"):
             raise ValueError("the request byte collides with the actuator commands A and P")
         if ranges is None:
             ranges = [(1000.0, 9000.0)] * p.n_inputs
         if len(ranges) != p.n_inputs:
             raise ValueError(f"ranges needs {p.n_inputs} [lo, hi] pairs")
+        super().__init__(link=link, prefix="softtwin-board-", name="board", fault_rate=fault_rate, faults=faults,
+                         seed=seed, unplug_s=unplug_s)
         self.ranges = tuple((float(lo), float(hi)) for lo, hi in ranges)
         self._counts = counts or smooth_counts(self.ranges, seed)
-        self.fault_rate = fault_rate
-        self.faults = tuple(faults)
-        if fault_rate > 0 and not self.faults:
-            raise ValueError("a fault rate needs at least one fault kind")
         self.baud_timing = baud_timing
         self.reply_delay_s = reply_delay_s
-        self.unplug_s = unplug_s
         self.actuator = actuator
         self.on_setpoint = on_setpoint
-        self._rng = np.random.default_rng(seed)
-        self._pty = PtyLink(link, prefix="softtwin-board-", name="board")
-        self.link = self._pty.link
         self.sent: deque[SentFrame] = deque(maxlen=history)
         self.requests = 0
-        self.fault_counts: Counter[Fault] = Counter()
-        self.unplugs = 0
         self.angle_deg: int | None = None
         self.pressure_setpoint: int | None = None
         self.commands: list[str] = []
         self._counts_failed = False
-        self._lock = threading.Lock()
-        self._queued: deque[Fault] = deque()
-        self._control: deque[tuple[str, float, threading.Event]] = deque()
-        self._master: int | None = None
-        self._replug_at: float | None = None
         self._cmd = bytearray()
         self._in_cmd = False
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
-        self._t0 = time.monotonic()
 
     @classmethod
     def from_profile(cls, profile, **kwargs) -> BoardEmulator:
         kwargs.setdefault("ranges", profile.sensors.range_counts)
         return cls(BoardProtocol.from_profile(profile), **kwargs)
 
-    # --- life cycle --------------------------------------------------------------------------------
-    @property
-    def path(self) -> str:
-        """The stable path to open (a symlink to the current pty slave)."""
-        return self._pty.path
-
-    @property
-    def device(self) -> str | None:
-        """The /dev/pts/N behind `path` (the last one while unplugged)."""
-        return self._pty.device
-
-    @property
-    def plugged(self) -> bool:
-        return self._pty.plugged  # set before the symlink appears
-
-    def start(self) -> BoardEmulator:
-        if self._thread is not None:
-            return self
-        self._t0 = time.monotonic()
-        self._plug()
-        self._thread = threading.Thread(target=self._serve, name="board-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._poke()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-            self._thread = None
-        self._unplug_now()
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        self._wake_r = self._wake_w = -1
-        self._pty.close()
-
-    def __enter__(self) -> BoardEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # --- control (any thread) ----------------------------------------------------------------------
-    def inject(self, fault: Fault, times: int = 1) -> None:
-        """Spoil the next `times` answers with this fault (before any random ones)."""
-        with self._lock:
-            self._queued.extend([fault] * times)
-
-    def unplug(self, duration_s: float | None = None) -> None:
-        """Close the pty and remove the symlink; a new pty appears at the same path after duration_s.
-        Returns once the pty is closed (the firmware thread does it between two requests)."""
-        self._command("unplug", self.unplug_s if duration_s is None else duration_s)
-
     def leak(self) -> None:
         """Print `L` as the actuator board did when a bellow leaked; returns once written."""
-        self._command("leak", 0.0)
-
-    def _command(self, what: str, arg: float) -> None:
-        done = threading.Event()
-        self._control.append((what, arg, done))
-        self._poke()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            done.wait(5.0)
+        self._call(lambda: self._write(b"L" + self.protocol.line_ending))
 
     def set_counts(self, counts: CountsSource) -> None:
         """Swap the counts source (for example the virtual actuator's sensor model)."""
@@ -247,86 +164,30 @@ class BoardEmulator:
             raise ValueError(f"the counts source gave {raw.size} values, expected {self.protocol.n_inputs}")
         return np.clip(np.rint(np.nan_to_num(raw)), 0, self.protocol.max_count).astype(np.int64)
 
-    def _poke(self) -> None:
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-
     # --- pty ---------------------------------------------------------------------------------------
-    def _plug(self) -> None:
-        self._master = self._pty.plug()
-        self._replug_at = None
+    def _on_plug(self) -> None:
         self._cmd.clear()
         self._in_cmd = False
-        log.debug("board emulator on %s -> %s", self.link, self.device)
 
-    def _unplug_now(self) -> None:
-        self._master = None
-        self._pty.unplug()
+    def _on_bytes(self, data: bytes) -> None:
+        for b in data:
+            if self._master is None:  # an unplug fault: the rest of the input went with the pty
+                break
+            self._on_byte(b)
 
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            while self._control:
-                what, arg, done = self._control.popleft()
-                if what == "unplug":
-                    self._do_unplug(arg)
-                elif what == "leak" and self._master is not None:
-                    self._write(b"L" + self.protocol.line_ending)
-                done.set()
-            if self._master is None:
-                wait = 0.5 if self._replug_at is None else max(0.0, self._replug_at - time.monotonic())
-                if wait > 0:
-                    select.select([self._wake_r], [], [], wait)
-                    self._drain_wake()
-                    continue
-                self._plug()
-                continue
-            ready, _, _ = select.select([self._master, self._wake_r], [], [], 0.5)
-            if self._wake_r in ready:
-                self._drain_wake()
-            if self._master in ready:
-                try:
-                    data = os.read(self._master, 4096)
-                except OSError:
-                    time.sleep(0.01)
-                    continue
-                for b in data:
-                    if self._master is None:
-                        break
-                    self._on_byte(b)
-
-    def _drain_wake(self) -> None:
-        try:
-            os.read(self._wake_r, 4096)
-        except OSError:  # BlockingIOError when nothing was poked
-            pass
-
-    def _do_unplug(self, duration_s: float) -> None:
-        self.unplugs += 1
-        self._unplug_now()
-        self._replug_at = time.monotonic() + duration_s
-        log.debug("board emulator unplugged for %.2f s", duration_s)
-
-    def _write(self, data: bytes, start: float | None = None) -> None:
+    def _write(self, data: bytes, start: float | None = None) -> bool:
         """Write (paced at the baud rate when baud_timing is on)."""
-        if self._master is None or not data:
-            return
-        chunks = data.splitlines(keepends=True) if self.baud_timing else [data]
+        if not self.baud_timing:
+            return super()._write(data)
         t_next = start if start is not None else time.monotonic()
-        for chunk in chunks:
-            if self.baud_timing:
-                t_next += len(chunk) * 10 / self.protocol.baud
-                delay = t_next - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            view = memoryview(chunk)
-            while view:
-                try:
-                    n = os.write(self._master, view)
-                except OSError:
-                    return
-                view = view[n:]
+        for chunk in data.splitlines(keepends=True):
+            t_next += len(chunk) * 10 / self.protocol.baud
+            delay = t_next - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if not super()._write(chunk):
+                return False
+        return True
 
     # --- firmware ----------------------------------------------------------------------------------
     def _on_byte(self, b: int) -> None:
@@ -367,14 +228,6 @@ class BoardEmulator:
         else:
             self._write(b"?" + cmd.encode("ascii", "replace") + self.protocol.line_ending)
 
-    def _next_fault(self) -> Fault | None:
-        with self._lock:
-            if self._queued:
-                return self._queued.popleft()
-        if self.fault_rate > 0 and self._rng.random() < self.fault_rate:
-            return self.faults[int(self._rng.integers(len(self.faults)))]
-        return None
-
     def _answer(self) -> None:
         arrived = time.monotonic()
         start = arrived + (10 / self.protocol.baud if self.baud_timing else 0.0) + self.reply_delay_s
@@ -397,7 +250,7 @@ class BoardEmulator:
             self.fault_counts[fault] += 1
         self.sent.append(SentFrame(index, t, counts, fault, data))
         if fault is Fault.UNPLUG:
-            self._do_unplug(self.unplug_s)
+            self._unplug_for(self.unplug_s)
             return
         if self.reply_delay_s and not self.baud_timing:
             time.sleep(self.reply_delay_s)

@@ -28,6 +28,19 @@ def stop_event_on_signals() -> threading.Event:
     return stop
 
 
+def serve_until_signal(emulator, banner: str) -> None:
+    """Print an emulator's port path (stdout, for scripts) and a banner (stderr), serve until SIGINT or
+    SIGTERM, then stop it, so its pty and symlink are gone when the command returns."""
+    stop = stop_event_on_signals()
+    print(emulator.path, flush=True)
+    print(banner, file=sys.stderr, flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        emulator.stop()
+
+
 def software_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for dist in ("softtwin", "eclipse-zenoh", "mcap", "mcap-ros2-support", "numpy"):

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.cli.common import fail, stop_event_on_signals
+    from softtwin.cli.common import fail, serve_until_signal
     from softtwin.profiles import ProfileError, load_profile
 
     try:
@@ -34,22 +34,15 @@ def run(args: argparse.Namespace) -> int:
                                          seed=args.seed, baud_timing=args.baud_timing, actuator=args.actuator)
     except (ProfileError, ValueError) as exc:
         return fail(str(exc))
-    stop = stop_event_on_signals()
     try:
         emu.start()
     except OSError as exc:
         return fail(f"cannot create the pty at {emu.path}: {exc}")
     p = emu.protocol
-    print(emu.path, flush=True)
-    print(f"emulating the {profile.name} sensor board on {emu.path} -> {emu.device}: {p.baud} baud, request "
-          f"{p.request.decode()!r}, {p.sensors} lines of {','.join(c.upper() for c in p.channels)}, "
-          f"fault rate {args.fault_rate:g}; max {p.max_frame_rate_hz():.1f} frames/s on real hardware. "
-          "Ctrl-C stops.", file=sys.stderr, flush=True)
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        emu.stop()
+    serve_until_signal(emu, f"emulating the {profile.name} sensor board on {emu.path} -> {emu.device}: {p.baud} baud, "
+                            f"request {p.request.decode()!r}, {p.sensors} lines of "
+                            f"{','.join(c.upper() for c in p.channels)}, fault rate {args.fault_rate:g}; "
+                            f"max {p.max_frame_rate_hz():.1f} frames/s on real hardware. Ctrl-C stops.")
     faults_txt = ", ".join(f"{f.value}={n}" for f, n in sorted(emu.fault_counts.items(), key=lambda kv: kv[0].value))
     print(f"answered {emu.requests} request(s); faults: {faults_txt or 'none'}", file=sys.stderr)
     return 0

@@ -11,7 +11,8 @@ from softtwin.cli import common
 def build_parser() -> argparse.ArgumentParser:
     from softtwin.analysis import cli as analysis_cli
     from softtwin.camera import cli as camera_cli
-    from softtwin.cli import bench, calibrate, dataset, emulate_board, pipeline, record, replay, reprocess, router
+    from softtwin.cli import (bench, calibrate, dataset, emulate_board, emulate_station, pipeline, record, replay,
+                              reprocess, router)
     from softtwin.compare import cli as compare
     from softtwin.footage import cli as footage
     from softtwin.gateway import cli as gateway
@@ -43,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
          "convert a MATLAB-exported network (JSON) to ONNX"),
         ("emulate-board", emulate_board.add_arguments, emulate_board.run,
          "emulate the 2018 sensor board on a pseudo-terminal (no hardware needed)"),
+        ("emulate-station", emulate_station.add_arguments, emulate_station.run,
+         "emulate the pressure station (flex finger) on a pseudo-terminal (no hardware needed)"),
         ("camera", camera_cli.add_arguments, camera_cli.run,
          "camera tools: calibrate intrinsics and distortion from checkerboard images"),
         ("view", view.add_arguments, view.run, "a recording in Rerun: --save an .rrd with the blueprint, or spawn a viewer"),

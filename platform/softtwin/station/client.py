@@ -20,8 +20,8 @@ Before each command stale input (a late answer to an earlier request, noise) is 
 cut off at the ``$``, so the answer still counts. A gap in the board's sample counter is counted
 as ``lost_answers``. When the device disappears (SerialException / OSError: unplugged USB, closed
 pty) the port is closed and reopened with exponential backoff (``reconnect_min_s`` doubling up to
-``reconnect_max_s``); meanwhile each call waits at most ``timeout_s`` and returns a ``device_gone``
-error, so a caller's loop keeps its rate.
+``reconnect_max_s``; :class:`~softtwin.serialio.client.ReconnectingPort`, shared with the sensor
+board); meanwhile each call returns a ``device_gone`` error at once, so a caller's loop keeps its rate.
 """
 
 from __future__ import annotations
@@ -34,13 +34,8 @@ from typing import Any, Callable
 
 import serial
 
+from softtwin.serialio.client import DEVICE_ERRORS, LinkCounters, ReconnectingPort
 from softtwin.station import protocol as proto
-
-try:
-    import termios
-    _DEVICE_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, termios.error)
-except ImportError:  # pragma: no cover - Windows
-    _DEVICE_ERRORS = (serial.SerialException, OSError)
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +43,7 @@ ERROR_KINDS = ("timeout", "device_gone", "unexpected") + tuple(f.value for f in 
 
 
 @dataclass
-class ClientCounters:
+class ClientCounters(LinkCounters):
     """Everything the client saw; ``errors`` counts per kind (timeout, garbage, checksum, ...)."""
 
     commands: int = 0
@@ -58,10 +53,6 @@ class ClientCounters:
     consecutive_failures: int = 0
     stale_bytes: int = 0
     lost_answers: int = 0
-    connects: int = 0
-    disconnects: int = 0
-    reconnects: int = 0
-    open_failures: int = 0
     last_error: str = ""
 
     def snapshot(self) -> dict[str, Any]:
@@ -88,8 +79,12 @@ class ClientError:
         return f"{self.kind}: {self.detail}"
 
 
-class StationClient:
-    """The pressure station on a serial URL (device path, pty path, or any pyserial URL)."""
+class StationClient(ReconnectingPort):
+    """The pressure station on a serial URL (device path, pty path, or any pyserial URL).
+
+    Use from one thread; :attr:`counters` may be read and :meth:`close` called from any thread
+    (the exchange in flight finishes first).
+    """
 
     def __init__(self, url: str, *, baud: int = proto.DEFAULT_BAUD, timeout_s: float = 0.05,
                  reconnect_min_s: float = 0.05, reconnect_max_s: float = 2.0,
@@ -98,88 +93,14 @@ class StationClient:
             raise ValueError("timeout_s must be positive")
         if baud <= 0:
             raise ValueError("baud must be positive")
-        self.url, self.baud, self.timeout_s = url, baud, timeout_s
-        self.reconnect_min_s = reconnect_min_s
-        self.reconnect_max_s = max(reconnect_max_s, reconnect_min_s)
-        self.counters = ClientCounters()
-        self._opener = opener or serial.serial_for_url
-        self._ser: Any = None
-        self._closed = False
-        self._backoff = reconnect_min_s
-        self._next_attempt = 0.0
-        self._lost_once = False
-        self._open_error = ""
-        self._timeout_set: float | None = None
+        super().__init__(url, label=f"station {url}", baud=baud, timeout_s=timeout_s, counters=ClientCounters(),
+                         reconnect_min_s=reconnect_min_s, reconnect_max_s=reconnect_max_s, opener=opener)
+        self.counters: ClientCounters
         self._splitter = proto.LineSplitter()
         self._last_counter: int | None = None
 
-    # --- connection ------------------------------------------------------------------------------
-    @property
-    def connected(self) -> bool:
-        return self._ser is not None
-
-    @property
-    def open_error(self) -> str:
-        """Why the last open failed ("" after a successful open)."""
-        return self._open_error
-
-    def open(self) -> bool:
-        self._next_attempt = 0.0
-        return self._try_open()
-
-    def close(self) -> None:
-        self._closed = True
-        self._close_port()
-
-    def __enter__(self) -> StationClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _close_port(self) -> None:
-        ser, self._ser = self._ser, None
-        self._timeout_set = None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:  # noqa: BLE001 - closing a dead port may fail in any way
-                pass
-
-    def _try_open(self) -> bool:
-        if self._closed:
-            return False
-        if self._ser is not None:
-            return True
-        if time.monotonic() < self._next_attempt:
-            return False
-        try:
-            self._ser = self._opener(self.url, baudrate=self.baud, timeout=self.timeout_s,
-                                     write_timeout=self.timeout_s)
-        except _DEVICE_ERRORS + (ValueError,) as exc:
-            self.counters.open_failures += 1
-            self._open_error = f"cannot open {self.url}: {exc}"
-            self._next_attempt = time.monotonic() + self._backoff
-            self._backoff = min(self._backoff * 2, self.reconnect_max_s)
-            return False
-        self._timeout_set = self.timeout_s
-        self._open_error = ""
-        self._backoff = self.reconnect_min_s
-        self.counters.connects += 1
-        if self._lost_once:
-            self.counters.reconnects += 1
-            log.warning("station %s: reconnected", self.url)
+    def _on_open(self) -> None:
         self._splitter.clear()
-        return True
-
-    def _lost(self, exc: BaseException) -> None:
-        self._close_port()
-        if self._closed:
-            return
-        self._lost_once = True
-        self.counters.disconnects += 1
-        self._next_attempt = time.monotonic() + self._backoff
-        log.warning("station %s: device gone (%s); reconnecting", self.url, exc)
 
     # --- exchanges -------------------------------------------------------------------------------
     def set_reference(self, reference_bar: float) -> proto.Ack | ClientError:
@@ -206,20 +127,24 @@ class StationClient:
         return err
 
     def _exchange(self, command: bytes, want: type):
+        with self._port(wait=False) as ser:
+            if ser is None:
+                why = "client closed" if self.closed else (self.open_error or f"{self.url} is not available")
+                return self._fail("device_gone", why if self.closed else f"{why} (reconnecting)", time.time_ns())
+            return self._exchange_open(ser, command, want)
+
+    def _exchange_open(self, ser: Any, command: bytes, want: type):
         stamp_ns = time.time_ns()
-        if not self._try_open():
-            why = "client closed" if self._closed else (self._open_error or f"{self.url} is not available")
-            return self._fail("device_gone", f"{why} (reconnecting)" if not self._closed else why, stamp_ns)
         try:
             self._discard_stale()
             stamp_ns = time.time_ns()
             t0 = time.perf_counter()
-            self._ser.write(command)
+            ser.write(command)
             self.counters.commands += 1
             result = self._read_answer(want, t0 + self.timeout_s, stamp_ns)
         except serial.SerialTimeoutException:  # the write did not finish in time: a slow line, not a lost device
             return self._fail("timeout", f"write not done within {self.timeout_s * 1e3:.0f} ms", stamp_ns)
-        except _DEVICE_ERRORS as exc:
+        except DEVICE_ERRORS as exc:
             self._lost(exc)
             return self._fail("device_gone", f"{type(exc).__name__}: {exc}", stamp_ns)
         if isinstance(result, ClientError):
@@ -243,11 +168,6 @@ class StationClient:
         if pending:
             self.counters.stale_bytes += len(pending)
         self._splitter.clear()
-
-    def _set_timeout(self, seconds: float) -> None:
-        if self._timeout_set is None or abs(self._timeout_set - seconds) > 0.002:
-            self._ser.timeout = seconds
-            self._timeout_set = seconds
 
     def _read_answer(self, want: type, deadline: float, stamp_ns: int):
         ser = self._ser

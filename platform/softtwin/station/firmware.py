@@ -6,14 +6,16 @@ the PI controller (50 Hz) on the filtered pressure to set the valve duty (0-70 %
 answers one protocol line (see :mod:`softtwin.station.protocol`). Tests drive it in simulated time,
 so rise times are measured without a wall clock.
 
-:class:`StationEmulator` serves that core on a pty like :mod:`softtwin.acquisition.emulator`:
+:class:`StationEmulator` serves that core on a pty (:class:`~softtwin.serialio.emulator.PtyEmulator`, shared with
+the sensor board's emulator):
 
     emu = StationEmulator(link="/tmp/station").start()
     client = StationClient(emu.path)            # opens it like real hardware
     emu.inject(Fault.GARBAGE)                   # the next answer carries line noise
     emu.stop_answering(); emu.resume()          # a board that hangs, and comes back
+    emu.unplug(1.0)                             # the device vanishes for a second
 
-or from a shell until Ctrl-C: ``python -m softtwin.station.firmware --link /tmp/station``.
+or from a shell until Ctrl-C: ``softtwin emulate-station --link /tmp/station``.
 
 A thread keeps simulated time in step with the monotonic clock: it sleeps in ``select`` and, when
 woken by a byte or every ``batch_s``, runs the ticks that are due (so the loop costs ~25 us per
@@ -29,14 +31,10 @@ read and ignore everything (a hung firmware) until ``resume``.
 
 from __future__ import annotations
 
-import argparse
 import enum
 import logging
 import math
 import os
-import select
-import sys
-import threading
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
@@ -44,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from softtwin.acquisition.pty_link import PtyLink
+from softtwin.serialio.emulator import PtyEmulator
 from softtwin.station import protocol as proto
 from softtwin.station.filters import LowPass, LowPassConfig, PIConfig, PIController
 from softtwin.station.plant import Plant, PlantConfig, PlantState
@@ -154,80 +152,31 @@ class Fault(enum.Enum):
     SILENCE = "silence"      # no answer to this request
 
 
-class StationEmulator:
+class StationEmulator(PtyEmulator[Fault]):
     """:class:`StationFirmware` on a pty in real time; see the module docstring."""
+
+    thread_name = "station-emulator"
 
     def __init__(self, firmware: StationFirmware | None = None, *, link: str | os.PathLike | None = None,
                  fault_rate: float = 0.0, faults: tuple[Fault, ...] = tuple(Fault), seed: int = 0,
                  batch_s: float = 0.002, truth_history: int = 100_000,
                  on_sample: Callable[[int, PlantState], None] | None = None) -> None:
-        if not 0.0 <= fault_rate <= 1.0:
-            raise ValueError("fault_rate must be in [0, 1]")
-        if fault_rate > 0 and not faults:
-            raise ValueError("a fault rate needs at least one fault kind")
         if not 0 < batch_s <= 0.1:
             raise ValueError("batch_s must be in (0, 0.1]")
+        super().__init__(link=link, prefix="softtwin-station-", name="station", fault_rate=fault_rate,
+                         faults=faults, seed=seed, poll_s=batch_s)
         self.firmware = firmware or StationFirmware()
-        self.fault_rate = fault_rate
-        self.faults = tuple(faults)
         self.batch_s = batch_s
         self.on_sample = on_sample
-        self._rng = np.random.default_rng(seed)
-        self._pty = PtyLink(link, prefix="softtwin-station-", name="station")
-        self.link = self._pty.link
         self.requests = 0
-        self.fault_counts: Counter[Fault] = Counter()
         self.ignored_lines = 0
         self.behind_ticks = 0  # ticks skipped because the thread fell far behind (a stalled process)
         self._truth: OrderedDict[int, PlantState] = OrderedDict()
         self._truth_history = truth_history
-        self._lock = threading.Lock()
-        self._queued: list[Fault] = []
         self._answering = True
         self._splitter = proto.LineSplitter()
-        self._master: int | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._t0 = 0.0
-
-    # --- life cycle --------------------------------------------------------------------------------
-    @property
-    def path(self) -> str:
-        return self._pty.path
-
-    @property
-    def device(self) -> str | None:
-        """The current /dev/pts/N behind `path`."""
-        return self._pty.device
-
-    def start(self) -> StationEmulator:
-        if self._thread is not None:
-            return self
-        self._master = self._pty.plug()
-        self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._serve, name="station-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-            self._thread = None
-        self._master = None
-        self._pty.close()
-
-    def __enter__(self) -> StationEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # --- control (any thread) ----------------------------------------------------------------------
-    def inject(self, fault: Fault, times: int = 1) -> None:
-        with self._lock:
-            self._queued.extend([fault] * times)
-
     def stop_answering(self) -> None:
         """The firmware hangs: bytes are read and ignored until :meth:`resume`."""
         self._answering = False
@@ -241,7 +190,8 @@ class StationEmulator:
             return self._truth.get(counter)
 
     # --- the firmware thread -----------------------------------------------------------------------
-    def _catch_up(self) -> None:
+    def _advance(self) -> None:
+        """Run the ticks that are due by the monotonic clock."""
         fw = self.firmware
         due = int((time.monotonic() - self._t0) * fw.config.loop_hz)
         behind = due - fw.ticks
@@ -253,37 +203,18 @@ class StationEmulator:
         while fw.ticks < due:
             fw.tick()
 
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            self._catch_up()
-            try:
-                ready, _, _ = select.select([self._master], [], [], self.batch_s)
-            except (OSError, ValueError):
-                return
-            if not ready:
-                continue
-            try:
-                data = os.read(self._master, 4096)
-            except OSError:
-                time.sleep(0.01)
-                continue
-            self._catch_up()
-            for item in self._splitter.feed(data):
-                if not self._answering:
-                    self.ignored_lines += 1
-                    continue
-                if isinstance(item, proto.ProtocolError):
-                    self._write(proto.encode_refusal(item.fault.value))
-                    continue
-                self._answer(item)
+    def _on_plug(self) -> None:
+        self._splitter.clear()
 
-    def _next_fault(self) -> Fault | None:
-        with self._lock:
-            if self._queued:
-                return self._queued.pop(0)
-        if self.fault_rate > 0 and self._rng.random() < self.fault_rate:
-            return self.faults[int(self._rng.integers(len(self.faults)))]
-        return None
+    def _on_bytes(self, data: bytes) -> None:
+        for item in self._splitter.feed(data):
+            if not self._answering:
+                self.ignored_lines += 1
+                continue
+            if isinstance(item, proto.ProtocolError):
+                self._write(proto.encode_refusal(item.fault.value))
+                continue
+            self._answer(item)
 
     def _answer(self, line: bytes) -> None:
         fw = self.firmware
@@ -318,45 +249,3 @@ class StationEmulator:
         if fault is Fault.OVERLONG:
             return b"$" + b"X" * (proto.MAX_LINE_BYTES * 2) + b"\r\n"
         return b""
-
-    def _write(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view and self._master is not None:
-            try:
-                n = os.write(self._master, view)
-            except OSError:
-                return
-            view = view[n:]
-
-
-# --- CLI: python -m softtwin.station.firmware ------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m softtwin.station.firmware",
-                                     description="Emulate the pressure station on a pty until Ctrl-C.")
-    parser.add_argument("--link", metavar="PATH", help="symlink to the pty (default: a temporary path, printed)")
-    parser.add_argument("--fault-rate", type=float, default=0.0, metavar="P", help="probability of a faulty answer")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the plant and the faults")
-    args = parser.parse_args(argv)
-    from softtwin.cli.common import fail, stop_event_on_signals
-
-    try:
-        emu = StationEmulator(StationFirmware(FirmwareConfig(plant=PlantConfig(seed=args.seed))), link=args.link,
-                              fault_rate=args.fault_rate, seed=args.seed)
-        emu.start()
-    except (ValueError, OSError) as exc:
-        return fail(str(exc))
-    stop = stop_event_on_signals()
-    print(emu.path, flush=True)
-    print(f"emulating the pressure station on {emu.path} -> {emu.device} ({proto.DEFAULT_BAUD} baud); Ctrl-C stops.",
-          file=sys.stderr, flush=True)
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        emu.stop()
-    print(f"answered {emu.requests} line(s)", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
