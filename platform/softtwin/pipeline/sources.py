@@ -196,9 +196,11 @@ class SerialSource:
         self._thread.start()
 
     def close(self) -> None:
+        """Stop the reader, then close the port: the frame in flight is read and published, not dropped."""
         self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
         self.board.close()
-        self._thread.join(timeout=5)
         self._pub.close()
 
 
