@@ -1,10 +1,11 @@
-"""A normal stop of `softtwin run --source serial:PORT` (duration, SIGTERM) against the board's firmware
-emulator on a real pty: the frame in flight is read and published, then the port is closed, with no
-error line and no dropped frame. Before the shared serial client, the port was closed under the
-reader's pyserial call, and every stop ended in a `TypeError` traceback and a `device_gone` drop.
+"""A normal stop of `softtwin run --source serial:PORT` (duration, SIGTERM) against a firmware emulator
+on a real pty: the frame in flight is read and published, then the port is closed, with no error
+line and no dropped frame. Before the shared serial client, the port was closed under the reader's
+pyserial call, and every stop of the 2018 board ended in a `TypeError` traceback and a
+`device_gone` drop. The pressure station (flex finger) goes through the same client.
 
-The emulator paces its answers at 9600 baud (~88 ms a frame), so the reader is inside a read
-almost all the time and a stop always lands in the middle of one.
+The board's emulator paces its answers at 9600 baud (~88 ms a frame), so the reader is inside a
+read almost all the time and a stop always lands in the middle of one.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import pytest
 from st_helpers import bus_flags, softtwin_cmd
 from softtwin.acquisition.emulator import BoardEmulator
 from softtwin.profiles import load_profile
+from softtwin.station.firmware import StationEmulator
 
 pytestmark = pytest.mark.e2e
 PROFILE = load_profile("bellows-finger")
@@ -86,3 +88,29 @@ def test_sigterm_closes_the_port_after_the_last_frame(tmp_path, emulator, model)
         if proc.poll() is None:
             proc.kill()
     check_clean_stop(proc, out, err, emulator)
+
+
+@pytest.mark.parametrize("stop", ["duration", "sigterm"])
+def test_station_stop_is_clean(tmp_path, stop):
+    with StationEmulator(link=tmp_path / "station") as emu:
+        cmd = softtwin_cmd("run", "--profile", "flex-finger", "--source", f"serial:{emu.path}", *bus_flags(),
+                           *(["--duration", "4"] if stop == "duration" else []))
+        proc = subprocess.Popen(cmd, cwd=tmp_path, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            if stop == "sigterm":
+                assert wait_for(lambda: emu.requests >= 10 or proc.poll() is not None), "no request reached it"
+                assert proc.poll() is None, proc.communicate()[1]
+                proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        answered = emu.requests
+    assert proc.returncode == 0, err
+    for bad in ("ERROR", "Traceback", "device gone"):
+        assert bad not in err, err
+    source = json.loads(out.strip().splitlines()[-1])["source"]
+    client = source["client"]
+    assert source["dropped"] == 0 and source["request_errors"] == 0 and client["errors_total"] == 0, source
+    assert source["out"] == source["in"] == client["samples"] > 0, source
+    assert client["commands"] == answered, (client, answered)   # no request left unanswered by the stop

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-import softtwin.station.firmware as station_firmware
 from softtwin.acquisition import BoardProtocol, Frame, SensorBoard
 from softtwin.acquisition.emulator import BoardEmulator, smooth_counts
 from softtwin.profiles import load_profile
 from softtwin.serialio import LinkCounters, ReconnectingPort
+from softtwin.station import firmware as station_firmware
 from softtwin.station.client import ClientError, StampedSample, StationClient
 from softtwin.station.firmware import StationEmulator
 
