@@ -44,3 +44,15 @@ def test_no_import_cycle_between_subpackages():
     cycle = _cycle(_subpackage_edges(graph, "softtwin"))
     assert cycle is None, "import cycle between subpackages: " + " -> ".join(cycle) + "; " + "; ".join(
         str(sorted(graph.find_shortest_chains(importer=a, imported=b))[:1]) for a, b in zip(cycle, cycle[1:]))
+
+
+def test_layers_point_down(capsys):
+    """The import-linter contract in pyproject.toml: ids/keys/errors -> msgs -> bus -> mcapio -> record/replay
+    -> stages and sources -> rigs -> pipeline -> compare/view/gateway -> bench -> cli."""
+    from pathlib import Path
+
+    from importlinter.cli import lint_imports
+
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    code = lint_imports(config_filename=str(pyproject), no_cache=True, no_logo=True)
+    assert code == 0, capsys.readouterr().out
