@@ -164,6 +164,7 @@ class LiveViewer:
         self._robots_with_topology: set[str] = set()
         self._need_topology: dict[str, float] = {}  # robot -> monotonic time of the last query
         self._stop = threading.Event()
+        self._abandon = threading.Event()  # set when draining took too long: the logger stops after its current item
         self._logger = threading.Thread(target=self._log_loop, name="view-logger", daemon=True)
         self._latcher = threading.Thread(target=self._latch_loop, name="view-latched", daemon=True)
         self._logger.start()
@@ -196,7 +197,7 @@ class LiveViewer:
     def _log_loop(self) -> None:
         yield_cpu(self._logging_nice, [threading.get_native_id()])
         add = self.converter.add_message
-        while True:
+        while not self._abandon.is_set():
             item = self.queue.get(0.1)
             if item is None:
                 if self._stop.is_set():
@@ -244,8 +245,11 @@ class LiveViewer:
             return 0.0
         return (self.logged_mesh - 1) / (span_ns / 1e9)
 
-    def close(self, drain_timeout_s: float = 10.0) -> None:
-        """Stop receiving, log what is queued, stop the threads."""
+    def close(self, drain_timeout_s: float = 30.0) -> None:
+        """Stop receiving, log what is queued (for at most `drain_timeout_s`), stop the threads.
+
+        When it returns the logging thread has stopped, so the summary counts exactly what went into the
+        recording stream and a flush after it loses nothing the summary claims."""
         try:
             self._sub.undeclare()
         except Exception:
@@ -253,6 +257,9 @@ class LiveViewer:
         self._stop.set()
         self._latcher.join(timeout=self.config.latched_timeout_s + 1)
         self._logger.join(timeout=drain_timeout_s)
+        if self._logger.is_alive():
+            self._abandon.set()
+            self._logger.join()
 
     def summary(self) -> dict:
         stats = self.converter.stats
