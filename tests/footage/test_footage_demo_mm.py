@@ -80,8 +80,11 @@ def test_replay_source_uses_the_recorded_camera_model(demo, tmp_path):
     from softtwin.cli.pipeline import _setup
     from softtwin.rigs.config import camera_model_of
 
-    model, rec, demo_summary = demo
-    frames = {s["stage"]: s for s in demo_summary["stages"]}["footage"]["in"]
+    model, rec, _demo_summary = demo
+    # the recorded camera frames bound what a replay can feed (the demo summary's own footage count is taken
+    # while frames may still be queued, so on a loaded machine it can be lower than what was recorded)
+    with open(rec, "rb") as f:
+        frames = sum(1 for _s, ch, _m in make_reader(f).iter_messages() if ch.topic.endswith("/camera/image"))
     assert model_from_recording(rec).origin == "sim"
     assert model_from_recording(tmp_path / "missing.mcap") is None
     (tmp_path / "junk.mcap").write_bytes(b"junk")
