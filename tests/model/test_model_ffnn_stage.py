@@ -10,15 +10,17 @@ from softtwin import msgs
 from softtwin.model.ffnn_stage import FfnnConfig, FfnnCore
 from softtwin.model.matlab_import import load_matlab_json
 from softtwin.model.onnx_export import export_onnx
+from softtwin.model.outputs import ModelOutputs
 from softtwin.model.runtime import ModelLoadError
 from softtwin.profiles.profile import load_profile
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    net = load_matlab_json(FIXTURE_JSON)
+    """The 2018 weights declared as a model in mm (the stage's mechanics; pixel models: test_model_pixels)."""
+    net = load_matlab_json(FIXTURE_JSON).with_names(output_units="mm")
     path = tmp_path_factory.mktemp("ffnn") / "ref.onnx"
-    export_onnx(net, path)
+    export_onnx(net, path, metadata=ModelOutputs().metadata())
     return net, path, load_profile("bellows-finger")
 
 

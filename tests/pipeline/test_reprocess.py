@@ -277,10 +277,15 @@ def test_the_2018_network_in_pixels_gives_clearly_different_markers(good, record
     src = SHARED_DATA / "softgripper-2018" / "ffnn-16-10-12.json"
     if not src.is_file():
         pytest.skip("the 2018 network is not in ../shared/data")
+    from softtwin.camera.model import CameraModel
+
     ref = tmp_path / "ref.onnx"
     assert main(["import-matlab", str(src), "-o", str(ref)]) == 0
     out = tmp_path / "ref.mcap"
-    report = reprocess([recording[0]], ref, out, stages=("ffnn",))
+    with pytest.raises(ReprocessError, match="pixels .*--camera-model"):
+        reprocess([recording[0]], ref, out, stages=("ffnn",))        # pixels are never published as mm
+    assert not out.exists()
+    report = reprocess([recording[0]], ref, out, stages=("ffnn",), camera_model=CameraModel.for_sim())
     assert set(report.written_new) == {"markers"}
     assert _rms_difference(_markers(out, registry), _markers(good[0], registry)) > 10.0
 
@@ -346,7 +351,7 @@ def test_cli_runs_and_prints_a_report(recording, model, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["missing model", "garbage model", "garbage file", "missing file", "output exists",
-                                  "no model", "wrong robot"])
+                                  "no model", "wrong robot", "garbage camera model"])
 def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, capsys):
     src, out = recording[0], tmp_path / "o.mcap"
     args = [src, "--model", model, "-o", out]
@@ -366,6 +371,9 @@ def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, ca
         args = [src, "-o", out]
     elif case == "wrong robot":
         args += ["--robot", "nobody"]
+    elif case == "garbage camera model":
+        (tmp_path / "cam.json").write_bytes(b"\x00\x01 not json")
+        args += ["--camera-model", tmp_path / "cam.json"]
     code, stdout, err = _cli(capsys, *args)
     assert code == 2
     lines = err.strip().splitlines()

@@ -113,23 +113,50 @@ def add_import_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE.json", help="network transcribed from MATLAB (2018 softgripper layout)")
     p.add_argument("-o", "--output", default=None, help="ONNX model to write [FILE.onnx]")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="ONNX precision [float64]")
+    p.add_argument("--output-units", choices=("px", "mm"), default=None,
+                   help="what the network outputs: image pixels or base-frame mm [the file's output_units, else px]")
+    p.add_argument("--marker-order", choices=("tip-to-base", "base-to-tip"), default=None,
+                   help="order of the output markers [the file's, else tip-to-base for pixels (the 2018 network)]")
+    p.add_argument("--image-y", choices=("down", "up"), default=None, help="pixels: the image y axis [down]")
+    p.add_argument("--pixels-from", default=None, metavar="TEXT",
+                   help="pixels: the camera and footage the pixels were measured in [from the file's provenance]")
+    p.add_argument("--image-size", default=None, metavar="WxH",
+                   help="pixels: the image size, checked against the camera model at run time")
+
+
+def _image_size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--image-size must be WIDTHxHEIGHT in pixels, got {text!r}") from None
+    if w < 1 or h < 1:
+        raise ValueError(f"--image-size must be positive, got {text!r}")
+    return w, h
 
 
 def run_import(args: argparse.Namespace) -> int:
-    from softtwin.model.matlab_import import MatlabImportError, load_matlab_json
+    from softtwin.model.matlab_import import MatlabImportError, load_matlab_json, matlab_outputs
     from softtwin.model.onnx_export import export_onnx
 
     src = Path(args.file)
     out = Path(args.output) if args.output else src.with_suffix(".onnx")
     try:
         net = load_matlab_json(src)
-    except MatlabImportError as exc:
+        outputs = matlab_outputs(net, units=args.output_units,
+                                 marker_order=args.marker_order.replace("-", "_") if args.marker_order else None,
+                                 image_y=args.image_y, pixels_from=args.pixels_from,
+                                 image_size_px=_image_size(args.image_size))
+        net = net.with_names(output_units=outputs.units)
+    except (MatlabImportError, ValueError) as exc:
         return _fail(str(exc))
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'ref.onnx'}")
     try:
         sha = export_onnx(net, out, dtype=args.dtype, metadata={"softtwin.kind": "imported",
-                                                               "source_sha256": net.meta.get("source_sha256", "")})
+                                                               "source_sha256": net.meta.get("source_sha256", ""),
+                                                               **outputs.metadata()})
         verification = verify_onnx_against_network(out, net)
         card = {"format": CARD_FORMAT, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "kind": "imported",
@@ -143,13 +170,15 @@ def run_import(args: argparse.Namespace) -> int:
                 "verification": verification,
                 "input_names": list(net.input_names), "input_units": net.input_units,
                 "output_names": list(net.output_names), "output_units": net.output_units,
-                "software": software_versions()}
+                "outputs": outputs.metadata(), "software": software_versions()}
         write_json(card_path_for(out), card)
     except OSError as exc:
         return _fail(f"cannot write {out}: {exc.strerror or exc}")
     print(f"model {out} ({net.n_in}-{net.hidden}-{net.n_out}, {args.dtype}), card {card_path_for(out)}; "
           f"ONNX Runtime vs the formula on {verification['samples']} random inputs in range: "
           f"max relative error {verification['max_relative_error']:.2e}")
+    print(f"outputs: {outputs.describe()}"
+          + ("; run it with --camera-model CAM.json (softtwin camera model) to get mm" if outputs.in_pixels else ""))
     return 0
 
 

@@ -39,7 +39,8 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: b
                    help="single-chamber robots: the stream the arc stage reads (default: radius with a "
                    "state model, else camera/radius)")
     p.add_argument("--camera-model", default=None, metavar="FILE.json|sim",
-                   help="camera model for footage markers in mm (default: the virtual camera's with the sim source)")
+                   help="camera model (`softtwin camera model`): footage markers in mm (default: the virtual "
+                   "camera's with the sim source), and the one a pixel model (import-matlab) needs to publish mm")
     add_bus_arguments(p)
 
 
@@ -110,6 +111,9 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
                             camera_model=args.camera_model, camera=getattr(args, "camera", None))
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
+    if "ffnn" in config.stages and config.camera_model is not None:
+        from softtwin.pipeline.runner import given_camera_model
+        given_camera_model(config)   # a bad --camera-model file fails here, with its reason
     if "footage" in config.stages or "curvature" in config.stages:
         from softtwin.pipeline.runner import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason

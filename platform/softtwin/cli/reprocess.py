@@ -13,6 +13,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="recording(s): .mcap files, a split-session manifest NAME.session.json, or a folder")
     p.add_argument("--model", type=Path, default=None,
                    help="ONNX model of the ffnn stage (needed when the stages start at ffnn)")
+    p.add_argument("--camera-model", type=Path, default=None, metavar="CAM.json",
+                   help="camera model (`softtwin camera model`) a pixel model's markers are mapped to mm with")
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="new recording: the original streams plus softtwin/<robot>/reprocessed/...")
     p.add_argument("--profile", default=None,
@@ -41,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         report = reprocess(args.inputs, args.model, args.output, profile=args.profile, robot=args.robot,
                            stages=args.stages, progress=not args.no_progress and sys.stderr.isatty(),
                            mesh_vertices=args.mesh_vertices, mesh_rate_hz=args.mesh_rate,
-                           metadata={**host_metadata(), "command": " ".join(sys.argv)})
+                           camera_model=args.camera_model, metadata={**host_metadata(), "command": " ".join(sys.argv)})
     except ReprocessError as exc:
         return fail(str(exc))
     except OSError as exc:

@@ -341,13 +341,24 @@ def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "fl
     output_name = "markers" if result.kind == "markers" else "pose"
     sha = export_onnx(result.network, path, dtype=dtype, output_name=output_name, metadata={
         "softtwin.kind": result.kind, "dataset_sha256": card["dataset"]["sha256"],
-        "card": card_path_for(path).name})
+        "card": card_path_for(path).name, **model_outputs_of(result).metadata()})
     card["model"] = {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": dtype,
                      "input_tensor": "sensors", "output_tensor": output_name}
     result.card = card
     cp = card_path_for(path)
     write_json(cp, card)
     return path, cp
+
+
+def model_outputs_of(result: CalibrationResult):
+    """What a trained model outputs: markers in base-frame mm, or (end-to-end) the dataset's pose parameters,
+    in the convention its metadata names (the virtual actuator's: the bend of each bellow)."""
+    from softtwin.model.outputs import ModelOutputs
+
+    if result.kind == "markers":
+        return ModelOutputs()
+    meta = result.card.get("dataset", {}).get("meta") or {}
+    return ModelOutputs(kind="pose", units="rad", pose_convention=str(meta.get("pose_convention", "bellow_bend_rad")))
 
 
 def write_json(path: Path, data: dict) -> None:

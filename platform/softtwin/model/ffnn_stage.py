@@ -5,6 +5,12 @@ decodes `sensors/raw`, calls `step`, publishes on `markers`). The header stamp o
 sample is propagated unchanged. Frames that do not fit (wrong channel count, missing channels,
 NaN) are dropped and counted in `counters`; a frame whose channels come in another order than the
 model's inputs is reordered by name.
+
+The model's metadata says what it outputs (`softtwin.model.outputs`): markers in mm are published
+as they are; markers in image pixels (the 2018 network) need the camera model they were measured
+with (`FfnnConfig.camera_model`), which maps them onto the bending plane in base-frame mm and
+base-to-tip order, as the footage stage does with the markers it extracts. A pixel model without
+a camera model is refused: publishing pixels as mm would look plausible and be wrong.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.model.calibrate import marker_groups
+from softtwin.model.outputs import ModelOutputs, PixelMarkers
 from softtwin.model.runtime import ModelLoadError, NetworkRuntime
 
 STAGE_NAME = "ffnn"
@@ -34,6 +41,8 @@ class FfnnConfig:
     range_margin: float = 0.25
     """Frames with a channel further than this fraction of its range outside it are outliers
     (a spike or a dropped channel): the network would extrapolate, so they are dropped and counted."""
+    camera_model: object = None
+    """The `CameraModel` a pixel model's markers are mapped to mm with (required for one, unused otherwise)."""
 
     @classmethod
     def from_profile(cls, profile, model_path: str | Path | None = None, **overrides) -> "FfnnConfig":
@@ -53,6 +62,8 @@ class FfnnCounters:
     missing_channels: int = 0
     non_finite: int = 0
     out_of_range: int = 0
+    off_plane: int = 0
+    """Pixel models: a predicted marker whose camera ray misses the bending plane."""
     reordered: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -60,29 +71,14 @@ class FfnnCounters:
         return {k: v for k, v in self.__dict__.items() if k != "extra"} | self.extra
 
 
-class FfnnCore:
-    """`FfnnCore(profile)` (model from the profile's `[models] ffnn`), or with `model_path=` / `config=`."""
+class SensorNetworkCore:
+    """The input side shared by the network stages: channels reordered by name, bad frames counted."""
 
-    def __init__(self, profile=None, *, model_path: str | Path | None = None, config: FfnnConfig | None = None,
-                 runtime: NetworkRuntime | None = None) -> None:
-        if config is None:
-            if profile is None:
-                raise TypeError("FfnnCore needs a profile or a config")
-            config = FfnnConfig.from_profile(profile, model_path)
+    def __init__(self, config, runtime: NetworkRuntime) -> None:
         self.config = config
-        n_out = len(config.marker_ids) * config.dims
-        self.runtime = runtime or NetworkRuntime(config.model_path, n_inputs=len(config.channel_names),
-                                                 n_outputs=n_out)
-        if self.runtime.n_in != len(config.channel_names) or self.runtime.n_out != n_out:
-            raise ModelLoadError(f"model {self.runtime.n_in}->{self.runtime.n_out} does not fit "
-                                 f"{len(config.channel_names)} channels -> {n_out} marker coordinates")
-        groups = marker_groups(list(self.runtime.output_names)) if self.runtime.output_names else None
-        if groups is not None and len(groups[0][1]) != config.dims:
-            raise ModelLoadError(f"the model gives {len(groups[0][1])}-D markers, the profile expects {config.dims}-D")
+        self.runtime = runtime
         self.model_channels = self.runtime.input_names or config.channel_names
         self.counters = FfnnCounters()
-        self._ids = np.asarray(config.marker_ids, dtype=np.uint32)
-        self._confidence = np.zeros(0, dtype=np.float32)
         self._last_names: list | tuple | None = None
         self._order: np.ndarray | None = None
         self._n_in = self.runtime.n_in
@@ -103,11 +99,8 @@ class FfnnCore:
         except KeyError:
             return False
 
-    def predict(self, values) -> np.ndarray:
-        """Counts in the model's channel order -> flat marker coordinates (M * dims,) in mm."""
-        return self.runtime.run_one(values)
-
-    def step(self, message: dict) -> dict | None:
+    def accept(self, message: dict) -> np.ndarray | None:
+        """The frame's counts in the model's channel order, or None (counted) if the frame does not fit."""
         c = self.counters
         c.frames += 1
         values = np.asarray(message["values"], dtype=np.float64)
@@ -133,7 +126,58 @@ class FfnnCore:
         if self._lo is not None and ((values < self._lo).any() or (values > self._hi).any()):
             c.out_of_range += 1
             return None
+        return values
+
+
+class FfnnCore(SensorNetworkCore):
+    """`FfnnCore(profile)` (model from the profile's `[models] ffnn`), or with `model_path=` / `config=`."""
+
+    def __init__(self, profile=None, *, model_path: str | Path | None = None, config: FfnnConfig | None = None,
+                 runtime: NetworkRuntime | None = None, camera_model=None) -> None:
+        if config is None:
+            if profile is None:
+                raise TypeError("FfnnCore needs a profile or a config")
+            config = FfnnConfig.from_profile(profile, model_path, camera_model=camera_model)
+        where = str(config.model_path)
+        runtime = runtime or NetworkRuntime(config.model_path, n_inputs=len(config.channel_names))
+        self.outputs = ModelOutputs.from_metadata(runtime.metadata, where)
+        if self.outputs.kind == "pose":
+            raise ModelLoadError(f"{where} is an end-to-end model (sensors -> pose parameters): it runs in the pose "
+                                 "stage (`softtwin run --model` picks it)")
+        model_dims = 2 if self.outputs.in_pixels else config.dims
+        n_out = len(config.marker_ids) * model_dims
+        if runtime.n_in != len(config.channel_names) or runtime.n_out != n_out:
+            raise ModelLoadError(f"{where}: the model gives {runtime.n_out} outputs, {n_out} expected "
+                                 f"({len(config.marker_ids)} markers x {model_dims})")
+        groups = marker_groups(list(runtime.output_names)) if runtime.output_names else None
+        if groups is not None and len(groups[0][1]) != model_dims:
+            raise ModelLoadError(f"the model gives {len(groups[0][1])}-D markers, the profile expects {config.dims}-D")
+        self._to_mm = None
+        if self.outputs.in_pixels:
+            if config.camera_model is None:
+                raise ModelLoadError(f"{where} gives {self.outputs.describe()}: give --camera-model CAM.json "
+                                     "(from `softtwin camera model`) to map them to mm")
+            self._to_mm = PixelMarkers(self.outputs, config.camera_model, len(config.marker_ids), config.dims)
+        super().__init__(config, runtime)
+        self._ids = np.asarray(config.marker_ids, dtype=np.uint32)
+        self._confidence = np.zeros(0, dtype=np.float32)
+
+    def predict(self, values) -> np.ndarray:
+        """Counts in the model's channel order -> flat marker coordinates (M * dims,) in base-frame mm."""
+        out = self.runtime.run_one(values)
+        return out if self._to_mm is None else self._to_mm(out)
+
+    def step(self, message: dict) -> dict | None:
+        values = self.accept(message)
+        if values is None:
+            return None
+        c = self.counters
         positions = self.runtime.run_one(values)
+        if self._to_mm is not None:
+            positions = self._to_mm(positions)
+            if not np.isfinite(positions).all():
+                c.off_plane += 1
+                return None
         c.out += 1
         hdr = message.get("header") or {}
         return {"header": {"stamp": hdr.get("stamp", {"sec": 0, "nanosec": 0}), "frame_id": self.config.frame_id},

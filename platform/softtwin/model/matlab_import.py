@@ -3,7 +3,10 @@
 Layout (see ../shared/data/softgripper-2018/ffnn-16-10-12.json): `input` and `output` hold the
 mapminmax settings (`xoffset`, `gain` lists, `ymin` scalar), `b1` (hidden,), `IW1_1`
 (hidden x n_in), `b2` (n_out,), `LW2_1` (n_out x hidden). Optional: `name`, `description`,
-`provenance`, `input_names` / `output_names` (lists), `input_units` / `output_units`.
+`provenance`, `input_names` / `output_names` (lists), `input_units` / `output_units`; for outputs in
+pixels `image_y` ("down" | "up"), `marker_order` ("tip_to_base" | "base_to_tip"), `pixels_from` (text)
+and `image_size_px` ([width, height]). Without them a pixel network is taken in the 2018 convention
+(y down, marker 1 at the tip), its pixels from the camera its `provenance` names (`matlab_outputs`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,10 @@ from softtwin.model.network import MinMaxScaling, MlpNetwork, NetworkError
 
 class MatlabImportError(ValueError):
     """A network JSON file that is missing, unreadable or malformed."""
+
+
+_META_KEYS = ("provenance", "formula", "input_order", "output_order", "image_y", "marker_order", "pixels_from",
+              "image_size_px")
 
 
 # The 2018 network's channel order ("sensor-major: s0.R,s0.G,s0.B,s0.C,s1.R,...,s3.C"): the same names
@@ -111,7 +118,7 @@ def network_from_matlab_dict(d: dict, where: str = "network") -> MlpNetwork:
         if np.any(g == 0):
             raise MatlabImportError(f"{where}: {side}.gain contains 0 (mapminmax cannot be reversed)")
         scalings.append(MinMaxScaling(xo, g, _scalar(d, f"{side}.ymin", where)))
-    meta = {k: d[k] for k in ("provenance", "formula", "input_order", "output_order") if k in d}
+    meta = {k: d[k] for k in _META_KEYS if k in d}
     try:
         return MlpNetwork(
             input_scaling=scalings[0], w1=w1, b1=b1, w2=w2, b2=b2, output_scaling=scalings[1],
@@ -148,5 +155,44 @@ def load_matlab_json(path: str | Path) -> MlpNetwork:
 def save_matlab_json(path: str | Path, net: MlpNetwork) -> None:
     """Write a network in the same layout (for exchange and round-trip tests)."""
     d = net.to_dict()
-    d.update({k: v for k, v in net.meta.items() if k in ("provenance", "formula", "input_order", "output_order")})
+    d.update({k: v for k, v in net.meta.items() if k in _META_KEYS})
     Path(path).write_text(json.dumps(d, indent=1))
+
+
+def provenance_text(provenance) -> str:
+    """One line naming where a network (and so its pixels) came from."""
+    if isinstance(provenance, dict):
+        parts = [str(provenance[k]) for k in ("repository", "path") if provenance.get(k)]
+        text = " ".join(parts)
+        if provenance.get("commit"):
+            text += f" @ {provenance['commit']}"
+        if provenance.get("date"):
+            text += f" ({provenance['date']})"
+        return text.strip()
+    return str(provenance or "").strip()
+
+
+def matlab_outputs(net: MlpNetwork, *, units: str | None = None, marker_order: str | None = None,
+                   image_y: str | None = None, pixels_from: str | None = None,
+                   image_size_px: tuple[int, int] | None = None):
+    """What the imported network outputs (`softtwin.model.outputs.ModelOutputs`): the arguments, else the
+    JSON's own keys, else the 2018 convention (pixels, y down, tip to base, the camera of its provenance)."""
+    from softtwin.model.outputs import ModelOutputs, ModelOutputsError
+
+    meta = net.meta
+    units = units or net.output_units or "px"
+    order = marker_order or meta.get("marker_order") or ("tip_to_base" if units == "px" else "base_to_tip")
+    size = image_size_px or meta.get("image_size_px")
+    if units == "px" and not pixels_from:
+        pixels_from = meta.get("pixels_from") or ""
+        if not pixels_from:
+            origin = provenance_text(meta.get("provenance"))
+            pixels_from = (f"the camera of the footage this network was trained on ({origin})" if origin
+                           else f"an unnamed camera (network file {meta.get('source_file', '?')} names none)")
+    try:
+        return ModelOutputs(kind="markers", units=units, marker_order=order,
+                            image_y=image_y or meta.get("image_y") or "down",
+                            pixels_from=(pixels_from or "") if units == "px" else "",
+                            image_size_px=tuple(int(v) for v in size) if size is not None else None)
+    except (ModelOutputsError, TypeError, ValueError) as exc:
+        raise MatlabImportError(f"network outputs: {exc}") from None

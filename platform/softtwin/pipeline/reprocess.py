@@ -225,12 +225,13 @@ def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
     return have[0]
 
 
-def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float):
+def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float,
+                camera_model=None):
     from softtwin.model.runtime import ModelLoadError
     from softtwin.pipeline.runner import PipelineConfig, make_core
 
     config = PipelineConfig(source="none", model_path=model, mesh_vertices=mesh_vertices,
-                            mesh_rate_hz=mesh_rate_hz, camera_fps=0.0, stages=stages)
+                            mesh_rate_hz=mesh_rate_hz, camera_fps=0.0, stages=stages, camera_model=camera_model)
     cores = {}
     for name in stages:
         try:
@@ -243,6 +244,18 @@ def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices
             raise ReprocessError(f"cannot load {what}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") \
                 from None
     return cores
+
+
+def _camera_model(given):
+    """A CameraModel from a file path (or as given); a bad file is a ReprocessError with its reason."""
+    if given is None or not isinstance(given, (str, Path)):
+        return given
+    from softtwin.camera.model import CameraModel, CameraModelError
+
+    try:
+        return CameraModel.load(given)
+    except CameraModelError as exc:
+        raise ReprocessError(f"camera model: {exc}") from None
 
 
 def _mesh_vertices_of(source_session: dict[str, str], profile: RobotProfile) -> int:
@@ -259,14 +272,16 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
               profile: RobotProfile | str | Path | None = None, robot: str | None = None,
               stages: str | Iterable[str] = ORDER, progress: bool = False, *,
               mesh_vertices: int | None = None, mesh_rate_hz: float = 30.0,
-              metadata: dict[str, str] | None = None, compression: str = "zstd") -> ReprocessReport:
+              metadata: dict[str, str] | None = None, compression: str = "zstd",
+              camera_model=None) -> ReprocessReport:
     """Rerun `stages` over the recording `sources` into `output`; see the module docstring.
 
     `model` is the ONNX model of the ffnn stage (required iff ffnn is among the stages);
     `profile` defaults to the one the recording names (else bellows-finger), `robot` to the one
     robot that has the first stage's input stream, `mesh_vertices` to the recording's mesh
     density (else the profile's). `metadata` is added to the session metadata (e.g. the command
-    line). `progress` shows a tqdm bar over the messages on stderr.
+    line). `progress` shows a tqdm bar over the messages on stderr. `camera_model` (a CameraModel or a
+    camera model JSON file) maps a pixel model's markers to mm.
     """
     from softtwin.msgs import SchemaRegistry
     from softtwin.pipeline.runner import STAGES
@@ -313,7 +328,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         input_stream = STAGES[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
-        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz)
+        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, _camera_model(camera_model))
         model_sha = file_sha256(model_path) if model_path is not None else None
 
         registry = SchemaRegistry.default()

@@ -83,7 +83,7 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
         raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(STAGES)}")
     if name == "ffnn":
         from softtwin.model.ffnn_stage import FfnnCore
-        return FfnnCore(profile, model_path=config.model_path)
+        return FfnnCore(profile, model_path=config.model_path, camera_model=given_camera_model(config))
     if name == "shape":
         from softtwin.pipeline.cores import ShapeStageCore
         return ShapeStageCore(profile)
@@ -108,6 +108,18 @@ def camera_model_of(config: PipelineConfig):
         return CameraModel.for_sim()
     if config.camera_model is None:
         return None
+    return CameraModel.load(config.camera_model)
+
+
+def given_camera_model(config: PipelineConfig):
+    """The camera model given explicitly (a file, "sim" or a CameraModel), None if none was given: a pixel
+    model's pixels come from the camera it was trained with, never from a default."""
+    from softtwin.camera.model import CameraModel
+
+    if config.camera_model is None or isinstance(config.camera_model, CameraModel):
+        return config.camera_model
+    if config.camera_model == "sim":
+        return CameraModel.for_sim()
     return CameraModel.load(config.camera_model)
 
 
