@@ -122,6 +122,21 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     return profile, robot, config
 
 
+def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None:
+    """No dead end for a newcomer: a missing default model is trained on the virtual actuator as `softtwin demo`
+    does (when the virtual actuator is the source), else the error names the commands that make one."""
+    if profile.is_constant_curvature or "ffnn" not in config.stages or config.model_path is None \
+            or config.model_path.exists():
+        return
+    from softtwin.pipeline.model_setup import ensure_model, how_to_make
+
+    if not can_train or args.model is not None:
+        raise ValueError(f"model file {config.model_path} not found; {how_to_make(profile, config.model_path)}")
+    print(f"no model at {config.model_path}: training one on the virtual actuator as `softtwin demo` does "
+          "(once, about half a minute) ...", file=sys.stderr)
+    ensure_model(profile, config.model_path, seed=config.seed, say=lambda m: print(f"  {m}", file=sys.stderr))
+
+
 def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineConfig:
     """With a replay source, the footage stage maps pixels to mm with the recording's camera model."""
     import dataclasses
@@ -193,6 +208,7 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
+        _model_ready(args, profile, config, can_train=what == "the pipeline" and source == "sim")
         cpu_latency = request_from_args(args)
     except (ProfileError, InvalidRobotId, CpuLatencyError, ValueError, OSError) as exc:
         return fail(str(exc))

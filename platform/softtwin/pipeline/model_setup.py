@@ -35,6 +35,12 @@ def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], n
     return errors
 
 
+def how_to_make(profile: RobotProfile, model_path: Path) -> str:
+    """The commands that make the model a run is missing (for the one-line error)."""
+    return (f"make one with `softtwin demo --profile {profile.name}` (trains it on the virtual actuator, ~30 s), or "
+            f"`softtwin dataset --profile {profile.name} -o cal.npz` then `softtwin calibrate cal.npz -o {model_path}`")
+
+
 def ensure_model(profile: RobotProfile, model_path: Path, n: int = 1000, seed: int = 0,
                  say: Callable[[str], None] = print) -> tuple[Path, dict]:
     """The model at `model_path`; trained on a fresh virtual-actuator dataset first if missing."""
