@@ -382,3 +382,31 @@ def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, ca
         assert out.read_bytes() == b"keep me"
     else:
         assert not out.exists() and not (tmp_path / "o.mcap.active").exists()
+
+
+@pytest.fixture(scope="module")
+def e2e_model(profile, tmp_path_factory):
+    """A small end-to-end model (sensors -> bellow bends), trained on the virtual actuator."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    result = calibrate(make_calibration_dataset(profile, n=300, seed=0),
+                       CalibrationConfig(end_to_end=True, restarts=1, epochs=200))
+    return write_model(result, tmp_path_factory.mktemp("e2e") / "e2e.onnx")[0]
+
+
+def test_an_end_to_end_model_runs_offline_as_pose_skin(recording, e2e_model, registry, tmp_path):
+    out = tmp_path / "e2e.mcap"
+    report = reprocess([recording[0]], e2e_model, out, mesh_vertices=500)
+    assert report.stages == ("pose", "skin")
+    assert set(report.written_new) == {"armature", "mesh", "mesh/topology"}
+    arm = by_stamp(decoded(out, registry, keys.reprocessed_key(ROBOT, "armature"), ARMATURE_POSE))
+    truth = by_stamp(decoded(out, registry, keys.data_key(ROBOT, "truth/armature"), ARMATURE_POSE))
+    assert len(arm) == report.tallies["pose"].output > 0.9 * FRAMES
+    err = [np.linalg.norm(np.reshape(m[2]["positions_mm"], (-1, 3)) - np.reshape(truth[t][2]["positions_mm"], (-1, 3)),
+                          axis=1) for t, m in arm.items()]
+    assert float(np.sqrt(np.mean(np.square(err)))) < 3.0
+    assert metadata_of(out)[layout.SESSION_METADATA]["reprocess.stages"] == "pose,skin"
+    assert parse_stages("pose,skin") == ("pose", "skin")
+    with pytest.raises(ReprocessError, match="not a run"):
+        parse_stages("pose,shape")

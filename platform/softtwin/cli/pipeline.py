@@ -111,6 +111,12 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
                             camera_model=args.camera_model, camera=getattr(args, "camera", None))
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
+    if model is not None and not profile.is_constant_curvature:
+        from softtwin.model.outputs import model_outputs_of_file
+        from softtwin.pipeline.runner import stages_for_model
+
+        outputs = model_outputs_of_file(model) if model.is_file() else None
+        config = dataclasses.replace(config, stages=stages_for_model(config.stages, outputs and outputs.kind))
     if "ffnn" in config.stages and config.camera_model is not None:
         from softtwin.pipeline.runner import given_camera_model
         given_camera_model(config)   # a bad --camera-model file fails here, with its reason
@@ -125,7 +131,7 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
 def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None:
     """No dead end for a newcomer: a missing default model is trained on the virtual actuator as `softtwin demo`
     does (when the virtual actuator is the source), else the error names the commands that make one."""
-    if profile.is_constant_curvature or "ffnn" not in config.stages or config.model_path is None \
+    if profile.is_constant_curvature or not {"ffnn", "pose"} & set(config.stages) or config.model_path is None \
             or config.model_path.exists():
         return
     from softtwin.pipeline.model_setup import ensure_model, how_to_make
@@ -200,8 +206,9 @@ def run_stage(args: argparse.Namespace) -> int:
     alone = args.name == "source"
     return _run_pipeline(args, () if alone else (args.name,), args.source if alone else "none", False,
                          f"stage {args.name}",
-                         lambda profile, robot, config: f"stage {args.name} for {robot} on softtwin/{robot}/...; "
-                         f"Ctrl-C to stop")
+                         lambda profile, robot, config: f"stage {args.name} for {robot} on softtwin/{robot}/..."
+                         + ("" if config.stages == (args.name,) else
+                            f" (the model is end-to-end: runs as {', '.join(config.stages)})") + "; Ctrl-C to stop")
 
 
 def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: bool, what: str, banner) -> int:

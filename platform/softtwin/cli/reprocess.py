@@ -12,7 +12,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", type=Path, metavar="IN",
                    help="recording(s): .mcap files, a split-session manifest NAME.session.json, or a folder")
     p.add_argument("--model", type=Path, default=None,
-                   help="ONNX model of the ffnn stage (needed when the stages start at ffnn)")
+                   help="ONNX model of the ffnn stage (needed when the stages start at ffnn); an end-to-end model "
+                        "(calibrate --end-to-end) runs in the pose stage instead of ffnn,shape")
     p.add_argument("--camera-model", type=Path, default=None, metavar="CAM.json",
                    help="camera model (`softtwin camera model`) a pixel model's markers are mapped to mm with")
     p.add_argument("-o", "--output", type=Path, required=True,

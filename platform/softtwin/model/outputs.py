@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -168,3 +169,15 @@ class PixelMarkers:
             px = px[::-1]
         mm = self.camera_model.pixels_to_base_mm(px)
         return mm[:, :self.dims].ravel()
+
+
+def model_outputs_of_file(path: str | Path) -> ModelOutputs | None:
+    """What the ONNX model at `path` outputs, read from its metadata alone; None if it cannot be read
+    (the stage that loads it reports why)."""
+    import onnx
+
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+        return ModelOutputs.from_metadata({p.key: p.value for p in model.metadata_props}, str(path))
+    except Exception:   # missing, not ONNX, or metadata refused: the loading stage gives the one-line reason
+        return None

@@ -4,7 +4,8 @@
 samples, several files or a split-session manifest merged by log time), decodes the input
 stream of the first chosen stage (`sensors/raw` for ffnn, `markers` for shape, `armature` for
 skin) with the schema registry, calls the cores' `step` directly in chain order
-(ffnn -> shape -> skin) and writes a new MCAP file with `SessionWriter`:
+(ffnn -> shape -> skin; pose -> skin for an end-to-end model, chosen from its metadata) and writes a
+new MCAP file with `SessionWriter`:
 
 - every original sample is copied unchanged (payload, encoding, attachment, log and publish
   time, sequence), so the original streams of the output are byte-identical to the input's;
@@ -43,6 +44,7 @@ from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterC
 log = logging.getLogger(__name__)
 
 ORDER = ("ffnn", "shape", "skin")
+E2E_ORDER = ("pose", "skin")
 DEFAULT_PROFILE = "bellows-finger"
 TIME_POLICY = ("log_time and publish_time of a reprocessed message are those of the source message it derives "
                "from; header stamps are the sensor sample's, propagated by the stage cores")
@@ -108,17 +110,19 @@ class ReprocessReport:
 
 
 def parse_stages(stages: str | Iterable[str]) -> tuple[str, ...]:
-    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin."""
+    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin, or of the
+    end-to-end chain pose -> skin."""
     names = tuple(s.strip() for s in (stages.split(",") if isinstance(stages, str) else stages) if s.strip())
     if not names:
         raise ReprocessError("no stages given; choose a run of ffnn,shape,skin")
-    unknown = [n for n in names if n not in ORDER]
+    unknown = [n for n in names if n not in ORDER + E2E_ORDER]
     if unknown:
-        raise ReprocessError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(ORDER)}")
-    start = ORDER.index(names[0])
-    if names != ORDER[start:start + len(names)]:
+        raise ReprocessError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(ORDER + E2E_ORDER[:1])}")
+    chain = E2E_ORDER if "pose" in names else ORDER
+    start = chain.index(names[0]) if names[0] in chain else -1
+    if start < 0 or names != chain[start:start + len(names)]:
         raise ReprocessError(f"stages {','.join(names)} are not a run of the chain ffnn -> shape -> skin "
-                             f"(e.g. ffnn,shape,skin or shape,skin)")
+                             f"(e.g. ffnn,shape,skin or shape,skin) or pose -> skin (an end-to-end model)")
     return names
 
 
@@ -237,10 +241,10 @@ def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices
         try:
             cores[name] = make_core(name, profile, config)
         except (ModelLoadError, ValueError) as exc:
-            what = f"model {model}" if name == "ffnn" else f"stage {name}"
+            what = f"model {model}" if name in ("ffnn", "pose") else f"stage {name}"
             raise ReprocessError(f"cannot load {what}: {exc}") from None
         except Exception as exc:  # onnxruntime raises its own exception types for a garbage file
-            what = f"model {model}" if name == "ffnn" else f"stage {name}"
+            what = f"model {model}" if name in ("ffnn", "pose") else f"stage {name}"
             raise ReprocessError(f"cannot load {what}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") \
                 from None
     return cores
@@ -295,12 +299,17 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
     output = Path(output)
     stages = parse_stages(stages)
     model_path: Path | None = None
-    if "ffnn" in stages:
+    if {"ffnn", "pose"} & set(stages):
         if model is None:
             raise ReprocessError("the ffnn stage needs a model: pass --model M.onnx (or start at --stages shape,skin)")
         model_path = Path(model)
         if not model_path.is_file():
             raise ReprocessError(f"model {model_path} not found")
+        from softtwin.model.outputs import model_outputs_of_file
+        from softtwin.pipeline.runner import stages_for_model
+
+        outputs = model_outputs_of_file(model_path)
+        stages = stages_for_model(stages, outputs and outputs.kind)
     elif model is not None:
         raise ReprocessError("--model is used by the ffnn stage only; add ffnn to --stages or drop --model")
     if output.suffix != ".mcap":
@@ -466,7 +475,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             bar.close()
         for name, core in cores.items():
             tally = tallies[name]
-            if name == "ffnn":
+            if name in ("ffnn", "pose"):
                 tally.details = {k: v for k, v in core.counters.as_dict().items() if k not in ("frames", "out")}
             elif name == "shape":
                 tally.details = {"rejected": core.rejected}

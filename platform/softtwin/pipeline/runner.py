@@ -22,11 +22,14 @@ from softtwin.profiles import RobotProfile
 
 STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
+    "pose": StageSpec("pose", "sensors/raw", ("armature",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
     "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
 }
 ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES)))
+DEFAULT_STAGES = ("ffnn", "shape", "skin", "footage")
+"""The bellows finger's default chain; an end-to-end model turns ffnn + shape into pose (`stages_for_model`)."""
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,15 @@ def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, Stag
 
 def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, ...]:
     """What `softtwin run` runs for this robot."""
-    return default_flex_stages(config) if profile.is_constant_curvature else tuple(STAGES)
+    return default_flex_stages(config) if profile.is_constant_curvature else DEFAULT_STAGES
+
+
+def stages_for_model(stages: tuple[str, ...], model_kind: str | None) -> tuple[str, ...]:
+    """The stages an ONNX model of `model_kind` runs in: an end-to-end model (`pose`) replaces the ffnn
+    stage and makes the shape stage redundant (there are no markers to fit)."""
+    if model_kind != "pose" or "ffnn" not in stages:
+        return stages
+    return tuple(dict.fromkeys("pose" if s == "ffnn" else s for s in stages if s != "shape"))
 
 
 def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
@@ -84,6 +95,9 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
     if name == "ffnn":
         from softtwin.model.ffnn_stage import FfnnCore
         return FfnnCore(profile, model_path=config.model_path, camera_model=given_camera_model(config))
+    if name == "pose":
+        from softtwin.model.pose_stage import PoseCore
+        return PoseCore(profile, model_path=config.model_path)
     if name == "shape":
         from softtwin.pipeline.cores import ShapeStageCore
         return ShapeStageCore(profile)
