@@ -75,11 +75,29 @@ def format_summary(summary: dict, folder: Path) -> str:
         lines.append(f"  {c['label'][:26]:<26} {c['pairs']:>6} {f(c['markers']['rmse']):>12} "
                      f"{f(c['markers']['p95']):>8} "
                      f"{f(c['tip']['rmse']):>10} {f(c['curve_mean']['mean']):>11}   (mm)")
+    if summary.get("variants"):
+        lines += format_variants(summary["variants"])
     for note in summary["notes"]:
         lines.append(f"  note: {note}")
     lines.append(f"  {summary['verdict']}")
     lines.append(f"report: {folder / 'index.html'}")
     return "\n".join(lines)
+
+
+def format_variants(variants: list[dict]) -> list[str]:
+    """The variants side by side: markers from the armature by forward kinematics, bones against the truth."""
+    def f(part: dict | None, key: str = "rmse") -> str:
+        return "-" if not part or part.get(key) is None else f"{part[key]:.3f}"
+
+    lines = ["", "  variants (armature -> markers by forward kinematics; bones vs truth/armature, moving bones):",
+             f"  {'variant':<32} {'stream':<22} {'pairs':>6} {'marker RMSE':>12} {'tip RMSE':>9} "
+             f"{'bone pos RMSE':>14} {'bone orient RMSE':>17}"]
+    for v in variants:
+        pairs = v.get("marker_pairs", v.get("bone_pairs", 0))
+        lines.append(f"  {v['label'][:32]:<32} {v['stream'][:22]:<22} {pairs:>6} {f(v.get('markers')):>9} mm "
+                     f"{f(v.get('tip')):>6} mm {f(v.get('bone_position_mm')):>11} mm "
+                     f"{f(v.get('bone_orientation_deg')):>13} deg")
+    return lines + [""]
 
 
 def run(args: argparse.Namespace) -> int:

@@ -71,6 +71,8 @@ def summary_dict(result: CompareResult, sources: list[Path]) -> dict:
         out["video"] = dict(result.video_frames)
     if result.control_permutation is not None:
         out["control_permutation"] = result.control_permutation
+    if result.variants:
+        out["variants"] = [v.summary() for v in result.variants]
     return _finite(out)
 
 

@@ -74,6 +74,8 @@ class CompareResult:
     tracks: RecordingTracks | None = None
     control_permutation: list[int] | None = None
     video_frames: dict = field(default_factory=dict)
+    variants: list = field(default_factory=list)
+    """`VariantScore`s of the armature streams (markers + spline vs holistic), side by side."""
 
     @property
     def main(self) -> Comparison | None:
@@ -159,6 +161,7 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
     else:
         truth = pick_truth(tracks, options.truth, result.notes)
     if truth is None:
+        result.variants = score_variants(tracks, options, None, max_gap_ns, result.notes)
         return result
     result.truth = truth.stream
     say(f"compare: {pred.stream} ({len(pred)}) against {truth.stream} ({len(truth)})")
@@ -179,4 +182,45 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
             result.comparisons.append(pair("control: shuffled inputs", control.markers, truth, control.splines,
                                            max_gap_ns))
             result.control_permutation = [int(i) for i in control.permutation]
+    result.variants = score_variants(tracks, options, truth, max_gap_ns, result.notes)
     return result
+
+
+def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: MarkerTrack | None, max_gap_ns: int,
+                   notes: list[str]) -> list:
+    """Every armature stream scored the same way: markers by forward kinematics against `truth`, bones
+    against truth/armature (see `softtwin.compare.variants`)."""
+    from softtwin.compare.control import recording_profile
+    from softtwin.compare.variants import (VARIANT_STREAMS, VariantScore, armature_marker_track, bone_errors,
+                                           moving_bones, variant_label)
+
+    streams = [s for s in VARIANT_STREAMS if s in tracks.armatures and len(tracks.armatures[s])]
+    if not streams:
+        return []
+    try:
+        profile = recording_profile(tracks, options.profile)
+    except CompareError as exc:
+        notes.append(f"armatures not scored: {exc}")
+        return []
+    bones = moving_bones(profile)
+    bone_truth = tracks.armatures.get("truth/armature")
+    if bone_truth is None or not len(bone_truth):
+        notes.append("no truth/armature in the recording: the variants are scored on markers only")
+    scores = []
+    for stream in streams:
+        track = tracks.armatures[stream]
+        markers = None
+        if truth is not None:
+            try:
+                fk = armature_marker_track(track, profile)
+                markers = pair(fk.stream, fk, truth, None, max_gap_ns)
+            except (ValueError, CompareError) as exc:
+                notes.append(f"{stream}: no marker score ({exc})")
+        pos = ang = None
+        if bone_truth is not None and len(bone_truth):
+            try:
+                pos, ang = bone_errors(track, bone_truth, bones, max_gap_ns)
+            except ValueError as exc:
+                notes.append(f"{stream}: no bone score ({exc})")
+        scores.append(VariantScore(variant_label(tracks, stream), stream, markers, bones, pos, ang))
+    return scores

@@ -20,8 +20,9 @@ from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 
 PREDICTION_STREAMS = ("markers", "reprocessed/markers")
 TRUTH_STREAMS = ("truth/markers", "footage/markers_mm")
+ARMATURE_STREAMS = ("armature", "reprocessed/armature", "truth/armature")
 _WANTED = {"markers", "spline", "sensors/raw", "truth/markers", "footage/markers_mm", "footage/markers",
-           "reprocessed/markers", "reprocessed/spline", "camera/image"}
+           "reprocessed/markers", "reprocessed/spline", "camera/image", *ARMATURE_STREAMS}
 
 
 class CompareError(ValueError):
@@ -57,6 +58,20 @@ class SplineTrack:
 
 
 @dataclass
+class ArmatureTrack:
+    """Bone poses of one stream over time: t_ns (N,), positions_mm (N, B, 3), quaternions_xyzw (N, B, 4)."""
+
+    stream: str
+    t_ns: np.ndarray
+    bone_names: list[str]
+    positions_mm: np.ndarray
+    quaternions_xyzw: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
 class SensorTrack:
     """The raw sensor frames, kept as messages so a stage core can be run over them again."""
 
@@ -68,6 +83,7 @@ class RecordingTracks:
     robot: str
     markers: dict[str, MarkerTrack] = field(default_factory=dict)
     splines: dict[str, SplineTrack] = field(default_factory=dict)
+    armatures: dict[str, ArmatureTrack] = field(default_factory=dict)
     sensors: SensorTrack | None = None
     camera_frames: int = 0
     footage_px_frames: int = 0
@@ -139,6 +155,7 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
         registry = SchemaRegistry.default()
         raw: dict[str, tuple[list, list, list, str]] = {}
         splines: dict[str, tuple[list, list]] = {}
+        armatures: dict[str, tuple[list, list, list, list]] = {}
         sensors: list[dict] = []
         bar = tqdm(total=timeline.message_count, unit="msg", desc="compare: reading", leave=False,
                    disable=not progress, mininterval=0.5)
@@ -166,6 +183,16 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
                         entry = splines.setdefault(stream, ([], []))
                         entry[0].append(stamp)
                         entry[1].append(p)
+                    elif stream in ARMATURE_STREAMS:
+                        names = list(msg["bone_names"])
+                        pos = np.asarray(msg["positions_mm"], dtype=np.float64).reshape(len(names), 3)
+                        quat = np.asarray(msg["orientations_xyzw"], dtype=np.float64).reshape(len(names), 4)
+                        entry = armatures.setdefault(stream, ([], names, [], []))
+                        if names != entry[1]:
+                            raise ValueError("bones changed")
+                        entry[0].append(stamp)
+                        entry[2].append(pos)
+                        entry[3].append(quat)
                     elif stream == "footage/markers":
                         out.footage_px_frames += 1
                     else:
@@ -190,6 +217,10 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
             order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
             out.splines[stream] = SplineTrack(stream, np.asarray(stamps, dtype=np.int64)[order],
                                               [pts[k] for k in order])
+        for stream, (stamps, names, pos, quat) in armatures.items():
+            order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
+            out.armatures[stream] = ArmatureTrack(stream, np.asarray(stamps, dtype=np.int64)[order], names,
+                                                  np.stack(pos)[order], np.stack(quat)[order])
         if keep_sensors:
             out.sensors = SensorTrack(sensors)
         return out
