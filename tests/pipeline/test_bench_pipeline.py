@@ -38,6 +38,11 @@ def test_tiny_pipeline_bench_has_every_figure(quick_model):
     for name in ("ffnn", "shape", "skin", "holistic"):
         part = r["steps"][name]
         assert part["n"] > 0 and math.isfinite(part["p50_us"]) and part["p99_us"] >= part["p50_us"] > 0, name
+    h = r["steps"]["holistic"]
+    assert h["model_outputs"] == 5 and h["free_parameters"] == 6 and h["model_test_rmse_rad"] < 0.05
+    for name in ("network", "forward_kinematics", "sensor_to_armature"):
+        assert h[name]["n"] == 200 and h[name]["p50_us"] > 0, name
+    assert r["e2e_model"].startswith("trained for the run")
     assert r["steps"]["skin"]["vertices"] > 1000
     for name in ("sensor_to_armature", "sensor_to_armature_all_outputs", "decode_sensor_frame", "encode_armature"):
         assert r["in_process"][name]["n"] == 200
@@ -53,5 +58,15 @@ def test_tiny_pipeline_bench_has_every_figure(quick_model):
     assert m["robots"] == 2 and m["processes"] == 4 and len(m["per_robot"]) == 2
     assert m["sent"] == 100 and m["sent"] == m["received"] + m["dropped"]
     text = format_pipeline_bench(r)
-    for label in ("paper", "network (ffnn step)", "spline + bones", "holistic", "sensor -> armature", "2 robots"):
+    for label in ("paper", "network (ffnn step)", "spline + bones", "holistic (pose step: trained 16-10-5",
+                  "network / forward kinematics", "sensor -> armature", "2 robots", "end-to-end model"):
         assert label in text, label
+
+
+def test_an_e2e_model_that_is_not_one_is_refused(quick_model, tmp_path, capsys):
+    from softtwin.cli.main import main
+
+    for path in (quick_model, tmp_path / "absent.onnx"):
+        assert main(["bench", "pipeline", "--e2e-model", str(path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--e2e-model" in err[0]

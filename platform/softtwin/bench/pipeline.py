@@ -4,8 +4,10 @@ Measured in one run (`run_pipeline_bench`):
 
 a. **steps**: the stage cores' `step` per call on realistic messages (virtual-actuator frames,
    the network's markers, the shape stage's armature): ffnn, shape, skin at `skin_vertices`
-   (100 k by default), and the holistic variant (a 16-10-F network straight to the free pose
-   parameters, then forward kinematics to the bone poses); median and p99 in us. ffnn and shape also
+   (100 k by default), and the holistic variant: the pose stage's step with a trained end-to-end
+   model (`calibrate --end-to-end`, given or trained for the run on the virtual actuator; never
+   random weights), beside its bare parts (the network call, the forward kinematics to the bone
+   poses) and sensor -> armature in one process through it; median and p99 in us. ffnn and shape also
    once per 5 ms (each call after a sleep, as at 200 Hz): what a cold CPU costs, the case
    `--cpu-dma-latency` is for.
 b. **in_process**: sensor to armature in one process, by calling the cores directly: decode the
@@ -130,33 +132,42 @@ def _per_call_after_idle(fn, items: list, calls: int, idle_s: float = 0.005) -> 
     return out
 
 
-def _holistic(profile, inputs: _Inputs, calls: int, workdir: Path) -> dict:
-    """A 16-10-F network to the free pose parameters (random weights: the cost does not depend on them),
-    then forward kinematics to the bone poses."""
-    from softtwin.model.network import MinMaxScaling, MlpNetwork
-    from softtwin.model.onnx_export import export_onnx
-    from softtwin.model.runtime import NetworkRuntime
-    from softtwin.shape import ShapeCore
+def train_e2e_model(profile, path: Path, n: int, seed: int = 0) -> Path:
+    """An end-to-end model (sensors -> bellow bends) trained on `n` virtual-actuator configurations."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
+    from softtwin.sim.dataset import make_calibration_dataset
 
-    shape = ShapeCore(profile)
-    n_free = len(shape.layout.free_names)
-    r = np.asarray(profile.sensors.range_counts, dtype=np.float64)
-    rng = np.random.default_rng(0)
-    net = MlpNetwork(MinMaxScaling(r[:, 0], 2.0 / (r[:, 1] - r[:, 0])), rng.normal(0, 0.3, (10, r.shape[0])),
-                     rng.normal(0, 0.3, 10), rng.normal(0, 0.1, (n_free, 10)), rng.normal(0, 0.1, n_free),
-                     MinMaxScaling(np.full(n_free, -0.5), np.full(n_free, 2.0)))
-    path = workdir / "holistic.onnx"
-    export_onnx(net, path)
-    rt = NetworkRuntime(path, n_inputs=r.shape[0], n_outputs=n_free)
-
-    def step(x):
-        free = rt.run_one(x)
-        return shape.pose_from_free(free)
-
-    return {"free_parameters": n_free, **_pcts(_per_call(step, inputs.counts, calls))}
+    result = calibrate(make_calibration_dataset(profile, n=n, seed=seed), CalibrationConfig(end_to_end=True, seed=seed,
+                                                                                            restarts=1))
+    return write_model(result, path)[0]
 
 
-def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, workdir: Path) -> dict:
+def _holistic(profile, inputs: _Inputs, calls: int, e2e_model: Path) -> dict:
+    """The pose stage with the trained end-to-end model, its network call and its forward kinematics alone,
+    and decode -> pose -> encode in one process."""
+    from softtwin.model.calibrate import load_card
+    from softtwin.model.pose_stage import PoseCore
+    from softtwin.msgs import ARMATURE_POSE, SENSOR_FRAME
+
+    core = PoseCore(profile, model_path=e2e_model)
+    counts = [core.accept(f) for f in inputs.frames]
+    free = [core.free_parameters(core.runtime.run_one(x)) for x in counts]
+    decode = inputs.registry.codec(SENSOR_FRAME).decode
+    encode = inputs.registry.codec(ARMATURE_POSE).encode
+    try:
+        test = load_card(e2e_model).get("errors", {}).get("test", {})
+    except (OSError, ValueError):
+        test = {}
+    return {"free_parameters": len(core.layout.free_names), "model_outputs": core.runtime.n_out,
+            "model_test_rmse_rad": test.get("rmse_overall"),
+            **_pcts(_per_call(core.step, inputs.frames, calls)),
+            "network": _pcts(_per_call(core.runtime.run_one, counts, calls)),
+            "forward_kinematics": _pcts(_per_call(core.shape.pose_from_free, free, calls)),
+            "sensor_to_armature": _pcts(_per_call(lambda data: encode(core.step(decode(data))), inputs.frame_bytes,
+                                                  calls))}
+
+
+def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, e2e_model: Path) -> dict:
     from softtwin.pipeline.cores import SkinConfig, SkinStageCore
 
     res = {"ffnn": _pcts(_per_call(inputs.ffnn.step, inputs.frames, calls)),
@@ -171,7 +182,7 @@ def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls:
                    **_pcts(_per_call(skin.step, arm, len(arm), warmup=min(10, len(arm))))}
     if skin.skipped:
         raise RuntimeError("skin benchmark frames were rate limited")
-    res["holistic"] = _holistic(profile, inputs, calls, workdir)
+    res["holistic"] = _holistic(profile, inputs, calls, e2e_model)
     return res
 
 
@@ -378,7 +389,8 @@ def _guarded(fn, say) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- entry point
-def run_pipeline_bench(model: Path | None = None, *, profile: str = "bellows-finger", calls: int = 2000,
+def run_pipeline_bench(model: Path | None = None, *, e2e_model: Path | None = None, profile: str = "bellows-finger",
+                       calls: int = 2000,
                        skin_vertices: int = 100_000, skin_calls: int = 200, rate_hz: float = 1000.0,
                        seconds: float = 3.0, robots: int = 10, robots_rate_hz: float = 100.0,
                        robots_seconds: float = 3.0, train_samples: int = 300, startup_timeout_s: float = 90.0,
@@ -400,6 +412,9 @@ def run_pipeline_bench(model: Path | None = None, *, profile: str = "bellows-fin
             say(f"training a model on {train_samples} virtual-actuator samples (once, into {work}) ...")
             model, _ = ensure_model(prof, work / "bench.onnx", n=train_samples, say=lambda _m: None)
         model = Path(model)
+        if "steps" in parts and e2e_model is None:
+            say(f"training an end-to-end model on {train_samples} virtual-actuator samples (once, into {work}) ...")
+            e2e_model = train_e2e_model(prof, work / "bench-e2e.onnx", train_samples)
         say("preparing frames ...")
         inputs = _Inputs(prof, model, n=max(calls, skin_calls, 500))
         result: dict = {"machine": {"cpus": os.cpu_count(), "python": _platform.python_version(),
@@ -407,7 +422,7 @@ def run_pipeline_bench(model: Path | None = None, *, profile: str = "bellows-fin
                         "profile": prof.name, "model": str(model), "paper": dict(PAPER), "targets": dict(TARGETS)}
         if "steps" in parts:
             say(f"(a) stage steps: {calls} calls each, skin at {skin_vertices} vertices ...")
-            result["steps"] = _steps(prof, inputs, calls, skin_vertices, skin_calls, work)
+            result["steps"] = _steps(prof, inputs, calls, skin_vertices, skin_calls, Path(e2e_model))
         if "in_process" in parts:
             say("(b) sensor -> armature in one process ...")
             result["in_process"] = _in_process(inputs, calls)
@@ -423,6 +438,9 @@ def run_pipeline_bench(model: Path | None = None, *, profile: str = "bellows-fin
             result["robots"] = _guarded(lambda: _zenoh_run(prof, model, inputs.counts, names, robots_rate_hz,
                                                            robots_seconds, startup_timeout_s), say)
         result["model"] = str(model) if Path(model).parent != work else "trained for the run (temporary)"
+        if e2e_model is not None:
+            result["e2e_model"] = (str(e2e_model) if Path(e2e_model).parent != work
+                                   else f"trained for the run on {train_samples} virtual samples (temporary)")
     return result
 
 
@@ -446,8 +464,13 @@ def format_pipeline_bench(r: dict) -> str:
             rows.append(("  ffnn / shape step after a 5 ms idle gap (cold CPU)", "-",
                          f"{_us(s['ffnn_after_idle']['p50_us'])} / {_us(s['shape_after_idle']['p50_us'])} (p50)", ""))
         h = s["holistic"]
-        rows.append((f"holistic network (16-10-{h['free_parameters']} + FK)", f"{paper['holistic_ms']:.2f} ms",
+        rows.append((f"holistic (pose step: trained 16-10-{h['model_outputs']} + FK to "
+                     f"{h['free_parameters']} bones)", f"{paper['holistic_ms']:.2f} ms",
                      f"{_us(h['p50_us'])} / {_us(h['p99_us'])}", ""))
+        rows.append(("  of which network / forward kinematics", "-",
+                     f"{_us(h['network']['p50_us'])} / {_us(h['forward_kinematics']['p50_us'])} (p50)", ""))
+        rows.append(("  sensor -> armature through it, one process", "-",
+                     f"{_us(h['sensor_to_armature']['p50_us'])} / {_us(h['sensor_to_armature']['p99_us'])}", ""))
         k = s["skin"]
         rows.append((f"skin step ({k['vertices'] // 1000} k vertices x 4)", "-",
                      f"{_us(k['p50_us'])} / {_us(k['p99_us'])}", "< 1 ms"))
@@ -485,7 +508,8 @@ def format_pipeline_bench(r: dict) -> str:
     w = [max(len(x[i]) for x in rows + [("measure", "paper", "ours (p50 / p99)", "target")]) for i in range(4)]
     head = ("measure", "paper", "ours (p50 / p99)", "target")
     lines = [f"softtwin bench pipeline ({r['machine']['cpus']} CPUs, Python {r['machine']['python']}; "
-             f"model: {r['model']})", "",
+             f"model: {r['model']}" + (f"; end-to-end model: {r['e2e_model']}" if r.get("e2e_model") else "") + ")",
+             "",
              "  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * n for n in w)]
     lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in rows]
     for label in ("zenoh", "robots"):

@@ -43,6 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pipe = sub.add_parser("pipeline", help="stage steps, sensor -> armature in one process and over Zenoh "
                           "(process per stage, 1 kHz), many robots; beside the paper's figures")
     pipe.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    pipe.add_argument("--e2e-model", type=Path, default=None,
+                      help="end-to-end ONNX model (calibrate --end-to-end) for the holistic row "
+                      "(default: train one into a temp folder)")
+    pipe.add_argument("--parts", default="steps,in_process,zenoh,robots", metavar="A,B,...",
+                      help="which measurements: steps, in_process, zenoh, robots (default all)")
     pipe.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
     pipe.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
     pipe.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
@@ -241,7 +246,24 @@ def _run_bench(args: argparse.Namespace) -> int:
         return 0
     elif args.bench == "pipeline":
         from softtwin.bench.pipeline import format_pipeline_bench, run_pipeline_bench
-        results = run_pipeline_bench(args.model, seconds=args.seconds, rate_hz=args.rate, robots=args.robots,
+        if args.e2e_model is not None:
+            from softtwin.model.outputs import model_outputs_of_file
+
+            outputs = model_outputs_of_file(args.e2e_model) if args.e2e_model.is_file() else None
+            if outputs is None or outputs.kind != "pose":
+                print(f"softtwin: error: --e2e-model {args.e2e_model}: "
+                      + ("not found" if not args.e2e_model.is_file() else
+                         "not an end-to-end model (train one with `softtwin calibrate --end-to-end`)"),
+                      file=sys.stderr)
+                return 2
+        parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
+        unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+        if unknown or not parts:
+            print(f"softtwin: error: --parts takes steps, in_process, zenoh, robots; got {args.parts!r}",
+                  file=sys.stderr)
+            return 2
+        results = run_pipeline_bench(args.model, e2e_model=args.e2e_model, seconds=args.seconds, rate_hz=args.rate,
+                                     parts=parts, robots=args.robots,
                                      robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
                                      skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
