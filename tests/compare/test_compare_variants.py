@@ -101,6 +101,7 @@ def test_compare_scores_both_variants_side_by_side(both_variants, capsys):
     text = capsys.readouterr().out
     assert "variants" in text and MARKERS_VARIANT in text and HOLISTIC_VARIANT in text
     summary = json.loads((tmp / "report" / "summary.json").read_text())
+    assert "<h2>Variants</h2>" in (tmp / "report" / "index.html").read_text()
     variants = {v["stream"]: v for v in summary["variants"]}
     assert set(variants) == {"armature", "reprocessed/armature"}
     assert variants["armature"]["label"] == MARKERS_VARIANT

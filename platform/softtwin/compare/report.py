@@ -220,6 +220,7 @@ def write_html(result: CompareResult, summary: dict, plots: list[str], folder: P
     elif "video_offset_s" in summary:
         align = f"<p>Video offset given: <b>{summary['video_offset_s']:.4f} s</b>.</p>"
     imgs = "".join(f"<figure><img src='{e(p)}' alt='{e(p)}'></figure>" for p in plots)
+    variants = _variants_html(summary.get("variants", []))
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>softtwin compare: {e(result.robot)}</title>
 <style>body{{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}}
@@ -237,12 +238,32 @@ of the spline through the truth markers from the reconstructed spline.</p>
 <h2>Summary</h2>
 <table><tr><th>comparison</th><th>metric</th><th>n</th><th>mean</th><th>RMSE</th><th>median</th><th>p95</th><th>max</th></tr>
 {''.join(rows)}</table>
+{variants}
 <p>Data: <a href="errors.csv">errors.csv</a>, <a href="summary.csv">summary.csv</a>,
 <a href="summary.json">summary.json</a>.</p>
 <h2>Plots</h2>{imgs}
 </body></html>
 """
     (folder / "index.html").write_text(page)
+
+
+def _variants_html(variants: list[dict]) -> str:
+    """Both variants side by side: markers from each armature by forward kinematics, bones against the truth."""
+    if not variants:
+        return ""
+    e = html.escape
+
+    def cell(part: dict | None) -> str:
+        return "<td>&ndash;</td>" if not part or part.get("rmse") is None else f"<td>{part['rmse']:.3f}</td>"
+
+    rows = "".join(f"<tr><td>{e(v['label'])}</td><td><code>{e(v['stream'])}</code></td>"
+                   f"<td>{v.get('marker_pairs', v.get('bone_pairs', 0))}</td>{cell(v.get('markers'))}"
+                   f"{cell(v.get('tip'))}{cell(v.get('bone_position_mm'))}{cell(v.get('bone_orientation_deg'))}</tr>"
+                   for v in variants)
+    return ("<h2>Variants</h2><p>Each armature's markers recovered by forward kinematics against the truth markers; "
+            "bones against <code>truth/armature</code> over the moving bones (RMSE).</p>"
+            "<table><tr><th>variant</th><th>stream</th><th>pairs</th><th>markers, mm</th><th>tip, mm</th>"
+            f"<th>bone position, mm</th><th>bone orientation, deg</th></tr>{rows}</table>")
 
 
 def write_report(result: CompareResult, sources: list[Path], folder: Path) -> dict:
