@@ -281,12 +281,14 @@ def test_skin_config_is_validated():
 
 @pytest.fixture(scope="module")
 def ref_model(tmp_path_factory):
-    """The 2018 network (the repository's fixture copy) as ONNX: its input ranges are the profile's."""
+    """The 2018 weights (the repository's fixture copy) as ONNX, declared in mm (the node's mechanics; the
+    pixel convention is tested in tests/model/test_model_pixels.py): its input ranges are the profile's."""
     from softtwin.model.matlab_import import load_matlab_json
     from softtwin.model.onnx_export import export_onnx
+    from softtwin.model.outputs import ModelOutputs
 
     path = tmp_path_factory.mktemp("node") / "ref.onnx"
-    export_onnx(load_matlab_json(REF_JSON), path)
+    export_onnx(load_matlab_json(REF_JSON).with_names(output_units="mm"), path, metadata=ModelOutputs().metadata())
     return path
 
 
