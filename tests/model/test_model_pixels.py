@@ -291,3 +291,45 @@ def test_config_takes_the_camera_model(real_2018):
     cam = CameraModel.load(real_2018["cam"])
     cfg = FfnnConfig.from_profile(PROFILE, real_2018["ref"], camera_model=cam)
     assert FfnnCore(config=cfg).outputs.in_pixels
+
+
+@pytest.mark.e2e  # `softtwin run` as its own process, its markers received over Zenoh on loopback
+def test_softtwin_run_publishes_the_2018_network_in_mm(real_2018, tmp_path):
+    import subprocess
+    import threading
+    import time
+
+    from st_helpers import bus_flags, softtwin_cmd
+
+    from softtwin.bus.session import BusConfig, open_session
+
+    port = free_port()
+    reg = msgs.SchemaRegistry.default()
+    got: list[dict] = []
+    lock = threading.Lock()
+    session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(f"tcp/127.0.0.1:{port}",),
+                                     multicast=False))
+
+    def on_markers(sample) -> None:
+        with lock:
+            got.append(reg.decode(msgs.MARKER_SET, sample.payload.to_bytes()))
+
+    sub = session.declare_subscriber("softtwin/f1/markers", on_markers)
+    proc = subprocess.Popen(softtwin_cmd("run", "--model", str(real_2018["ref"]), "--camera-model",
+                                         str(real_2018["cam"]), "--stages", "ffnn", "--rate", "50", "--duration", "4",
+                                         *bus_flags(listen=f"tcp/127.0.0.1:{port}")),
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=120)
+    finally:
+        sub.undeclare()
+        session.close()
+    assert proc.returncode == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["ffnn"]["out"] > 0
+    with lock:
+        messages = list(got)
+    assert len(messages) > 10, err
+    mm = np.stack([np.reshape(m["positions"], (6, 2)) for m in messages])
+    assert all(m["units"] == "mm" and m["dims"] == 2 for m in messages) and np.isfinite(mm).all()
+    np.testing.assert_allclose(np.median(mm[:, 0], axis=0), [PROFILE.markers.rest_s_mm[0], 0.0], atol=3.0)
+    assert np.all(np.diff(np.linalg.norm(mm - mm[:, :1], axis=2).mean(axis=0)) > 0)     # base to tip
