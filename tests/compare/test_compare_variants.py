@@ -72,7 +72,7 @@ def test_bone_error_pieces():
 
 
 @pytest.fixture(scope="module")
-def both_variants(tmp_path_factory) -> tuple[Path, Path]:
+def both_variants(tmp_path_factory) -> tuple[Path, Path, Path]:
     """A demo recording (the marker variant live), reprocessed with an end-to-end model (the holistic one)."""
     from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
     from softtwin.pipeline.model_setup import ensure_model
@@ -89,12 +89,12 @@ def both_variants(tmp_path_factory) -> tuple[Path, Path]:
     out = tmp / "both.mcap"
     assert main(["reprocess", str(demo), "--model", str(e2e), "-o", str(out), "--mesh-vertices", "500",
                  "--no-progress"]) == 0
-    return out, tmp
+    return out, tmp, e2e
 
 
 @pytest.mark.e2e  # the demo over Zenoh on loopback, then offline
 def test_compare_scores_both_variants_side_by_side(both_variants, capsys):
-    out, tmp = both_variants
+    out, tmp, _e2e = both_variants
     capsys.readouterr()
     assert main(["compare", str(out), "-o", str(tmp / "report"), "--no-rrd", "--no-progress",
                  "--prediction", "markers", "--truth", "sim"]) == 0
@@ -115,3 +115,21 @@ def test_compare_scores_both_variants_side_by_side(both_variants, capsys):
     live = summary["comparisons"][0]["markers"]["rmse"]
     assert abs(variants["armature"]["markers"]["rmse"] - live) < 0.5, (variants["armature"]["markers"], live)
     print("\n".join(line for line in text.splitlines() if "variant" in line or "armature" in line))
+
+
+@pytest.mark.e2e  # the demo with the end-to-end model (the pose stage live) over Zenoh on loopback
+def test_a_holistic_recording_is_compared_through_its_armature(both_variants, capsys):
+    _out, tmp, e2e = both_variants
+    demo = tmp / "demo-e2e.mcap"
+    run = subprocess.run([sys.executable, "-m", "softtwin", "demo", "--duration", "3", "--mesh-vertices", "1000",
+                          "--model", str(e2e), "-o", str(demo), "--no-multicast", "--no-camera",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}"], cwd=tmp, capture_output=True, text=True,
+                         timeout=180)
+    assert run.returncode == 0, run.stderr
+    assert "pose " in run.stdout and "ffnn " not in run.stdout
+    capsys.readouterr()
+    assert main(["compare", str(demo), "-o", str(tmp / "report-e2e"), "--no-rrd", "--no-progress"]) == 0
+    summary = json.loads((tmp / "report-e2e" / "summary.json").read_text())
+    assert summary["prediction"] == "armature -> markers"
+    assert 0 < summary["comparisons"][0]["markers"]["rmse"] < 5.0
+    assert [v["label"] for v in summary["variants"]] == [HOLISTIC_VARIANT]

@@ -287,6 +287,10 @@ def test_the_2018_network_in_pixels_gives_clearly_different_markers(good, record
     assert not out.exists()
     report = reprocess([recording[0]], ref, out, stages=("ffnn",), camera_model=CameraModel.for_sim())
     assert set(report.written_new) == {"markers"}
+    assert "image pixels" in metadata_of(out)[layout.SESSION_METADATA]["reprocess.model_outputs"]
+    with open(out, "rb") as f:
+        names = {a.name for a in make_reader(f).iter_attachments()}
+    assert "reprocessed/ffnn_camera_model.json" in names
     assert _rms_difference(_markers(out, registry), _markers(good[0], registry)) > 10.0
 
 

@@ -145,7 +145,12 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
     from softtwin.compare.tracks import load_tracks
 
     tracks = load_tracks(sources, options.robot, keep_sensors=options.control, progress=progress)
-    pred = pick_prediction(tracks, options.prediction)
+    try:
+        pred = pick_prediction(tracks, options.prediction)
+    except CompareError:
+        pred = armature_prediction(tracks, options)
+        if pred is None:
+            raise
     splines = spline_for(tracks, pred.stream)
     result = CompareResult(robot=tracks.robot, prediction=pred.stream, truth="", tracks=tracks)
     for reason, n in sorted(tracks.skipped.items()):
@@ -184,6 +189,24 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
             result.control_permutation = [int(i) for i in control.permutation]
     result.variants = score_variants(tracks, options, truth, max_gap_ns, result.notes)
     return result
+
+
+def armature_prediction(tracks: RecordingTracks, options: CompareOptions) -> MarkerTrack | None:
+    """A recording of the holistic variant has no markers: its armature's markers (forward kinematics) are the
+    reconstruction then; None when there is no armature either, or another stream was asked for."""
+    from softtwin.compare.control import recording_profile
+    from softtwin.compare.variants import VARIANT_STREAMS, armature_marker_track
+
+    if options.prediction != "auto":
+        return None
+    for stream in VARIANT_STREAMS:
+        track = tracks.armatures.get(stream)
+        if track is not None and len(track):
+            try:
+                return armature_marker_track(track, recording_profile(tracks, options.profile))
+            except (CompareError, ValueError):
+                return None
+    return None
 
 
 def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: MarkerTrack | None, max_gap_ns: int,

@@ -337,7 +337,10 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         input_stream = STAGES[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
-        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, _camera_model(camera_model))
+        camera = _camera_model(camera_model)
+        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, camera)
+        ffnn_core = cores.get("ffnn")
+        pixel_camera = camera if ffnn_core is not None and ffnn_core.outputs.in_pixels else None
         model_sha = file_sha256(model_path) if model_path is not None else None
 
         registry = SchemaRegistry.default()
@@ -359,6 +362,8 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             "reprocess.key_prefix": f"{keys.ROOT}/{robot}/{keys.REPROCESSED}/",
             "reprocess.model": str(model_path.resolve()) if model_path else "",
             "reprocess.model_sha256": model_sha or "",
+            "reprocess.model_outputs": cores["ffnn"].outputs.describe() if "ffnn" in cores else
+            ("pose parameters" if "pose" in cores else ""),
             "reprocess.sources": json.dumps(source_files),
             "reprocess.mesh_vertices": str(n_vertices), "reprocess.mesh_rate_hz": str(mesh_rate_hz),
             "reprocess.time_policy": TIME_POLICY,
@@ -372,6 +377,9 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             card = card_path_for(model_path)
             if card.is_file():
                 attachments.append((f"reprocessed/{card.name}", "application/json", card.read_bytes()))
+        if pixel_camera is not None:   # the calibration the model's pixels were mapped to mm with
+            attachments.append(("reprocessed/ffnn_camera_model.json", "application/json",
+                                pixel_camera.to_json().encode()))
         if "skin" in stages:
             from softtwin.skin.gltf import rig_to_glb_bytes
             attachments.append((f"reprocessed/{prof.name}-rig.glb", "model/gltf-binary",
