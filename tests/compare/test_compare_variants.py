@@ -14,8 +14,7 @@ import pytest
 from softtwin.bench.ports import free_port
 from softtwin.cli.main import main
 from softtwin.compare.tracks import ArmatureTrack
-from softtwin.compare.variants import (HOLISTIC_VARIANT, MARKERS_VARIANT, bone_errors, nearest_pairs,
-                                       rotation_angle_deg)
+from softtwin.compare.variants import HOLISTIC_VARIANT, MARKERS_VARIANT, bone_errors, nearest_pairs, rotation_angle_deg
 from softtwin.profiles import load_profile
 from softtwin.shape.armature import planar_quaternions
 from softtwin.shape.forward import ArmatureMarkers

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-from model_helpers import FIXTURE_JSON, SHARED_2018
+from model_helpers import FIXTURE_JSON
 
 from softtwin import msgs
 from softtwin.bench.ports import free_port
@@ -297,11 +297,9 @@ def test_config_takes_the_camera_model(real_2018):
 def test_softtwin_run_publishes_the_2018_network_in_mm(real_2018, tmp_path):
     import subprocess
     import threading
-    import time
-
-    from st_helpers import bus_flags, softtwin_cmd
 
     from softtwin.bus.session import BusConfig, open_session
+    from st_helpers import bus_flags, softtwin_cmd
 
     port = free_port()
     reg = msgs.SchemaRegistry.default()
