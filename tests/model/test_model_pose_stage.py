@@ -104,3 +104,14 @@ def test_run_picks_the_pose_stage_from_the_model(e2e, capsys):
     assert "ffnn" not in summary and "shape" not in summary
     assert summary["pose"]["out"] > 0 and summary["skin"]["in"] > 0
     assert "stages pose, skin" in captured.err
+
+
+@pytest.mark.e2e  # one stage process over Zenoh on loopback
+def test_stage_ffnn_given_an_end_to_end_model_runs_the_pose_stage(e2e, capsys):
+    path, _ = e2e
+    code = main(["stage", "ffnn", "--model", str(path), "--duration", "0.5", "--no-multicast",
+                 "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "the model is end-to-end: runs as pose" in captured.err
+    assert set(json.loads(captured.out.strip().splitlines()[-1])) == {"pose"}
