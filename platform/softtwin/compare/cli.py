@@ -41,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="largest offset --auto-offset searches, either way (default 30 s)")
     p.add_argument("--camera-model", type=Path, metavar="FILE.json",
                    help="camera model (intrinsics + actuator plane) to turn video pixels into mm "
-                        "(default: the one recorded with the session, or the virtual camera's)")
+                        "(default: the one recorded with the session, or the virtual camera's); also the one a "
+                        "pixel model of --shuffled-control maps its markers to mm with")
     p.add_argument("--shuffled-control", action="store_true",
                    help="also run the recording's model on shuffled sensor channels, as a wrong model to compare with")
     p.add_argument("--model", type=Path, help="ONNX model for the control (default: the one attached to the recording)")

@@ -64,7 +64,8 @@ def recording_model(tracks: RecordingTracks, model: Path | None, folder: Path) -
 
 
 def shuffled_control(tracks: RecordingTracks, profile: RobotProfile, model: Path | None = None,
-                     seed: int = 0) -> Control:
+                     seed: int = 0, camera_model=None) -> Control:
+    """`camera_model`: what a pixel model's markers are mapped to mm with (`--camera-model`)."""
     from softtwin.model.ffnn_stage import FfnnConfig, FfnnCore
     from softtwin.pipeline.cores import ShapeStageCore
 
@@ -73,7 +74,7 @@ def shuffled_control(tracks: RecordingTracks, profile: RobotProfile, model: Path
     with tempfile.TemporaryDirectory(prefix="softtwin-compare-") as tmp:
         path, name = recording_model(tracks, model, Path(tmp))
         try:
-            config = replace(FfnnConfig.from_profile(profile, path), input_ranges=None)
+            config = replace(FfnnConfig.from_profile(profile, path, camera_model=camera_model), input_ranges=None)
             ffnn = FfnnCore(profile, config=config)
         except Exception as exc:
             raise CompareError(f"cannot load model {name}: {type(exc).__name__}: {exc}") from None

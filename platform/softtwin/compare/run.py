@@ -180,7 +180,14 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
 
         try:
             profile = recording_profile(tracks, options.profile)
-            control = shuffled_control(tracks, profile, options.model, options.control_seed)
+            camera = None
+            if options.camera_model is not None:
+                from softtwin.camera.model import CameraModel, CameraModelError
+                try:
+                    camera = CameraModel.load(options.camera_model)
+                except CameraModelError as exc:
+                    raise CompareError(str(exc)) from None
+            control = shuffled_control(tracks, profile, options.model, options.control_seed, camera)
         except CompareError as exc:
             result.notes.append(f"no shuffled control: {exc}")
         else:
