@@ -277,11 +277,20 @@ def test_the_2018_network_in_pixels_gives_clearly_different_markers(good, record
     src = SHARED_DATA / "softgripper-2018" / "ffnn-16-10-12.json"
     if not src.is_file():
         pytest.skip("the 2018 network is not in ../shared/data")
+    from softtwin.camera.model import CameraModel
+
     ref = tmp_path / "ref.onnx"
     assert main(["import-matlab", str(src), "-o", str(ref)]) == 0
     out = tmp_path / "ref.mcap"
-    report = reprocess([recording[0]], ref, out, stages=("ffnn",))
+    with pytest.raises(ReprocessError, match="pixels .*--camera-model"):
+        reprocess([recording[0]], ref, out, stages=("ffnn",))        # pixels are never published as mm
+    assert not out.exists()
+    report = reprocess([recording[0]], ref, out, stages=("ffnn",), camera_model=CameraModel.for_sim())
     assert set(report.written_new) == {"markers"}
+    assert "image pixels" in metadata_of(out)[layout.SESSION_METADATA]["reprocess.model_outputs"]
+    with open(out, "rb") as f:
+        names = {a.name for a in make_reader(f).iter_attachments()}
+    assert "reprocessed/ffnn_camera_model.json" in names
     assert _rms_difference(_markers(out, registry), _markers(good[0], registry)) > 10.0
 
 
@@ -346,7 +355,7 @@ def test_cli_runs_and_prints_a_report(recording, model, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["missing model", "garbage model", "garbage file", "missing file", "output exists",
-                                  "no model", "wrong robot"])
+                                  "no model", "wrong robot", "garbage camera model"])
 def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, capsys):
     src, out = recording[0], tmp_path / "o.mcap"
     args = [src, "--model", model, "-o", out]
@@ -366,6 +375,9 @@ def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, ca
         args = [src, "-o", out]
     elif case == "wrong robot":
         args += ["--robot", "nobody"]
+    elif case == "garbage camera model":
+        (tmp_path / "cam.json").write_bytes(b"\x00\x01 not json")
+        args += ["--camera-model", tmp_path / "cam.json"]
     code, stdout, err = _cli(capsys, *args)
     assert code == 2
     lines = err.strip().splitlines()
@@ -374,3 +386,31 @@ def test_cli_errors_are_one_line_and_exit_2(case, recording, model, tmp_path, ca
         assert out.read_bytes() == b"keep me"
     else:
         assert not out.exists() and not (tmp_path / "o.mcap.active").exists()
+
+
+@pytest.fixture(scope="module")
+def e2e_model(profile, tmp_path_factory):
+    """A small end-to-end model (sensors -> bellow bends), trained on the virtual actuator."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    result = calibrate(make_calibration_dataset(profile, n=300, seed=0),
+                       CalibrationConfig(end_to_end=True, restarts=1, epochs=200))
+    return write_model(result, tmp_path_factory.mktemp("e2e") / "e2e.onnx")[0]
+
+
+def test_an_end_to_end_model_runs_offline_as_pose_skin(recording, e2e_model, registry, tmp_path):
+    out = tmp_path / "e2e.mcap"
+    report = reprocess([recording[0]], e2e_model, out, mesh_vertices=500)
+    assert report.stages == ("pose", "skin")
+    assert set(report.written_new) == {"armature", "mesh", "mesh/topology"}
+    arm = by_stamp(decoded(out, registry, keys.reprocessed_key(ROBOT, "armature"), ARMATURE_POSE))
+    truth = by_stamp(decoded(out, registry, keys.data_key(ROBOT, "truth/armature"), ARMATURE_POSE))
+    assert len(arm) == report.tallies["pose"].output > 0.9 * FRAMES
+    err = [np.linalg.norm(np.reshape(m[2]["positions_mm"], (-1, 3)) - np.reshape(truth[t][2]["positions_mm"], (-1, 3)),
+                          axis=1) for t, m in arm.items()]
+    assert float(np.sqrt(np.mean(np.square(err)))) < 3.0
+    assert metadata_of(out)[layout.SESSION_METADATA]["reprocess.stages"] == "pose,skin"
+    assert parse_stages("pose,skin") == ("pose", "skin")
+    with pytest.raises(ReprocessError, match="not a run"):
+        parse_stages("pose,shape")

@@ -47,7 +47,8 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: b
                    help="single-chamber robots: the stream the arc stage reads (default: radius with a "
                    "state model, else camera/radius)")
     p.add_argument("--camera-model", default=None, metavar="FILE.json|sim",
-                   help="camera model for footage markers in mm (default: the virtual camera's with the sim source)")
+                   help="camera model (`softtwin camera model`): footage markers in mm (default: the virtual "
+                   "camera's with the sim source), and the one a pixel model (import-matlab) needs to publish mm")
     add_bus_arguments(p)
 
 
@@ -114,12 +115,36 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
                             camera_model=args.camera_model, camera=getattr(args, "camera", None))
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
+    if model is not None and "ffnn" in config.stages:
+        from softtwin.model.outputs import model_outputs_of_file
+        from softtwin.pipeline.runner import stages_for_model
+
+        outputs = model_outputs_of_file(model) if model.is_file() else None
+        config = dataclasses.replace(config, stages=stages_for_model(config.stages, outputs and outputs.kind))
+    if "ffnn" in config.stages and config.camera_model is not None:
+        from softtwin.rigs.config import given_camera_model
+        given_camera_model(config)   # a bad --camera-model file fails here, with its reason
     if "footage" in config.stages or "curvature" in config.stages:
         from softtwin.rigs.config import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
         if config.camera_model is None and str(getattr(args, "source", "")).startswith("replay:"):
             config = _recorded_camera_model(config, Path(args.source[len("replay:"):]))
     return profile, robot, config
+
+
+def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None:
+    """No dead end for a newcomer: a missing default model is trained on the virtual actuator as `softtwin demo`
+    does (when the virtual actuator is the source), else the error names the commands that make one."""
+    if not {"ffnn", "pose"} & set(config.stages) or config.model_path is None \
+            or config.model_path.exists():
+        return
+    from softtwin.pipeline.model_setup import ensure_model, how_to_make
+
+    if not can_train or args.model is not None:
+        raise ValueError(f"model file {config.model_path} not found; {how_to_make(profile, config.model_path)}")
+    print(f"no model at {config.model_path}: training one on the virtual actuator as `softtwin demo` does "
+          "(once, about half a minute) ...", file=sys.stderr)
+    ensure_model(profile, config.model_path, seed=config.seed, say=lambda m: print(f"  {m}", file=sys.stderr))
 
 
 def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineConfig:
@@ -185,14 +210,16 @@ def run_stage(args: argparse.Namespace) -> int:
     alone = args.name == "source"
     return _run_pipeline(args, () if alone else (args.name,), args.source if alone else "none", False,
                          f"stage {args.name}",
-                         lambda profile, robot, config: f"stage {args.name} for {robot} on softtwin/{robot}/...; "
-                         f"Ctrl-C to stop")
+                         lambda profile, robot, config: f"stage {args.name} for {robot} on softtwin/{robot}/..."
+                         + ("" if config.stages == (args.name,) else
+                            f" (the model is end-to-end: runs as {', '.join(config.stages)})") + "; Ctrl-C to stop")
 
 
 def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: bool, what: str, banner) -> int:
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
+        _model_ready(args, profile, config, can_train=what == "the pipeline" and source == "sim")
         cpu_latency = cpu_latency_request_from_args(args)
     except (ProfileError, InvalidRobotIdError, CpuLatencyError, ValueError, OSError) as exc:
         return fail(str(exc))

@@ -4,7 +4,8 @@
 samples, several files or a split-session manifest merged by log time), decodes the input
 stream of the first chosen stage (`sensors/raw` for ffnn, `markers` for shape, `armature` for
 skin) with the schema registry, calls the cores' `step` directly in chain order
-(ffnn -> shape -> skin) and writes a new MCAP file with `SessionWriter`:
+(ffnn -> shape -> skin; pose -> skin for an end-to-end model, chosen from its metadata) and writes a
+new MCAP file with `SessionWriter`:
 
 - every original sample is copied unchanged (payload, encoding, attachment, log and publish
   time, sequence), so the original streams of the output are byte-identical to the input's;
@@ -44,6 +45,7 @@ from softtwin.errors import SofttwinError
 log = logging.getLogger(__name__)
 
 ORDER = ("ffnn", "shape", "skin")
+E2E_ORDER = ("pose", "skin")
 DEFAULT_PROFILE = "bellows-finger"
 TIME_POLICY = ("log_time and publish_time of a reprocessed message are those of the source message it derives "
                "from; header stamps are the sensor sample's, propagated by the stage cores")
@@ -109,17 +111,19 @@ class ReprocessReport:
 
 
 def parse_stages(stages: str | Iterable[str]) -> tuple[str, ...]:
-    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin."""
+    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin, or of the
+    end-to-end chain pose -> skin."""
     names = tuple(s.strip() for s in (stages.split(",") if isinstance(stages, str) else stages) if s.strip())
     if not names:
         raise ReprocessError("no stages given; choose a run of ffnn,shape,skin")
-    unknown = [n for n in names if n not in ORDER]
+    unknown = [n for n in names if n not in ORDER + E2E_ORDER]
     if unknown:
-        raise ReprocessError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(ORDER)}")
-    start = ORDER.index(names[0])
-    if names != ORDER[start:start + len(names)]:
+        raise ReprocessError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(ORDER + E2E_ORDER[:1])}")
+    chain = E2E_ORDER if "pose" in names else ORDER
+    start = chain.index(names[0]) if names[0] in chain else -1
+    if start < 0 or names != chain[start:start + len(names)]:
         raise ReprocessError(f"stages {','.join(names)} are not a run of the chain ffnn -> shape -> skin "
-                             f"(e.g. ffnn,shape,skin or shape,skin)")
+                             f"(e.g. ffnn,shape,skin or shape,skin) or pose -> skin (an end-to-end model)")
     return names
 
 
@@ -226,24 +230,37 @@ def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
     return have[0]
 
 
-def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float):
+def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float,
+                camera_model=None):
     from softtwin.model.runtime import ModelLoadError
     from softtwin.pipeline.runner import PipelineConfig, make_core
 
     config = PipelineConfig(source="none", model_path=model, mesh_vertices=mesh_vertices,
-                            mesh_rate_hz=mesh_rate_hz, camera_fps=0.0, stages=stages)
+                            mesh_rate_hz=mesh_rate_hz, camera_fps=0.0, stages=stages, camera_model=camera_model)
     cores = {}
     for name in stages:
         try:
             cores[name] = make_core(name, profile, config)
         except (ModelLoadError, ValueError) as exc:
-            what = f"model {model}" if name == "ffnn" else f"stage {name}"
+            what = f"model {model}" if name in ("ffnn", "pose") else f"stage {name}"
             raise ReprocessError(f"cannot load {what}: {exc}") from None
         except Exception as exc:  # onnxruntime raises its own exception types for a garbage file
-            what = f"model {model}" if name == "ffnn" else f"stage {name}"
+            what = f"model {model}" if name in ("ffnn", "pose") else f"stage {name}"
             raise ReprocessError(f"cannot load {what}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") \
                 from None
     return cores
+
+
+def _camera_model(given):
+    """A CameraModel from a file path (or as given); a bad file is a ReprocessError with its reason."""
+    if given is None or not isinstance(given, (str, Path)):
+        return given
+    from softtwin.camera.model import CameraModel, CameraModelError
+
+    try:
+        return CameraModel.load(given)
+    except CameraModelError as exc:
+        raise ReprocessError(f"camera model: {exc}") from None
 
 
 def _mesh_vertices_of(source_session: dict[str, str], profile: RobotProfile) -> int:
@@ -260,14 +277,16 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
               profile: RobotProfile | str | Path | None = None, robot: str | None = None,
               stages: str | Iterable[str] = ORDER, progress: bool = False, *,
               mesh_vertices: int | None = None, mesh_rate_hz: float = 30.0,
-              metadata: dict[str, str] | None = None, compression: str = "zstd") -> ReprocessReport:
+              metadata: dict[str, str] | None = None, compression: str = "zstd",
+              camera_model=None) -> ReprocessReport:
     """Rerun `stages` over the recording `sources` into `output`; see the module docstring.
 
     `model` is the ONNX model of the ffnn stage (required iff ffnn is among the stages);
     `profile` defaults to the one the recording names (else bellows-finger), `robot` to the one
     robot that has the first stage's input stream, `mesh_vertices` to the recording's mesh
     density (else the profile's). `metadata` is added to the session metadata (e.g. the command
-    line). `progress` shows a tqdm bar over the messages on stderr.
+    line). `progress` shows a tqdm bar over the messages on stderr. `camera_model` (a CameraModel or a
+    camera model JSON file) maps a pixel model's markers to mm.
     """
     from softtwin.msgs import SchemaRegistry
     from softtwin.rigs.bellows import BELLOWS_STAGES
@@ -281,12 +300,17 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
     output = Path(output)
     stages = parse_stages(stages)
     model_path: Path | None = None
-    if "ffnn" in stages:
+    if {"ffnn", "pose"} & set(stages):
         if model is None:
             raise ReprocessError("the ffnn stage needs a model: pass --model M.onnx (or start at --stages shape,skin)")
         model_path = Path(model)
         if not model_path.is_file():
             raise ReprocessError(f"model {model_path} not found")
+        from softtwin.model.outputs import model_outputs_of_file
+        from softtwin.pipeline.runner import stages_for_model
+
+        outputs = model_outputs_of_file(model_path)
+        stages = stages_for_model(stages, outputs and outputs.kind)
     elif model is not None:
         raise ReprocessError("--model is used by the ffnn stage only; add ffnn to --stages or drop --model")
     if output.suffix != ".mcap":
@@ -314,7 +338,10 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         input_stream = BELLOWS_STAGES[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
-        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz)
+        camera = _camera_model(camera_model)
+        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, camera)
+        ffnn_core = cores.get("ffnn")
+        pixel_camera = camera if ffnn_core is not None and ffnn_core.outputs.in_pixels else None
         model_sha = file_sha256(model_path) if model_path is not None else None
 
         registry = SchemaRegistry.default()
@@ -336,6 +363,8 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             "reprocess.key_prefix": f"{keys.ROOT}/{robot}/{keys.REPROCESSED}/",
             "reprocess.model": str(model_path.resolve()) if model_path else "",
             "reprocess.model_sha256": model_sha or "",
+            "reprocess.model_outputs": cores["ffnn"].outputs.describe() if "ffnn" in cores else
+            ("pose parameters" if "pose" in cores else ""),
             "reprocess.sources": json.dumps(source_files),
             "reprocess.mesh_vertices": str(n_vertices), "reprocess.mesh_rate_hz": str(mesh_rate_hz),
             "reprocess.time_policy": TIME_POLICY,
@@ -349,6 +378,9 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             card = card_path_for(model_path)
             if card.is_file():
                 attachments.append((f"reprocessed/{card.name}", "application/json", card.read_bytes()))
+        if pixel_camera is not None:   # the calibration the model's pixels were mapped to mm with
+            attachments.append(("reprocessed/ffnn_camera_model.json", "application/json",
+                                pixel_camera.to_json().encode()))
         if "skin" in stages:
             from softtwin.skin.gltf import rig_to_glb_bytes
             attachments.append((f"reprocessed/{prof.name}-rig.glb", "model/gltf-binary",
@@ -452,7 +484,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             bar.close()
         for name, core in cores.items():
             tally = tallies[name]
-            if name == "ffnn":
+            if name in ("ffnn", "pose"):
                 tally.details = {k: v for k, v in core.counters.as_dict().items() if k not in ("frames", "out")}
             elif name == "shape":
                 tally.details = {"rejected": core.rejected}

@@ -27,6 +27,14 @@ def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, 
     return rig_for(profile).default_stages(config)
 
 
+def stages_for_model(stages: tuple[str, ...], model_kind: str | None) -> tuple[str, ...]:
+    """The stages an ONNX model of `model_kind` runs in: an end-to-end model (`pose`) replaces the ffnn
+    stage and makes the shape stage redundant (there are no markers to fit)."""
+    if model_kind != "pose" or "ffnn" not in stages:
+        return stages
+    return tuple(dict.fromkeys("pose" if s == "ffnn" else s for s in stages if s != "shape"))
+
+
 def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
     """The pure core of a stage, configured from the profile."""
     return rig_for(profile).make_core(name, profile, config)

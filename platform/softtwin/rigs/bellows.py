@@ -10,15 +10,18 @@ from pathlib import Path
 
 from softtwin.bus.node import StageSpec
 from softtwin.profiles import RobotProfile
-from softtwin.rigs.config import PipelineConfig, camera_model_of
+from softtwin.rigs.config import PipelineConfig, camera_model_of, given_camera_model
 from softtwin.skin.rig import Rig as MeshRig
 
 BELLOWS_STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
+    "pose": StageSpec("pose", "sensors/raw", ("armature",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
     "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
 }
+BELLOWS_DEFAULT_STAGES = ("ffnn", "shape", "skin", "footage")
+"""The default chain; an end-to-end model turns ffnn + shape into pose (`pipeline.runner.stages_for_model`)."""
 
 
 class BellowsRig:
@@ -33,12 +36,15 @@ class BellowsRig:
         return BELLOWS_STAGES
 
     def default_stages(self, config: PipelineConfig) -> tuple[str, ...]:
-        return tuple(BELLOWS_STAGES)
+        return BELLOWS_DEFAULT_STAGES
 
     def make_core(self, name: str, profile: RobotProfile, config: PipelineConfig):
         if name == "ffnn":
             from softtwin.model.ffnn_stage import FfnnCore
-            return FfnnCore(profile, model_path=config.model_path)
+            return FfnnCore(profile, model_path=config.model_path, camera_model=given_camera_model(config))
+        if name == "pose":
+            from softtwin.model.pose_stage import PoseCore
+            return PoseCore(profile, model_path=config.model_path)
         if name == "shape":
             from softtwin.shape.stage import ShapeCore
             return ShapeCore(profile)

@@ -61,3 +61,15 @@ def camera_model_of(config: PipelineConfig):
     if config.camera_model is None:
         return None
     return CameraModel.load(config.camera_model)
+
+
+def given_camera_model(config: PipelineConfig):
+    """The camera model given explicitly (a file, "sim" or a CameraModel), None if none was given: a pixel
+    model's pixels come from the camera it was trained with, never from a default."""
+    from softtwin.camera.model import CameraModel
+
+    if config.camera_model is None or isinstance(config.camera_model, CameraModel):
+        return config.camera_model
+    if config.camera_model == "sim":
+        return CameraModel.for_sim()
+    return CameraModel.load(config.camera_model)
