@@ -16,6 +16,11 @@ from softtwin.msgs import MessageError
 SHIPPED = [
     msgs.SENSOR_FRAME, msgs.MARKER_SET, msgs.SPLINE, msgs.ARMATURE_POSE, msgs.MESH_VERTICES,
     msgs.MESH_TOPOLOGY, msgs.STAGE_DIAGNOSTICS, msgs.CURVATURE, msgs.COMPRESSED_IMAGE, msgs.HEADER, msgs.TIME,
+    msgs.MARKER_ARRAY, msgs.MARKER, msgs.TF_MESSAGE,
+    # what the visualisation types depend on, vendored with them
+    "builtin_interfaces/msg/Duration", "std_msgs/msg/ColorRGBA", "geometry_msgs/msg/Point", "geometry_msgs/msg/Pose",
+    "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Vector3", "geometry_msgs/msg/Transform",
+    "geometry_msgs/msg/TransformStamped", "visualization_msgs/msg/MeshFile", "visualization_msgs/msg/UVCoordinate",
 ]
 
 

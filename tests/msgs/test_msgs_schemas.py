@@ -46,6 +46,26 @@ VENDORED = {
     "builtin_interfaces/msg/Time.msg": ["int32 sec", "uint32 nanosec"],
     "std_msgs/msg/Header.msg": ["builtin_interfaces/Time stamp", "string frame_id"],
     "sensor_msgs/msg/CompressedImage.msg": ["std_msgs/Header header", "string format", "uint8[] data"],
+    # the standard visualisation types of the viz stage (ROS 2 Jazzy) and what they depend on
+    "builtin_interfaces/msg/Duration.msg": ["int32 sec", "uint32 nanosec"],
+    "std_msgs/msg/ColorRGBA.msg": ["float32 r", "float32 g", "float32 b", "float32 a"],
+    "geometry_msgs/msg/Point.msg": ["float64 x", "float64 y", "float64 z"],
+    "geometry_msgs/msg/Quaternion.msg": ["float64 x 0", "float64 y 0", "float64 z 0", "float64 w 1"],
+    "geometry_msgs/msg/Vector3.msg": ["float64 x", "float64 y", "float64 z"],
+    "geometry_msgs/msg/Pose.msg": ["Point position", "Quaternion orientation"],
+    "geometry_msgs/msg/Transform.msg": ["Vector3 translation", "Quaternion rotation"],
+    "geometry_msgs/msg/TransformStamped.msg": ["std_msgs/Header header", "string child_frame_id",
+                                               "Transform transform"],
+    "visualization_msgs/msg/UVCoordinate.msg": ["float32 u", "float32 v"],
+    "visualization_msgs/msg/MeshFile.msg": ["string filename", "uint8[] data"],
+    "visualization_msgs/msg/Marker.msg": [
+        "std_msgs/Header header", "string ns", "int32 id", "int32 type", "int32 action", "geometry_msgs/Pose pose",
+        "geometry_msgs/Vector3 scale", "std_msgs/ColorRGBA color", "builtin_interfaces/Duration lifetime",
+        "bool frame_locked", "geometry_msgs/Point[] points", "std_msgs/ColorRGBA[] colors", "string texture_resource",
+        "sensor_msgs/CompressedImage texture", "UVCoordinate[] uv_coordinates", "string text", "string mesh_resource",
+        "MeshFile mesh_file", "bool mesh_use_embedded_materials"],
+    "visualization_msgs/msg/MarkerArray.msg": ["Marker[] markers"],
+    "tf2_msgs/msg/TFMessage.msg": ["geometry_msgs/TransformStamped[] transforms"],
 }
 
 

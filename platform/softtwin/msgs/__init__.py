@@ -29,11 +29,15 @@ CURVATURE = "softtwin_msgs/msg/Curvature"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 HEADER = "std_msgs/msg/Header"
 TIME = "builtin_interfaces/msg/Time"
+# Standard visualisation types of the viz stage (Foxglove's and RViz's 3D panels draw them).
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+MARKER = "visualization_msgs/msg/Marker"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 __all__ = [
     "ARMATURE_POSE", "CDR_ENCODING_PREFIX", "COMPRESSED_IMAGE", "CURVATURE", "DecodeError", "HEADER",
-    "MARKER_SET", "MESH_TOPOLOGY", "MESH_VERTICES", "MessageCodec", "MessageDef", "MessageError",
-    "SENSOR_FRAME", "SPLINE", "STAGE_DIAGNOSTICS", "SchemaError", "SchemaRegistry", "TIME",
+    "MARKER", "MARKER_ARRAY", "MARKER_SET", "MESH_TOPOLOGY", "MESH_VERTICES", "MessageCodec", "MessageDef", "MessageError",
+    "SENSOR_FRAME", "SPLINE", "STAGE_DIAGNOSTICS", "SchemaError", "SchemaRegistry", "TF_MESSAGE", "TIME",
     "header", "header_ns", "normalize_type_name", "schemas_root", "stamp_from_ns", "stamp_to_ns",
     "type_from_encoding", "zenoh_encoding",
 ]

@@ -14,7 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from ._prims import LEN, PACK_ERRORS, PAD, PRIMS, Prim, array_payload, as_sequence, check_count, describe, scalar_problem
+from ._prims import (LEN, PACK_ERRORS, PAD, PRIMS, Prim, array_payload, as_sequence, check_count, coerce_ndarray, describe,
+                     scalar_problem)
 from ._strings import encode_string_array_op, encode_string_op
 from .errors import MessageError
 from .idl import Field, MessageDef
@@ -229,13 +230,48 @@ def _nested_op(f: Field, plan: "EncodePlan"):
     return op
 
 
+def _rows_op(f: Field, prim: Prim, width: int):
+    """An (n, width) numpy array as n messages of `width` scalars of one type (Point[], ColorRGBA[]):
+    one copy instead of n dicts; the bytes are those of the per-element path (no padding between
+    elements, whose size is a multiple of their alignment)."""
+    name, kind, size = f.name, f.type.array, f.type.array_size
+    mask = prim.size - 1
+
+    def op(parts, v, pos):
+        if v.ndim != 2 or v.shape[1] != width:
+            raise MessageError(f"expected an (n, {width}) array of {prim.name} rows, got shape {v.shape}", name)
+        try:
+            a = v if v.dtype == prim.dtype else coerce_ndarray(v, prim)
+        except MessageError as e:
+            raise e.prefix(name)
+        n = a.shape[0]
+        if kind != "unbounded":
+            check_count(name, n, kind, size)
+        if kind != "fixed":
+            pad = -pos & 3
+            parts.append(LEN[pad].pack(n))
+            pos += pad + 4
+        if n:
+            pad = (4 - pos) & mask
+            if pad:
+                parts.append(PAD[pad])
+            parts.append(np.ascontiguousarray(a))
+            pos += pad + a.nbytes
+        return pos
+
+    return op
+
+
 def _nested_array_op(f: Field, plan: "EncodePlan"):
     name, kind, size = f.name, f.type.array, f.type.array_size
     default = (_EMPTY,) * size if kind == "fixed" else ()
     sub = plan.run
+    rows = _rows_op(f, *plan.uniform) if plan.uniform is not None else None
 
     def op(parts, msg, pos):
         v = msg.get(name)
+        if rows is not None and isinstance(v, np.ndarray):
+            return rows(parts, v, pos)
         v = default if v is None else as_sequence(v, name)
         n = len(v)
         if kind != "unbounded":
@@ -270,12 +306,16 @@ def _unknown_fields(msg, known: frozenset) -> MessageError:
 
 
 class EncodePlan:
-    """``run(parts, msg, pos) -> pos`` plus what enclosing plans need to inline it."""
+    """``run(parts, msg, pos) -> pos`` plus what enclosing plans need to inline it.
 
-    __slots__ = ("run", "ops", "known", "fused")
+    ``uniform`` is ``(prim, count)`` for a message of `count` scalars of one type (Point, Quaternion,
+    ColorRGBA): arrays of it also take an (n, count) numpy array.
+    """
 
-    def __init__(self, run, ops, known, fused):
-        self.run, self.ops, self.known, self.fused = run, ops, known, fused
+    __slots__ = ("run", "ops", "known", "fused", "uniform")
+
+    def __init__(self, run, ops, known, fused, uniform=None):
+        self.run, self.ops, self.known, self.fused, self.uniform = run, ops, known, fused, uniform
 
 
 def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodePlan:
@@ -308,12 +348,15 @@ def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodeP
         ops.append(_empty_struct_op)
     ops_t = tuple(ops)
     known = frozenset(f.name for f in mdef.fields)
-    fused = None
+    fused = uniform = None
     scalars = [f for f in mdef.fields if f.type.is_primitive and not f.type.is_string and not f.type.is_array]
     if mdef.fields and len(scalars) == len(mdef.fields):
         structs, names, defaults, fail, bools = _scalar_packer(scalars)
         if not bools:
             fused = (structs, names, defaults, fail)
+            prims = {PRIMS[f.type.base] for f in scalars}
+            if len(prims) == 1:
+                uniform = (prims.pop(), len(scalars))
 
     def run(parts, msg, pos):
         if type(msg) is not dict and not isinstance(msg, Mapping):
@@ -324,4 +367,4 @@ def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodeP
             pos = op(parts, msg, pos)
         return pos
 
-    return EncodePlan(run, ops_t, known, fused)
+    return EncodePlan(run, ops_t, known, fused, uniform)
