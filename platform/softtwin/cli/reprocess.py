@@ -19,8 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="built-in profile name or a TOML file (default: the one the recording names)")
     p.add_argument("--robot", default=None, help="robot id (default: the one robot with the input stream)")
     p.add_argument("--stages", default="ffnn,shape,skin",
-                   help="a run of the chain ffnn,shape,skin (default all three; e.g. shape,skin starts at the "
-                        "recorded markers)")
+                   help="a run of the chain ffnn,shape,skin,viz (default the first three; e.g. shape,skin starts at "
+                        "the recorded markers; viz alone adds the ROS 2 visualisation streams to an older recording)")
     p.add_argument("--mesh-vertices", type=int, default=None,
                    help="procedural mesh density for skin (default: the recording's, else the profile's)")
     p.add_argument("--mesh-rate", type=float, default=30.0, metavar="HZ",

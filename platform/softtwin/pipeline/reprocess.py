@@ -3,8 +3,8 @@
 `reprocess(sources, model, output, ...)` reads the recording with `Timeline` (bit-faithful
 samples, several files or a split-session manifest merged by log time), decodes the input
 stream of the first chosen stage (`sensors/raw` for ffnn, `markers` for shape, `armature` for
-skin) with the schema registry, calls the cores' `step` directly in chain order
-(ffnn -> shape -> skin) and writes a new MCAP file with `SessionWriter`:
+skin and viz) with the schema registry, calls the cores' `step` directly in chain order
+(ffnn -> shape -> skin -> viz) and writes a new MCAP file with `SessionWriter`:
 
 - every original sample is copied unchanged (payload, encoding, attachment, log and publish
   time, sequence), so the original streams of the output are byte-identical to the input's;
@@ -12,6 +12,10 @@ skin) with the schema registry, calls the cores' `step` directly in chain order
   so they sit beside the originals without colliding;
 - time: a new message gets the log time and publish time of the source sample it derives
   from, and its header stamp is the sensor stamp, propagated by the cores as live;
+- viz (`viz/markers`, `viz/tf`, the ROS 2 visualisation types) reads several streams: those the
+  chosen stages before it recompute, the recorded ones for the rest (`--stages viz` alone adds
+  the standard visualisation streams to an older recording); it steps on the armature after the
+  rest of the chain has handled the same sample, so its mesh is that sample's, as far as there is one;
 - metadata (`softtwin.session`): the model path and sha256, the source files (size, sha256,
   session id), the stages, the profile and robot, software versions and the original
   session's metadata; attachments: the original ones, plus the new model, its card, the rig
@@ -42,7 +46,8 @@ from softtwin.record.writer import Received, SessionWriter, TypeChanged, WriterC
 
 log = logging.getLogger(__name__)
 
-ORDER = ("ffnn", "shape", "skin")
+ORDER = ("ffnn", "shape", "skin", "viz")
+DEFAULT_STAGES = ORDER[:3]
 DEFAULT_PROFILE = "bellows-finger"
 TIME_POLICY = ("log_time and publish_time of a reprocessed message are those of the source message it derives "
                "from; header stamps are the sensor sample's, propagated by the stage cores")
@@ -108,17 +113,17 @@ class ReprocessReport:
 
 
 def parse_stages(stages: str | Iterable[str]) -> tuple[str, ...]:
-    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin."""
+    """`"ffnn,shape,skin"` (or a sequence) -> a contiguous run of the chain ffnn -> shape -> skin -> viz."""
     names = tuple(s.strip() for s in (stages.split(",") if isinstance(stages, str) else stages) if s.strip())
     if not names:
-        raise ReprocessError("no stages given; choose a run of ffnn,shape,skin")
+        raise ReprocessError("no stages given; choose a run of ffnn,shape,skin,viz")
     unknown = [n for n in names if n not in ORDER]
     if unknown:
         raise ReprocessError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(ORDER)}")
     start = ORDER.index(names[0])
     if names != ORDER[start:start + len(names)]:
-        raise ReprocessError(f"stages {','.join(names)} are not a run of the chain ffnn -> shape -> skin "
-                             f"(e.g. ffnn,shape,skin or shape,skin)")
+        raise ReprocessError(f"stages {','.join(names)} are not a run of the chain ffnn -> shape -> skin -> viz "
+                             f"(e.g. ffnn,shape,skin, shape,skin or viz)")
     return names
 
 
@@ -225,7 +230,8 @@ def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
     return have[0]
 
 
-def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float):
+def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float,
+                robot: str):
     from softtwin.model.runtime import ModelLoadError
     from softtwin.pipeline.runner import PipelineConfig, make_core
 
@@ -234,7 +240,7 @@ def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices
     cores = {}
     for name in stages:
         try:
-            cores[name] = make_core(name, profile, config)
+            cores[name] = make_core(name, profile, config, robot)
         except (ModelLoadError, ValueError) as exc:
             what = f"model {model}" if name == "ffnn" else f"stage {name}"
             raise ReprocessError(f"cannot load {what}: {exc}") from None
@@ -257,7 +263,7 @@ def _mesh_vertices_of(source_session: dict[str, str], profile: RobotProfile) -> 
 
 def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | None, output: Path | str,
               profile: RobotProfile | str | Path | None = None, robot: str | None = None,
-              stages: str | Iterable[str] = ORDER, progress: bool = False, *,
+              stages: str | Iterable[str] = DEFAULT_STAGES, progress: bool = False, *,
               mesh_vertices: int | None = None, mesh_rate_hz: float = 30.0,
               metadata: dict[str, str] | None = None, compression: str = "zstd") -> ReprocessReport:
     """Rerun `stages` over the recording `sources` into `output`; see the module docstring.
@@ -313,12 +319,11 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         input_stream = STAGES[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
-        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz)
+        cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, robot)
         model_sha = file_sha256(model_path) if model_path is not None else None
 
         registry = SchemaRegistry.default()
         input_key = keys.data_key(robot, input_stream)
-        input_type = keys.stream(input_stream).type_name
         out_streams = [s for name in stages for s in STAGES[name].output_streams]
         out_keys = {s: keys.reprocessed_key(robot, s) for s in out_streams}
         out_types = {s: keys.stream(s).type_name for s in out_streams}
@@ -370,10 +375,18 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         report.tallies = tallies
         written_new: Counter[str] = Counter()
         seqs: Counter[str] = Counter()
-        chain = [(name, cores[name], STAGES[name]) for name in stages]
-        next_input = {name: (STAGES[stages[i + 1]].input_stream if i + 1 < len(stages) else None)
-                      for i, name in enumerate(stages)}
+        linear = tuple(name for name in stages if name != "viz")
+        chain = [(name, cores[name], STAGES[name]) for name in linear]
+        next_input = {name: (STAGES[linear[i + 1]].input_stream if i + 1 < len(linear) else None)
+                      for i, name in enumerate(linear)}
         topology_written = False
+        viz = cores.get("viz")
+        viz_spec = STAGES["viz"]
+        recomputed = set(out_types) - set(viz_spec.output_streams)
+        # the recorded streams viz reads where no chosen stage recomputes them
+        viz_recorded = {keys.data_key(robot, s): s for s in (viz_spec.input_stream, *viz_spec.side_inputs)
+                        if s not in recomputed} if viz is not None else {}
+        viz_pending: list[tuple[dict, int, int]] = []
 
         def emit(stream: str, message: dict, log_time_ns: int, publish_time_ns: int) -> None:
             payload = registry.encode(out_types[stream], message)
@@ -382,6 +395,41 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                                   publish_time_ns))
             seqs[key] += 1
             written_new[stream] += 1
+            if viz is not None:
+                viz_input(stream, message, log_time_ns, publish_time_ns)
+
+        def viz_input(stream: str, message: dict, log_time_ns: int, publish_time_ns: int) -> None:
+            if stream == viz_spec.input_stream:
+                viz_pending.append((message, log_time_ns, publish_time_ns))
+            elif stream in viz_spec.side_inputs:
+                viz.feed(stream, message)
+
+        def run_viz() -> None:
+            """The armatures of this sample, after the chain: the skin stage has fed its mesh."""
+            tally = tallies["viz"]
+            for message, log_time_ns, publish_time_ns in viz_pending:
+                tally.input += 1
+                t0 = time.perf_counter()
+                try:
+                    out = viz.step(message)
+                except Exception:
+                    tally.errors += 1
+                    log.exception("viz: step failed")
+                    continue
+                finally:
+                    tally.step_s += time.perf_counter() - t0
+                if out is None:
+                    tally.no_output += 1
+                    continue
+                try:
+                    for stream, msg in out.items():
+                        emit(stream, msg, log_time_ns, publish_time_ns)
+                except (ValueError, KeyError, TypeError):
+                    tally.errors += 1
+                    log.exception("viz: output does not encode")
+                    continue
+                tally.output += 1
+            viz_pending.clear()
 
         def run_chain(message: dict, log_time_ns: int, publish_time_ns: int) -> None:
             nonlocal topology_written
@@ -435,13 +483,21 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                     log.warning("%s", exc)
                 if sample.key == input_key:
                     report.input_frames += 1
+                message = None
+                if sample.key == input_key or sample.key in viz_recorded:
+                    stream = viz_recorded.get(sample.key, input_stream)
                     try:
-                        message = registry.decode(input_type, sample.payload)
+                        message = registry.decode(keys.stream(stream).type_name, sample.payload)
                     except ValueError as exc:
                         report.decode_errors += 1
-                        log.warning("undecodable %s at log time %d: %s", input_key, sample.log_time_ns, exc)
-                    else:
+                        log.warning("undecodable %s at log time %d: %s", sample.key, sample.log_time_ns, exc)
+                if message is not None:
+                    if chain and sample.key == input_key:
                         run_chain(message, sample.log_time_ns, sample.publish_time_ns)
+                    if sample.key in viz_recorded:
+                        viz_input(viz_recorded[sample.key], message, sample.log_time_ns, sample.publish_time_ns)
+                if viz_pending:
+                    run_viz()
                 pending += 1
                 if pending >= 512:
                     bar.update(pending)
@@ -458,6 +514,8 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             elif name == "skin":
                 tally.details = {"skipped_rate_limit": core.skipped, "rejected": getattr(core, "rejected", 0),
                                  "vertices": int(core.rig.rest_positions_mm.shape[0])}
+            elif name == "viz":
+                tally.details = core.outcome_counts
         report.written_new = dict(written_new)
         stats = {"received_total": str(report.messages_read), "written_total": str(writer.written_total),
                  "dropped_total": str(report.refused_type_change),

@@ -19,12 +19,18 @@ from softtwin.msgs import header
 from softtwin.pipeline.flex import (CURVATURE_INPUTS, FLEX_STAGE_NAMES, default_flex_stages, flex_stage_specs,
                                    make_flex_core, make_flex_source)
 from softtwin.profiles import RobotProfile
+from softtwin.viz.core import DRIVER as VIZ_DRIVER
+from softtwin.viz.core import OUTPUTS as VIZ_OUTPUTS
+from softtwin.viz.core import SIDE_INPUTS as VIZ_SIDE_INPUTS
 
+# Every rig has an armature, so every rig has the viz stage; it steps off the chain's thread.
+VIZ_SPEC = StageSpec("viz", VIZ_DRIVER, VIZ_OUTPUTS, in_receive_thread=False, side_inputs=VIZ_SIDE_INPUTS)
 STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
     "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
+    "viz": VIZ_SPEC,
 }
 ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES)))
 
@@ -50,6 +56,8 @@ class PipelineConfig:
     curvature_input: str | None = None
     """Single-chamber robots: the stream the `arc` stage reads, "radius" (the state model's) or
     "camera/radius"; None: "radius" when a model is given, else "camera/radius"."""
+    viz_rate_hz: float = 30.0
+    """The viz stage's rate (MarkerArray and TF for Foxglove and RViz), in sensor time."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
@@ -63,20 +71,26 @@ class PipelineConfig:
             raise ValueError("rate must be positive")
         if self.camera is not None and not self.camera.startswith(("device:", "video:")):
             raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
+        if not self.viz_rate_hz > 0:
+            raise ValueError("the viz rate must be positive")
 
 
 def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
     """The stages this kind of robot has, by name."""
-    return flex_stage_specs(config) if profile.is_constant_curvature else STAGES
+    return {**flex_stage_specs(config), "viz": VIZ_SPEC} if profile.is_constant_curvature else STAGES
 
 
 def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, ...]:
     """What `softtwin run` runs for this robot."""
-    return default_flex_stages(config) if profile.is_constant_curvature else tuple(STAGES)
+    return (*default_flex_stages(config), "viz") if profile.is_constant_curvature else tuple(STAGES)
 
 
-def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
-    """The pure core of a stage, configured from the profile."""
+def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: str | None = None):
+    """The pure core of a stage, configured from the profile (`robot`, default the profile's id,
+    names the viz stage's frames)."""
+    if name == "viz":
+        from softtwin.viz.core import VizConfig, VizCore
+        return VizCore.from_profile(profile, VizConfig(robot=robot or profile.robot_id, rate_hz=config.viz_rate_hz))
     if profile.is_constant_curvature:
         return make_flex_core(name, profile, config)
     if name not in STAGES:
@@ -135,7 +149,7 @@ class Pipeline:
         profile, robot, config = self.profile, self.robot, self.config
         specs = stage_specs(profile, config)
         for name in config.stages:
-            core = make_core(name, profile, config)
+            core = make_core(name, profile, config, robot)
             self.cores[name] = core
             self.nodes.append(StageNode(session, specs[name], core, robot, registry))
             if name == "skin":

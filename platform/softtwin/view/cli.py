@@ -1,5 +1,8 @@
 """`softtwin view [FILE.mcap...] [--live] [--robot R] [--save out.rrd] [--serve]`: softtwin in Rerun.
 
+`--live --foxglove [--port 8765]` serves the live bus to the Foxglove app instead
+(`softtwin.view.foxglove_live`).
+
 From recordings (a split session is one timeline) or live from Zenoh (`softtwin.view.live`),
 through the same `Converter`, with the default blueprint. `--save` writes an .rrd headless;
 `--serve` serves the web viewer on 127.0.0.1 (`softtwin.view.serve`); both can be combined;
@@ -38,6 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "beside the pipeline (default 19, which also means SCHED_IDLE: only CPU time nobody else "
                    "wants; 0: same priority)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--foxglove", action="store_true",
+                   help="live: serve the bus over the Foxglove WebSocket protocol (channels, schemas and encodings "
+                   "as recorded) instead of Rerun; open it in the Foxglove app")
+    p.add_argument("--port", type=int, default=8765, help="--foxglove: WebSocket port (default 8765, 0: any)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="ADDRESS",
+                   help="--foxglove: address to listen on (default 127.0.0.1, loopback only)")
     add_bus_arguments(p)
 
 
@@ -64,6 +73,12 @@ def run(args: argparse.Namespace) -> int:
         return _fail("give recording files (FILE.mcap ...) or --live")
     if args.duration is not None and not args.duration > 0:
         return _fail("--duration must be positive")
+    if args.foxglove:
+        if not args.live:
+            return _fail("--foxglove serves the live bus: add --live (Foxglove opens recordings by itself)")
+        if args.save is not None or args.serve:
+            return _fail("--foxglove serves Foxglove, not Rerun: drop --save and --serve")
+        return _run_foxglove(args)
     if args.save is not None and args.save.parent and not args.save.parent.exists():
         return _fail(f"{args.save.parent}: no such directory")
     server = None
@@ -164,6 +179,42 @@ def _run_live(args: argparse.Namespace, server) -> int:
          f"entities; mesh {summary['mesh_logged']} frames at {summary['mesh_hz']:.1f} Hz "
          f"({summary['mesh_decimated']} decimated); dropped {summary['dropped_replaced']} replaced + "
          f"{summary['dropped_queue_full']} queue full; {summary['undecodable']} undecodable")
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def _run_foxglove(args: argparse.Namespace) -> int:
+    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.cli.common import stop_event_on_signals
+    from softtwin.msgs import SchemaRegistry
+    from softtwin.view.foxglove_live import FoxgloveBridge, FoxgloveConfig
+
+    try:
+        config = FoxgloveConfig(robot=args.robot, host=args.bind, port=args.port)
+        bus = bus_config_from_args(args)
+    except ValueError as exc:
+        return _fail(str(exc))
+    try:
+        session = open_session(bus)
+    except BusConfigError as exc:
+        return _fail(str(exc))
+    stop = stop_event_on_signals()
+    try:
+        bridge = FoxgloveBridge(session, config, SchemaRegistry.default())
+    except Exception as exc:  # the port is taken, the address is not this host's
+        session.close()
+        return _fail(f"cannot serve on {args.bind}:{args.port}: {exc}")
+    _say(f"foxglove: {config.keyexpr} at {bridge.url} (open it in the Foxglove app: {bridge.app_url()}); "
+         f"Ctrl-C to stop")
+    t0 = time.monotonic()
+    try:
+        _wait(stop, args.duration, None)
+    finally:
+        bridge.close()
+        session.close()
+    summary = {**bridge.summary(), "seconds": round(time.monotonic() - t0, 2)}
+    _say(f"foxglove: {summary.get('received', 0)} received, {summary.get('forwarded', 0)} forwarded on "
+         f"{summary['channels']} channels, {summary['subscriptions']} subscriptions")
     print(json.dumps(summary), flush=True)
     return 0
 
