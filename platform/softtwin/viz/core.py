@@ -147,7 +147,7 @@ class VizCore:
     def feed(self, stream: str, message: dict) -> None:
         try:
             ok = self._feed(stream, message)
-        except (KeyError, TypeError, ValueError):
+        except (AttributeError, KeyError, TypeError, ValueError):
             ok = False
         if not ok:
             self.ignored[stream] += 1
@@ -193,7 +193,7 @@ class VizCore:
     def step(self, message: dict) -> dict | None:
         try:
             t_ns = stamp_to_ns(message["header"]["stamp"])
-        except (KeyError, TypeError, ValueError):
+        except (AttributeError, KeyError, TypeError, ValueError):
             self.rejected += 1
             return None
         if self._last_ns is not None and 0 <= t_ns - self._last_ns < self._period_ns:
@@ -201,7 +201,7 @@ class VizCore:
             return None
         try:
             pose = self._pose(message)
-        except (KeyError, TypeError, ValueError):
+        except (AttributeError, KeyError, TypeError, ValueError):
             pose = None
         if pose is None:
             self.rejected += 1
