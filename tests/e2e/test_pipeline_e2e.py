@@ -231,7 +231,7 @@ def test_demo_in_an_empty_folder_accuracy_and_recording(tmp_path, model):
     assert rec["dropped"] == 0 and rec["error"] is None and rec["files"] == [str(out)], rec
     assert rec["written"] > 1000
     stages = {s["stage"]: s for s in summary["stages"]}
-    assert set(stages) == {"source", "ffnn", "shape", "skin", "footage"}
+    assert set(stages) == {"source", "ffnn", "shape", "skin", "footage", "viz"}
     assert stages["source"]["out"] >= 0.8 * 100 * 6, stages["source"]
     assert stages["shape"]["out"] == stages["ffnn"]["out"] > 0
     assert all(s.get("decode_errors", 0) == 0 and s.get("step_errors", 0) == 0 for s in stages.values())
@@ -246,7 +246,8 @@ def test_demo_in_an_empty_folder_accuracy_and_recording(tmp_path, model):
     expected = {"sensors/raw": "softtwin_msgs/msg/SensorFrame", "markers": "softtwin_msgs/msg/MarkerSet",
                 "spline": "softtwin_msgs/msg/Spline", "armature": "softtwin_msgs/msg/ArmaturePose",
                 "mesh": "softtwin_msgs/msg/MeshVertices", "camera/image": "sensor_msgs/msg/CompressedImage",
-                "truth/markers": "softtwin_msgs/msg/MarkerSet", "truth/armature": "softtwin_msgs/msg/ArmaturePose"}
+                "truth/markers": "softtwin_msgs/msg/MarkerSet", "truth/armature": "softtwin_msgs/msg/ArmaturePose",
+                "viz/markers": "visualization_msgs/msg/MarkerArray", "viz/tf": "tf2_msgs/msg/TFMessage"}
     for stream, type_name in expected.items():
         assert k + stream in channels, f"{stream} missing from {sorted(channels)}"
         assert channels[k + stream]["schema_name"] == type_name

@@ -78,7 +78,8 @@ def test_state_model_drives_the_armature(sessions, tmp_path):
     a, b = sessions
     reg = msgs.SchemaRegistry.default()
     config = PipelineConfig(source="none", model_path=ffnn_model(tmp_path / "state.onnx"), mesh_vertices=1000)
-    stages = tuple(s for s in default_stages(PROFILE, config) if s != "curvature")
+    assert default_stages(PROFILE, config)[-1] == "viz"
+    stages = tuple(s for s in default_stages(PROFILE, config) if s not in ("curvature", "viz"))
     assert stages == ("state", "arc", "skin") and stage_specs(PROFILE, config)["arc"].input_stream == "radius"
     pipeline = Pipeline(a, PROFILE, ROBOT, reg, PipelineConfig(**{**config.__dict__, "stages": stages}))
     got, subs = collect(b, reg, ("radius", "armature", "mesh"))

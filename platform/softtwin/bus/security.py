@@ -141,7 +141,8 @@ def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
     ]
     for name, spec in STAGES.items():
         latched = ("mesh/topology",) if name == "skin" else ()
-        roles.append(stage_role(name, (spec.input_stream,), spec.output_streams, latched, robot, mtls))
+        roles.append(stage_role(name, (spec.input_stream, *spec.side_inputs), spec.output_streams, latched, robot,
+                                mtls))
     return Policy(tuple(roles))
 
 
