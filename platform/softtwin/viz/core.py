@@ -121,6 +121,7 @@ class VizCore:
         self._decimation: Decimation | None = None
         self._topology: tuple[str, int] | None = None
         self._mesh: tuple[int, str, np.ndarray] | None = None
+        self._hierarchy: dict[tuple, tuple[np.ndarray, np.ndarray, list[float]]] = {}
         self.rejected = 0
         self.skipped = 0
         self.ignored: Counter[str] = Counter()
@@ -207,7 +208,7 @@ class VizCore:
             self.rejected += 1
             return None
         self._last_ns = t_ns
-        stamp, names, parents, base_p, base_q, local_p, local_q = pose
+        stamp, names, parents, lengths, base_p, base_q, local_p, local_q = pose
         header = {"stamp": stamp, "frame_id": self.config.base_frame}
         markers = [{"header": header, "action": _MARKER["DELETEALL"]}]
         mesh = self._mesh_marker(header, t_ns)
@@ -220,7 +221,7 @@ class VizCore:
         spline = self._fresh("spline", t_ns)
         if spline is not None and spline.shape[0] >= 2:
             markers.append(self._marker(header, "spline", 0, "LINE_STRIP", _rgba(SPLINE_RGBA), self._line, spline))
-        markers.extend(self._bone_arrows(header, names, parents, base_p, base_q))
+        markers.extend(self._bone_arrows(header, parents, lengths, base_p, base_q))
         return {"viz/markers": {"markers": markers}, "viz/tf": {"transforms": self._transforms(
             stamp, names, parents, local_p, local_q)}}
 
@@ -235,21 +236,38 @@ class VizCore:
         if not (np.isfinite(p).all() and np.isfinite(q).all()):
             return None
         p, q = p.reshape(n, 3) * 1e-3, q.reshape(n, 4)
-        norm = np.linalg.norm(q, axis=1)
+        norm = np.sqrt((q * q).sum(axis=1))
         if (np.abs(norm - 1.0) > 1e-3).any():
             return None
         q = q / norm[:, None]
-        try:
-            order = topological_order(parents)
-        except HierarchyError:
+        hierarchy = self._hierarchy_of(names, parents)
+        if hierarchy is None:
             return None
+        order, parents, lengths = hierarchy
         if message["relative_to_parent"]:
             local_p, local_q = p, q
             p, q = to_base(p, q, parents, order)
         else:
             local_p, local_q = to_parent_relative(p, q, parents)
         stamp = message["header"]["stamp"]
-        return {"sec": int(stamp["sec"]), "nanosec": int(stamp["nanosec"])}, names, parents, p, q, local_p, local_q
+        return {"sec": int(stamp["sec"]), "nanosec": int(stamp["nanosec"])}, names, parents, lengths, p, q, \
+            local_p, local_q
+
+    def _hierarchy_of(self, names: list[str], parents: np.ndarray):
+        """(walk order, parents, arrow lengths in m) of a bone hierarchy, worked out once (it never changes
+        within a run); None for parent indices that are not a forest."""
+        key = (tuple(names), parents.tobytes())
+        found = self._hierarchy.get(key)
+        if found is None:
+            try:
+                order = topological_order(parents)
+            except HierarchyError:
+                return None
+            if len(self._hierarchy) > 16:  # a hostile stream of ever new hierarchies
+                self._hierarchy.clear()
+            lengths = [self._lengths.get(name, 0.0) * 1e-3 for name in names]
+            found = self._hierarchy[key] = (order, parents.copy(), lengths)
+        return found
 
     def _fresh(self, stream: str, t_ns: int) -> np.ndarray | None:
         item = self._latest.get(stream)
@@ -281,29 +299,34 @@ class VizCore:
             m["points"] = points
         return m
 
-    def _bone_arrows(self, header, names, parents, base_p, base_q) -> list[dict]:
+    def _bone_arrows(self, header, parents, lengths, base_p, base_q) -> list[dict]:
+        """One ARROW per bone along its x axis, as long as the profile's bone (unknown bones: to their
+        first child)."""
         out, width = [], self.config.bone_width_mm * 1e-3
         color = _rgba(BONE_RGBA)
-        for i, name in enumerate(names):
-            length_m = self._lengths.get(name, 0.0) * 1e-3
+        positions, orientations = base_p.tolist(), base_q.tolist()
+        for i, length_m in enumerate(lengths):
             if length_m <= 0:
                 children = np.flatnonzero(parents == i)
                 if not children.size:
                     continue
                 length_m = float(np.linalg.norm(base_p[children[0]] - base_p[i]))
-            if length_m <= 0:
-                continue
-            pose = {"position": dict(zip("xyz", map(float, base_p[i]))),
-                    "orientation": dict(zip("xyzw", map(float, base_q[i])))}
+                if length_m <= 0:
+                    continue
+            (x, y, z), (qx, qy, qz, qw) = positions[i], orientations[i]
+            pose = {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
             out.append(self._marker(header, "bones", i, "ARROW", color,
                                     {"x": length_m, "y": width, "z": width}, pose=pose))
         return out
 
     def _transforms(self, stamp, names, parents, local_p, local_q) -> list[dict]:
         c = self.config
-        return [{"header": {"stamp": stamp, "frame_id": c.base_frame if parents[i] < 0 else
-                            c.bone_frame(names[int(parents[i])])},
-                 "child_frame_id": c.bone_frame(name),
-                 "transform": {"translation": dict(zip("xyz", map(float, local_p[i]))),
-                               "rotation": dict(zip("xyzw", map(float, local_q[i])))}}
-                for i, name in enumerate(names)]
+        out = []
+        for i, ((x, y, z), (qx, qy, qz, qw)) in enumerate(zip(local_p.tolist(), local_q.tolist())):
+            parent = int(parents[i])
+            out.append({"header": {"stamp": stamp, "frame_id": c.base_frame if parent < 0 else
+                                   c.bone_frame(names[parent])},
+                        "child_frame_id": c.bone_frame(names[i]),
+                        "transform": {"translation": {"x": x, "y": y, "z": z},
+                                      "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}})
+        return out

@@ -80,6 +80,17 @@ def decimate(rest_positions_mm: np.ndarray, triangles: np.ndarray, max_triangles
     area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
     extent = float(np.ptp(rest, axis=0).max())
     guess = min(max((2.0 * area / max_triangles) ** 0.5, extent / 1000.0), extent)
+    if tri.shape[0] > 30 * max_triangles:
+        # a dense mesh: one pass at a quarter of the cell size, then search on that proxy (cheap), its
+        # representatives mapped back to the full mesh's vertices
+        proxy_reps, proxy_tri = _cluster(rest, tri, guess / 4.0)
+        if proxy_tri.shape[0] > max_triangles:
+            found = _search(rest[proxy_reps], proxy_tri, max_triangles, guess, extent)
+            return Decimation(proxy_reps[found.vertex_indices], found.triangles, found.cell_mm)
+    return _search(rest, tri, max_triangles, guess, extent)
+
+
+def _search(rest: np.ndarray, tri: np.ndarray, max_triangles: int, guess: float, extent: float) -> Decimation:
     lo, hi = guess / 2.0, guess * 2.0
     best = _cluster(rest, tri, hi)
     while best[1].shape[0] > max_triangles and hi < extent * 4:
