@@ -117,6 +117,7 @@ def test_bridge_serves_the_live_channels_as_recorded(live):
     port = free_port()
     bridge = FoxgloveBridge(b, FoxgloveConfig(robot=ROBOT, port=port), registry)
     json_pub = a.declare_publisher(keys.custom_data_key(ROBOT, "notes"), encoding="application/json")
+    raw_pub = a.declare_publisher(keys.custom_data_key(ROBOT, "raw"), encoding="application/octet-stream")
     try:
         assert bridge.port == port and bridge.url == f"ws://127.0.0.1:{port}"
         topics = {keys.data_key(ROBOT, s) for s in ("viz/markers", "viz/tf", "markers", "armature", "mesh")}
@@ -126,6 +127,7 @@ def test_bridge_serves_the_live_channels_as_recorded(live):
         def notes():
             while not stop.wait(0.05):
                 json_pub.put(b'{"note": "hello"}')
+                raw_pub.put(b"\x00\x01opaque")
 
         threading.Thread(target=notes, daemon=True).start()
         try:
@@ -152,7 +154,11 @@ def test_bridge_serves_the_live_channels_as_recorded(live):
         assert all(abs(t - time.time_ns()) < 60e9 for t in log_times)  # receive time, Unix ns
         summary = bridge.summary()
         assert summary["forwarded"] > 0 and summary["subscriptions"] >= len(topics)
+        # bytes of an unknown encoding: foxglove-sdk has no schemaless channel but JSON, so not served (counted)
+        assert keys.custom_data_key(ROBOT, "raw") not in channels
+        assert summary["no_channel"] == 1 and summary["dropped_no_channel"] > 1
     finally:
+        raw_pub.undeclare()
         json_pub.undeclare()
         bridge.close()
 

@@ -4,7 +4,9 @@ The Foxglove app (and any client of the protocol) then shows the twin live the w
 recording: one channel per Zenoh data key, laid out exactly as the recorder lays it out in MCAP
 (`softtwin.record.layout.resolve_channel`: CDR with the `ros2msg` schema and every dependency for
 known types, schemaless JSON, the Zenoh encoding for anything else), so the `viz/markers` and
-`viz/tf` streams draw in its 3D panel and every other stream is there to plot.
+`viz/tf` streams draw in its 3D panel and every other stream is there to plot. Payloads of an
+unknown encoding (no schema, not JSON) are the exception: foxglove-sdk has no channel for them, so
+they are counted (`no_channel`, `dropped_no_channel`) and not served.
 
 The server is foxglove-sdk's (Rust, in-process): loopback by default, per-client bounded queues
 that drop the oldest data for a slow client, so a viewer never holds the bus up. The Zenoh
@@ -84,7 +86,7 @@ class FoxgloveBridge:
         self._session = session
         self._context = foxglove.Context()
         self._subs = _Subscriptions()
-        self._channels: dict[str, tuple[foxglove.Channel, str]] = {}
+        self._channels: dict[str, tuple[foxglove.Channel, str] | None] = {}  # None: refused for good
         self._lock = threading.Lock()
         self.counters: Counter[str] = Counter()
         self._server = foxglove.start_server(name="softtwin", host=config.host, port=config.port,
@@ -111,11 +113,15 @@ class FoxgloveBridge:
         """The Foxglove app's link that opens this server."""
         return self._server.app_url()
 
-    def _channel(self, key: str, encoding: str, attachment) -> tuple[foxglove.Channel, str] | None:
+    def _channel(self, key: str, encoding: str, sample: zenoh.Sample) -> tuple[foxglove.Channel, str] | None:
+        found = self._channels.get(key, False)
+        if found is not False:
+            return found
         with self._lock:
-            found = self._channels.get(key)
-            if found is not None or self._closed:
-                return found
+            found = self._channels.get(key, False)
+            if found is not False or self._closed:
+                return found or None
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
             spec = layout.resolve_channel(key, encoding, layout.attachment_layout_of(attachment, parse_seq),
                                           self._registry)
             schema = None
@@ -125,7 +131,7 @@ class FoxgloveBridge:
             try:
                 channel = foxglove.Channel(key, message_encoding=spec.message_encoding, schema=schema,
                                            metadata=spec.metadata(), context=self._context)
-            except Exception as exc:  # an encoding string the protocol cannot carry
+            except Exception as exc:  # schemaless bytes: foxglove-sdk's only schemaless channels are JSON
                 log.warning("foxglove: no channel for %s (%s): %s", key, encoding, exc)
                 self.counters["no_channel"] += 1
                 self._channels[key] = None
@@ -140,8 +146,7 @@ class FoxgloveBridge:
         self.counters["received"] += 1
         key = str(sample.key_expr)
         encoding = str(sample.encoding)
-        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-        found = self._channel(key, encoding, attachment)
+        found = self._channel(key, encoding, sample)
         if found is None:
             self.counters["dropped_no_channel"] += 1
             return
