@@ -34,6 +34,8 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: b
                    help="procedural mesh density (default: the profile's)" if mesh_default is None
                    else f"procedural mesh density (default {mesh_default})")
     p.add_argument("--mesh-rate", type=float, default=30.0, metavar="HZ", help="maximum mesh rate (default 30)")
+    p.add_argument("--viz-rate", type=float, default=30.0, metavar="HZ",
+                   help="maximum rate of the viz stage's MarkerArray and TF for Foxglove and RViz (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the virtual actuator")
     p.add_argument("--curvature-from", default=None, choices=("radius", "camera/radius"),
                    help="single-chamber robots: the stream the arc stage reads (default: radius with a "
@@ -107,7 +109,8 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
                             camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None),
                             stages=() if stages is None else stages,
-                            camera_model=args.camera_model, camera=getattr(args, "camera", None))
+                            camera_model=args.camera_model, camera=getattr(args, "camera", None),
+                            viz_rate_hz=getattr(args, "viz_rate", PipelineConfig.viz_rate_hz))
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
     if "footage" in config.stages or "curvature" in config.stages:
