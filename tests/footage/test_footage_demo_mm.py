@@ -81,7 +81,12 @@ def test_replay_source_uses_the_recorded_camera_model(demo, tmp_path):
     from softtwin.pipeline.runner import camera_model_of
 
     model, rec, demo_summary = demo
-    frames = {s["stage"]: s for s in demo_summary["stages"]}["footage"]["in"]
+    # the replay sends every recorded frame, some of which the demo's summary (taken while frames were
+    # still queued for its footage thread) had not counted yet
+    with open(rec, "rb") as f:
+        summary_counts = make_reader(f).get_summary()
+    frames = sum(summary_counts.statistics.channel_message_counts[c.id] for c in summary_counts.channels.values()
+                 if c.topic.endswith("/camera/image"))
     assert model_from_recording(rec).origin == "sim"
     assert model_from_recording(tmp_path / "missing.mcap") is None
     (tmp_path / "junk.mcap").write_bytes(b"junk")
