@@ -243,3 +243,23 @@ def test_hierarchy_errors():
     with pytest.raises(HierarchyError):
         topological_order(np.array([0]))
     assert list(topological_order(np.array([2, -1, 1]))) == [1, 2, 0]
+
+
+def test_flex_finger_armature_draws_bones_and_frames():
+    flex = load_profile("flex-finger")
+    n = len(flex.bones)
+    arm = {"header": msgs.header(T0, "base"), "bone_names": flex.bone_names, "parent_indices": flex.parent_indices,
+           "relative_to_parent": False,
+           "positions_mm": np.c_[np.array([b.rest_s_mm for b in flex.bones]), np.zeros((n, 2))].ravel(),
+           "orientations_xyzw": np.tile([0.0, 0.0, 0.0, 1.0], n)}
+    out = VizCore.from_profile(flex, VizConfig("flex1")).step(roundtrip(msgs.ARMATURE_POSE, arm))
+    assert len(by_ns(out["viz/markers"])["bones"]) == n
+    assert [t["child_frame_id"] for t in out["viz/tf"]["transforms"]] == [f"flex1/{b}" for b in flex.bone_names]
+
+
+def test_side_inputs_must_be_streams_of_the_table():
+    from softtwin.bus.node import StageSpec
+    from softtwin.keys import InvalidKey
+
+    with pytest.raises(InvalidKey):
+        StageSpec("x", "armature", ("viz/tf",), side_inputs=("no/such/stream",))
