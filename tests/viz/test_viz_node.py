@@ -10,7 +10,7 @@ import numpy as np
 
 from softtwin import keys, msgs
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.pipeline.runner import STAGES, Pipeline, PipelineConfig, default_stages
+from softtwin.pipeline.runner import VIZ_SPEC, Pipeline, PipelineConfig, default_stages, stage_specs
 from softtwin.profiles import load_profile
 from viz_helpers import bent_markers
 
@@ -31,7 +31,8 @@ def test_viz_is_a_default_stage_of_both_rigs():
     assert "viz" in default_stages(PROFILE, PipelineConfig())
     flex = load_profile("flex-finger")
     assert "viz" in default_stages(flex, PipelineConfig())
-    spec = STAGES["viz"]
+    spec = VIZ_SPEC
+    assert stage_specs(PROFILE, PipelineConfig())["viz"] is spec is stage_specs(flex, PipelineConfig())["viz"]
     assert spec.input_stream == "armature" and spec.output_streams == ("viz/markers", "viz/tf")
     assert "mesh/topology" in spec.side_inputs and not spec.in_receive_thread
 

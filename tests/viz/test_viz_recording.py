@@ -89,10 +89,17 @@ def test_foxglove_readers_decode_the_demo_viz_channels(demo, tmp_path):
     path, summary = demo
     decoded = foxglove_decode(channels_of(path, VIZ_TOPICS), tmp_path)
     markers, tf = decoded[VIZ_TOPICS[0]], decoded[VIZ_TOPICS[1]]
-    assert markers["count"] == tf["count"] > 0
+    n = markers["count"]
+    assert n == tf["count"] > 0
+    ns = markers["ns_counts"]
+    # the chain's own outputs are in (nearly) every message; the footage markers come from a slower
+    # thread that a loaded machine can leave more than max_age_s behind, so only "present" is asserted
+    assert ns[""] == ns["bones"] == n
+    assert min(ns["markers/predicted"], ns["spline"], ns["mesh"], ns["markers/truth"]) >= 0.9 * n, ns
+    assert ns.get("markers/footage", 0) > 0, ns
     last = {m["ns"]: m for m in markers["last"]["markers"]}
     assert markers["last"]["markers"][0]["action"] == 3  # DELETEALL first
-    assert set(last) >= {"mesh", "markers/predicted", "markers/truth", "markers/footage", "spline", "bones"}
+    assert set(last) >= {"mesh", "markers/predicted", "spline", "bones"}
     assert last["mesh"]["type"] == 11 and 300 <= last["mesh"]["points"] <= 3000 and last["mesh"]["points"] % 3 == 0
     assert last["markers/predicted"]["type"] == 7 and last["markers/predicted"]["points"] == 6
     assert last["spline"]["type"] == 4 and last["bones"]["type"] == 0

@@ -128,7 +128,7 @@ def stage_role(stage: str, inputs: Iterable[str], outputs: Iterable[str], latche
 def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
     """The deployment of the README: the robot host publishes sensor streams, each stage its own
     streams, the gateway reads armatures only, the recorder reads everything."""
-    from softtwin.pipeline.runner import STAGES
+    from softtwin.pipeline.runner import STAGES, VIZ_SPEC
 
     roles = [
         Role("robot", publish=(stream_pattern("sensors/**", robot), stream_pattern("camera/**", robot),
@@ -139,7 +139,7 @@ def softtwin_policy(robot: str = ANY_ROBOT, mtls: bool = False) -> Policy:
         Role("gateway", subscribe=(stream_pattern("armature", robot), stream_pattern("diag/gateway", robot)),
              publish=(stream_pattern("diag/gateway", robot),), **_identities("gateway", mtls)),
     ]
-    for name, spec in STAGES.items():
+    for name, spec in {**STAGES, "viz": VIZ_SPEC}.items():
         latched = ("mesh/topology",) if name == "skin" else ()
         roles.append(stage_role(name, (spec.input_stream, *spec.side_inputs), spec.output_streams, latched, robot,
                                 mtls))

@@ -275,7 +275,9 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
     line). `progress` shows a tqdm bar over the messages on stderr.
     """
     from softtwin.msgs import SchemaRegistry
-    from softtwin.pipeline.runner import STAGES
+    from softtwin.pipeline.runner import STAGES, VIZ_SPEC
+
+    specs = {**STAGES, "viz": VIZ_SPEC}
 
     t_start = time.perf_counter()
     if isinstance(sources, (str, Path)):
@@ -316,7 +318,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                                  f"reprocess the original recording instead")
         source_files, source_session = _source_metadata(timeline)
         prof = _resolve_profile(profile, source_session)
-        input_stream = STAGES[stages[0]].input_stream
+        input_stream = specs[stages[0]].input_stream
         robot = _resolve_robot(robot, timeline, input_stream)
         n_vertices = mesh_vertices or _mesh_vertices_of(source_session, prof)
         cores = _make_cores(stages, prof, model_path, n_vertices, mesh_rate_hz, robot)
@@ -324,7 +326,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
 
         registry = SchemaRegistry.default()
         input_key = keys.data_key(robot, input_stream)
-        out_streams = [s for name in stages for s in STAGES[name].output_streams]
+        out_streams = [s for name in stages for s in specs[name].output_streams]
         out_keys = {s: keys.reprocessed_key(robot, s) for s in out_streams}
         out_types = {s: keys.stream(s).type_name for s in out_streams}
         if "skin" in stages:
@@ -376,12 +378,12 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         written_new: Counter[str] = Counter()
         seqs: Counter[str] = Counter()
         linear = tuple(name for name in stages if name != "viz")
-        chain = [(name, cores[name], STAGES[name]) for name in linear]
-        next_input = {name: (STAGES[linear[i + 1]].input_stream if i + 1 < len(linear) else None)
+        chain = [(name, cores[name], specs[name]) for name in linear]
+        next_input = {name: (specs[linear[i + 1]].input_stream if i + 1 < len(linear) else None)
                       for i, name in enumerate(linear)}
         topology_written = False
         viz = cores.get("viz")
-        viz_spec = STAGES["viz"]
+        viz_spec = VIZ_SPEC
         recomputed = set(out_types) - set(viz_spec.output_streams)
         # the recorded streams viz reads where no chosen stage recomputes them
         viz_recorded = {keys.data_key(robot, s): s for s in (viz_spec.input_stream, *viz_spec.side_inputs)

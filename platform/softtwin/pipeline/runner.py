@@ -23,16 +23,16 @@ from softtwin.viz.core import DRIVER as VIZ_DRIVER
 from softtwin.viz.core import OUTPUTS as VIZ_OUTPUTS
 from softtwin.viz.core import SIDE_INPUTS as VIZ_SIDE_INPUTS
 
-# Every rig has an armature, so every rig has the viz stage; it steps off the chain's thread.
-VIZ_SPEC = StageSpec("viz", VIZ_DRIVER, VIZ_OUTPUTS, in_receive_thread=False, side_inputs=VIZ_SIDE_INPUTS)
 STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
     "shape": StageSpec("shape", "markers", ("spline", "armature")),
     "skin": StageSpec("skin", "armature", ("mesh",)),
     "footage": StageSpec("footage", "camera/image", ("footage/markers", "footage/markers_mm"), in_receive_thread=False),
-    "viz": VIZ_SPEC,
 }
-ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES)))
+# Every rig has an armature, so every rig has the viz stage, added here rather than by each rig; it
+# steps off the chain's thread.
+VIZ_SPEC = StageSpec("viz", VIZ_DRIVER, VIZ_OUTPUTS, in_receive_thread=False, side_inputs=VIZ_SIDE_INPUTS)
+ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES, "viz")))
 
 
 @dataclass(frozen=True)
@@ -77,12 +77,12 @@ class PipelineConfig:
 
 def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
     """The stages this kind of robot has, by name."""
-    return {**flex_stage_specs(config), "viz": VIZ_SPEC} if profile.is_constant_curvature else STAGES
+    return {**(flex_stage_specs(config) if profile.is_constant_curvature else STAGES), "viz": VIZ_SPEC}
 
 
 def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, ...]:
     """What `softtwin run` runs for this robot."""
-    return (*default_flex_stages(config), "viz") if profile.is_constant_curvature else tuple(STAGES)
+    return (*(default_flex_stages(config) if profile.is_constant_curvature else tuple(STAGES)), "viz")
 
 
 def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: str | None = None):

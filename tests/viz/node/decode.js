@@ -1,7 +1,8 @@
 // Decodes recorded CDR messages the way Foxglove's readers do: the channel's ros2msg schema text parsed
 // by @foxglove/rosmsg (ros2 mode), the payload read by @foxglove/rosmsg2-serialization's MessageReader.
 // Input (argv[2]): JSON [{topic, schema_name, schema_text, payloads: [base64, ...]}]. Output: a JSON summary
-// per topic on stdout; exit 1 (with the reason on stderr) when a schema does not parse or a payload does
+// per topic on stdout (count, first and last message, and for MarkerArrays in how many messages each
+// namespace appears); exit 1 (with the reason on stderr) when a schema does not parse or a payload does
 // not decode.
 "use strict";
 const fs = require("fs");
@@ -51,8 +52,14 @@ for (const ch of channels) {
       process.exit(1);
     }
   });
+  const nsCounts = {};
+  if (ch.schema_name === "visualization_msgs/msg/MarkerArray") {
+    for (const msg of decoded) {
+      for (const ns of new Set(msg.markers.map((m) => m.ns))) nsCounts[ns] = (nsCounts[ns] || 0) + 1;
+    }
+  }
   out[ch.topic] = {
-    schema_name: ch.schema_name, count: decoded.length,
+    schema_name: ch.schema_name, count: decoded.length, ns_counts: nsCounts,
     first: decoded.length ? summarise(ch.schema_name, decoded[0]) : null,
     last: decoded.length ? summarise(ch.schema_name, decoded[decoded.length - 1]) : null,
   };
