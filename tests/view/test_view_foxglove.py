@@ -18,14 +18,13 @@ import websockets
 from mcap_ros2._dynamic import generate_dynamic
 
 from softtwin import keys, msgs
-from softtwin.bench.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.pipeline.runner import Pipeline, PipelineConfig
 from softtwin.profiles import load_profile
 from softtwin.record import layout
 from softtwin.view.foxglove_live import PROTOCOL, FoxgloveBridge, FoxgloveConfig
-from st_helpers import softtwin_cmd
+from st_helpers import free_port, softtwin_cmd
 
 PROFILE = load_profile("bellows-finger")
 ROBOT = "fx1"

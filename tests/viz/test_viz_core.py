@@ -219,9 +219,9 @@ def test_config_refusals():
 
 @pytest.mark.parametrize("vertices", [2000, 20_000])
 def test_decimation_keeps_the_shape_within_budget(vertices):
-    from softtwin.skin.profile_rig import profile_rig
+    from softtwin.skin.mesh import bellows_rig
 
-    rig = profile_rig(PROFILE, vertices)
+    rig = bellows_rig(PROFILE, vertices)
     dec = decimate(rig.rest_positions_mm, rig.triangles, 1000)
     assert 500 <= dec.triangles.shape[0] <= 1000
     small = rig.rest_positions_mm[dec.vertex_indices]

@@ -15,12 +15,11 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from softtwin import keys, msgs
-from softtwin.bench.ports import free_port
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
 from softtwin.record.writer import Received, SessionWriter, WriterConfig
 from softtwin.replay.timeline import Timeline
-from st_helpers import run_softtwin
+from st_helpers import free_port, run_softtwin
 
 NODE = Path("/usr/bin/node")
 NODE_DIR = Path(__file__).resolve().parent / "node"
