@@ -50,7 +50,8 @@ STREAMS: tuple[Stream, ...] = (
            doc="markers from camera frames on the bending plane (base frame, mm, dims 3, profile ids)"),
     Stream("viz/markers", "visualization_msgs/msg/MarkerArray", 30.0,
            doc="the twin for Foxglove and RViz: decimated mesh, markers per source, spline, bones (m)"),
-    Stream("viz/tf", "tf2_msgs/msg/TFMessage", 30.0, doc="one frame per bone, parent-relative, under <robot>/base_link (m)"),
+    Stream("viz/tf", "tf2_msgs/msg/TFMessage", 30.0,
+           doc="one frame per bone, parent-relative, under <robot>/base_link (m)"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

@@ -19,7 +19,6 @@ from mcap_ros2._dynamic import generate_dynamic
 
 from softtwin import keys, msgs
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.bus.session import BusConfig, open_session
 from softtwin.pipeline.runner import Pipeline, PipelineConfig
 from softtwin.profiles import load_profile
 from softtwin.record import layout
@@ -86,7 +85,8 @@ class Publisher(threading.Thread):
         s = np.array(PROFILE.markers.rest_s_mm)
         r = 60.0 + k
         th = np.clip((s - 15.0) / r, 0.0, None)
-        return np.c_[np.where(s <= 15.0, s, 15.0 + r * np.sin(th)), np.where(s <= 15.0, 0.0, r * (1 - np.cos(th)))].ravel()
+        x = np.where(s <= 15.0, s, 15.0 + r * np.sin(th))
+        return np.c_[x, np.where(s <= 15.0, 0.0, r * (1 - np.cos(th)))].ravel()
 
     def run(self) -> None:
         k = 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import viz_helpers
 from mcap_ros2._dynamic import generate_dynamic
 
 from softtwin import msgs
@@ -14,8 +15,6 @@ from softtwin.skin.mesh import signed_volume
 from softtwin.viz.core import MARKER_SOURCES, VizConfig, VizCore
 from softtwin.viz.decimate import decimate
 from softtwin.viz.frames import HierarchyError, to_base, to_parent_relative, topological_order
-
-import viz_helpers
 
 PROFILE = load_profile("bellows-finger")
 REG = SchemaRegistry.default()

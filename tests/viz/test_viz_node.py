@@ -7,12 +7,12 @@ import threading
 import time
 
 import numpy as np
+from viz_helpers import bent_markers
 
 from softtwin import keys, msgs
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.pipeline.runner import VIZ_SPEC, Pipeline, PipelineConfig, default_stages, stage_specs
 from softtwin.profiles import load_profile
-from viz_helpers import bent_markers
 
 PROFILE = load_profile("bellows-finger")
 ROBOT = "vz1"

@@ -14,8 +14,19 @@ from typing import Callable
 
 import numpy as np
 
-from ._prims import (LEN, PACK_ERRORS, PAD, PRIMS, Prim, array_payload, as_sequence, check_count, coerce_ndarray, describe,
-                     scalar_problem)
+from ._prims import (
+    LEN,
+    PACK_ERRORS,
+    PAD,
+    PRIMS,
+    Prim,
+    array_payload,
+    as_sequence,
+    check_count,
+    coerce_ndarray,
+    describe,
+    scalar_problem,
+)
 from ._strings import encode_string_array_op, encode_string_op
 from .errors import MessageError
 from .idl import Field, MessageDef

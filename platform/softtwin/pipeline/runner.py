@@ -19,9 +19,7 @@ from softtwin.msgs import header
 from softtwin.pipeline.flex import (CURVATURE_INPUTS, FLEX_STAGE_NAMES, default_flex_stages, flex_stage_specs,
                                    make_flex_core, make_flex_source)
 from softtwin.profiles import RobotProfile
-from softtwin.viz.core import DRIVER as VIZ_DRIVER
-from softtwin.viz.core import OUTPUTS as VIZ_OUTPUTS
-from softtwin.viz.core import SIDE_INPUTS as VIZ_SIDE_INPUTS
+from softtwin.viz import core as viz_core
 
 STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
@@ -31,7 +29,8 @@ STAGES: dict[str, StageSpec] = {
 }
 # Every rig has an armature, so every rig has the viz stage, added here rather than by each rig; it
 # steps off the chain's thread.
-VIZ_SPEC = StageSpec("viz", VIZ_DRIVER, VIZ_OUTPUTS, in_receive_thread=False, side_inputs=VIZ_SIDE_INPUTS)
+VIZ_SPEC = StageSpec("viz", viz_core.DRIVER, viz_core.OUTPUTS, in_receive_thread=False,
+                     side_inputs=viz_core.SIDE_INPUTS)
 ALL_STAGE_NAMES = tuple(dict.fromkeys((*STAGES, *FLEX_STAGE_NAMES, "viz")))
 
 
