@@ -168,6 +168,7 @@ def _holistic(profile, inputs: _Inputs, calls: int, e2e_model: Path) -> dict:
 
 
 def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, e2e_model: Path) -> dict:
+    from softtwin.rigs import mesh_rig
     from softtwin.skin.stage import SkinConfig, SkinCore
 
     res = {"ffnn": _pcts(_per_call(inputs.ffnn.step, inputs.frames, calls)),

@@ -13,18 +13,18 @@ from softtwin import keys
 from softtwin.bus.node import StageNode, StageSpec
 from softtwin.bus.publisher import LatchedPublisher
 from softtwin.msgs import header
-from softtwin.rigs import rig_for
+from softtwin.rigs import VIZ_SPEC, rig_for
 from softtwin.rigs.config import PipelineConfig
 from softtwin.profiles import RobotProfile
 
 def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
-    """The stages this kind of robot has, by name."""
-    return rig_for(profile).stage_specs(config)
+    """The stages this kind of robot has, by name: its rig's, and viz (every rig has an armature)."""
+    return {**rig_for(profile).stage_specs(config), "viz": VIZ_SPEC}
 
 
 def default_stages(profile: RobotProfile, config: PipelineConfig) -> tuple[str, ...]:
     """What `softtwin run` runs for this robot."""
-    return rig_for(profile).default_stages(config)
+    return (*rig_for(profile).default_stages(config), "viz")
 
 
 def stages_for_model(stages: tuple[str, ...], model_kind: str | None) -> tuple[str, ...]:
@@ -35,8 +35,12 @@ def stages_for_model(stages: tuple[str, ...], model_kind: str | None) -> tuple[s
     return tuple(dict.fromkeys("pose" if s == "ffnn" else s for s in stages if s != "shape"))
 
 
-def make_core(name: str, profile: RobotProfile, config: PipelineConfig):
-    """The pure core of a stage, configured from the profile."""
+def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: str | None = None):
+    """The pure core of a stage, configured from the profile (`robot`, default the profile's id,
+    names the viz stage's frames)."""
+    if name == "viz":
+        from softtwin.viz.core import VizConfig, VizCore
+        return VizCore.from_profile(profile, VizConfig(robot=robot or profile.robot_id, rate_hz=config.viz_rate_hz))
     return rig_for(profile).make_core(name, profile, config)
 
 
@@ -64,7 +68,7 @@ class Pipeline:
         profile, robot, config = self.profile, self.robot, self.config
         specs = stage_specs(profile, config)
         for name in config.stages:
-            core = make_core(name, profile, config)
+            core = make_core(name, profile, config, robot)
             self.cores[name] = core
             self.nodes.append(StageNode(session, specs[name], core, robot, registry))
             if name == "skin":

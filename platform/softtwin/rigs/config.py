@@ -31,6 +31,8 @@ class PipelineConfig:
     curvature_input: str | None = None
     """Single-chamber robots: the stream the `arc` stage reads, "radius" (the state model's) or
     "camera/radius"; None: "radius" when a model is given, else "camera/radius"."""
+    viz_rate_hz: float = 30.0
+    """The viz stage's rate (MarkerArray and TF for Foxglove and RViz), in sensor time."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
@@ -47,6 +49,8 @@ class PipelineConfig:
             raise ValueError("rate must be positive")
         if self.camera is not None and not self.camera.startswith(("device:", "video:")):
             raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
+        if not self.viz_rate_hz > 0:
+            raise ValueError("the viz rate must be positive")
 
 
 def camera_model_of(config: PipelineConfig):
