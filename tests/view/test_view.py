@@ -51,11 +51,37 @@ def recorded_counts(path: Path) -> tuple[Counter, int]:
     return counts, len(stamps["markers"] & stamps["truth/markers"])
 
 
+def shown_mesh_frames(path: Path, rate_hz: float, tolerance_mm: float) -> int:
+    """Mesh frames the view keeps: within the viewer rate (a token bucket on log times) and with some vertex
+    moved more than the tolerance since the frame last kept."""
+    import numpy as np
+
+    from softtwin.view.rate import MeshBudget
+
+    reg, budget, last, kept = SchemaRegistry.default(), MeshBudget(rate_hz), None, 0
+    tl = Timeline([path], include=("softtwin/f1/mesh",))
+    try:
+        for s in tl.samples():
+            if not budget.take(s.log_time_ns):
+                continue
+            v = np.asarray(reg.decode(type_from_encoding(s.encoding), s.payload)["positions_mm"], np.float32)
+            if last is None or np.abs(v - last).max() > tolerance_mm:
+                kept, last = kept + 1, v
+    finally:
+        tl.close()
+    return kept
+
+
 def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
+    from softtwin.view.convert import ConvertConfig
+
     rrd = tmp_path / "out.rrd"
     assert main(["view", str(demo_recording), "--save", str(rrd), "--robot", "f1"]) == 0
     assert "messages" in capsys.readouterr().out
     counts, pairs = recorded_counts(demo_recording)
+    cfg = ConvertConfig()
+    mesh_shown = shown_mesh_frames(demo_recording, cfg.mesh_hz, cfg.mesh_tolerance_mm)
+    assert 0 < mesh_shown <= counts["mesh"]
     temporal, static, columns = rrd_rows(rrd)
     r = "f1"
     expected = {
@@ -67,7 +93,7 @@ def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
         f"/world/{r}/armature/bones": counts["armature"],
         f"/world/{r}/truth/armature/joints": counts["truth/armature"],
         f"/world/{r}/truth/armature/bones": counts["truth/armature"],
-        f"/world/{r}/mesh": counts["mesh"],
+        f"/world/{r}/mesh": mesh_shown,
         f"/camera/{r}/image": counts["camera/image"],
         f"/signals/error/{r}/markers": pairs,
         # a virtual-actuator session: its camera model is known, markers and spline drawn over the frame

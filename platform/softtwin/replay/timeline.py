@@ -10,6 +10,7 @@ listed in its `softtwin.latched_repeats` metadata and emitted once.
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,10 +132,11 @@ class Timeline:
             self._accepted[topic] = ok
         return ok
 
-    def _file_samples(self, f: _File, start_ns: int | None, end_ns: int | None) -> Iterator[ReplaySample]:
+    def _file_samples(self, f: _File, start_ns: int | None, end_ns: int | None,
+                      log_time_order: bool = True) -> Iterator[ReplaySample]:
         pending: dict[tuple[str, int, int], bytes | None] = {}
         for _schema, channel, message in f.reader.iter_messages(
-                topics=None, starting_at=start_ns, ending_before=end_ns, log_time_order=True):
+                topics=None, starting_at=start_ns, ending_before=end_ns, log_time_order=log_time_order):
             ch = f.channels[channel.id]
             if ch.companion:
                 pending[(ch.topic[len(layout.COMPANION_PREFIX):], message.log_time, message.sequence)] = \
@@ -152,11 +154,19 @@ class Timeline:
             yield ReplaySample(message.log_time, message.publish_time, ch.topic, message.data, ch.encoding,
                                attachment, message.sequence)
 
-    def samples(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ReplaySample]:
-        """Every accepted sample with start_ns <= log_time < end_ns, in log-time order."""
-        streams = [self._file_samples(f, start_ns, end_ns) for f in self.files
+    def samples(self, start_ns: int | None = None, end_ns: int | None = None,
+                file_order: bool = False) -> Iterator[ReplaySample]:
+        """Every accepted sample with start_ns <= log_time < end_ns, in log-time order; with `file_order`,
+        as the files hold them (chunk after chunk, file after file; each channel still in write order),
+        which reads about twice as fast for a consumer that does not need one global order (the viewer)."""
+        streams = [self._file_samples(f, start_ns, end_ns, not file_order) for f in self.files
                    if (end_ns is None or f.start_ns < end_ns) and (start_ns is None or f.end_ns >= start_ns)]
-        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda s: s.log_time_ns)
+        if len(streams) == 1:
+            merged = streams[0]
+        elif file_order:
+            merged = itertools.chain.from_iterable(streams)
+        else:
+            merged = heapq.merge(*streams, key=lambda s: s.log_time_ns)
         if not self._repeats:
             yield from merged
             return

@@ -100,7 +100,7 @@ def _wait(stop, duration_s: float | None, server, tick=None) -> None:
 def _run_live(args: argparse.Namespace, server) -> int:
     from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
     from softtwin.cli.common import stop_event_on_signals
-    from softtwin.view.convert import Converter
+    from softtwin.view.convert import ConvertConfig, Converter
     from softtwin.view.live import LiveConfig, LiveViewer, yield_cpu
     from softtwin.view.serve import ViewerSinkError, open_stream
 
@@ -129,7 +129,8 @@ def _run_live(args: argparse.Namespace, server) -> int:
         rec.disconnect()
         return _fail(str(exc))
     stop = stop_event_on_signals()
-    viewer = LiveViewer(session, Converter(rec), config, logging_nice=args.nice)
+    # the live viewer rate-limits mesh frames as they arrive (`LiveConfig.max_mesh_hz`), before copying them
+    viewer = LiveViewer(session, Converter(rec, config=ConvertConfig(mesh_hz=None)), config, logging_nice=args.nice)
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     _say(f"live: {config.keyexpr} -> {dest}; Ctrl-C to stop")

@@ -1,15 +1,17 @@
-"""A recording into Rerun calls: one Rerun sample per recorded message and entity.
+"""A recording into Rerun columns: one Rerun row per recorded message and entity, sent a chunk at a time.
 
 `convert(timeline, rec)` walks a :class:`softtwin.replay.timeline.Timeline` (one or more
 files, a split session as one timeline), decodes each softtwin message with the schema
-registry and logs it on the given ``rr.RecordingStream``; where the stream goes (an .rrd
+registry and appends a row per entity, sent in columns (`softtwin.view.columns`, `rr.send_columns`)
+on the given ``rr.RecordingStream``; where the stream goes (an .rrd
 file, a spawned viewer, a served web viewer) is the caller's business. Live viewing
 (`softtwin.view.live`) feeds Zenoh samples through the same `Converter.add_message`.
 
 Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 ``reprocessed/`` infix):
 
-- ``/world/<r>/mesh``: Mesh3D, topology (triangles, rest pose) static, vertex positions per message
+- ``/world/<r>/mesh``: Mesh3D, topology (triangles, rest pose) static, translucent; vertex positions
+  per frame, at most at the viewer rate and only when some vertex moved visibly (`ConvertConfig`)
 - ``/world/<r>/armature/joints`` + ``/bones`` and ``/world/<r>/truth/armature/...``: Points3D + LineStrips3D
 - ``/world/<r>/markers`` (predicted, orange) and ``/world/<r>/truth/markers`` (green): Points3D
 - ``/world/<r>/spline``: LineStrips3D
@@ -42,6 +44,9 @@ import rerun as rr
 
 from softtwin.keys import REPROCESSED, parse_data_key
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.view.columns import (BatchConfig, ColumnBatcher, image_columns, mesh_columns, points_columns,
+                                   scalars_columns, strips_columns)
+from softtwin.view.rate import MeshBudget
 
 PREDICTED_COLOR = (255, 140, 0)
 TRUTH_COLOR = (40, 200, 80)
@@ -49,7 +54,8 @@ BONE_COLOR = (230, 230, 230)
 TRUTH_BONE_COLOR = (40, 200, 80, 160)
 SPLINE_COLOR = (80, 160, 255)
 FOOTAGE_COLOR = (255, 60, 200)
-MESH_COLOR = (200, 170, 150)
+MESH_COLOR = (200, 170, 150, 110)  # translucent: markers, spline and bones show through the skin
+MARKER_RADIUS_MM = 1.5
 PAIR_WINDOW = 1000  # unmatched prediction/truth stamps kept for the error series
 CURVATURE_OK, CURVATURE_STRAIGHT = 0, 2  # Curvature.msg STATUS_OK, STATUS_STRAIGHT
 
@@ -112,15 +118,66 @@ def bone_positions(msg: dict) -> tuple[np.ndarray, np.ndarray]:
     return world, parents
 
 
+@dataclass(frozen=True)
+class ConvertConfig:
+    """What the view keeps of the heavy streams. Mesh frames are most of a recording's bytes: at most
+    `mesh_hz` of them a second (the live viewer's rate; None: every frame), and only those in which some
+    vertex moved more than `mesh_tolerance_mm` since the frame last shown (0: every frame)."""
+
+    mesh_hz: float | None = 30.0
+    mesh_tolerance_mm: float = 0.5
+    batch: BatchConfig = BatchConfig()
+
+    def __post_init__(self) -> None:
+        if self.mesh_hz is not None and not self.mesh_hz > 0:
+            raise ValueError(f"the mesh rate must be positive, got {self.mesh_hz}")
+        if not self.mesh_tolerance_mm >= 0:
+            raise ValueError(f"the mesh tolerance must be 0 or more, got {self.mesh_tolerance_mm}")
+
+
+def _build_points3(parts):
+    return points_columns(parts, 3)
+
+
+def _build_points2(parts):
+    return points_columns(parts, 2)
+
+
+def _build_strips3(parts):
+    return strips_columns(parts, 3)
+
+
+def _build_strips2(parts):
+    return strips_columns(parts, 2)
+
+
+def _projected(build, project):
+    """Rows of base-frame mm, projected to pixels in one call when the batch goes out."""
+    def run(parts):
+        flat = project(np.concatenate([p.reshape(-1, 3) for p in parts]))
+        out, at = [], 0
+        for p in parts:
+            n = p.size // 3
+            out.append(flat[at:at + n].reshape(p.shape[:-1] + (2,)))
+            at += n
+        return build(out)
+    return run
+
+
 class Converter:
-    """Stateful: pairs predictions with truth and logs static parts once."""
+    """Stateful: pairs predictions with truth, logs static parts once, and batches rows per entity into
+    columns (`ColumnBatcher`). Call `flush()` after the last message (and, live, whenever the input is
+    idle) so the rows held go out."""
 
     def __init__(self, rec: rr.RecordingStream, registry: SchemaRegistry | None = None,
-                 project: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 project: Callable[[np.ndarray], np.ndarray] | None = None,
+                 config: ConvertConfig = ConvertConfig()) -> None:
         self.rec = rec
         self.project = project  # base-frame mm (N, 3) -> camera pixels (N, 2), or None: no overlay
+        self.config = config
         self.reg = registry or SchemaRegistry.default()
         self.stats = ConvertStats()
+        self.batcher = ColumnBatcher(rec, config.batch)
         self._names_logged: set[str] = set()
         self._pending: dict[tuple[str, str], OrderedDict] = {}
         self._handlers: dict[str, Callable] = {
@@ -131,32 +188,48 @@ class Converter:
             "camera/radius": self._curvature, "truth/radius": self._curvature, "radius": self._curvature,
         }
         self._coords_logged = False
-        self._label_cache: dict[str, tuple[tuple, list]] = {}
+        self._labels_logged: dict[str, tuple] = {}
+        self._mesh_budget: dict[str, MeshBudget] = {}
+        self._mesh_last: dict[str, np.ndarray] = {}
+        self._proj_build = {}
+        if project is not None:
+            self._proj_build = {"points": _projected(_build_points2, project),
+                                "strips": _projected(_build_strips2, project)}
+        self._t = (0, 0, 0)  # the current message: (index, log time, publish time)
 
     # -- logging helpers -------------------------------------------------------------------
     def _log(self, path: str, *archetypes, static: bool = False) -> None:
         self.rec.log(path, *archetypes, static=static)
         (self.stats.static if static else self.stats.logged)[path] += 1
 
-    def _style(self, path: str, archetype) -> None:
-        """Colours, radii, labels: logged once per entity as static, positions per message."""
+    def _row(self, path: str, build, part, nbytes: int = 0) -> None:
+        i, log_ns, pub_ns = self._t
+        self.batcher.append(path, build, i, log_ns, pub_ns, part, nbytes)
+        self.stats.logged[path] += 1
+
+    def _style(self, path: str, make: Callable[[], object]) -> None:
+        """Colours, radii, label visibility: logged once per entity as static (`make` is called only
+        then: building an archetype costs more than the row itself), positions per message."""
         if path not in self._names_logged:
             self._names_logged.add(path)
-            self._log(path, archetype, static=True)
+            self._log(path, make(), static=True)
 
-    def _labels(self, path: str, labels, kind=rr.Points3D) -> list:
-        """The labels component of `path` as Arrow batches, built again only when the labels change: building
-        them from strings per message was the largest single cost of a conversion."""
+    def _labels(self, path: str, labels, kind=rr.Points3D) -> None:
+        """Labels as static, logged again only when they change (ids and bone names do not, in a session):
+        strings per row were the largest single cost of a conversion."""
         key = tuple(labels)
-        cached = self._label_cache.get(path)
-        if cached is None or cached[0] != key:
-            cached = self._label_cache[path] = (key, list(kind.from_fields(labels=list(key)).as_component_batches()))
-        return cached[1]
+        if self._labels_logged.get(path) != key:
+            self._labels_logged[path] = key
+            self._log(path, kind.from_fields(labels=list(key)), static=True)
 
     def _series_names(self, path: str, names: list[str], colors=None) -> None:
         if path not in self._names_logged:
             self._names_logged.add(path)
             self._log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+
+    def flush(self) -> None:
+        """Send every row held."""
+        self.batcher.flush()
 
     # -- per message -----------------------------------------------------------------------
     def add(self, index: int, sample) -> None:
@@ -204,21 +277,19 @@ class Converter:
         if not self._coords_logged:
             self._coords_logged = True
             self._log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec = self.rec
-        rec.set_time("message", sequence=index)
-        rec.set_time("message_log_time", timestamp=np.datetime64(int(log_time_ns), "ns"))
-        rec.set_time("message_publish_time", timestamp=np.datetime64(int(publish_time_ns), "ns"))
+        self._t = (int(index), int(log_time_ns), int(publish_time_ns))
         try:
-            handler(robot, infix, stream, msg)
+            logged = handler(robot, infix, stream, msg)
         except (ValueError, KeyError, IndexError):
             self.stats.skipped[f"malformed {stream}"] += 1
             return None
-        return stream
+        return None if logged is False else stream
 
     def _sensors(self, robot, infix, stream, msg) -> None:
         path = f"/signals/sensors/{robot}" + (f"/{infix[:-1]}" if infix else "")
+        values = np.asarray(msg["values"], dtype=np.float64)
         self._series_names(path, list(msg["channel_names"]))
-        self._log(path, rr.Scalars(np.asarray(msg["values"], dtype=np.float64)))
+        self._row(path, scalars_columns, values)
 
     def _markers(self, robot, infix, stream, msg) -> None:
         truth = stream.startswith("truth/")
@@ -228,15 +299,15 @@ class Converter:
             ids = np.arange(len(pts))
         color = TRUTH_COLOR if truth else PREDICTED_COLOR
         path = f"/world/{robot}/{infix}{stream}"
-        self._style(path, rr.Points3D.from_fields(colors=color, radii=1.5))
+        self._style(path, lambda: rr.Points3D.from_fields(colors=color, radii=MARKER_RADIUS_MM,
+                                                  show_labels=truth))
         if truth:
-            self._log(path, rr.Points3D(pts), self._labels(path, map(str, ids)))
-        else:
-            self._log(path, rr.Points3D(pts))
+            self._labels(path, map(str, ids))
+        self._row(path, _build_points3, pts)
         if self.project is not None and msg.get("units", "mm") == "mm":
             path = f"/camera/{robot}/{infix}{stream}"
-            self._style(path, rr.Points2D.from_fields(colors=color, radii=4.0 if truth else 2.5))
-            self._log(path, rr.Points2D(self.project(pts)))
+            self._style(path, lambda: rr.Points2D.from_fields(colors=color, radii=4.0 if truth else 2.5))
+            self._row(path, self._proj_build["points"], pts)
         self._pair(robot, infix, "truth" if truth else "pred", stamp_to_ns(msg["header"]["stamp"]), ids, pts)
 
     def _footage(self, robot, infix, stream, msg) -> None:
@@ -245,22 +316,16 @@ class Converter:
             raise ValueError("footage markers must be 2D pixels")
         pts = np.asarray(msg["positions"], dtype=np.float64).reshape(-1, 2)
         path = f"/camera/{robot}/{infix}footage/markers"
-        self._style(path, rr.Points2D.from_fields(colors=FOOTAGE_COLOR, radii=3.0))
-        if len(msg["ids"]) == len(pts):
-            self._log(path, rr.Points2D(pts), self._labels(path, map(str, np.asarray(msg["ids"])), rr.Points2D))
-        else:
-            self._log(path, rr.Points2D(pts))
+        self._style(path, lambda: rr.Points2D.from_fields(colors=FOOTAGE_COLOR, radii=3.0, show_labels=False))
+        self._row(path, _build_points2, pts)
 
     def _footage_mm(self, robot, infix, stream, msg) -> None:
         """Markers from the frames on the bending plane (base frame, mm): beside the others in 3D."""
         pts = _xyz(msg["positions"], msg["dims"])
-        ids = np.asarray(msg["ids"], dtype=np.int64)
         path = f"/world/{robot}/{infix}footage/markers_mm"
-        self._style(path, rr.Points3D.from_fields(colors=FOOTAGE_COLOR, radii=1.2))
-        if len(ids) == len(pts):
-            self._log(path, rr.Points3D(pts), self._labels(path, map(str, ids)))
-        else:
-            self._log(path, rr.Points3D(pts))
+        self._style(path, lambda: rr.Points3D.from_fields(colors=FOOTAGE_COLOR, radii=0.8 * MARKER_RADIUS_MM,
+                                                  show_labels=False))
+        self._row(path, _build_points3, pts)
 
     def _pair(self, robot, infix, side, stamp, ids, pts) -> None:
         pend = self._pending.setdefault((robot, infix), OrderedDict())
@@ -269,13 +334,17 @@ class Converter:
         if entry is not None and other in entry:
             o_ids, o_pts = entry.pop(other)
             del pend[stamp]
-            common, ia, ib = np.intersect1d(ids, o_ids, return_indices=True)
-            if len(common) == 0:
-                return
-            err = np.linalg.norm(pts[ia] - o_pts[ib], axis=1)
+            if len(ids) == len(o_ids) and np.array_equal(ids, o_ids):  # the usual case: same markers, same order
+                common, d = ids, pts - o_pts
+            else:
+                common, ia, ib = np.intersect1d(ids, o_ids, return_indices=True)
+                if len(common) == 0:
+                    return
+                d = pts[ia] - o_pts[ib]
+            err = np.sqrt(np.einsum("ij,ij->i", d, d))
             path = f"/signals/error/{robot}/{infix}markers"
             self._series_names(path, [f"marker {i}" for i in common])
-            self._log(path, rr.Scalars(err))
+            self._row(path, scalars_columns, err)
             return
         pend.setdefault(stamp, {})[side] = (ids, pts)
         while len(pend) > PAIR_WINDOW:
@@ -284,45 +353,63 @@ class Converter:
     def _spline(self, robot, infix, stream, msg) -> None:
         pts = _xyz(msg["points_mm"], msg["dims"])
         path = f"/world/{robot}/{infix}spline"
-        self._style(path, rr.LineStrips3D.from_fields(colors=SPLINE_COLOR, radii=0.5))
-        self._log(path, rr.LineStrips3D([pts]))
+        self._style(path, lambda: rr.LineStrips3D.from_fields(colors=SPLINE_COLOR, radii=0.5))
+        self._row(path, _build_strips3, pts[None])
         if self.project is not None:
             path = f"/camera/{robot}/{infix}spline"
-            self._style(path, rr.LineStrips2D.from_fields(colors=SPLINE_COLOR, radii=1.0))
-            self._log(path, rr.LineStrips2D([self.project(pts)]))
+            self._style(path, lambda: rr.LineStrips2D.from_fields(colors=SPLINE_COLOR, radii=1.0))
+            self._row(path, self._proj_build["strips"], pts[None])
 
     def _armature(self, robot, infix, stream, msg) -> None:
         pos, parents = bone_positions(msg)
         truth = stream.startswith("truth/")
         base = f"/world/{robot}/{infix}{stream}"
         color = TRUTH_BONE_COLOR if truth else BONE_COLOR
-        self._style(f"{base}/joints", rr.Points3D.from_fields(colors=color, radii=1.0))
-        if truth:
-            self._log(f"{base}/joints", rr.Points3D(pos))
-        else:
-            self._log(f"{base}/joints", rr.Points3D(pos), self._labels(f"{base}/joints", msg["bone_names"]))
         child = np.flatnonzero((parents >= 0) & (parents < len(pos)))
         segs = np.stack([pos[parents[child]], pos[child]], axis=1)  # (bones, 2, 3): one array, not a list
-        self._style(f"{base}/bones", rr.LineStrips3D.from_fields(colors=color, radii=0.6))
-        self._log(f"{base}/bones", rr.LineStrips3D(segs))
+        # bone names are there for hovering; drawn, they sit on the marker ids (the same places along the layer)
+        self._style(f"{base}/joints", lambda: rr.Points3D.from_fields(colors=color, radii=1.0, show_labels=False))
+        if not truth:
+            self._labels(f"{base}/joints", msg["bone_names"])
+        self._row(f"{base}/joints", _build_points3, pos)
+        self._style(f"{base}/bones", lambda: rr.LineStrips3D.from_fields(colors=color, radii=0.6))
+        self._row(f"{base}/bones", _build_strips3, segs)
 
     def _topology(self, robot, infix, stream, msg) -> None:
         tri = np.asarray(msg["triangle_indices"], dtype=np.uint32).reshape(-1, 3)
         rest = np.asarray(msg["rest_positions_mm"], dtype=np.float32).reshape(-1, 3)
-        self._log(f"/world/{robot}/{infix}mesh",
-                  rr.Mesh3D(vertex_positions=rest, triangle_indices=tri, albedo_factor=MESH_COLOR), static=True)
+        path = f"/world/{robot}/{infix}mesh"
+        self._mesh_last.pop(path, None)
+        self._log(path, rr.Mesh3D(vertex_positions=rest, triangle_indices=tri, albedo_factor=MESH_COLOR),
+                  static=True)
 
-    def _mesh(self, robot, infix, stream, msg) -> None:
+    def _mesh(self, robot, infix, stream, msg) -> bool:
+        """A frame only when the budget allows and it shows a visible change (see `ConvertConfig`)."""
         v = np.asarray(msg["positions_mm"], dtype=np.float32).reshape(-1, 3)
-        self._log(f"/world/{robot}/{infix}mesh", rr.Mesh3D.from_fields(vertex_positions=v))
+        path = f"/world/{robot}/{infix}mesh"
+        cfg = self.config
+        if cfg.mesh_hz is not None:
+            budget = self._mesh_budget.get(path)
+            if budget is None:
+                budget = self._mesh_budget[path] = MeshBudget(cfg.mesh_hz)
+            if not budget.take(self._t[1]):
+                self.stats.skipped["mesh frames above the viewer rate"] += 1
+                return False
+        last = self._mesh_last.get(path)
+        if (cfg.mesh_tolerance_mm > 0 and last is not None and last.shape == v.shape
+                and float(np.abs(v - last).max()) <= cfg.mesh_tolerance_mm):
+            self.stats.skipped["mesh frames without a visible change"] += 1
+            return False
+        self._mesh_last[path] = v
+        self._row(path, mesh_columns, v, v.nbytes)
+        return True
 
     def _camera(self, robot, infix, stream, msg) -> None:
         fmt = str(msg.get("format", "")).lower()
         media = "image/png" if "png" in fmt else "image/jpeg"
         data = msg["data"]
-        self._log(f"/camera/{robot}/{infix}image",
-                  rr.EncodedImage(contents=data.tobytes() if hasattr(data, "tobytes") else bytes(data),
-                                  media_type=media))
+        blob = data.tobytes() if hasattr(data, "tobytes") else bytes(data)
+        self._row(f"/camera/{robot}/{infix}image", image_columns, (blob, media), len(blob))
 
     def _curvature(self, robot, infix, stream, msg) -> None:
         """Curvature in 1/m (finite for a straight actuator, where the radius is infinite); a frame
@@ -330,19 +417,22 @@ class Converter:
         status = int(msg["status"])
         if status not in (CURVATURE_OK, CURVATURE_STRAIGHT):
             self.stats.skipped[f"{stream}: no fit (status {status})"] += 1
-            return
+            return False
         source = {"camera/radius": "camera", "truth/radius": "truth", "radius": "model"}[stream]
         path = f"/signals/curvature/{robot}/{infix}{source}"
         self._series_names(path, [f"{infix}{source} curvature (1/m)"])
-        self._log(path, rr.Scalars([1000.0 * float(msg["curvature_per_mm"])]))
+        self._row(path, scalars_columns, np.array([1000.0 * float(msg["curvature_per_mm"])]))
 
     def _diag(self, robot, infix, stream, msg) -> None:
         stage = stream[len("diag/"):]
         base = f"/signals/diag/{robot}/{stage}"
+        rows = []
         for name, keys in (("step_time_us", ("step_time_p50_us", "step_time_p99_us")),
                            ("latency_us", ("latency_p50_us", "latency_p99_us"))):
-            self._series_names(f"{base}/{name}", [f"{stage} {name[:-3]} p50", f"{stage} {name[:-3]} p99"])
-            self._log(f"{base}/{name}", rr.Scalars([float(msg[k]) for k in keys]))
+            rows.append((f"{base}/{name}", name, np.array([float(msg[k]) for k in keys])))
+        for path, name, values in rows:
+            self._series_names(path, [f"{stage} {name[:-3]} p50", f"{stage} {name[:-3]} p99"])
+            self._row(path, scalars_columns, values)
 
 
 def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -364,22 +454,30 @@ def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
 
 
 def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
-            project: Callable[[np.ndarray], np.ndarray] | None = None) -> ConvertStats:
-    """Log every softtwin message of `timeline` on `rec`; returns what was logged.
+            project: Callable[[np.ndarray], np.ndarray] | None = None,
+            config: ConvertConfig = ConvertConfig()) -> ConvertStats:
+    """Log every softtwin message of `timeline` on `rec` in columns; returns what was logged.
 
+    The timeline is read as a stream (one MCAP chunk at a time) and each entity's rows go out once
+    a batch is full, so memory stays bounded by the batch sizes whatever the recording's length.
     `project` maps base-frame mm to camera pixels for the 2D overlay (see `camera_projector`)."""
     import time
 
     from tqdm import tqdm
 
-    conv = Converter(rec, project=project)
+    conv = Converter(rec, project=project, config=config)
     t0 = time.perf_counter()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
                leave=False, mininterval=0.5)
+    add = conv.add
+    i = -1
     try:
-        for i, sample in enumerate(timeline.samples()):
-            conv.add(i, sample)
-            bar.update(1)
+        for i, sample in enumerate(timeline.samples(file_order=True)):
+            add(i, sample)
+            if not i & 1023:
+                bar.update(i + 1 - bar.n)
+        conv.flush()
+        bar.update(i + 1 - bar.n)
     finally:
         bar.close()
     conv.stats.wall_s = time.perf_counter() - t0

@@ -21,11 +21,13 @@ import zenoh
 
 from softtwin import keys
 from softtwin.ids import validate_robot_id
+from softtwin.view.rate import MeshBudget
 
 HEAVY_STREAMS = frozenset({"mesh", "camera/image"})  # latest-wins: a newer frame replaces a queued one
 MESH_STREAMS = frozenset({"mesh", f"{keys.REPROCESSED}/mesh"})
 TOPOLOGY = "mesh/topology"
 _PUT = zenoh.SampleKind.PUT
+FLUSH_PERIOD_S = 0.05  # rows batched into columns reach the viewer at least this often
 
 
 @dataclass(frozen=True)
@@ -96,26 +98,6 @@ class IngestQueue:
     def losses(self) -> int:
         with self._cv:
             return sum(self.replaced.values()) + sum(self.dropped_full.values())
-
-
-class MeshBudget:
-    """At most `rate_hz` frames per second on average (a token bucket holding `burst` frames), so frames
-    arriving at exactly the limit with a little jitter pass, where a minimum gap would drop every other one."""
-
-    def __init__(self, rate_hz: float, burst: float = 2.0) -> None:
-        self._rate_per_ns = rate_hz / 1e9
-        self._burst = burst
-        self._tokens = burst  # full: frames at exactly the limit have one frame of slack for jitter
-        self._last_ns: int | None = None
-
-    def take(self, t_ns: int) -> bool:
-        if self._last_ns is not None:
-            self._tokens = min(self._burst, self._tokens + max(0, t_ns - self._last_ns) * self._rate_per_ns)
-        self._last_ns = t_ns
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
 
 
 def yield_cpu(nice: int, tids: Iterable[int] | None = None, exclude: Iterable[int] = ()) -> None:
@@ -196,14 +178,20 @@ class LiveViewer:
     def _log_loop(self) -> None:
         yield_cpu(self._logging_nice, [threading.get_native_id()])
         add = self.converter.add_message
+        flushed = time.monotonic()
         while True:
-            item = self.queue.get(0.1)
+            item = self.queue.get(FLUSH_PERIOD_S)
             if item is None:
+                self.converter.flush()
+                flushed = time.monotonic()
                 if self._stop.is_set():
                     return
                 continue
             key, encoding, payload, log_time_ns = item
             stream = add(key, encoding, payload, log_time_ns)
+            if time.monotonic() - flushed >= FLUSH_PERIOD_S:
+                self.converter.flush()
+                flushed = time.monotonic()
             if stream == "mesh":
                 t = time.monotonic_ns()
                 if self.logged_mesh == 0:
