@@ -12,27 +12,11 @@ import pytest
 
 from softtwin.cli.main import main
 from softtwin.keys import parse_data_key
-from softtwin.bench.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
 from st_helpers import CHUNK_LINE, RERUN, rrd_rows
 
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
-
-@pytest.fixture(scope="module")
-def demo_recording(tmp_path_factory) -> Path:
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
-    tmp = tmp_path_factory.mktemp("view")
-    model, _card = ensure_model(load_profile("bellows-finger"), tmp / "m.onnx", n=200, say=lambda _m: None)
-    out = tmp / "demo.mcap"
-    subprocess.run([sys.executable, "-m", "softtwin", "demo", "--duration", "3", "--mesh-vertices", "1000",
-                    "--model", str(model), "-o", str(out), "--no-multicast",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}"], cwd=tmp, check=True, capture_output=True, timeout=120)
-    assert out.exists()
-    return out
-
 
 def recorded_counts(path: Path) -> tuple[Counter, int]:
     """Messages per stream, and how many predictions have a truth of the same stamp."""
