@@ -112,7 +112,8 @@ def _run_live(args: argparse.Namespace, server) -> int:
     if not 0 <= args.nice <= 19:
         return _fail(f"--nice must be in 0..19, got {args.nice}")
     try:
-        rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
+        rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None,
+                          profile=args.robot)
     except ViewerSinkError as exc:
         return _fail(str(exc))
     # Rerun's threads (and those imports started) yield the CPU; this thread stays at normal priority, so
@@ -169,6 +170,12 @@ def _run_live(args: argparse.Namespace, server) -> int:
     return 0
 
 
+def _robots(topics) -> tuple[str, ...]:
+    from softtwin.keys import parse_data_key
+
+    return tuple(sorted({p[0] for p in map(parse_data_key, topics) if p is not None}))
+
+
 def _run_files(args: argparse.Namespace, server) -> int:
     from softtwin import keys
     from softtwin.cli.common import stop_event_on_signals
@@ -197,7 +204,9 @@ def _run_files(args: argparse.Namespace, server) -> int:
             return _fail(f"{', '.join(map(str, args.files))}: no {what} streams in this recording")
         try:
             rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None,
-                              recording_id=timeline.session_metadata().get("session_id") or None)
+                              recording_id=timeline.session_metadata().get("session_id") or None,
+                              profile=timeline.session_metadata().get("profile") or args.robot,
+                              robots=_robots(timeline.topics()))
         except ViewerSinkError as exc:
             return _fail(str(exc))
         t0 = time.perf_counter()

@@ -55,7 +55,7 @@ TRUTH_BONE_COLOR = (40, 200, 80, 160)
 SPLINE_COLOR = (80, 160, 255)
 FOOTAGE_COLOR = (255, 60, 200)
 MESH_COLOR = (200, 170, 150, 110)  # translucent: markers, spline and bones show through the skin
-MARKER_RADIUS_MM = 1.5
+MARKER_RADIUS_MM = 2.2
 PAIR_WINDOW = 1000  # unmatched prediction/truth stamps kept for the error series
 CURVATURE_OK, CURVATURE_STRAIGHT = 0, 2  # Curvature.msg STATUS_OK, STATUS_STRAIGHT
 
@@ -299,7 +299,8 @@ class Converter:
             ids = np.arange(len(pts))
         color = TRUTH_COLOR if truth else PREDICTED_COLOR
         path = f"/world/{robot}/{infix}{stream}"
-        self._style(path, lambda: rr.Points3D.from_fields(colors=color, radii=MARKER_RADIUS_MM,
+        # predictions drawn larger than the truth they sit on: an orange ring round each green marker
+        self._style(path, lambda: rr.Points3D.from_fields(colors=color, radii=MARKER_RADIUS_MM * (0.65 if truth else 1.0),
                                                   show_labels=truth))
         if truth:
             self._labels(path, map(str, ids))

@@ -75,8 +75,9 @@ def load(args: LoaderArgs, out=None) -> int:
     """Convert `args.path` to Rerun data on stdout (or `out`, a RecordingStream sink for tests); exit code."""
     import rerun as rr
 
+    from softtwin.keys import parse_data_key
     from softtwin.replay.timeline import Timeline
-    from softtwin.view.blueprint import APP_ID, build_blueprint
+    from softtwin.view.blueprint import APP_ID, blueprint_for
     from softtwin.view.convert import camera_projector, convert
 
     verdict = claim(args.path)
@@ -85,9 +86,10 @@ def load(args: LoaderArgs, out=None) -> int:
         return NOT_MINE
     timeline = Timeline([args.path])
     try:
-        recording_id = args.recording_id or timeline.session_metadata().get("session_id") or None
-        rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        rec.stdout(default_blueprint=build_blueprint())
+        meta = timeline.session_metadata()
+        rec = rr.RecordingStream(APP_ID, recording_id=args.recording_id or meta.get("session_id") or None)
+        robots = tuple(sorted({p[0] for p in map(parse_data_key, timeline.topics()) if p is not None}))
+        rec.stdout(default_blueprint=blueprint_for(meta.get("profile"), robots))
         stats = convert(timeline, rec, progress=False, project=camera_projector(timeline))
         rec.flush()
     except Exception as exc:

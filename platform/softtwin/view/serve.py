@@ -185,17 +185,18 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def open_stream(*, save: Path | None, grpc_url: str | None, recording_id: str | None = None):
+def open_stream(*, save: Path | None, grpc_url: str | None, recording_id: str | None = None,
+                profile: str | None = None, robots: tuple[str, ...] = ()):
     """A RecordingStream with the blueprint, writing to `save` and/or the served viewer at `grpc_url`;
     with neither, a spawned native viewer. `recording_id`: the session id of a recording, so that
     files made from the same session (`view --save`, `compare`'s errors) merge in one viewer.
     Raises ViewerSinkError with a message for a person."""
     import rerun as rr
 
-    from softtwin.view.blueprint import APP_ID, build_blueprint
+    from softtwin.view.blueprint import APP_ID, blueprint_for
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id) if recording_id else rr.RecordingStream(APP_ID)
-    blueprint = build_blueprint()
+    blueprint = blueprint_for(profile, robots)
     if save is not None and save.parent and not save.parent.exists():
         raise ViewerSinkError(f"{save.parent}: no such directory")
     if save is None and grpc_url is None:
