@@ -160,3 +160,28 @@ def test_bad_messages_are_counted_and_the_page_keeps_going(served, finger):
         _settle(page, 3)
         assert_bones_match(page.evaluate("window.softtwinBones()"), finger.gltf_local(0.7))
         assert page.evaluate("window.softtwinStats.poses") == 1
+
+
+def test_page_frames_the_whole_bending_range(served, finger):
+    """The rig message carries the box the body covers over its bending range; the page frames it, so the
+    finger stays inside the page straight and fully bent (the tip used to leave the top when it bent)."""
+    from softtwin.profiles.framing import bending_range
+    from headset_helpers import mesh_mask
+
+    fanout, url = served
+    full = bending_range(finger.profile).max_bend_rad
+    with chromium_page() as page:
+        page.goto(url + "/?alpha=1")
+        page.wait_for_function("window.softtwinStats && window.softtwinStats.rigLoaded", timeout=30_000)
+        seq = 0
+        for curl in (0.0, full):
+            _publish_sweep(fanout, finger, range(seq + 1, seq + 11), np.full(10, curl))
+            seq += 10
+            _settle(page, seq)
+            mask = mesh_mask(decode_png(page.screenshot()))
+            ys, xs = np.nonzero(mask)
+            h, w = mask.shape
+            assert mask.sum() > 1000, f"curl {curl:.2f}: the mesh is not drawn"
+            assert xs.min() > 2 and xs.max() < w - 3 and ys.min() > 40 and ys.max() < h - 3, \
+                (curl, xs.min(), xs.max(), ys.min(), ys.max(), w, h)
+        assert not page.errors, page.errors

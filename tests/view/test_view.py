@@ -267,3 +267,29 @@ def test_curvature_streams_become_series_and_no_fit_is_a_gap(tmp_path):
     assert conv.stats.logged["/signals/curvature/flex1/truth"] == 1
     assert conv.stats.logged["/signals/curvature/flex1/model"] == 1
     assert conv.stats.skipped["camera/radius: no fit (status 1)"] == 1
+
+
+def test_armature_with_a_parent_after_its_child_is_skipped(tmp_path):
+    """Parent-relative poses need parents first: a table that breaks that is malformed, not a crash."""
+    import numpy as np
+    import rerun as rr
+
+    from softtwin.msgs import header, zenoh_encoding
+    from softtwin.view.convert import Converter, bone_positions
+
+    t = "softtwin_msgs/msg/ArmaturePose"
+    reg = SchemaRegistry.default()
+    good = dict(reg.defaults(t), header=header(1, "base"), bone_names=["a", "b"], parent_indices=[-1, 0],
+                positions_mm=np.array([0.0, 0, 0, 10, 0, 0]), orientations_xyzw=np.array([0.0, 0, 0, 1, 0, 0, 0, 1]),
+                relative_to_parent=True)
+    bad = dict(good, parent_indices=[1, -1])
+    assert np.allclose(bone_positions(good)[0], [[0, 0, 0], [10, 0, 0]])
+    rec = rr.RecordingStream("test")
+    rec.save(str(tmp_path / "a.rrd"))
+    conv = Converter(rec)
+    for i, m in enumerate((good, bad)):
+        conv.add_message("softtwin/f1/armature", zenoh_encoding(t), reg.encode(t, m), i + 1, i + 1)
+    conv.flush()
+    rec.flush()
+    assert conv.stats.logged["/world/f1/armature/joints"] == 1
+    assert conv.stats.skipped["malformed armature"] == 1

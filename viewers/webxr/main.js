@@ -59,20 +59,36 @@ function showStatus() {
   statusLine.textContent = parts.join(' · ');
 }
 
-function frameModel(object) {
+// Frame the rig and, when the gateway sends it, the box the body covers over its whole bending range
+// (mesh.bend_box_m, glTF frame): the eye on +z, perpendicular to the bending plane (x-y), far enough for
+// that box to fit both fields of view, so the tip stays in the page when the finger bends.
+let framedOn = null;
+function frameModel(object, bendBox) {
+  framedOn = [object, bendBox];
+  object.updateMatrixWorld(true);
   const box = new THREE.Box3().setFromObject(object);
+  if (bendBox && Array.isArray(bendBox.min) && Array.isArray(bendBox.max)) {
+    const bend = new THREE.Box3(new THREE.Vector3(...bendBox.min), new THREE.Vector3(...bendBox.max));
+    box.union(bend.applyMatrix4(object.matrixWorld));
+  }
   if (box.isEmpty()) return;
   const centre = box.getCenter(new THREE.Vector3());
-  const size = box.getSize(new THREE.Vector3()).length();
+  const size = box.getSize(new THREE.Vector3());
+  const tanV = Math.tan(THREE.MathUtils.degToRad(camera.fov) / 2);
+  const tanH = tanV * camera.aspect;
+  const margin = 1.15;
+  const distance = margin * Math.max(size.y / 2 / tanV, size.x / 2 / tanH) + size.z / 2;
+  const extent = Math.max(size.length(), 1e-6);
   controls.target.copy(centre);
-  camera.position.set(centre.x, centre.y + 0.25 * size, centre.z + 1.6 * size);
-  camera.near = size / 100;
-  camera.far = size * 100;
+  camera.position.set(centre.x, centre.y, centre.z + distance);
+  stats.framed = { min: box.min.toArray(), max: box.max.toArray(), distance, bendRange: Boolean(bendBox) };
+  camera.near = extent / 100;
+  camera.far = extent * 100;
   camera.updateProjectionMatrix();
   controls.update();
 }
 
-function loadRig(robot, path) {
+function loadRig(robot, path, bendBox) {
   if (loadingRobot === robot) return;
   loadingRobot = robot;
   new GLTFLoader().load(path, (gltf) => {
@@ -85,7 +101,7 @@ function loadRig(robot, path) {
     });
     stats.rigLoaded = true;
     stats.bones = bonesByName.size;
-    frameModel(gltf.scene);
+    frameModel(gltf.scene, bendBox);
     showStatus();
   }, undefined, (err) => {
     loadingRobot = null;
@@ -106,7 +122,7 @@ function onMessage(text) {
     if (topic.kind === 'rig') {
       const path = frame.payload?.mesh?.path;
       if (typeof path !== 'string' || !path.startsWith('/')) throw new Error('rig message without a mesh path');
-      loadRig(topic.robot, path);
+      loadRig(topic.robot, path, frame.payload?.mesh?.bend_box_m);
     } else if (topic.kind === 'status') {
       stats.gatewayState = String(frame.payload?.state);
     } else {
@@ -202,6 +218,7 @@ window.addEventListener('resize', () => {
   camera.aspect = window.innerWidth / window.innerHeight;
   camera.updateProjectionMatrix();
   renderer.setSize(window.innerWidth, window.innerHeight);
+  if (framedOn) frameModel(...framedOn);
 });
 
 if (wantedRobot) loadRig(wantedRobot, `/rig/${encodeURIComponent(wantedRobot)}.glb`);

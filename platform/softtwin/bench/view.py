@@ -137,23 +137,61 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
             "per_stream": {k.split("/", 2)[2]: v for k, v in sorted(writer.written.items())}}
 
 
+def _run_measured(cmd: list[str]) -> dict:
+    """Run `cmd` to completion: wall time, CPU time (user + system, every thread) and peak RSS of the child."""
+    import tempfile as _tf
+
+    with _tf.TemporaryFile() as out, _tf.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
+        _pid, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read().decode(errors="replace"), err.read().decode(errors="replace")
+    if proc.returncode != 0:
+        raise RuntimeError(f"{Path(cmd[0]).name} failed ({proc.returncode}): {stderr.strip()[-400:]}")
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_bytes": usage.ru_maxrss * 1024,
+            "stdout": stdout}
+
+
 def time_conversion(recording: Path, out: Path) -> dict:
-    """`softtwin view REC --save OUT` as its own process, timed; the recording's duration from its index."""
+    """`softtwin view REC --save OUT` and `rerun mcap convert REC -o OUT2`, each as its own process, on the same
+    file in the same run: wall and CPU time, peak memory, output size. The conversion's own time (from its
+    summary line: reading, decoding, logging and flushing, without interpreter start-up and imports) gives the
+    ratio to real time; process wall times give the comparison with Rerun's converter."""
+    import re
+
     from softtwin.replay.timeline import Timeline
+    from softtwin.view.serve import rerun_executable
 
     tl = Timeline([recording])
     try:
         duration_s, messages = tl.duration_s, tl.message_count
     finally:
         tl.close()
-    t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "softtwin", "view", str(recording), "--save", str(out), "--no-progress"],
-                       capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if p.returncode != 0:
-        raise RuntimeError(f"softtwin view failed ({p.returncode}): {p.stderr.strip()[-400:]}")
-    return {"recording_s": duration_s, "messages": messages, "wall_s": wall, "ratio": wall / duration_s,
-            "rrd_bytes": out.stat().st_size, "view_output": p.stdout.strip().splitlines()[0] if p.stdout else ""}
+    ours = _run_measured([sys.executable, "-m", "softtwin", "view", str(recording), "--save", str(out),
+                          "--no-progress"])
+    m = re.search(r" in ([0-9.]+) s, ([0-9.]+) s CPU \(recording", ours["stdout"])
+    convert_s, convert_cpu_s = (float(m.group(1)), float(m.group(2))) if m else (ours["wall_s"], ours["cpu_s"])
+    result = {"recording_s": duration_s, "messages": messages, "mcap_bytes": recording.stat().st_size,
+              "convert_s": convert_s, "convert_cpu_s": convert_cpu_s, "x_real_time_cpu": duration_s / convert_cpu_s,
+              "wall_s": ours["wall_s"], "cpu_s": ours["cpu_s"],
+              "peak_rss_bytes": ours["peak_rss_bytes"], "rrd_bytes": out.stat().st_size,
+              "x_real_time": duration_s / convert_s, "x_real_time_process": duration_s / ours["wall_s"],
+              "view_output": ours["stdout"].strip().splitlines()[0] if ours["stdout"] else ""}
+    exe = rerun_executable()
+    if exe is not None:
+        theirs_out = out.with_name(out.stem + "-rerun-mcap.rrd")
+        theirs = _run_measured([exe, "mcap", "convert", str(recording), "-o", str(theirs_out)])
+        result["rerun_mcap_convert"] = {"wall_s": theirs["wall_s"], "cpu_s": theirs["cpu_s"],
+                                        "peak_rss_bytes": theirs["peak_rss_bytes"],
+                                        "rrd_bytes": theirs_out.stat().st_size,
+                                        "x_real_time": duration_s / theirs["wall_s"]}
+        result["vs_rerun_wall"] = ours["wall_s"] / theirs["wall_s"]
+        result["vs_rerun_cpu"] = ours["cpu_s"] / theirs["cpu_s"] if theirs["cpu_s"] else float("nan")
+    return result
 
 
 # ---------------------------------------------------------------------------------------------- (b)
@@ -293,7 +331,8 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
     result: dict = {"machine": {"cpus": os.cpu_count(), "load_avg_1min_start": os.getloadavg()[0]}}
     with tempfile.TemporaryDirectory(prefix="softtwin-bench-view-") as tmp:
         work = Path(tmp)
-        if model is None:
+        needs_model = "live" in parts or recording is None or not Path(recording).exists()
+        if model is None and needs_model:
             say("training a model on 300 virtual-actuator samples (once, into a temp folder) ...")
             model, _ = ensure_model(load_profile("bellows-finger"), work / "bench.onnx", n=300, say=lambda _m: None)
         if "convert" in parts:
@@ -322,10 +361,21 @@ def format_view_bench(r: dict) -> str:
                      f"in {g['generate_s']:.0f} s")
     if "convert" in r:
         c = r["convert"]
-        verdict = "under" if c["ratio"] < 1 else "OVER"
-        lines.append(f"(a) softtwin view --save: {c['messages']} messages of a {c['recording_s']:.0f} s recording in "
-                     f"{c['wall_s']:.1f} s wall = {c['ratio']:.2f} x its duration ({verdict} the target 1.0); "
-                     f".rrd {c['rrd_bytes'] / 1e6:.0f} MB")
+        verdict = "meets" if c["x_real_time_cpu"] >= 50 else "BELOW"
+        lines.append(f"(a) softtwin view --save: {c['messages']} messages of a {c['recording_s']:.1f} s recording: "
+                     f"conversion {c['convert_s']:.2f} s wall = {c['x_real_time']:.0f} x real time, "
+                     f"{c['convert_cpu_s']:.2f} s CPU = {c['x_real_time_cpu']:.0f} x real time on one core ({verdict} "
+                     f"the target 50 x); process {c['wall_s']:.2f} s wall ({c['x_real_time_process']:.0f} x), {c['cpu_s']:.2f} s "
+                     f"CPU, peak RSS {c['peak_rss_bytes'] / 2**20:.0f} MiB")
+        size = "no larger than" if c["rrd_bytes"] <= c["mcap_bytes"] else "LARGER than"
+        lines.append(f"    .rrd {c['rrd_bytes'] / 2**20:.1f} MiB, {size} the MCAP ({c['mcap_bytes'] / 2**20:.1f} MiB, "
+                     f"{c['rrd_bytes'] / c['mcap_bytes']:.2f} x)")
+        rr_ = c.get("rerun_mcap_convert")
+        if rr_:
+            lines.append(f"    rerun mcap convert, same file, same run: {rr_['wall_s']:.2f} s wall "
+                         f"({rr_['x_real_time']:.0f} x real time), {rr_['cpu_s']:.2f} s CPU, peak RSS "
+                         f"{rr_['peak_rss_bytes'] / 2**20:.0f} MiB, .rrd {rr_['rrd_bytes'] / 2**20:.1f} MiB; softtwin / "
+                         f"rerun: {c['vs_rerun_wall']:.1f} x the wall time, {c['vs_rerun_cpu']:.1f} x the CPU time")
     if "live" in r:
         lv = r["live"]
         a, b = lv["without_viewer"], lv["with_viewer"]

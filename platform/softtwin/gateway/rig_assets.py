@@ -25,6 +25,8 @@ class RigAssets:
     rest_quaternions: np.ndarray
     glb: bytes
     vertices: int
+    bend_box_m: tuple[tuple[float, float, float], tuple[float, float, float]] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    """min and max corners of all the body covers from straight to fully bent (glTF frame, m): the page frames it"""
 
     @property
     def sha256(self) -> str:
@@ -35,19 +37,26 @@ class RigAssets:
         return f"/rig/{robot}.glb"
 
     def rig_payload(self, robot: str) -> bytes:
-        mesh = {"format": "glb", "path": self.glb_path(robot), "sha256": self.sha256, "vertices": self.vertices}
+        mesh = {"format": "glb", "path": self.glb_path(robot), "sha256": self.sha256, "vertices": self.vertices,
+                "bend_box_m": {"min": list(self.bend_box_m[0]), "max": list(self.bend_box_m[1])}}
         return rig_json(robot, self.profile, self.names, self.parents, self.rest_positions_m, self.rest_quaternions,
                         mesh)
 
 
 def rig_assets(profile, vertices: int | None = None) -> RigAssets:
     """The assets of a profile's procedural rig (bind pose = rest pose of the armature)."""
-    from softtwin.skin.gltf import rig_to_glb_bytes
+    from softtwin.profiles.framing import bending_range, envelope_mm
+    from softtwin.skin.gltf import MM_TO_M, SOFTTWIN_TO_GLTF, rig_to_glb_bytes
     from softtwin.skin.profile_rig import profile_rig
 
     rig = profile_rig(profile, vertices=vertices)
     bind = rig.bind_matrices
     p, q = unity_local_poses(bind[:, :3, 3], matrix_quaternions(bind[:, :3, :3]), rig.parents,
                              relative_to_parent=False)
+    lo, hi = envelope_mm(bending_range(profile))
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    corners = corners @ SOFTTWIN_TO_GLTF.T * MM_TO_M
+    box = (tuple(map(float, corners.min(axis=0))), tuple(map(float, corners.max(axis=0))))
     return RigAssets(profile=profile.name, names=tuple(rig.bone_names), parents=tuple(rig.parents),
-                     rest_positions_m=p, rest_quaternions=q, glb=rig_to_glb_bytes(rig), vertices=rig.n_vertices)
+                     rest_positions_m=p, rest_quaternions=q, glb=rig_to_glb_bytes(rig), vertices=rig.n_vertices,
+                     bend_box_m=box)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import rerun.blueprint as rrb
 
-from softtwin.view.framing import Framing, bending_range, frame
+from softtwin.profiles.framing import Framing, bending_range, frame
 
 APP_ID = "softtwin"
 DEFAULT_PROFILE = "bellows-finger"

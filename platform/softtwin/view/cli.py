@@ -209,21 +209,21 @@ def _run_files(args: argparse.Namespace, server) -> int:
                               robots=_robots(timeline.topics()))
         except ViewerSinkError as exc:
             return _fail(str(exc))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))
         except Exception as exc:
             rec.disconnect()
             return _fail(f"conversion failed: {type(exc).__name__}: {exc}")
         rec.flush()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         timeline.close()
     entities = len(set(stats.logged) | set(stats.static))
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     print(f"view: {stats.messages} messages, {sum(stats.logged.values())} samples on {entities} entities "
-          f"-> {dest} in {wall:.2f} s (recording {timeline.duration_s:.2f} s)", flush=True)
+          f"-> {dest} in {wall:.2f} s, {cpu:.2f} s CPU (recording {timeline.duration_s:.2f} s)", flush=True)
     for reason, n in sorted(stats.skipped.items()):
         print(f"  skipped {n}: {reason}", flush=True)
     if server is not None:

@@ -67,6 +67,7 @@ class ConvertStats:
     static: Counter = field(default_factory=Counter)   # entity path -> static logs
     skipped: Counter = field(default_factory=Counter)  # reason -> count
     wall_s: float = 0.0
+    cpu_s: float = 0.0                      # process CPU time (every thread: Rerun's encoder too)
 
 
 def softtwin_topics(topics: Iterable[str]) -> list[str]:
@@ -84,17 +85,25 @@ def _xyz(flat: np.ndarray, dims: int) -> np.ndarray:
     return a
 
 
-def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    u = np.array([x, y, z])
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+def _chain_to_base(pos: list, quats: list, parents: list) -> list:
+    """Parent-relative bone heads -> base frame, in plain floats: for a handful of bones, numpy's per-call
+    overhead on 3- and 4-vectors cost more than the arithmetic."""
+    world: list = [None] * len(pos)
+    world_q: list = [None] * len(pos)
+    for i, p in enumerate(parents):  # parents come before children in the bone table
+        if p < 0:
+            world[i], world_q[i] = pos[i], quats[i]
+            continue
+        x, y, z, w = world_q[p]
+        vx, vy, vz = pos[i]
+        # v + 2 u x (u x v + w v), u = (x, y, z)
+        cx, cy, cz = y * vz - z * vy + w * vx, z * vx - x * vz + w * vy, x * vy - y * vx + w * vz
+        px, py, pz = world[p]
+        world[i] = (px + vx + 2 * (y * cz - z * cy), py + vy + 2 * (z * cx - x * cz), pz + vz + 2 * (x * cy - y * cx))
+        bx, by, bz, bw = quats[i]
+        world_q[i] = (w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
+                      w * bz + x * by - y * bx + z * bw, w * bw - x * bx - y * by - z * bz)
+    return world
 
 
 def bone_positions(msg: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -106,16 +115,12 @@ def bone_positions(msg: dict) -> tuple[np.ndarray, np.ndarray]:
     if not msg.get("relative_to_parent"):
         return pos, parents
     quats = np.asarray(msg["orientations_xyzw"], dtype=np.float64).reshape(-1, 4)
-    world = np.zeros_like(pos)
-    world_q = np.zeros((len(pos), 4))
-    for i in range(len(pos)):  # parents come before children in the bone table
-        p = parents[i]
-        if p < 0:
-            world[i], world_q[i] = pos[i], quats[i]
-        else:
-            world[i] = world[p] + _quat_rotate(world_q[p], pos[i])
-            world_q[i] = _quat_mul(world_q[p], quats[i])
-    return world, parents
+    if len(quats) != len(pos):
+        raise ValueError("orientations_xyzw and positions_mm disagree")
+    if any(p >= i for i, p in enumerate(parents.tolist())):
+        raise ValueError("a bone's parent must come before it")
+    world = _chain_to_base(pos.tolist(), quats.tolist(), parents.tolist())
+    return np.array(world, dtype=np.float64), parents
 
 
 @dataclass(frozen=True)
@@ -191,6 +196,7 @@ class Converter:
         self._labels_logged: dict[str, tuple] = {}
         self._mesh_budget: dict[str, MeshBudget] = {}
         self._mesh_last: dict[str, np.ndarray] = {}
+        self._bone_pairs: dict[bytes, np.ndarray] = {}
         self._proj_build = {}
         if project is not None:
             self._proj_build = {"points": _projected(_build_points2, project),
@@ -300,8 +306,8 @@ class Converter:
         color = TRUTH_COLOR if truth else PREDICTED_COLOR
         path = f"/world/{robot}/{infix}{stream}"
         # predictions drawn larger than the truth they sit on: an orange ring round each green marker
-        self._style(path, lambda: rr.Points3D.from_fields(colors=color, radii=MARKER_RADIUS_MM * (0.65 if truth else 1.0),
-                                                  show_labels=truth))
+        radius = MARKER_RADIUS_MM * (0.65 if truth else 1.0)
+        self._style(path, lambda: rr.Points3D.from_fields(colors=color, radii=radius, show_labels=truth))
         if truth:
             self._labels(path, map(str, ids))
         self._row(path, _build_points3, pts)
@@ -366,8 +372,12 @@ class Converter:
         truth = stream.startswith("truth/")
         base = f"/world/{robot}/{infix}{stream}"
         color = TRUTH_BONE_COLOR if truth else BONE_COLOR
-        child = np.flatnonzero((parents >= 0) & (parents < len(pos)))
-        segs = np.stack([pos[parents[child]], pos[child]], axis=1)  # (bones, 2, 3): one array, not a list
+        key = parents.tobytes()
+        pairs = self._bone_pairs.get(key)
+        if pairs is None:  # (bones, 2) parent/child rows, the same every message of a robot
+            child = np.flatnonzero((parents >= 0) & (parents < len(pos)))
+            pairs = self._bone_pairs[key] = np.column_stack([parents[child], child])
+        segs = pos[pairs]  # (bones, 2, 3): one array, not a list
         # bone names are there for hovering; drawn, they sit on the marker ids (the same places along the layer)
         self._style(f"{base}/joints", lambda: rr.Points3D.from_fields(colors=color, radii=1.0, show_labels=False))
         if not truth:
@@ -467,7 +477,7 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
     from tqdm import tqdm
 
     conv = Converter(rec, project=project, config=config)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
                leave=False, mininterval=0.5)
     add = conv.add
@@ -482,4 +492,5 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
     finally:
         bar.close()
     conv.stats.wall_s = time.perf_counter() - t0
+    conv.stats.cpu_s = time.process_time() - c0
     return conv.stats

@@ -2,10 +2,10 @@
 
 The base frame has x along the actuator and y toward the side it bends to; the bending plane is x-y.
 The centreline is sampled at every bend from straight to the profile's maximum (a rigid base, a
-constant-curvature bending section, a rigid tip), padded by the body's half-thickness; the eye sits on
+constant-curvature bending section, a rigid tip), padded by the body's thickness; the eye sits on
 +z, perpendicular to the bending plane, far enough back for that box to fit the field of view, with +y
 (the bend) up on screen. Rerun's blueprint (`softtwin.view.blueprint`) and the WebXR page
-(`softtwin.gateway`) both use it.
+(`softtwin.gateway`) both use it, so it lives with the profiles below them.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def centreline_mm(r: BendingRange, bend_rad: float, samples: int = 16) -> np.nda
 def envelope_mm(r: BendingRange, steps: int = 24) -> tuple[np.ndarray, np.ndarray]:
     """(min, max) x-y-z corners of everything the body covers from straight to fully bent."""
     pts = np.vstack([centreline_mm(r, f * r.max_bend_rad) for f in np.linspace(0.0, 1.0, steps)])
-    pad = r.thickness_mm / 2
+    pad = r.thickness_mm  # the body lies on one side of the layer the centreline follows: its whole height
     lo = np.append(pts.min(axis=0) - pad, -pad)
     hi = np.append(pts.max(axis=0) + pad, pad)
     return lo, hi
