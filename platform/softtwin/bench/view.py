@@ -1,7 +1,10 @@
 """`softtwin bench view`: the Rerun viewer's two speed targets, measured.
 
-a. **convert**: `softtwin view REC.mcap --save out.rrd` of a demo-like recording of `minutes`
-   (10 by default) must take less wall time than the recording lasts. The recording is made
+a. **convert**: `softtwin view REC.mcap --save out.rrd` of a recording (`--recording`, e.g. a 20 s
+   `softtwin demo`) or of a generated demo-like one of `minutes` (10 by default), and `rerun mcap
+   convert` of the same file in the same run: the ratio to real time (target: 50 x on one core, the
+   conversion's CPU time; its wall time beside it), to Rerun's converter, the .rrd against the MCAP
+   (target: no larger) and the peak memory of each process. A generated recording is made
    fast, not in real time: the virtual actuator is stepped through the real stage cores
    (`runner.make_core`: ffnn, shape, skin, footage) into a `SessionWriter`, with the demo's
    streams and rates: sensors, truth markers and armature at the profile's rate, markers,

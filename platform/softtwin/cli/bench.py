@@ -66,8 +66,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     wsb.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
     wsb.add_argument("--clients", type=int, default=10, help="clients of the second run (default 10)")
     wsb.add_argument("--json", action="store_true")
-    view = sub.add_parser("view", help="softtwin view --save of a 10-minute demo recording vs its duration; pipeline "
-                          "latency with and without a live viewer logging the 100 k mesh at 30 Hz")
+    view = sub.add_parser("view", help="softtwin view --save of a recording vs real time and vs rerun mcap "
+                          "convert; pipeline latency with and without a live viewer logging the 100 k mesh at 30 Hz")
     view.add_argument("--minutes", type=float, default=10.0, help="length of the generated recording (default 10)")
     view.add_argument("--recording", type=Path, default=None,
                       help="convert this recording (generated here first when the file does not exist)")

@@ -127,9 +127,12 @@ class EntityRows:
 
     def take(self) -> tuple[list, list]:
         """(index columns, component columns) of the rows held, and forget them."""
+        def stamps(ns: list[int]) -> np.ndarray:
+            return np.asarray(ns, dtype=np.int64).view("datetime64[ns]")
+
         indexes = [rr.TimeColumn(TIMELINES[0], sequence=np.asarray(self.seq, dtype=np.int64)),
-                   rr.TimeColumn(TIMELINES[1], timestamp=np.asarray(self.log_ns, dtype=np.int64).view("datetime64[ns]")),
-                   rr.TimeColumn(TIMELINES[2], timestamp=np.asarray(self.pub_ns, dtype=np.int64).view("datetime64[ns]"))]
+                   rr.TimeColumn(TIMELINES[1], timestamp=stamps(self.log_ns)),
+                   rr.TimeColumn(TIMELINES[2], timestamp=stamps(self.pub_ns))]
         columns = self.build(self.parts)
         self.seq, self.log_ns, self.pub_ns, self.parts, self.nbytes = [], [], [], [], 0
         return indexes, columns
