@@ -19,21 +19,6 @@ from st_helpers import CHUNK_LINE, RERUN, rrd_rows
 
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
 
-@pytest.fixture(scope="module")
-def demo_recording(tmp_path_factory) -> Path:
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
-    tmp = tmp_path_factory.mktemp("view")
-    model, _card = ensure_model(load_profile("bellows-finger"), tmp / "m.onnx", n=200, say=lambda _m: None)
-    out = tmp / "demo.mcap"
-    subprocess.run([sys.executable, "-m", "softtwin", "demo", "--duration", "3", "--mesh-vertices", "1000",
-                    "--model", str(model), "-o", str(out), "--no-multicast",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}"], cwd=tmp, check=True, capture_output=True, timeout=120)
-    assert out.exists()
-    return out
-
-
 def recorded_counts(path: Path) -> tuple[Counter, int]:
     """Messages per stream, and how many predictions have a truth of the same stamp."""
     reg = SchemaRegistry.default()
@@ -51,11 +36,37 @@ def recorded_counts(path: Path) -> tuple[Counter, int]:
     return counts, len(stamps["markers"] & stamps["truth/markers"])
 
 
+def shown_mesh_frames(path: Path, rate_hz: float, tolerance_mm: float) -> int:
+    """Mesh frames the view keeps: within the viewer rate (a token bucket on log times) and with some vertex
+    moved more than the tolerance since the frame last kept."""
+    import numpy as np
+
+    from softtwin.view.rate import MeshBudget
+
+    reg, budget, last, kept = SchemaRegistry.default(), MeshBudget(rate_hz), None, 0
+    tl = Timeline([path], include=("softtwin/f1/mesh",))
+    try:
+        for s in tl.samples():
+            if not budget.take(s.log_time_ns):
+                continue
+            v = np.asarray(reg.decode(type_from_encoding(s.encoding), s.payload)["positions_mm"], np.float32)
+            if last is None or np.abs(v - last).max() > tolerance_mm:
+                kept, last = kept + 1, v
+    finally:
+        tl.close()
+    return kept
+
+
 def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
+    from softtwin.view.convert import ConvertConfig
+
     rrd = tmp_path / "out.rrd"
     assert main(["view", str(demo_recording), "--save", str(rrd), "--robot", "f1"]) == 0
     assert "messages" in capsys.readouterr().out
     counts, pairs = recorded_counts(demo_recording)
+    cfg = ConvertConfig()
+    mesh_shown = shown_mesh_frames(demo_recording, cfg.mesh_hz, cfg.mesh_tolerance_mm)
+    assert 0 < mesh_shown <= counts["mesh"]
     temporal, static, columns = rrd_rows(rrd)
     r = "f1"
     expected = {
@@ -67,7 +78,7 @@ def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):
         f"/world/{r}/armature/bones": counts["armature"],
         f"/world/{r}/truth/armature/joints": counts["truth/armature"],
         f"/world/{r}/truth/armature/bones": counts["truth/armature"],
-        f"/world/{r}/mesh": counts["mesh"],
+        f"/world/{r}/mesh": mesh_shown,
         f"/camera/{r}/image": counts["camera/image"],
         f"/signals/error/{r}/markers": pairs,
         # a virtual-actuator session: its camera model is known, markers and spline drawn over the frame
@@ -257,3 +268,29 @@ def test_curvature_streams_become_series_and_no_fit_is_a_gap(tmp_path):
     assert conv.stats.logged["/signals/curvature/flex1/truth"] == 1
     assert conv.stats.logged["/signals/curvature/flex1/model"] == 1
     assert conv.stats.skipped["camera/radius: no fit (status 1)"] == 1
+
+
+def test_armature_with_a_parent_after_its_child_is_skipped(tmp_path):
+    """Parent-relative poses need parents first: a table that breaks that is malformed, not a crash."""
+    import numpy as np
+    import rerun as rr
+
+    from softtwin.msgs import header, zenoh_encoding
+    from softtwin.view.convert import Converter, bone_positions
+
+    t = "softtwin_msgs/msg/ArmaturePose"
+    reg = SchemaRegistry.default()
+    good = dict(reg.defaults(t), header=header(1, "base"), bone_names=["a", "b"], parent_indices=[-1, 0],
+                positions_mm=np.array([0.0, 0, 0, 10, 0, 0]), orientations_xyzw=np.array([0.0, 0, 0, 1, 0, 0, 0, 1]),
+                relative_to_parent=True)
+    bad = dict(good, parent_indices=[1, -1])
+    assert np.allclose(bone_positions(good)[0], [[0, 0, 0], [10, 0, 0]])
+    rec = rr.RecordingStream("test")
+    rec.save(str(tmp_path / "a.rrd"))
+    conv = Converter(rec)
+    for i, m in enumerate((good, bad)):
+        conv.add_message("softtwin/f1/armature", zenoh_encoding(t), reg.encode(t, m), i + 1, i + 1)
+    conv.flush()
+    rec.flush()
+    assert conv.stats.logged["/world/f1/armature/joints"] == 1
+    assert conv.stats.skipped["malformed armature"] == 1

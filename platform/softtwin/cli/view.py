@@ -116,7 +116,7 @@ def _run_live(args: argparse.Namespace, server) -> int:
     from softtwin.bus.session import BusConfigError, open_session
     from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import stop_event_on_signals
-    from softtwin.view.convert import Converter
+    from softtwin.view.convert import ConvertConfig, Converter
     from softtwin.view.live import LiveConfig, LiveViewer, yield_cpu
     from softtwin.view.serve import ViewerSinkError, open_stream
 
@@ -128,7 +128,8 @@ def _run_live(args: argparse.Namespace, server) -> int:
     if not 0 <= args.nice <= 19:
         return _fail(f"--nice must be in 0..19, got {args.nice}")
     try:
-        rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None)
+        rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None,
+                          profile=args.robot)
     except ViewerSinkError as exc:
         return _fail(str(exc))
     # Rerun's threads (and those imports started) yield the CPU; this thread stays at normal priority, so
@@ -145,7 +146,8 @@ def _run_live(args: argparse.Namespace, server) -> int:
         rec.disconnect()
         return _fail(str(exc))
     stop = stop_event_on_signals()
-    viewer = LiveViewer(session, Converter(rec), config, logging_nice=args.nice)
+    # the live viewer rate-limits mesh frames as they arrive (`LiveConfig.max_mesh_hz`), before copying them
+    viewer = LiveViewer(session, Converter(rec, config=ConvertConfig(mesh_hz=None)), config, logging_nice=args.nice)
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     _say(f"live: {config.keyexpr} -> {dest}; Ctrl-C to stop")
@@ -221,6 +223,12 @@ def _run_foxglove(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robots(topics) -> tuple[str, ...]:
+    from softtwin.keys import parse_data_key
+
+    return tuple(sorted({p[0] for p in map(parse_data_key, topics) if p is not None}))
+
+
 def _run_files(args: argparse.Namespace, server) -> int:
     from softtwin import keys
     from softtwin.cli.common import stop_event_on_signals
@@ -250,24 +258,26 @@ def _run_files(args: argparse.Namespace, server) -> int:
             return _fail(f"{', '.join(map(str, args.files))}: no {what} streams in this recording")
         try:
             rec = open_stream(save=args.save, grpc_url=server.grpc_url if server is not None else None,
-                              recording_id=timeline.session_metadata().get("session_id") or None)
+                              recording_id=timeline.session_metadata().get("session_id") or None,
+                              profile=timeline.session_metadata().get("profile") or args.robot,
+                              robots=_robots(timeline.topics()))
         except ViewerSinkError as exc:
             return _fail(str(exc))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))
         except Exception as exc:
             rec.disconnect()
             return _fail(f"conversion failed: {type(exc).__name__}: {exc}")
         rec.flush()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         timeline.close()
     entities = len(set(stats.logged) | set(stats.static))
     dest = ", ".join(x for x in (str(args.save) if args.save else "", "the web viewer" if server else "") if x) \
         or "the viewer"
     print(f"view: {stats.messages} messages, {sum(stats.logged.values())} samples on {entities} entities "
-          f"-> {dest} in {wall:.2f} s (recording {timeline.duration_s:.2f} s)", flush=True)
+          f"-> {dest} in {wall:.2f} s, {cpu:.2f} s CPU (recording {timeline.duration_s:.2f} s)", flush=True)
     for reason, n in sorted(stats.skipped.items()):
         print(f"  skipped {n}: {reason}", flush=True)
     if server is not None:
