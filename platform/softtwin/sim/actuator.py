@@ -187,7 +187,10 @@ class VirtualActuator:
     def __init__(self, profile: RobotProfile, seed: int = 0, config: SimConfig | None = None) -> None:
         self.profile = profile
         self.seed = int(seed)
-        self.config = cfg = config or SimConfig()
+        if config is None:
+            from softtwin.sim.profile_config import sim_config
+            config = sim_config(profile)
+        self.config = cfg = config
         self.kinematics = Kinematics(profile, cfg.bend)
         self.pressure = PressureModel(profile.actuator.max_pressure_kpa, cfg.pressure)
         rod = self.kinematics.rod

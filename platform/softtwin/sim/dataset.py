@@ -46,7 +46,9 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
     if not 0.0 <= obstacle_fraction <= 1.0:
         raise ValueError("obstacle_fraction must be in [0, 1]")
     t0 = time.perf_counter()
-    config = config or SimConfig()
+    if config is None:
+        from softtwin.sim.profile_config import sim_config
+        config = sim_config(profile)
     if unit is not None:
         config = config.for_unit(unit)
     act = VirtualActuator(profile, seed=seed, config=config)
