@@ -22,7 +22,10 @@ def test_shape_and_names(profile, ds):
 
 
 def test_contact_fraction(ds):
-    assert 0.2 < ds.contact.mean() < 0.36
+    # 30 % of the configurations get an obstacle; on the elastic rod about 17 % end in contact (the
+    # finger slips past a frictionless rod near its tip, a load can lift it off): the first simulator's
+    # obstacles always held, so the lower bound was 0.2
+    assert 0.12 < ds.contact.mean() < 0.36
 
 
 def test_deterministic(profile, ds):

@@ -29,7 +29,8 @@ class AccuracyConfig:
     seed: int = 0
     unit_a: int = 2018
     unit_b: int = 7
-    ridge_alpha: float = 1e-2
+    ridge_alphas: tuple[float, ...] = (1e-8, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+    """Ridge strengths tried (on inputs scaled to [-1, 1]); the best on a held-back fifth of the training set is used."""
     knn_k: int = 5
     recal_weight: int = 10
     """How often each unit-B configuration is repeated when the fit is redone with them."""
@@ -62,9 +63,22 @@ def fit_baselines(x: np.ndarray, y: np.ndarray, config: AccuracyConfig) -> dict:
         reg[0, 0] = 0.0
         return np.linalg.solve(a.T @ a + reg, a.T @ y)
 
+    def best_alpha(f):
+        n_val = len(f) // 5
+        fv, ft = np.c_[np.ones(n_val), f[:n_val]], f[n_val:]
+        a = np.c_[np.ones(len(ft)), ft]
+
+        def val_error(alpha):
+            reg = alpha * len(ft) * np.eye(a.shape[1])
+            reg[0, 0] = 0.0
+            w = np.linalg.solve(a.T @ a + reg, a.T @ y[n_val:])
+            return float(((fv @ w - y[:n_val]) ** 2).mean())
+        return min(config.ridge_alphas, key=val_error)
+
     w_lin = lsq(z, 1e-12)
-    w_ridge = lsq(z, config.ridge_alpha)
-    w_quad = lsq(_quadratic(z), 1e-4)
+    w_ridge = lsq(z, best_alpha(z))
+    zq = _quadratic(z)
+    w_quad = lsq(zq, best_alpha(zq))
 
     def knn(xq):
         zq = sc(xq)
@@ -106,8 +120,11 @@ def score(profile: RobotProfile, pred: np.ndarray, ds: Dataset, shapes, marker_s
     moving = [i for i in range(profile.markers.count) if i not in profile.markers.fixed]
     per = np.sqrt((err[:, moving] ** 2).sum(-1))
     curve = _curve_distance(profile, pred, shapes, marker_s_mm)
+    sample = np.sqrt((per ** 2).mean(1))
     out = {"marker_rmse_mm": float(np.sqrt((per ** 2).mean())), "curve_rms_mm": float(np.sqrt((curve ** 2).mean())),
-           "tip_marker_rmse_mm": float(np.sqrt((per[:, -1] ** 2).mean()))}
+           "tip_marker_rmse_mm": float(np.sqrt((per[:, -1] ** 2).mean())),
+           "sample_p50_mm": float(np.median(sample)), "sample_p95_mm": float(np.percentile(sample, 95)),
+           "curve_p50_mm": float(np.median(curve))}
     for name, mask in bins.items():
         if mask.any():
             out[f"{name}_marker_rmse_mm"] = float(np.sqrt((per[mask] ** 2).mean()))
@@ -164,6 +181,9 @@ def accuracy_report(profile: RobotProfile, config: AccuracyConfig = AccuracyConf
                            contact=np.r_[train.contact, recal.contact[rep]], meta={})
         models_re["network"] = calibrate(combined, CalibrationConfig(seed=c.seed)).network.forward
     report = {"config": c.__dict__, "train_n": len(train), "unit_a": {}, "unit_b": {}, "unit_b_recalibrated": {}}
+    lo, hi = train.inputs.min(0), train.inputs.max(0)
+    report["unit_a_inputs_outside_training_range"] = int(((test_a.inputs < lo) | (test_a.inputs > hi)).any(1).sum())
+    report["unit_b_inputs_outside_training_range"] = int(((test_b.inputs < lo) | (test_b.inputs > hi)).any(1).sum())
     for name, f in models.items():
         say(f"scoring {name} ...")
         report["unit_a"][name] = score(profile, f(test_a.inputs), test_a, sh_a, ms_a, _bins(test_a, sh_a))

@@ -287,7 +287,7 @@ class Kinematics:
         self.marker_s_mm = true_s
         self.measured_marker_s_mm = true_s + (rng.normal(0.0, cfg.marker_measure_sd_mm, len(true_s))
                                               if cfg.marker_measure_sd_mm > 0 else 0.0)
-        self._q_rod_ends = rod.layer.query(np.concatenate([true_s, [b.rest_s_mm for b in profile.bones]]))
+        self._rod_ends_s = np.concatenate([true_s, [b.rest_s_mm for b in profile.bones]])
         self._dense_s = rod.dense_s.copy()
         self._dense_s.flags.writeable = False
         self._warm: np.ndarray | None = None
@@ -337,7 +337,7 @@ class Kinematics:
                                        s, f * tau, obstacle, warm=warm)
         phi, contact, lam = rod.solve(phi0, rod.compliance(p / self.max_pressure_kpa), s, f, obstacle, warm=warm)
         self._warm, self._warm_key = (phi, obstacle) if loaded else (None, None)
-        pos, head = rod.points(phi, self._q_rod_ends)
+        pos, head = rod.pose_at(phi, self._rod_ends_s)
         nm = len(self.marker_s_mm)
         bones = np.concatenate([pos[nm:], head[nm:, None]], axis=1)
         return Shape(angles_rad=rod.bellow_angles(phi), markers_mm=pos[:nm].copy(), bone_poses=bones,

@@ -85,6 +85,7 @@ class Rod:
         self._eye = np.eye(n)
         nodes_s = a.base_length_mm + self.element_mm * np.arange(n + 1)
         self._tip_end = np.array([self.total_mm])
+        self._tip_len = a.tip_length_mm
         self._probe_s = np.concatenate((nodes_s, self.mid_s, self._tip_end))
         self._beyond_probe = self._probe_s[None, :] > self.mid_s[:, None]
 
@@ -127,13 +128,26 @@ class Rod:
         return nodes, head, mids
 
     def _at(self, phi: np.ndarray, nodes: np.ndarray, head: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Layer points at arc lengths `s` (on the flexible part or the tip) from a `_chain`."""
+        """Layer points at arc lengths `s` from a `_chain` (before the first element: the straight base)."""
         k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
         local = s - self.start_mm - k * self.element_mm
-        turn = np.where(k < self.n, np.concatenate((phi, [0.0]))[k], 0.0) * local / self.element_mm
+        turn = np.where((k < self.n) & (local > 0.0), np.concatenate((phi, [0.0]))[k], 0.0) * local / self.element_mm
         ln = local * np.sinc(0.5 * turn / math.pi)
         a = head[k] + 0.5 * turn
         return nodes[k] + np.stack((ln * np.cos(a), ln * np.sin(a)), axis=1)
+
+    def pose_at(self, phi: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (Q, 2) and headings (Q,) at arc lengths `s` (the base's too: it is straight along x)."""
+        nodes, head, _ = self._chain(phi)
+        k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
+        local = s - self.start_mm - k * self.element_mm
+        turn = np.concatenate((phi, [0.0]))[k] * np.where((k < self.n) & (local > 0.0), local / self.element_mm, 0.0)
+        return self._at(phi, nodes, head, s), head[k] + turn
+
+    def _tip(self, nodes: np.ndarray, head: np.ndarray) -> np.ndarray:
+        """(1, 2) the tip end: the rigid tip continues the last element's end heading."""
+        h = head[-1]
+        return (nodes[-1] + self._tip_len * np.array([math.cos(h), math.sin(h)]))[None]
 
     def solve(self, phi0: np.ndarray, compliance: np.ndarray, force_s: np.ndarray, force_n: np.ndarray,
               obstacle=None, warm: np.ndarray | None = None) -> tuple[np.ndarray, bool, float]:
@@ -142,13 +156,17 @@ class Rod:
         Contact is a stiff penalty (`contact_stiffness_n_per_mm` per probe point: element ends,
         midpoints and the tip end), Newton on the piecewise-linear forces; its Jacobian adds
         -k C^T C over the penetrating probes (C: their moment arms about every midpoint)."""
-        if not len(force_s) and obstacle is None:
-            return phi0, False, 0.0
+        if not len(force_s):
+            if obstacle is None:
+                return phi0, False, 0.0
+            nodes, head, mids = self._chain(phi0)
+            if _gaps(obstacle, np.concatenate((nodes, mids, self._tip(nodes, head))))[0].min() >= 0.0:
+                return phi0, False, 0.0       # nothing pushes and the free shape is clear: it is the equilibrium
         phi = (phi0 if warm is None else warm).copy()
         r, jac, contact, force, energy = self._residual(phi, phi0, compliance, force_s, force_n, obstacle)
         norm = float(np.abs(r).max())
         for _ in range(self.config.max_iterations):
-            if norm < 1e-9:
+            if norm < 1e-8:           # rad: 1e-6 mm at the tip
                 break
             step = np.linalg.solve(jac, -r)
             big = float(np.abs(step).max())
@@ -186,7 +204,7 @@ class Rod:
         extra = None
         contact, force = False, 0.0
         if obstacle is not None:
-            pts = np.concatenate((nodes, mids, self._at(phi, nodes, head, self._tip_end)))
+            pts = np.concatenate((nodes, mids, self._tip(nodes, head)))
             gap, nrm = _gaps(obstacle, pts)
             act = np.flatnonzero(gap < 0.0)
             if act.size:
