@@ -58,7 +58,7 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
     if not 0.0 <= load_fraction <= 1.0:
         raise ValueError("load_fraction must be in [0, 1]")
     a = profile.actuator
-    n_loads = 0
+    n_loads = n_redrawn = 0
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA7A]))
     pmax = profile.actuator.max_pressure_kpa
     n_in = profile.sensors.n_inputs
@@ -71,18 +71,22 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
     for i in range(n):
         p_cmd = float(rng.uniform(0.0, pmax))
         _, eff = act.pressure.step(settle_s, p_cmd)
-        obstacle = None
-        if rng.random() < obstacle_fraction and eff > 0:
-            lo, hi = cfg.obstacle.hit_fraction
-            obstacle = kin.sample_obstacle(rng, eff * float(rng.uniform(lo, hi)), cfg.obstacle)
+        for _ in range(10):           # a jam the rod solver cannot resolve is drawn again (a rig re-poses it)
+            obstacle = None
+            if rng.random() < obstacle_fraction and eff > 0:
+                lo, hi = cfg.obstacle.hit_fraction
+                obstacle = kin.sample_obstacle(rng, eff * float(rng.uniform(lo, hi)), cfg.obstacle)
+            loads = ()
+            if kin.rod is not None and rng.random() < load_fraction:
+                free = kin.free_angles(eff)
+                loads = (sample_load(rng, a.base_length_mm, a.length_mm,
+                                     lambda s, free=free: kin.positions_at(free, s)[1][0], cfg.loads),)
+            shape = kin.solve(eff, obstacle, loads)
+            if shape.converged:
+                break
+            n_redrawn += 1
         n_obstacles += obstacle is not None
-        loads = ()
-        if kin.rod is not None and rng.random() < load_fraction:
-            free = kin.free_angles(eff)
-            loads = (sample_load(rng, a.base_length_mm, a.length_mm,
-                                 lambda s, free=free: kin.positions_at(free, s)[1][0], cfg.loads),)
-            n_loads += 1
-        shape = kin.solve(eff, obstacle, loads)
+        n_loads += bool(loads)
         counts, _ = act.sensors.read(shape.sensed_angles_rad, act._noise, outlier_rate, act.effects, settle_s)
         if shapes_out is not None:
             shapes_out.append(shape)
@@ -96,7 +100,7 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
             "robot_id": profile.robot_id, "seed": int(seed), "n": int(n), "obstacle_fraction": obstacle_fraction,
             "obstacles": int(n_obstacles), "contacts": int(contact.sum()), "settle_s": settle_s,
             "outlier_rate": outlier_rate, "unit_seed": cfg.bend.unit_seed, "sensor_unit_seed": cfg.sensor.unit_seed,
-            "bend_model": cfg.bend.model, "load_fraction": load_fraction, "loads": int(n_loads),
+            "bend_model": cfg.bend.model, "load_fraction": load_fraction, "loads": int(n_loads), "redrawn": int(n_redrawn),
             "marker_s_mm": [round(float(v), 4) for v in kin.measured_marker_s_mm],
             "units": {"inputs": "counts", "targets": "mm", "pose_targets": "rad"},
             "frame": "robot base frame: x along the actuator at rest, y toward the bending side",

@@ -160,7 +160,9 @@ class Shape:
     """(n_elements,) turn of every rod element (model "rod"; None for "arcs")."""
     loads: tuple[Load, ...] = field(default=(), repr=False, compare=False)
     contact_force_n: float = 0.0
-    """Normal force at the contact point (model "rod")."""
+    """Total normal force on the obstacle (model "rod")."""
+    converged: bool = True
+    """False when the rod's equilibrium was not found (a jam the solver could not resolve)."""
 
     @property
     def sensed_angles_rad(self) -> np.ndarray:
@@ -324,26 +326,39 @@ class Kinematics:
         s = np.array([v for ld in loads for v in ld.s_mm], dtype=np.float64)
         f = np.array([v for ld in loads for v in ld.force_n], dtype=np.float64).reshape(-1, 2)
         loaded = obstacle is not None or len(s) > 0
+        comp = rod.compliance(p / self.max_pressure_kpa)
         warm = self._warm if loaded and self._warm_key == obstacle else None
-        if loaded and warm is None:
-            # no solution nearby: walk from a shape clear of the obstacle (a free one below its first
-            # contact) to the target in small steps of pressure and load (Newton converges from each)
-            p_start = min(p, self._rod_first_contact(obstacle)) if obstacle is not None else p
-            steps = int(min(12, max(math.ceil((p - p_start) / 4.0), math.ceil(len(s) and np.abs(f).sum() / 0.1), 1)))
-            warm = rod.preferred(self._free1(p_start))
-            for tau in np.arange(1, steps) / steps:
-                pt = p_start + tau * (p - p_start)
-                warm, _, _ = rod.solve(rod.preferred(self._free1(pt)), rod.compliance(pt / self.max_pressure_kpa),
-                                       s, f * tau, obstacle, warm=warm)
-        phi, contact, lam = rod.solve(phi0, rod.compliance(p / self.max_pressure_kpa), s, f, obstacle, warm=warm)
-        self._warm, self._warm_key = (phi, obstacle) if loaded else (None, None)
+        phi, contact, lam = rod.solve(phi0, comp, s, f, obstacle, warm=warm) if (warm is not None or not loaded) \
+            else (None, False, 0.0)
+        for fine in (1, 4):               # no solution nearby, or Newton lost it: walk there in small steps
+            if phi is not None and rod.last_residual <= rod.config.converged_rad:
+                break
+            phi, contact, lam = self._walk(p, obstacle, s, f, fine)
+        converged = rod.last_residual <= rod.config.converged_rad
+        self._warm, self._warm_key = (phi, obstacle) if loaded and converged else (None, None)
         pos, head = rod.pose_at(phi, self._rod_ends_s)
         nm = len(self.marker_s_mm)
         bones = np.concatenate([pos[nm:], head[nm:, None]], axis=1)
         return Shape(angles_rad=rod.bellow_angles(phi), markers_mm=pos[:nm].copy(), bone_poses=bones,
                      _layer=functools.partial(rod.dense, phi), layer_s_mm=self._dense_s, contact=contact,
                      effective_kpa=p, obstacle=obstacle, element_angles_rad=phi, loads=tuple(loads),
-                     contact_force_n=lam)
+                     contact_force_n=lam, converged=converged)
+
+    def _walk(self, p: float, obstacle: Obstacle | None, s: np.ndarray, f: np.ndarray, fine: int):
+        """Continuation from a shape clear of the obstacle (free, below its first contact) to the target,
+        in steps of pressure (4 kPa / fine) and load (0.1 N / fine); Newton converges from each."""
+        rod = self.rod
+        pmax = self.max_pressure_kpa
+        p_start = min(p, self._rod_first_contact(obstacle)) if obstacle is not None else p
+        n_p = math.ceil((p - p_start) * fine / 4.0)
+        n_f = math.ceil(float(np.abs(f).sum()) * fine / 0.1) if len(s) else 0
+        steps = int(min(12 * fine, max(n_p, n_f, 1)))
+        warm = rod.preferred(self._free1(p_start))
+        for tau in np.arange(1, steps + 1) / steps:
+            pt = p_start + tau * (p - p_start)
+            warm, contact, lam = rod.solve(rod.preferred(self._free1(pt)), rod.compliance(pt / pmax), s, f * tau,
+                                           obstacle, warm=warm)
+        return warm, contact, lam
 
     def _free1(self, p: float) -> list[float]:
         """`free_angles` of one pressure in scalar math (the same numbers, without numpy calls)."""

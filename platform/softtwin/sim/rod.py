@@ -47,6 +47,8 @@ class RodConfig:
     contact_stiffness_n_per_mm: float = 50.0
     """Penalty stiffness of the contact per probe point: 1 N pressed on one point sinks 0.02 mm."""
     max_iterations: int = 30
+    converged_rad: float = 1e-6
+    """A solve whose balance residual stays above this did not converge (`Rod.last_residual`)."""
 
 
 def _cross(d: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -83,6 +85,8 @@ class Rod:
         self._q_dense = self.layer.query(dense)
         self._max_idx = np.maximum.outer(np.arange(n), np.arange(n))
         self._eye = np.eye(n)
+        self.last_residual = 0.0
+        """Max balance residual (rad) of the last `solve`."""
         nodes_s = a.base_length_mm + self.element_mm * np.arange(n + 1)
         self._tip_end = np.array([self.total_mm])
         self._tip_len = a.tip_length_mm
@@ -156,6 +160,7 @@ class Rod:
         Contact is a stiff penalty (`contact_stiffness_n_per_mm` per probe point: element ends,
         midpoints and the tip end), Newton on the piecewise-linear forces; its Jacobian adds
         -k C^T C over the penetrating probes (C: their moment arms about every midpoint)."""
+        self.last_residual = 0.0
         if not len(force_s):
             if obstacle is None:
                 return phi0, False, 0.0
@@ -182,6 +187,7 @@ class Rod:
             else:
                 break
             phi, r, jac, contact, force, norm, energy = trial, r2, jac2, contact2, force2, norm2, energy2
+        self.last_residual = norm
         return phi, contact, force
 
     def _residual(self, phi, phi0, compliance, force_s, force_n, obstacle):
