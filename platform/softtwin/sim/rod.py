@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.profiles.profile import RobotProfile
-from softtwin.sim.layer import Layer
+from softtwin.sim.layer import Layer, _sinc
 
 
 @dataclass(frozen=True)
@@ -119,16 +119,19 @@ class Rod:
         l = self.element_mm
         head = np.concatenate(([0.0], np.cumsum(phi)))
         half = 0.5 * phi
-        chord = l * np.sinc(half / math.pi)
+        chord = l * _sinc(half)
         ang = head[:-1] + half
         nodes = np.empty((self.n + 1, 2))
         nodes[0] = (self.start_mm, 0.0)
         nodes[1:, 0] = self.start_mm + np.cumsum(chord * np.cos(ang))
         nodes[1:, 1] = np.cumsum(chord * np.sin(ang))
         quarter = 0.5 * half
-        hc = 0.5 * l * np.sinc(quarter / math.pi)
+        hc = 0.5 * l * _sinc(quarter)
         ma = head[:-1] + quarter
-        mids = nodes[:-1] + np.stack((hc * np.cos(ma), hc * np.sin(ma)), axis=1)
+        mids = np.empty((self.n, 2))
+        np.multiply(hc, np.cos(ma), out=mids[:, 0])
+        np.multiply(hc, np.sin(ma), out=mids[:, 1])
+        mids += nodes[:-1]
         return nodes, head, mids
 
     def _at(self, phi: np.ndarray, nodes: np.ndarray, head: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -136,9 +139,12 @@ class Rod:
         k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
         local = s - self.start_mm - k * self.element_mm
         turn = np.where((k < self.n) & (local > 0.0), np.concatenate((phi, [0.0]))[k], 0.0) * local / self.element_mm
-        ln = local * np.sinc(0.5 * turn / math.pi)
+        ln = local * _sinc(0.5 * turn)
         a = head[k] + 0.5 * turn
-        return nodes[k] + np.stack((ln * np.cos(a), ln * np.sin(a)), axis=1)
+        out = nodes[k]
+        out[:, 0] += ln * np.cos(a)
+        out[:, 1] += ln * np.sin(a)
+        return out
 
     def pose_at(self, phi: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (Q, 2) and headings (Q,) at arc lengths `s` (the base's too: it is straight along x)."""
