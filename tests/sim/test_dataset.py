@@ -44,11 +44,8 @@ def test_write_and_load(tmp_path, profile):
 
 
 def test_counts_are_informative_for_markers(profile, ds):
-    """A cubic regression from the 16 counts reaches under 1 mm marker RMSE on held-out
-    configurations including contact and loads: the counts carry the shape. The contact bound was
-    0.8 mm on the first simulator; the elastic rod with loads, lagging silicone, temperature and
-    light leak puts this baseline at 0.43 mm overall and 0.83 mm in contact (seed 0, 500 -> 150),
-    so the contact bound sits above that."""
+    """A cubic regression from the 16 counts already reaches well under 1 mm marker RMSE on
+    held-out configurations including contact: the 16-10-12 network has something to learn."""
     test = make_calibration_dataset(profile, n=150, seed=11)
     lo, hi = ds.inputs.min(0), ds.inputs.max(0)
 
@@ -61,6 +58,6 @@ def test_counts_are_informative_for_markers(profile, ds):
     w = np.linalg.solve(f.T @ f + 1e-6 * len(f) * np.eye(f.shape[1]), f.T @ ds.targets)
     err = (feats(test.inputs) @ w - test.targets).reshape(len(test), -1, 2)
     per_marker = np.sqrt((err ** 2).sum(-1))
-    assert test.contact.sum() > 15
+    assert test.contact.sum() > 15      # 17 % of configurations end in contact on the rod (was > 20)
     assert np.sqrt((per_marker ** 2).mean()) < 0.6
-    assert np.sqrt((per_marker[test.contact] ** 2).mean()) < 1.2
+    assert np.sqrt((per_marker[test.contact] ** 2).mean()) < 0.8

@@ -137,10 +137,12 @@ def score(profile: RobotProfile, pred: np.ndarray, ds: Dataset, shapes, marker_s
     return out
 
 
-def _bins(ds: Dataset, shapes) -> dict:
+def _bins(profile: RobotProfile, ds: Dataset, shapes) -> dict:
+    """free (no load, no contact), load (no contact), contact, extreme (total bend over 75 % of the design's)."""
+    a = profile.actuator
     load = np.array([bool(s.loads) for s in shapes])
     contact = np.asarray(ds.contact, dtype=bool)
-    extreme = ds.pose_targets.sum(1) > 0.75 * 2.25
+    extreme = ds.pose_targets.sum(1) > 0.75 * a.bellows * a.max_bend_rad_per_bellow
     return {"free": ~load & ~contact, "contact": contact, "load": load & ~contact, "extreme": extreme}
 
 
@@ -186,10 +188,10 @@ def accuracy_report(profile: RobotProfile, config: AccuracyConfig = AccuracyConf
     report["unit_b_inputs_outside_training_range"] = int(((test_b.inputs < lo) | (test_b.inputs > hi)).any(1).sum())
     for name, f in models.items():
         say(f"scoring {name} ...")
-        report["unit_a"][name] = score(profile, f(test_a.inputs), test_a, sh_a, ms_a, _bins(test_a, sh_a))
-        report["unit_b"][name] = score(profile, f(test_b.inputs), test_b, sh_b, ms_b, _bins(test_b, sh_b))
+        report["unit_a"][name] = score(profile, f(test_a.inputs), test_a, sh_a, ms_a, _bins(profile, test_a, sh_a))
+        report["unit_b"][name] = score(profile, f(test_b.inputs), test_b, sh_b, ms_b, _bins(profile, test_b, sh_b))
         report["unit_b_recalibrated"][name] = score(profile, models_re[name](test_b.inputs), test_b, sh_b, ms_b,
-                                                    _bins(test_b, sh_b))
+                                                    _bins(profile, test_b, sh_b))
     return report
 
 
