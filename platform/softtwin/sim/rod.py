@@ -47,6 +47,9 @@ class RodConfig:
     contact_stiffness_n_per_mm: float = 50.0
     """Penalty stiffness of the contact per probe point: 1 N pressed on one point sinks 0.02 mm."""
     max_iterations: int = 30
+    final_step_rad: float = 1e-4
+    """Below this balance residual the Newton step is taken without evaluating its result (the
+    100 Hz source's usual case: one residual and one solve per step, warm started)."""
     converged_rad: float = 1e-6
     """A solve whose balance residual stays above this did not converge (`Rod.last_residual`)."""
 
@@ -180,6 +183,10 @@ class Rod:
             if norm < 1e-8:           # rad: 1e-6 mm at the tip
                 break
             step = np.linalg.solve(jac, -r)
+            if norm < self.config.final_step_rad:
+                phi = phi + step      # Newton near the solution: the residual after it is ~norm^2, not evaluated
+                norm = norm * norm
+                break
             big = float(np.abs(step).max())
             t = min(1.0, 0.05 / big) if big > 0 else 1.0      # trust region: 0.05 rad per element
             for _ in range(12):     # backtracking on the energy: the contact forces are only piecewise smooth
