@@ -1,5 +1,10 @@
 """Planar kinematics of a bellows actuator with an inextensible layer, and obstacle contact.
 
+Two models (`BendConfig.model`). "rod" (the default): the layer is a continuous elastic rod
+(`rod`): several elements per bellow, external loads (`loads`), a penalty contact with a force,
+markers at the unit's glued arc lengths (`marker_s_mm`), a dense truth every 1 mm. "arcs": the first
+simulator, described below; the free bending curve is shared by both (the rod's preferred shape).
+
 Geometry (base frame of `softtwin.profiles.profile`: x along the actuator at rest, y toward the
 bending side, mm and rad). The inextensible layer is the reference curve: a rigid straight base
 of `base_length_mm`, then `bellows` constant-curvature arcs of fixed arc length `bellow_pitch_mm`

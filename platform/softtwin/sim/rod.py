@@ -84,7 +84,6 @@ class Rod:
         dense = np.linspace(0.0, self.total_mm, steps + 1)
         self.layer = Layer.from_lengths([a.base_length_mm] + [self.element_mm] * n + [a.tip_length_mm], dense)
         self.dense_s = dense
-        self._q_mid = self.layer.query(self.mid_s)
         self._q_dense = self.layer.query(dense)
         self._max_idx = np.maximum.outer(np.arange(n), np.arange(n))
         self._eye = np.eye(n)
@@ -108,10 +107,6 @@ class Rod:
     def bellow_angles(self, phi: np.ndarray) -> np.ndarray:
         """Element turns (n,) -> the turn of the layer across every bellow (n_bellows,)."""
         return np.bincount(self.bellow_of, weights=phi, minlength=self.n_bellows)
-
-    def points(self, phi: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
-        pos, head = self.layer.evaluate(phi[None], q)
-        return pos[0], head[0]
 
     def dense(self, phi: np.ndarray) -> np.ndarray:
         return self.layer.evaluate(phi[None], self._q_dense, headings=False)[0][0]
