@@ -13,6 +13,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -96,12 +97,7 @@ def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, f
             "queue_high_water": rec.queue_high_water}
 
 
-def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0) -> dict:
-    """Replay a 1 kHz recording into a live session and measure the player's lateness."""
-    from softtwin.replay.player import Player, ReplayConfig
-    from softtwin.replay.timeline import Timeline
-
-    path = folder / "lateness.mcap"
+def _lateness_file(path: Path, rate_hz: float, seconds: float) -> None:
     n = int(rate_hz * seconds)
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE_BYTES)
@@ -111,23 +107,84 @@ def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0)
             t = 1_700_000_000_000_000_000 + int(i * 1e9 / rate_hz)
             w.add_message(cid, t, bytes(64), t, i)
         w.finish()
+
+
+def _percentiles_us(lateness_us) -> dict:
+    a = np.asarray(lateness_us, dtype=float)
+    return {"lateness_p50_us": float(np.percentile(a, 50)), "lateness_p99_us": float(np.percentile(a, 99)),
+            "lateness_max_us": float(a.max())}
+
+
+def bare_publisher_lateness(session, samples: list, key: str) -> dict:
+    """The floor: one Zenoh publisher in a plain sleep-until loop over samples already in memory, lateness
+    taken the player's way (after the put, against the sample's due time)."""
+    import zenoh
+
+    from softtwin.bus.attachment import wrap_replayed
+
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    deadline = time.monotonic() + 2.0
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)
+    encodings = {s.encoding: zenoh.Encoding(s.encoding) for s in samples}
+    start_ns = samples[0].log_time_ns
+    lateness_us = []
+    t0 = time.perf_counter()
+    for s in samples:
+        due = t0 + (s.log_time_ns - start_ns) / 1e9
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        pub.put(s.payload, encoding=encodings[s.encoding], attachment=wrap_replayed(s.attachment))
+        lateness_us.append((time.perf_counter() - due) * 1e6)
+    pub.undeclare()
+    return lateness_us
+
+
+def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0, rounds: int = 1) -> dict:
+    """The player replaying a 1 kHz recording into a live session, beside the bare publisher loop on the same
+    samples in the same run (alternating, `rounds` times each); ratios of the player's p50/p99 to the bare."""
+    from softtwin.replay.player import Player, ReplayConfig
+    from softtwin.replay.timeline import Timeline
+
+    path = folder / "lateness.mcap"
+    _lateness_file(path, rate_hz, seconds)
     port = free_port()
     pub_session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
     sub_session = open_session(BusConfig(connect=(f"tcp/127.0.0.1:{port}",), listen=(), multicast=False))
-    got = []
-    sub = sub_session.declare_subscriber("softtwin/bench/**", lambda s: got.append(time.perf_counter()))
+    got = Counter()
+    sub = sub_session.declare_subscriber("softtwin/bench/**", lambda s: got.update((str(s.key_expr),)))
     time.sleep(0.3)
     timeline = Timeline([path])
-    player = Player(pub_session, timeline, ReplayConfig())
-    player.run()
+    samples = list(timeline.samples())
+    player_lat: list[float] = []
+    bare_lat: list[float] = []
+    bare_runs, player_runs = [], []
+    published = 0
+    for _ in range(rounds):
+        one = bare_publisher_lateness(pub_session, samples, "softtwin/bench/lateness-bare")
+        bare_runs.append(_percentiles_us(one))
+        bare_lat.extend(one)
+        time.sleep(0.2)
+        player = Player(pub_session, timeline, ReplayConfig())
+        player.run()
+        player_runs.append(player.lateness_summary())
+        player_lat.extend(player.lateness_us)
+        published += player.published
+        player.close()
+        time.sleep(0.2)
     time.sleep(0.2)
-    lat = player.lateness_summary()
     sub.undeclare()
-    player.close()
     timeline.close()
     sub_session.close()
     pub_session.close()
-    return {**lat, "published": player.published, "received": len(got), "rate_hz": rate_hz}
+    bare = _percentiles_us(bare_lat)
+    lat = _percentiles_us(player_lat)
+    return {**lat, "published": published, "received": got["softtwin/bench/lateness"], "rate_hz": rate_hz,
+            "bare_publisher": {**bare, "published": len(bare_lat), "received": got["softtwin/bench/lateness-bare"]},
+            "rounds": {"player": player_runs, "bare_publisher": bare_runs},
+            "ratio_p50": lat["lateness_p50_us"] / max(bare["lateness_p50_us"], 1e-3),
+            "ratio_p99": lat["lateness_p99_us"] / max(bare["lateness_p99_us"], 1e-3)}
 
 
 def seek_time(folder: Path, size_gb: float) -> dict:

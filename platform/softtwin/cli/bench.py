@@ -18,6 +18,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rec.add_argument("--big-count", type=int, default=400, help="1 MiB messages per run")
     rec.add_argument("--seek-gb", type=float, default=1.0, help="size of the recording sought into")
     rec.add_argument("--json", action="store_true")
+    rep = sub.add_parser("replay", help="replay lateness at a paced rate beside a bare Zenoh publisher's "
+                         "sleep-until loop on the same samples, in the same run")
+    rep.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
+    rep.add_argument("--seconds", type=float, default=5.0, help="length of the recording (default 5)")
+    rep.add_argument("--rounds", type=int, default=3, help="alternating bare/player runs (default 3)")
+    rep.add_argument("--json", action="store_true")
     codec = sub.add_parser("codec", help="CDR encode/decode against mcap_ros2")
     codec.add_argument("--json", action="store_true")
     net = sub.add_parser("network", help="the 16-10-12 network: numpy, ONNX Runtime single sample and batch")
@@ -280,6 +286,12 @@ def _run_bench(args: argparse.Namespace) -> int:
             return 2
         print(json.dumps(results, indent=2) if args.json else format_gateway_bench(results))
         return 0
+    elif args.bench == "replay":
+        import tempfile
+
+        from softtwin.bench.record import replay_lateness
+        with tempfile.TemporaryDirectory() as tmp:
+            results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
     else:
         from softtwin_bench.codec import run_codec_bench
         from softtwin_bench.record import run_record_bench
@@ -316,8 +328,12 @@ def format_results(results: dict) -> str:
                      f"{r['dropped_queue_full']} dropped at the bound")
     if "replay_1khz" in results:
         r = results["replay_1khz"]
-        lines.append(f"replay 1 kHz: lateness p50 {r['lateness_p50_us']:.0f} us, p99 {r['lateness_p99_us']:.0f} us, "
-                     f"max {r['lateness_max_us']:.0f} us ({r['received']}/{r['published']} received)")
+        b = r["bare_publisher"]
+        lines.append(f"replay {r['rate_hz']:g} Hz: player lateness p50 {r['lateness_p50_us']:.0f} us, p99 "
+                     f"{r['lateness_p99_us']:.0f} us, max {r['lateness_max_us']:.0f} us ({r['received']}/"
+                     f"{r['published']} received) | bare Zenoh sleep-until publisher p50 {b['lateness_p50_us']:.0f} us, "
+                     f"p99 {b['lateness_p99_us']:.0f} us, max {b['lateness_max_us']:.0f} us | ratio p50 "
+                     f"{r['ratio_p50']:.2f}, p99 {r['ratio_p99']:.2f}")
     if "seek" in results:
         r = results["seek"]
         lines.append(f"seek: {r['seek_to_first_ms']:.1f} ms to the first message in the middle of a "

@@ -2,7 +2,13 @@
 
 Timing: each sample is due at `t0 + (log_time - start) / rate`; the player
 sleeps until shortly before and spins the last 300 us, and records its
-lateness (actual - due) so p50/p99 can be reported. Every sample goes out
+lateness (actual - due) so p50/p99 can be reported. The mcap reader parses a
+whole chunk at once (a 1 MiB chunk of 64 B messages: tens of ms), so at a
+paced rate a read-ahead thread runs the timeline a bounded lead in front of
+the schedule; the first sample is read and every key's publisher declared
+before the clock starts; the interpreter's switch interval is lowered while
+playing so that the play loop gets the GIL back from the reader within
+0.5 ms of its wake-up, not 5 ms. Every sample goes out
 with its recorded payload and encoding and its attachment wrapped as
 replayed (bus.attachment), so recorders skip it unless asked.
 """
@@ -11,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import re
+import sys
 import threading
 import time
 from collections import deque
@@ -24,6 +31,10 @@ from softtwin.replay.timeline import ReplaySample, Timeline
 
 log = logging.getLogger(__name__)
 _SPIN_S = 300e-6
+#: the GIL hand-over bound while playing at a paced rate (CPython's default is 5 ms)
+_SWITCH_INTERVAL_S = 0.0005
+_AHEAD_MAX_SAMPLES = 8192
+_AHEAD_MAX_BYTES = 64 << 20
 _PREFIX = re.compile(r"[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*")
 
 
@@ -80,12 +91,16 @@ class Player:
     def _key(self, key: str) -> str:
         return f"{self.config.prefix}/{key}" if self.config.prefix else key
 
-    def _publish(self, s: ReplaySample) -> None:
-        key = self._key(s.key)
+    def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self._session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK)
+        return pub
+
+    def _publish(self, s: ReplaySample) -> None:
+        key = self._key(s.key)
+        pub = self._publishers.get(key) or self._publisher(key)
         enc = self._encodings.get(s.encoding)
         if enc is None:
             enc = self._encodings[s.encoding] = zenoh.Encoding(s.encoding)
@@ -160,35 +175,126 @@ class Player:
         if emit_state:
             for s in self.timeline.latest_before(start_ns):
                 self._publish(s)
+        afap = self.config.as_fast_as_possible
+        samples = self.timeline.samples(start_ns, self._end_ns)
+        if afap:
+            return self._play(iter(samples).__next__, start_ns, afap)
+        for topic in self.timeline.topics():
+            self._publisher(self._key(topic))
+        ahead = _ReadAhead(samples)
+        switch_s = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_s, _SWITCH_INTERVAL_S))
+        try:
+            return self._play(ahead.next, start_ns, afap)
+        finally:
+            sys.setswitchinterval(switch_s)
+            ahead.close()
+
+    def _play(self, next_sample, start_ns: int, afap: bool) -> int | None:
+        try:
+            s = next_sample()  # the first read (index, first chunk) happens before the clock starts
+        except StopIteration:
+            return None
         t0 = time.perf_counter()
         rate = self.rate
-        afap = self.config.as_fast_as_possible
-        for s in self.timeline.samples(start_ns, self._end_ns):
+        publish = self._publish
+        lateness = self.lateness_us
+        perf = time.perf_counter
+        while True:
             if self._stop.is_set():
                 return None
             if self._paused.is_set():
-                paused_at = time.perf_counter()
+                paused_at = perf()
                 self._resumed.wait()
-                t0 += time.perf_counter() - paused_at
+                t0 += perf() - paused_at
             if self._seek_to_ns is not None:
                 with self._lock:
                     target, self._seek_to_ns = self._seek_to_ns, None
                 return target
             if not afap:
                 due = t0 + (s.log_time_ns - start_ns) / 1e9 / rate
-                now = time.perf_counter()
+                now = perf()
                 if due - now > _SPIN_S:
                     time.sleep(due - now - _SPIN_S)
-                while time.perf_counter() < due:
+                while perf() < due:
                     pass
-                self._publish(s)
-                self.lateness_us.append((time.perf_counter() - due) * 1e6)
+                publish(s)
+                lateness.append((perf() - due) * 1e6)
             else:
-                self._publish(s)
+                publish(s)
             self.position_ns = s.log_time_ns
-        return None
+            try:
+                s = next_sample()
+            except StopIteration:
+                return None
 
     def close(self) -> None:
         for pub in self._publishers.values():
             pub.undeclare()
         self._publishers.clear()
+
+
+class _ReadAhead:
+    """Runs a sample iterator in a thread of its own, at most a bounded lead (samples, bytes) ahead.
+
+    `next()` is called by the play loop only; the lead counters are each written by one thread."""
+
+    def __init__(self, samples, max_samples: int = _AHEAD_MAX_SAMPLES, max_bytes: int = _AHEAD_MAX_BYTES) -> None:
+        self._queue: deque[ReplaySample] = deque()
+        self._max_samples = max_samples
+        self._max_bytes = max_bytes
+        self._bytes_in = 0
+        self._bytes_out = 0
+        self._ready = threading.Condition()
+        self._waiting = False
+        self._done = False
+        self._stop = False
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._fill, args=(samples,), name="replay-read-ahead", daemon=True)
+        self._thread.start()
+
+    def _fill(self, samples) -> None:
+        queue = self._queue
+        try:
+            for s in samples:
+                while (len(queue) >= self._max_samples or self._bytes_in - self._bytes_out > self._max_bytes) \
+                        and not self._stop:
+                    time.sleep(0.005)
+                if self._stop:
+                    break
+                self._bytes_in += len(s.payload)
+                queue.append(s)
+                if self._waiting:
+                    with self._ready:
+                        self._ready.notify()
+        except BaseException as exc:
+            self._error = exc
+        finally:
+            samples.close()
+            self._done = True
+            with self._ready:
+                self._ready.notify()
+
+    def next(self) -> ReplaySample:
+        """The next sample; StopIteration at the end; a reading error is raised here."""
+        queue = self._queue
+        while True:
+            try:
+                s = queue.popleft()
+            except IndexError:
+                if self._done and not queue:
+                    if self._error is not None:
+                        raise self._error
+                    raise StopIteration from None
+                with self._ready:
+                    self._waiting = True
+                    if not queue and not self._done:
+                        self._ready.wait(0.01)
+                    self._waiting = False
+                continue
+            self._bytes_out += len(s.payload)
+            return s
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=5)
