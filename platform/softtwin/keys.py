@@ -48,6 +48,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("truth/radius", "softtwin_msgs/msg/Curvature", 10.0, doc="radius of curvature of the emulated actuator"),
     Stream("footage/markers_mm", "softtwin_msgs/msg/MarkerSet", 30.0,
            doc="markers from camera frames on the bending plane (base frame, mm, dims 3, profile ids)"),
+    Stream("actuator/setpoint", "softtwin_msgs/msg/SensorFrame", 1.0,
+           doc="set points commanded to the actuator board (configuration index, P pressure, A obstacle angle)"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

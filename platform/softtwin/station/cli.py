@@ -15,7 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from softtwin.bus.session import add_bus_arguments
 
     parser.add_argument("--profile", default="flex-finger", help="robot profile, built-in name or TOML path "
-                        "(a station profile: sensors.kind = station; default flex-finger)")
+                        "(a station profile: sensors.kind = station; default flex-finger; bellows-finger runs a "
+                        "calibration session of the colour-sensor actuator)")
     parser.add_argument("--robot", default=None, help="robot id (default: the profile's, flex1)")
     parser.add_argument("--inputs", choices=KINDS, default="pseudo-random",
                         help="reference sequence: pseudo-random levels and hold times (APRBS), or a staircase "
@@ -31,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the real camera's plane model (softtwin camera model), needed for camera/radius "
                              "with --camera device:N")
     parser.add_argument("--no-radius", action="store_true", help="record frames without computing camera/radius")
-    parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="sampling rate (default 10 Hz)")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="sampling rate (default 10 Hz; 20 Hz on the virtual bellows rig)")
     parser.add_argument("--min-bar", type=float, default=0.0, help="lowest reference (bar, default 0)")
     parser.add_argument("--max-bar", type=float, default=None,
                         help="highest reference (bar, default the profile's max_pressure_bar)")
@@ -51,6 +53,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sample from a SCHED_FIFO thread at this priority (1-99; needs root or CAP_SYS_NICE): "
                              "keeps the 10 Hz stamps regular on a loaded machine")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    cal = parser.add_argument_group("bellows calibration session (--profile bellows-finger)")
+    cal.add_argument("--configurations", type=int, default=1000, metavar="N",
+                     help="configurations (P, A set points) to hold until settled and record (default 1000, "
+                          "the paper's set)")
+    cal.add_argument("--actuator-port", default=None, metavar="PATH",
+                     help="the actuator board's serial port (with --port; default: the virtual rig)")
+    cal.add_argument("--pressures", default="55-90", metavar="LO-HI",
+                     help="pressure set points in board units (default 55-90, the board's range)")
+    cal.add_argument("--angles", default="0-120", metavar="LO-HI[,LO-HI...]",
+                     help="obstacle servo angle bands in degrees (default 0-120); an evaluation session can "
+                          "use bands the calibration never saw")
+    cal.add_argument("--settle-max", type=float, default=3.0, metavar="S",
+                     help="longest wait for a configuration to settle (default 3 s)")
+    cal.add_argument("--hold-after", dest="hold_after", type=float, default=0.4, metavar="S",
+                     help="seconds recorded after a configuration settled (default 0.4)")
+    cal.add_argument("--camera-every", type=int, default=2, metavar="N",
+                     help="a camera frame every N-th sample (default 2)")
     add_bus_arguments(parser)
 
 
@@ -102,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
         profile = load_profile(args.profile)
     except ProfileError as exc:
         return fail(str(exc))
+    if not profile.is_constant_curvature and profile.markers is not None:
+        return run_calibration(args, profile)
     if getattr(profile.sensors, "kind", None) != "station":
         return fail(f"profile {profile.name} is not a pressure-station profile (sensors.kind = station); "
                     "try --profile flex-finger")
@@ -118,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         refs = ReferenceConfig(kind=args.inputs, low_bar=args.min_bar,
                                high_bar=args.max_bar if args.max_bar is not None else profile.actuator.max_pressure_bar,
                                hold_s=tuple(args.hold), step_hold_s=args.step_hold, seed=args.seed)
-        config = SessionConfig(duration_s=args.duration, rate_hz=args.rate, output=output, port=args.port,
+        config = SessionConfig(duration_s=args.duration, rate_hz=args.rate or 10.0, output=output, port=args.port,
                                camera=args.camera, radius=not args.no_radius, references=refs,
                                camera_model_json=camera_model_json,
                                timeout_s=args.timeout if args.timeout is not None else profile.serial.timeout_s,
@@ -159,5 +180,109 @@ def run(args: argparse.Namespace) -> int:
     if summary["ended"] == "station stopped answering":
         print(f"softtwin: error: the station stopped answering ({config.max_failures} requests in a row); "
               f"the recording was finalized", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _progress_calibration(info: dict) -> None:
+    line = (f"  configuration {info['configuration']}/{info['configurations']}  P{info['pressure']} "
+            f"A{info['angle_deg']}  samples {info['samples']}  frames {info['frames']}  errors {info['errors']}")
+    if sys.stderr.isatty():
+        print("\r" + line, end="", file=sys.stderr, flush=True)
+    elif int(info["elapsed_s"]) % 10 == 0:
+        print(line, file=sys.stderr, flush=True)
+
+
+def format_calibration_summary(s: dict, files: list[str]) -> str:
+    c, f, t = s["configurations"], s["footage"], s["timing"]
+    board = s["sensor_board"]
+    errs = ", ".join(f"{k}={v}" for k, v in board.get("by_reason", {}).items() if v) or "none"
+    lines = [f"softtwin session: {s['profile']} as {s['robot']} from {s['source']}, ended: {s['ended']}",
+             f"  {c['done']} of {c['planned']} {c['kind']} configurations; settled {c['settled']} "
+             f"(median {c['settle_p50_s']:.2f} s, max {c['settle_max_s']:.2f} s), "
+             f"{c['not_settled_within_max']} not within the limit",
+             f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"
+             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)" if s.get("skipped_ticks") else "")]
+    if t.get("intervals"):
+        lines.append(f"  host stamp jitter: p50 {t['jitter_p50_ms']:.3f} ms, p99 {t['jitter_p99_ms']:.3f} ms")
+    a = s["actuator_board"]
+    lines.append(f"  sensor board errors: {errs}; actuator board: {a['acknowledged']} of {a['sent']} set points "
+                 f"acknowledged, leaks {a['leaks']}")
+    cam = s["camera"]
+    lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (footage behind), {cam['failed']} failed; "
+                 f"footage: markers in {f['with_markers']}, in mm {f['in_mm']}, none {f['no_markers']}, "
+                 f"incomplete {f['incomplete_mm']}")
+    lines.append(f"  recording: {', '.join(files) or 'none'}")
+    return "\n".join(lines)
+
+
+def run_calibration(args: argparse.Namespace, profile) -> int:
+    """The bellows-finger calibration session (see softtwin.pipeline.calibration_session)."""
+    from softtwin.bus.session import BusConfigError, bus_config_from_args, open_session
+    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+    from softtwin.ids import InvalidRobotId, validate_robot_id
+    from softtwin.msgs import SchemaRegistry
+    from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
+    from softtwin.station.configurations import PlanConfig, SettleConfig, parse_bands
+
+    camera_model_json = None
+    if args.camera_model is not None:
+        from softtwin.camera.model import CameraModel, CameraModelError
+
+        try:
+            camera_model_json = CameraModel.load(args.camera_model).to_json()
+        except (CameraModelError, OSError, ValueError) as exc:
+            return fail(f"cannot read the camera model {args.camera_model}: {exc}")
+    output = args.output or Path("recordings") / f"calibration-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
+    try:
+        lo, sep, hi = args.pressures.partition("-")
+        if not sep:
+            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}")
+        try:
+            pressures = (int(lo), int(hi))
+        except ValueError:
+            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}") from None
+        rate = args.rate or (10.0 if args.port else 20.0)
+        plan = PlanConfig(kind=args.inputs, count=args.configurations, pressure_range=pressures,
+                          angle_bands=parse_bands(args.angles), seed=args.seed)
+        settle = SettleConfig(max_s=args.settle_max, hold_s=args.hold_after)
+        timeout = args.timeout if args.timeout is not None else min(profile.serial.timeout_s, 0.8 / rate)
+        config = CalibrationSessionConfig(output=output, port=args.port, actuator_port=args.actuator_port,
+                                          camera=args.camera, camera_model_json=camera_model_json, rate_hz=rate,
+                                          camera_every=args.camera_every, plan=plan, settle=settle,
+                                          timeout_s=timeout, max_failures=args.max_failures, seed=args.seed)
+        bus = bus_config_from_args(args)
+        robot = validate_robot_id(args.robot or profile.robot_id)
+    except (ValueError, BusConfigError) as exc:
+        return fail(str(exc))
+    if output.exists() or Path(f"{output}.active").exists():
+        return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
+    stop = stop_event_on_signals()
+    try:
+        session = open_session(bus)
+    except BusConfigError as exc:
+        return fail(str(exc))
+    try:
+        try:
+            meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
+            cal = CalibrationSession(session, profile, robot, config, SchemaRegistry.default(), meta)
+        except (ValueError, InvalidRobotId, OSError) as exc:
+            return fail(str(exc))
+        print(f"session: {profile.name} as {robot}, {plan.count} {plan.kind} configurations from {cal.source}, "
+              f"camera {args.camera}, recording to {output}", file=sys.stderr, flush=True)
+        try:
+            summary = cal.run(stop.is_set, None if args.json else _progress_calibration)
+        finally:
+            if sys.stderr.isatty() and not args.json:
+                print(file=sys.stderr)
+            result = cal.close()
+    finally:
+        session.close()
+    files = [str(f) for f in result.get("files", [])]
+    summary["recording"] = {"files": files, "error": result.get("error"),
+                            "written": int(result.get("stats", {}).get("written_total", 0))}
+    print(json.dumps(summary, indent=2) if args.json else format_calibration_summary(summary, files))
+    if summary["ended"].endswith("stopped answering"):
+        print(f"softtwin: error: the {summary['ended']}; the recording was finalized", file=sys.stderr)
         return 1
     return 0
