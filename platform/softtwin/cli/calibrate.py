@@ -33,6 +33,10 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--end-to-end", action="store_true",
                    help="train the holistic variant: sensor counts straight to the free pose parameters")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="ONNX precision [float64]")
+    p.add_argument("--split", choices=("auto", "blocks", "sessions", "random"), default="auto",
+                   help="train/validation/test split: blocks of configurations (a recorded dataset), whole "
+                        "sessions (several), random rows (only the virtual actuator's independent rows); "
+                        "auto picks the honest one [auto]")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the model card as JSON")
 
@@ -41,7 +45,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     try:
         ds = load_dataset(Path(args.dataset))
         config = CalibrationConfig(hidden=args.hidden, seed=args.seed, epochs=args.epochs,
-                                   restarts=args.restarts, end_to_end=args.end_to_end)
+                                   restarts=args.restarts, end_to_end=args.end_to_end, split=args.split)
         TrainbrConfig(hidden=args.hidden, epochs=args.epochs)  # validate early
         if args.end_to_end and ds.pose_targets is None:
             raise CalibrationError(f"{args.dataset}: no pose_targets in the dataset (needed for --end-to-end)")
@@ -92,7 +96,8 @@ def format_summary(result: CalibrationResult, model_path: Path, card_path: Path)
     lines = [f"model {model_path} ({card['network']['n_inputs']}-{card['network']['hidden']}-"
              f"{card['network']['n_outputs']}, {result.kind}), card {card_path}",
              f"trained {tr['seconds']:.1f} s: restart {tr['chosen_restart'] + 1}/{len(tr['restarts'])}, "
-             f"{tr['epochs']} epochs, stop {tr['stop_reason']}, gamma {tr['gamma']:.1f} of {tr['n_params']} parameters"]
+             f"{tr['epochs']} epochs, stop {tr['stop_reason']}, gamma {tr['gamma']:.1f} of {tr['n_params']} parameters",
+             f"split: {card['split']['method']} ({card['split']['description']}); labels: {card.get('labels')}"]
     for label, e in result.errors.items():
         if not e.get("n"):
             continue

@@ -1,6 +1,8 @@
 """Calibration: train the network on a dataset, evaluate it, write `model.onnx` and `model.card.json`.
 
-Split: a seeded random 70/15/15 permutation (MATLAB `dividerand`). trainbr trains on the training
+Split (`softtwin.model.split`): rows of a recorded dataset by contiguous blocks of configurations
+(or by session), a seeded random 70/15/15 permutation (MATLAB `dividerand`) only for the virtual
+actuator's independent rows; the card says which. trainbr trains on the training
 part only; validation does not stop training (as MATLAB's trainbr) but picks the best of
 `restarts` initialisations. Errors per split:
 
@@ -53,8 +55,13 @@ class CalibrationConfig:
     mu_inc: float = 10.0
     mu_max: float = 1e10
     min_grad: float = 1e-7
+    split: str = "auto"
 
     def __post_init__(self) -> None:
+        from softtwin.model.split import METHODS
+
+        if self.split not in METHODS:
+            raise CalibrationError(f"split must be one of {', '.join(METHODS)}")
         if self.restarts < 1:
             raise CalibrationError("restarts must be >= 1")
         if len(self.fractions) != 3 or min(self.fractions) < 0 or abs(sum(self.fractions) - 1) > 1e-9:
@@ -89,16 +96,12 @@ def restart_seed(seed: int, restart: int) -> int:
 def split_indices(n: int, seed: int = 0, fractions: tuple[float, float, float] = (0.70, 0.15, 0.15)
                   ) -> dict[str, np.ndarray]:
     """Seeded random train/validation/test indices (sorted within each part)."""
-    if n < 1:
-        raise CalibrationError("an empty dataset cannot be split")
-    n_val = int(round(n * fractions[1]))
-    n_test = int(round(n * fractions[2]))
-    n_train = n - n_val - n_test
-    if n_train < 2:
-        raise CalibrationError(f"{n} samples leave {n_train} for training; at least 2 are needed")
-    perm = np.random.default_rng(int(seed)).permutation(n)
-    return {"train": np.sort(perm[:n_train]), "validation": np.sort(perm[n_train:n_train + n_val]),
-            "test": np.sort(perm[n_train + n_val:])}
+    from softtwin.model.split import SplitError, random_split
+
+    try:
+        return random_split(n, seed, fractions)
+    except SplitError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 # ------------------------------------------------------------------ errors
@@ -243,8 +246,16 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
               bone_error: BoneErrorFn | None = None, dataset_path: str | Path | None = None) -> CalibrationResult:
     """Split, train `restarts` networks, keep the best on validation, evaluate every split, build the card."""
     t_start = time.perf_counter()
+    from softtwin.model.split import DESCRIPTIONS, SplitError, make_split
+
     targets, names, kind = _targets(ds, config.end_to_end)
-    split = split_indices(len(ds), config.seed, config.fractions)
+    try:
+        method, split, split_info = make_split(config.split, len(ds), ds.configuration, ds.session,
+                                               config.fractions, config.seed)
+    except SplitError as exc:
+        raise CalibrationError(str(exc)) from None
+    if len(split["train"]) < 2:
+        raise CalibrationError(f"the training part has {len(split['train'])} rows; at least 2 are needed")
     tr, va = split["train"], split["validation"]
     units = parameter_units(names, ds.meta) if kind == "pose" else None
     out_units = "mm" if kind == "markers" else ",".join(sorted(set(u for u in units if u))) or ""
@@ -299,9 +310,11 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                     "sha256": ds.sha256(), "samples": len(ds),
                     "contact_samples": None if ds.contact is None else int(ds.contact.sum()),
                     "meta": ds.meta},
-        "split": {"method": "seeded random permutation (MATLAB dividerand)", "seed": config.seed,
-                  "fractions": list(config.fractions),
+        "split": {"method": method, "description": DESCRIPTIONS[method], "seed": config.seed,
+                  "fractions": list(config.fractions), "groups": split_info,
                   "sizes": {k: int(len(v)) for k, v in split.items()}},
+        "labels": ds.meta.get("labels", "virtual truth" if "sim.dataset" in str(ds.meta.get("generator")) else None),
+        "provenance": {k: ds.meta[k] for k in ("sources", "camera_model_sha256", "labels", "pairing") if k in ds.meta},
         "hyperparameters": {"algorithm": "trainbr (Levenberg-Marquardt + Bayesian regularisation, MacKay)",
                             "hidden": config.hidden, "epochs": config.epochs, "restarts": config.restarts,
                             "mu": config.mu, "mu_dec": config.mu_dec, "mu_inc": config.mu_inc,

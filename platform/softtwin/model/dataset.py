@@ -4,9 +4,12 @@ Keys: `inputs` (N, n_in) float64 raw sensor values; `targets` (N, n_out)
 float64 marker coordinates in mm, marker-major (m0.x, m0.y, m1.x, ...);
 `input_names`, `target_names`; optional `pose_targets` (N, n_pose) with
 `pose_names` (the free pose parameters, for the end-to-end network) and
-`contact` (N,) bool (an obstacle stopped the actuator); `meta` a JSON string
-(profile, seed, generator). The hash covers the arrays, so a model card can
-name exactly the data it was trained on.
+`contact` (N,) bool (an obstacle stopped the actuator); optional `configuration`
+(N,) int (the configuration a row was recorded in: rows of one configuration
+are correlated, a split never cuts one) and `session` (N,) int (index into
+`meta["sources"]`); `meta` a JSON string (profile, seed, generator, labels,
+provenance). The hash covers the arrays, so a model card can name exactly the
+data it was trained on.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ class Dataset:
     pose_names: tuple[str, ...] = ()
     contact: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    configuration: np.ndarray | None = None
+    session: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.inputs.shape[0] if self.inputs.ndim == 2 else -1
@@ -46,6 +51,10 @@ class Dataset:
             raise DatasetError("pose_targets must be (N, len(pose_names))")
         if self.contact is not None and self.contact.shape != (n,):
             raise DatasetError("contact must be (N,)")
+        for name in ("configuration", "session"):
+            a = getattr(self, name)
+            if a is not None and a.shape != (n,):
+                raise DatasetError(f"{name} must be (N,)")
         for name in ("inputs", "targets", "pose_targets"):
             a = getattr(self, name)
             if a is not None and not np.all(np.isfinite(a)):
@@ -72,6 +81,9 @@ def save_dataset(path: Path, ds: Dataset) -> None:
         arrays["pose_names"] = np.array(ds.pose_names)
     if ds.contact is not None:
         arrays["contact"] = ds.contact.astype(bool)
+    for name in ("configuration", "session"):
+        if getattr(ds, name) is not None:
+            arrays[name] = getattr(ds, name).astype(np.int64)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
@@ -94,7 +106,9 @@ def load_dataset(path: Path) -> Dataset:
                 pose_targets=np.asarray(z["pose_targets"], dtype=np.float64) if "pose_targets" in files else None,
                 pose_names=tuple(str(s) for s in z["pose_names"]) if "pose_names" in files else (),
                 contact=np.asarray(z["contact"], dtype=bool) if "contact" in files else None,
-                meta=json.loads(str(z["meta"])) if "meta" in files else {})
+                meta=json.loads(str(z["meta"])) if "meta" in files else {},
+                configuration=np.asarray(z["configuration"], dtype=np.int64) if "configuration" in files else None,
+                session=np.asarray(z["session"], dtype=np.int64) if "session" in files else None)
     except FileNotFoundError:
         raise DatasetError(f"dataset {path} not found") from None
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
