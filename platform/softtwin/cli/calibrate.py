@@ -37,8 +37,32 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
                    help="train/validation/test split: blocks of configurations (a recorded dataset), whole "
                         "sessions (several), random rows (only the virtual actuator's independent rows); "
                         "auto picks the honest one [auto]")
+    p.add_argument("--ridge", action="store_true",
+                   help="train the linear baseline instead (ridge regression on the same labels and split)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the model card as JSON")
+
+
+def run_ridge(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
+    from softtwin.model.calibrate import calibrate_ridge, write_ridge
+
+    out = Path(args.output)
+    try:
+        model, card = calibrate_ridge(ds, config, dataset_path=args.dataset)
+        model_path, card_path = write_ridge(model, card, out)
+    except CalibrationError as exc:
+        return _fail(str(exc))
+    except OSError as exc:
+        return _fail(f"cannot write {out}: {exc.strerror or exc}")
+    if args.json:
+        print(json.dumps(card, indent=2, default=json_default))
+        return 0
+    print(f"ridge baseline {model_path} (alpha {model.alpha:g}), card {card_path}")
+    print(f"split: {card['split']['method']}; labels: {card.get('labels')}")
+    for label, e in card["errors"].items():
+        if e.get("n") and "marker_rmse_mm_overall" in e:
+            print(f"{label:>12} (n={e['n']:>4}): marker RMSE {e['marker_rmse_mm_overall']:.3f} mm")
+    return 0
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -54,6 +78,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'model.onnx'}")
+    if args.ridge:
+        if args.end_to_end:
+            return _fail("--ridge is the marker baseline; it does not combine with --end-to-end")
+        return run_ridge(ds, config, args)
     bar = None
     if not args.quiet:
         from tqdm import tqdm

@@ -73,7 +73,16 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", type=Path, default=None, help="recording (default recordings/demo-<UTC>.mcap)")
     p.add_argument("--no-camera", action="store_true", help="no virtual camera frames")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--calibration-configurations", type=int, default=100, metavar="N",
+                   help="configurations of the loop's calibration session (default 100)")
+    p.add_argument("--evaluation-configurations", type=int, default=30, metavar="N",
+                   help="configurations of the loop's evaluation session, with unseen obstacles (default 30)")
     _common(p, 10_000)
+    p.description = (f"{p.description}. Without --model it first runs the calibration loop a lab would: "
+                     "a calibration session with the camera, labels from its footage, training, an evaluation "
+                     "session with obstacles the calibration never saw, compared against its footage and the "
+                     "virtual truth (beside a network trained on virtual truth and a ridge baseline); the "
+                     "files go to OUTPUT-loop/. With --model only the live part runs.")
 
 
 def _model_of(args, profile) -> Path | None:
@@ -259,10 +268,30 @@ def run_demo(args: argparse.Namespace) -> int:
         return fail(f"softtwin demo runs the bellows finger's virtual actuator and network; for {profile.name} use "
                     f"`softtwin session --profile {profile.name}` or `softtwin run --profile {profile.name}`")
     meta = {**software_versions(), **host_metadata(), "command": " ".join(sys.argv)}
+    def say(message: str) -> None:
+        print(message, file=sys.stderr)
+
+    stop = stop_event_on_signals()
+    loop = None
+    if args.model is None:
+        from softtwin.model.dataset import DatasetError
+        from softtwin.pipeline.demo_loop import LoopConfig, run_loop
+        from softtwin.pipeline.reprocess import ReprocessError
+
+        try:
+            loop_config = LoopConfig(folder=output.parent / f"{output.stem}-loop",
+                                     calibration_configurations=args.calibration_configurations,
+                                     evaluation_configurations=args.evaluation_configurations, seed=args.seed)
+            loop = run_loop(profile, robot, loop_config, bus, meta, say=say, stop=stop)
+        except (BusConfigError, ValueError, OSError, DatasetError, ReprocessError) as exc:
+            return fail(str(exc))
+        config = dataclasses.replace(config, model_path=Path(loop["model"]))
+        say(f"demo: live part with the footage-trained model {loop['model']}")
     try:
-        summary = run_demo_session(profile, robot, config, demo, bus, meta,
-                                   say=lambda m: print(m, file=sys.stderr), stop=stop_event_on_signals())
+        summary = run_demo_session(profile, robot, config, demo, bus, meta, say=say, stop=stop)
     except (BusConfigError, ValueError, OSError) as exc:
         return fail(str(exc))
+    if loop is not None:
+        summary["loop"] = loop
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0

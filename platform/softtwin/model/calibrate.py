@@ -246,14 +246,10 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
               bone_error: BoneErrorFn | None = None, dataset_path: str | Path | None = None) -> CalibrationResult:
     """Split, train `restarts` networks, keep the best on validation, evaluate every split, build the card."""
     t_start = time.perf_counter()
-    from softtwin.model.split import DESCRIPTIONS, SplitError, make_split
+    from softtwin.model.split import DESCRIPTIONS
 
     targets, names, kind = _targets(ds, config.end_to_end)
-    try:
-        method, split, split_info = make_split(config.split, len(ds), ds.configuration, ds.session,
-                                               config.fractions, config.seed)
-    except SplitError as exc:
-        raise CalibrationError(str(exc)) from None
+    method, split, split_info = _split_or_fail(ds, config)
     if len(split["train"]) < 2:
         raise CalibrationError(f"the training part has {len(split['train'])} rows; at least 2 are needed")
     tr, va = split["train"], split["validation"]
@@ -339,6 +335,61 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                              card=card, seconds=seconds, kind=kind)
 
 
+def _split_or_fail(ds: Dataset, config: CalibrationConfig):
+    from softtwin.model.split import SplitError, make_split
+
+    try:
+        return make_split(config.split, len(ds), ds.configuration, ds.session, config.fractions, config.seed)
+    except SplitError as exc:
+        raise CalibrationError(str(exc)) from None
+
+
+def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
+                    dataset_path: str | Path | None = None):
+    """The linear baseline (`softtwin.model.ridge`) on the same labels and split as the network; (model, card)."""
+    from softtwin.model.ridge import ALPHAS, fit_ridge
+    from softtwin.model.split import DESCRIPTIONS
+
+    t_start = time.perf_counter()
+    targets, names, _kind = _targets(ds, False)
+    method, split, split_info = _split_or_fail(ds, config)
+    model = fit_ridge(ds.inputs, targets, split["train"], split["validation"])
+    errors = {label: evaluate(model.predict, ds.inputs[idx], targets[idx], names=names)
+              for label, idx in split.items()}
+    card = {
+        "format": CARD_FORMAT, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "kind": "markers", "network": {"architecture": "ridge", "n_inputs": ds.inputs.shape[1],
+                                       "n_outputs": len(names), "alpha": model.alpha, "alphas": list(ALPHAS),
+                                       "formula": "y = ((x - x_mean) / x_scale) @ W.T + b",
+                                       "selection": "alpha with the lowest validation MSE"},
+        "dataset": {"path": str(Path(dataset_path).resolve()) if dataset_path else None, "sha256": ds.sha256(),
+                    "samples": len(ds), "meta": ds.meta},
+        "split": {"method": method, "description": DESCRIPTIONS[method], "seed": config.seed,
+                  "fractions": list(config.fractions), "groups": split_info,
+                  "sizes": {k: int(len(v)) for k, v in split.items()}},
+        "labels": ds.meta.get("labels", "virtual truth" if "sim.dataset" in str(ds.meta.get("generator")) else None),
+        "provenance": {k: ds.meta[k] for k in ("sources", "camera_model_sha256", "labels", "pairing") if k in ds.meta},
+        "training": {"seconds": time.perf_counter() - t_start},
+        "errors": errors, "input_names": list(ds.input_names), "input_units": "counts",
+        "output_names": list(names), "output_units": "mm", "software": software_versions(),
+    }
+    return model, card
+
+
+def write_ridge(model, card: dict, path: str | Path) -> tuple[Path, Path]:
+    from softtwin.model.ridge import export_ridge_onnx
+
+    path = Path(path)
+    sha = export_ridge_onnx(model, path, input_names=card["input_names"], output_names=card["output_names"],
+                            metadata={"dataset_sha256": card["dataset"]["sha256"], "card": card_path_for(path).name,
+                                      "labels": str(card.get("labels"))})
+    card = {**card, "model": {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": "float64",
+                              "input_tensor": "sensors", "output_tensor": "markers"}}
+    cp = card_path_for(path)
+    write_json(cp, card)
+    return path, cp
+
+
 def card_path_for(model_path: str | Path) -> Path:
     """`model.onnx` -> `model.card.json` (beside it)."""
     p = Path(model_path)
@@ -354,7 +405,7 @@ def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "fl
     output_name = "markers" if result.kind == "markers" else "pose"
     sha = export_onnx(result.network, path, dtype=dtype, output_name=output_name, metadata={
         "softtwin.kind": result.kind, "dataset_sha256": card["dataset"]["sha256"],
-        "card": card_path_for(path).name})
+        "card": card_path_for(path).name, "labels": str(card.get("labels"))})
     card["model"] = {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": dtype,
                      "input_tensor": "sensors", "output_tensor": output_name}
     result.card = card

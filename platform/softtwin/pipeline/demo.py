@@ -1,4 +1,5 @@
-"""`softtwin demo`: virtual actuator -> (calibrate if needed) -> all stages -> recorded -> summary.
+"""`softtwin demo`: the calibration loop (`softtwin.pipeline.demo_loop`, unless a model is given),
+then virtual actuator -> all stages -> recorded -> summary.
 
 Everything runs in one process on one Zenoh session (an embedded peer, so
 other softtwin commands on this machine see the same keys while it runs).
@@ -146,4 +147,8 @@ def format_summary(s: dict) -> str:
                      f"{hold.get('marker_rmse_mm_overall', float('nan')):.3f} mm, bone RMSE "
                      f"{hold.get('bone_rmse_mm_overall', float('nan')):.3f} mm")
     lines.append(f"model: {s['model']}")
+    if "loop" in s:
+        from softtwin.pipeline.demo_loop import format_loop
+
+        lines += [""] + format_loop(s["loop"])
     return "\n".join(lines)
