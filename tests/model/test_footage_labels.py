@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from softtwin.model.footage_labels import (PairingConfig, Strip, configuration_of, marker_speed, pair_labels,
-                                           plausible)
+                                           plausible, sensor_outliers)
 
 STRIP = Strip(rest_s_mm=(15.0, 32.0, 49.0), base_rest_mm=(15.0, 0.0))
 MS = 1_000_000
@@ -79,7 +79,13 @@ def test_markers_moving_faster_than_the_limit_are_too_fast():
     p = pair_labels(np.array([50 * MS, 150 * MS, 0]), ft, fp, STRIP, PairingConfig(max_speed_mm_s=20.0))
     assert p.reason.tolist() == ["", "too_fast", ""]
     counts = p.counts()
-    assert counts == {"kept": 2, "missing": 0, "occluded": 0, "mis_ordered": 0, "too_fast": 1}
+    assert counts == {"kept": 2, "missing": 0, "occluded": 0, "mis_ordered": 0, "too_fast": 1, "sensor_outlier": 0}
+
+
+def test_sensor_frames_the_ffnn_stage_would_drop_are_outliers():
+    ranges = [(100.0, 200.0)] * 3
+    values = np.array([[150.0, 150.0, 150.0], [150.0, 0.0, 150.0], [150.0, 224.0, 150.0], [150, np.nan, 150]])
+    assert sensor_outliers(values, ranges).tolist() == [False, True, False, True]
 
 
 def test_each_sensor_frame_gets_the_configuration_commanded_last_before_it():

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 def run_from_recordings(args: argparse.Namespace) -> int:
     from softtwin.model.dataset import DatasetError, save_dataset
     from softtwin.model.footage_dataset import dataset_from_recordings
-    from softtwin.model.footage_labels import PairingConfig
+    from softtwin.model.footage_labels import REASONS, PairingConfig
 
     try:
         profile = load_profile(args.profile).require_bellows("softtwin dataset --from")
@@ -88,8 +88,7 @@ def run_from_recordings(args: argparse.Namespace) -> int:
     print(f"{args.output}: {t['kept']} of {t['sensor_frames']} sensor frames kept, labels from {args.labels} "
           f"({len(np.unique(ds.configuration))} configurations, {len(report['files'])} session(s)); "
           f"sha256 {ds.sha256()[:16]}")
-    print(f"  dropped {dropped}: " + ", ".join(f"{k.replace('_', ' ')} {t[k]}"
-                                               for k in ("missing", "occluded", "mis_ordered", "too_fast")))
+    print(f"  dropped {dropped}: " + ", ".join(f"{k.replace('_', ' ')} {t[k]}" for k in REASONS))
     for f in report["files"]:
         c = f["pairing"]
         print(f"  {f['path']}: session {f['session_id'][:12] or '?'}, {f['sensor_frames']} frames, "

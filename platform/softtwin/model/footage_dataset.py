@@ -18,7 +18,8 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.model.dataset import Dataset, DatasetError
-from softtwin.model.footage_labels import PairingConfig, Strip, configuration_of, pair_labels
+from softtwin.model.footage_labels import (REASONS, PairingConfig, Strip, configuration_of, pair_labels,
+                                           sensor_outliers)
 
 LABEL_STREAMS = {"footage": "footage/markers_mm", "truth": "truth/markers"}
 
@@ -132,7 +133,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
     n_markers = profile.markers.count
     rows_x, rows_y, rows_cfg, rows_session = [], [], [], []
     sources, per_file = [], []
-    totals = {"sensor_frames": 0, "kept": 0, "missing": 0, "occluded": 0, "mis_ordered": 0, "too_fast": 0}
+    totals = {"sensor_frames": 0, "kept": 0, **{r: 0 for r in REASONS}}
     camera_shas = set()
     configuration_offset = 0
     for s_index, path in enumerate(Path(p) for p in paths):
@@ -152,6 +153,8 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         sv = np.asarray(sv)[order]
         ft, fp = _track(lt, lids, lpts, n_markers)
         pairing = pair_labels(st, ft, fp, strip, cfg)
+        pairing.reason[sensor_outliers(sv, profile.sensors.range_counts)] = "sensor_outlier"
+        pairing.labels_mm[~pairing.kept] = np.nan
         counts = pairing.counts()
         # frames before the first set point belong to the first configuration's block
         config_of = np.maximum(configuration_of(st, sp_t, sp_i), 0) if len(sp_t) else np.zeros(len(st), dtype=np.int64)
@@ -174,10 +177,15 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
             totals[k] += v
     report = {"totals": totals, "files": sources}
     if totals["kept"] == 0:
-        dropped = ", ".join(f"{k} {totals[k]}" for k in ("missing", "occluded", "mis_ordered", "too_fast"))
+        dropped = ", ".join(f"{k} {totals[k]}" for k in REASONS)
         raise DatasetError(f"no frame kept of {totals['sensor_frames']} sensor frames ({dropped}); check "
                            f"--tolerance-ms and --max-speed, or the recording's footage")
-    targets3 = np.concatenate(rows_y)
+    targets3 = np.concatenate(rows_y).reshape(-1, n_markers, 2)
+    # a fixed marker (on the rigid base) never moves: its footage position is measurement noise only
+    # (checked by `mis_ordered`); as a target its spread of hundredths of a mm would dominate the
+    # network's per-column scaled error, so it gets its rest position as the virtual dataset has
+    for i in profile.markers.fixed:
+        targets3[:, i] = (profile.markers.rest_s_mm[i], 0.0)
     dims = profile.markers.dims
     targets = np.zeros((len(targets3), n_markers * dims))
     targets.reshape(-1, n_markers, dims)[:, :, :2] = targets3.reshape(-1, n_markers, 2)
@@ -186,6 +194,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
             "sources": sources, "camera_model_sha256": sorted(camera_shas),
             "pairing": {**asdict(cfg), "counts": totals},
             "units": {"inputs": "counts", "targets": "mm"},
+            "fixed_markers": "markers.fixed of the profile take their rest positions (they never move)",
             "frame": "robot base frame: x along the actuator at rest, y toward the bending side",
             "rows": "one per kept sensor frame; `configuration` and `session` say where it was recorded"}
     ds = Dataset(inputs=np.concatenate(rows_x), targets=targets, input_names=tuple(profile.sensors.channel_names),

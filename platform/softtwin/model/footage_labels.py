@@ -14,7 +14,11 @@ in this order:
   ``chord_slack``) or shorter than ``min_chord_fraction`` of it, or the fixed base marker is more
   than ``base_tolerance_mm`` from its rest position (two swapped ids, a blob taken for a marker);
 - ``too_fast``: a marker moved faster than ``max_speed_mm_s`` around that instant (motion
-  blur; the sensor frame and the camera frame would not show the same shape).
+  blur; the sensor frame and the camera frame would not show the same shape);
+- ``sensor_outlier`` (:func:`sensor_outliers`, checked first by the caller): a channel further
+  outside the profile's input range than the ffnn stage accepts (a spike or a dropped channel);
+  the stage would never feed it to the network, and one such row in training bends the input
+  scaling of its channel.
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-REASONS = ("missing", "occluded", "mis_ordered", "too_fast")
+REASONS = ("missing", "occluded", "mis_ordered", "too_fast", "sensor_outlier")
+RANGE_MARGIN = 0.25
+"""As `softtwin.model.ffnn_stage.FfnnConfig.range_margin`: the rows the live stage would drop."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,14 @@ def pair_labels(sensor_t_ns: np.ndarray, footage_t_ns: np.ndarray, footage_mm: n
         labels[k] = sum(wi * fp[i] for wi, i in zip(w, use))
         reason[k] = ""
     return Pairing(labels, reason)
+
+
+def sensor_outliers(values: np.ndarray, ranges, margin: float = RANGE_MARGIN) -> np.ndarray:
+    """(N,) True where a channel lies more than `margin` of its range outside the range."""
+    r = np.asarray(ranges, dtype=np.float64)
+    span = r[:, 1] - r[:, 0]
+    v = np.asarray(values, dtype=np.float64)
+    return np.any((v < r[:, 0] - margin * span) | (v > r[:, 1] + margin * span) | ~np.isfinite(v), axis=1)
 
 
 def configuration_of(sensor_t_ns: np.ndarray, setpoint_t_ns: np.ndarray, setpoint_index: np.ndarray) -> np.ndarray:

@@ -115,7 +115,8 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
         out["labels"] = reports
         say(f"  footage labels: kept {reports['footage']['kept']} of {reports['footage']['sensor_frames']} frames "
             f"(missing {reports['footage']['missing']}, occluded {reports['footage']['occluded']}, mis-ordered "
-            f"{reports['footage']['mis_ordered']}, too fast {reports['footage']['too_fast']})")
+            f"{reports['footage']['mis_ordered']}, too fast {reports['footage']['too_fast']}, sensor outliers "
+            f"{reports['footage']['sensor_outlier']})")
         out["steps_s"]["labels"] = time.monotonic() - t
         t = time.monotonic()
         say(f"demo 3/5: training the network on footage labels, on virtual-truth labels, and the ridge baseline "
@@ -168,7 +169,7 @@ def format_loop(s: dict) -> list[str]:
              f"  calibration: {s['calibration_session']['configurations']['done']} configurations, "
              f"{s['calibration_session']['samples']} sensor frames; footage labels kept {lab['kept']}, dropped "
              f"missing {lab['missing']}, occluded {lab['occluded']}, mis-ordered {lab['mis_ordered']}, "
-             f"too fast {lab['too_fast']}",
+             f"too fast {lab['too_fast']}, sensor outliers {lab['sensor_outlier']}",
              f"  evaluation: {s['evaluation_session']['configurations']['done']} configurations with obstacle "
              f"angles the calibration never used",
              f"  {'model':<32} {'vs footage':>11} {'vs virtual truth':>17} {'tip vs truth':>13}   (marker RMSE, mm)"]
