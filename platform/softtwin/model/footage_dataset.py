@@ -160,7 +160,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         config_of = np.maximum(configuration_of(st, sp_t, sp_i), 0) if len(sp_t) else np.zeros(len(st), dtype=np.int64)
         keep = pairing.kept
         rows_x.append(sv[keep])
-        rows_y.append(pairing.labels_mm[keep].reshape(int(keep.sum()), -1))
+        rows_y.append(pairing.labels_mm[keep].reshape(-1, n_markers * 2))
         rows_cfg.append(config_of[keep] + configuration_offset)
         rows_session.append(np.full(int(keep.sum()), s_index))
         configuration_offset += int(config_of.max()) + 1 if len(config_of) else 0
