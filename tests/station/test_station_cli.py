@@ -37,7 +37,10 @@ def test_hung_board_exits_1_with_the_file_finalized(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--profile", "no-such-profile"], "no-such-profile"),
-    (["--profile", "bellows-finger"], "not a pressure-station profile"),
+    (["--profile", "bellows-finger", "--configurations", "0"], "--configurations must be"),
+    (["--profile", "bellows-finger", "--angles", "0-200"], "within 0-120"),
+    (["--profile", "bellows-finger", "--pressures", "30-90"], "within 55-90"),
+    (["--profile", "bellows-finger", "--camera", "none"], "needs a camera"),
     (["--duration", "-1"], "--duration"),
     (["--camera", "webcam"], "--camera must be sim, device:N or none"),
     (["--camera", "device:x"], "device number"),
