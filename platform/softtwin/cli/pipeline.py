@@ -254,6 +254,21 @@ def _summary(pipeline: Pipeline, source, camera) -> dict:
     return summary
 
 
+def _adopt_model(model: Path, profile_model: Path | None, say) -> None:
+    """The loop's footage-trained model becomes the profile's model when it has none yet, so
+    `softtwin run` finds it; an existing model is never replaced."""
+    import shutil
+
+    from softtwin.model.calibrate import card_path_for
+
+    if profile_model is None or profile_model.exists():
+        return
+    profile_model.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(model, profile_model)
+    shutil.copyfile(card_path_for(model), card_path_for(profile_model))
+    say(f"demo: {profile_model} had no model: the footage-trained one is copied there (softtwin run uses it)")
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from softtwin.pipeline.demo import DemoConfig, format_summary, run_demo_session
 
@@ -285,6 +300,7 @@ def run_demo(args: argparse.Namespace) -> int:
             loop = run_loop(profile, robot, loop_config, bus, meta, say=say, stop=stop)
         except (BusConfigError, ValueError, OSError, DatasetError, ReprocessError) as exc:
             return fail(str(exc))
+        _adopt_model(Path(loop["model"]), config.model_path, say)
         config = dataclasses.replace(config, model_path=Path(loop["model"]))
         say(f"demo: live part with the footage-trained model {loop['model']}")
     try:

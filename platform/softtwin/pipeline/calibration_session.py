@@ -35,6 +35,7 @@ from softtwin import keys
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
 from softtwin.station.configurations import PlanConfig, SettleConfig, SettleDetector, plan
+from softtwin.station.session import jitter_stats, sleep_until
 
 SETPOINT_CHANNELS = ("pressure_setpoint", "angle_deg", "phase")
 PHASE_COMMANDED, PHASE_SETTLED = 0, 1
@@ -223,7 +224,6 @@ class CalibrationSession:
     def run(self, should_stop: Callable[[], bool] = lambda: False,
             progress: Callable[[dict], None] | None = None) -> dict:
         from softtwin.acquisition.board_protocol import Frame
-        from softtwin.station.session import jitter_stats, sleep_until
 
         c, s = self.config, self.config.settle
         attempts: list[int] = []
@@ -238,7 +238,8 @@ class CalibrationSession:
             if should_stop():
                 ended = "interrupted"
                 break
-            acks = [self.actuator.command("A", cfg.angle_deg), self.actuator.command("P", cfg.pressure)]
+            self.actuator.command("A", cfg.angle_deg)
+            self.actuator.command("P", cfg.pressure)
             if self.actuator.counters.consecutive_failures >= c.max_failures:
                 ended = "actuator board stopped answering"
                 break
@@ -254,8 +255,8 @@ class CalibrationSession:
                 result = self.sensors.read_frame()
                 attempts.append(result.stamp_ns)
                 if isinstance(result, Frame):
+                    self._publish_sample(result, tick, due=samples % c.camera_every == 0)
                     samples += 1
-                    self._publish_sample(result, tick)
                     change = self.settle.update(result.counts)
                     now = time.monotonic()
                     if hold_until is None and now - started >= s.min_s and self.settle.settled(change):
@@ -282,7 +283,7 @@ class CalibrationSession:
                     last.update(configuration=cfg.index + 1, configurations=len(self.configurations),
                                 pressure=cfg.pressure, angle_deg=cfg.angle_deg, samples=samples,
                                 errors=self.sensors.counters.dropped, frames=self.footage.completed,
-                                elapsed_s=now - t0 + c.period_s, acks_ok=all(a.ok for a in acks))
+                                elapsed_s=now - t0 + c.period_s)
                     progress(dict(last))
                 if hold_until is not None and now >= hold_until:
                     break
@@ -290,7 +291,7 @@ class CalibrationSession:
                 break
             done += 1
         self.footage.finish()
-        return self._summary(ended, done, samples, attempts, settle_s, unsettled, skipped, jitter_stats)
+        return self._summary(ended, done, samples, attempts, settle_s, unsettled, skipped)
 
     def _setpoint(self, cfg, phase: int) -> None:
         self._pubs["actuator/setpoint"].put({
@@ -298,11 +299,12 @@ class CalibrationSession:
             "channel_names": list(SETPOINT_CHANNELS), "units": ["board", "deg", "1"],
             "values": np.array([cfg.pressure, cfg.angle_deg, phase], dtype=np.float64)})
 
-    def _publish_sample(self, frame, tick: int) -> None:
+    def _publish_sample(self, frame, tick: int, due: bool) -> None:
+        """`due`: this sample gets a camera frame (every camera_every-th sample, not tick: a skipped
+        tick must not leave a sample between two frames farther apart than the pairing tolerance)."""
         hdr = header(frame.stamp_ns, "base")
         self._pubs["sensors/raw"].put({**self._frame, "header": hdr, "sample_index": tick,
                                        "values": frame.counts.astype(np.float64)})
-        due = tick % self.config.camera_every == 0
         if self.rig is not None:
             sample = self.rig.take_sample()
             if sample is None:
@@ -316,7 +318,7 @@ class CalibrationSession:
             if jpeg is not None:
                 self.footage.submit(frame.stamp_ns, jpeg=jpeg)
 
-    def _summary(self, ended, done, samples, attempts, settle_s, unsettled, skipped, jitter_stats) -> dict:
+    def _summary(self, ended, done, samples, attempts, settle_s, unsettled, skipped) -> dict:
         f = self.footage
         fc = f.core.counters
         settle = np.asarray(settle_s)
