@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtwin.model.footage_labels import (PairingConfig, Strip, configuration_of, marker_speed, pair_labels,
-                                           plausible, sensor_outliers)
+from softtwin.model.footage_labels import (
+    PairingConfig,
+    Strip,
+    configuration_of,
+    marker_speed,
+    pair_labels,
+    plausible,
+    sensor_outliers,
+)
 
 STRIP = Strip(rest_s_mm=(15.0, 32.0, 49.0), base_rest_mm=(15.0, 0.0))
 MS = 1_000_000

@@ -1,8 +1,7 @@
-"""The real-robot loop on the virtual rig, command by command, as a lab runs it, with the bad inputs
-each command must refuse in one clear line:
+"""The real-robot loop on the virtual rig, command by command, with the bad inputs each refuses.
 
-`softtwin session --profile bellows-finger` -> `softtwin dataset --from` -> `softtwin calibrate`
--> `softtwin reprocess` -> `softtwin compare --truth footage`, over real Zenoh, real MCAP files
+As a lab runs it, each bad input refused in one clear line: `softtwin session --profile
+bellows-finger` -> `softtwin dataset --from` -> `softtwin calibrate` -> `softtwin reprocess` -> `softtwin compare --truth footage`, over real Zenoh, real MCAP files
 and real ONNX models.
 """
 
@@ -109,8 +108,8 @@ def test_dataset_from_footage_has_provenance_and_counts_per_reason(chain):
     assert src["path"] == str(chain["cal"].resolve()) and len(src["sha256"]) == 64 and src["session_id"]
     assert ds.meta["camera_model_sha256"] == [src["camera_model_sha256"]] and src["camera_model_sha256"]
     counts = ds.meta["pairing"]["counts"]
-    assert counts["kept"] == len(ds) and counts["kept"] + sum(
-        counts[k] for k in ("missing", "occluded", "mis_ordered", "too_fast", "sensor_outlier")) == counts["sensor_frames"]
+    dropped = sum(counts[k] for k in ("missing", "occluded", "mis_ordered", "too_fast", "sensor_outlier"))
+    assert counts["kept"] == len(ds) and counts["kept"] + dropped == counts["sensor_frames"]
     assert ds.configuration is not None and set(ds.configuration.tolist()) <= set(range(6))
     assert ds.input_names[0] == "s0.r" and ds.target_names[:2] == ("m0.x", "m0.y")
     np.testing.assert_allclose(ds.targets[:, :2], np.tile([15.0, 0.0], (len(ds), 1)))   # the fixed base marker

@@ -10,12 +10,22 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.model.calibrate import (CARD_FORMAT, CalibrationConfig, CalibrationError, CalibrationResult,
-                                      calibrate, card_path_for, json_default, software_versions, write_json,
-                                      write_model)
+from softtwin.model.calibrate import (
+    CARD_FORMAT,
+    CalibrationConfig,
+    CalibrationError,
+    CalibrationResult,
+    calibrate,
+    card_path_for,
+    json_default,
+    software_versions,
+    write_json,
+    write_model,
+)
 from softtwin.model.dataset import DatasetError, load_dataset
 from softtwin.model.network import MlpNetwork, NetworkError
 from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainingError
+
 
 def _fail(message: str) -> int:
     print(f"softtwin: error: {message}", file=sys.stderr)

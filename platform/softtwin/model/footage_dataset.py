@@ -18,8 +18,7 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.model.dataset import Dataset, DatasetError
-from softtwin.model.footage_labels import (REASONS, PairingConfig, Strip, configuration_of, pair_labels,
-                                           sensor_outliers)
+from softtwin.model.footage_labels import REASONS, PairingConfig, Strip, configuration_of, pair_labels, sensor_outliers
 
 LABEL_STREAMS = {"footage": "footage/markers_mm", "truth": "truth/markers"}
 
@@ -120,11 +119,15 @@ def _camera_model_sha(attachments, session: dict) -> str | None:
     return None if model is None else hashlib.sha256(model.to_json().encode()).hexdigest()
 
 
+def _target_names(profile) -> tuple[str, ...]:
+    """The virtual dataset's column names (m0.x, m0.y, ...); made here, since sim imports model and not the reverse."""
+    axes = "xyz"[: profile.markers.dims]
+    return tuple(f"m{i}.{a}" for i in range(profile.markers.count) for a in axes)
+
+
 def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: str | None = None,
                             config: PairingConfig | None = None) -> tuple[Dataset, dict]:
     """The dataset of the recordings `paths` and a report (counts per reason, per file)."""
-    from softtwin.sim.dataset import marker_target_names
-
     if labels not in LABEL_STREAMS:
         raise DatasetError(f"labels must be footage or truth, got {labels!r}")
     profile.require_bellows("a dataset from recordings")
@@ -167,7 +170,8 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         sha = _camera_model_sha(attachments, session)
         if sha is not None:
             camera_shas.add(sha)
-        sources.append({"path": str(path.resolve()), "sha256": _sha256(path), "session_id": session.get("session_id", ""),
+        sources.append({"path": str(path.resolve()), "sha256": _sha256(path),
+                        "session_id": session.get("session_id", ""),
                         "robot": rbt, "profile": recorded or "", "camera_model_sha256": sha,
                         "sensor_frames": int(len(st)), "label_frames": int(len(ft)),
                         "configurations": int(len(np.unique(config_of))), "undecodable": bad, "pairing": counts})
@@ -198,7 +202,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
             "frame": "robot base frame: x along the actuator at rest, y toward the bending side",
             "rows": "one per kept sensor frame; `configuration` and `session` say where it was recorded"}
     ds = Dataset(inputs=np.concatenate(rows_x), targets=targets, input_names=tuple(profile.sensors.channel_names),
-                 target_names=tuple(marker_target_names(profile)), meta=meta,
+                 target_names=_target_names(profile), meta=meta,
                  configuration=np.concatenate(rows_cfg).astype(np.int64),
                  session=np.concatenate(rows_session).astype(np.int64))
     return ds, report

@@ -18,7 +18,7 @@ inspected by hand.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from softtwin.profiles import RobotProfile
@@ -78,8 +78,7 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     import threading
 
     from softtwin.bus.session import open_session
-    from softtwin.model.calibrate import (CalibrationConfig, calibrate, calibrate_ridge, write_model,
-                                          write_ridge)
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, calibrate_ridge, write_model, write_ridge
     from softtwin.model.dataset import save_dataset
     from softtwin.model.footage_dataset import dataset_from_recordings
     from softtwin.msgs import SchemaRegistry

@@ -202,15 +202,17 @@ def format_calibration_summary(s: dict, files: list[str]) -> str:
              f"(median {c['settle_p50_s']:.2f} s, max {c['settle_max_s']:.2f} s), "
              f"{c['not_settled_within_max']} not within the limit",
              f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"
-             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)" if s.get("skipped_ticks") else "")]
+             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)"
+                if s.get("skipped_ticks") else "")]
     if t.get("intervals"):
         lines.append(f"  host stamp jitter: p50 {t['jitter_p50_ms']:.3f} ms, p99 {t['jitter_p99_ms']:.3f} ms")
     a = s["actuator_board"]
     lines.append(f"  sensor board errors: {errs}; actuator board: {a['acknowledged']} of {a['sent']} set points "
                  f"acknowledged, leaks {a['leaks']}")
     cam = s["camera"]
-    lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (footage behind), {cam['failed']} failed; "
-                 f"footage: markers in {f['with_markers']}, in mm {f['in_mm']}, none {f['no_markers']}, "
+    lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (footage behind), "
+                 f"{cam['failed']} failed; footage: markers in {f['with_markers']}, in mm {f['in_mm']}, "
+                 f"none {f['no_markers']}, "
                  f"incomplete {f['incomplete_mm']}")
     lines.append(f"  recording: {', '.join(files) or 'none'}")
     return "\n".join(lines)
