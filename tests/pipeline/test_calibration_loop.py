@@ -1,8 +1,8 @@
 """The real-robot loop on the virtual rig, command by command, with the bad inputs each refuses.
 
 As a lab runs it, each bad input refused in one clear line: `softtwin session --profile
-bellows-finger` -> `softtwin dataset --from` -> `softtwin calibrate` -> `softtwin reprocess` -> `softtwin compare --truth footage`, over real Zenoh, real MCAP files
-and real ONNX models.
+bellows-finger` -> `softtwin dataset --from` -> `softtwin calibrate` -> `softtwin reprocess` ->
+`softtwin compare --truth footage`, over real Zenoh, real MCAP files and real ONNX models.
 """
 
 from __future__ import annotations
