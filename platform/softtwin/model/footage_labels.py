@@ -14,7 +14,8 @@ in this order:
   ``chord_slack``) or shorter than ``min_chord_fraction`` of it, or the fixed base marker is more
   than ``base_tolerance_mm`` from its rest position (two swapped ids, a blob taken for a marker);
 - ``too_fast``: a marker moved faster than ``max_speed_mm_s`` around that instant (motion
-  blur; the sensor frame and the camera frame would not show the same shape);
+  blur; the sensor frame and the camera frame would not show the same shape). A lone footage
+  frame with no complete neighbour within ``speed_window_ns`` has no speed and is kept;
 - ``sensor_outlier`` (:func:`sensor_outliers`, checked first by the caller): a channel further
   outside the profile's input range than the ffnn stage accepts (a spike or a dropped channel);
   the stage would never feed it to the network, and one such row in training bends the input
