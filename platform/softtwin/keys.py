@@ -52,6 +52,8 @@ STREAMS: tuple[Stream, ...] = (
            doc="the twin for Foxglove and RViz: decimated mesh, markers per source, spline, bones (m)"),
     Stream("viz/tf", "tf2_msgs/msg/TFMessage", 30.0,
            doc="one frame per bone, parent-relative, under <robot>/base_link (m)"),
+    Stream("actuator/setpoint", "softtwin_msgs/msg/SensorFrame", 1.0,
+           doc="set points commanded to the actuator board (configuration index, P pressure, A obstacle angle)"),
 )
 DIAG_TYPE = "softtwin_msgs/msg/StageDiagnostics"
 

@@ -289,7 +289,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     elif args.bench == "replay":
         import tempfile
 
-        from softtwin.bench.record import replay_lateness
+        from softtwin_bench.record import replay_lateness
         with tempfile.TemporaryDirectory() as tmp:
             results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
     else:

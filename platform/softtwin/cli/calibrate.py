@@ -43,15 +43,43 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--end-to-end", action="store_true",
                    help="train the holistic variant: sensor counts straight to the free pose parameters")
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="ONNX precision [float64]")
+    p.add_argument("--split", choices=("auto", "blocks", "sessions", "random"), default="auto",
+                   help="train/validation/test split: blocks of configurations (a recorded dataset), whole "
+                        "sessions (several), random rows (only the virtual actuator's independent rows); "
+                        "auto picks the honest one [auto]")
+    p.add_argument("--ridge", action="store_true",
+                   help="train the linear baseline instead (ridge regression on the same labels and split)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the model card as JSON")
+
+
+def run_ridge(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
+    from softtwin.model.calibrate import calibrate_ridge, write_ridge
+
+    out = Path(args.output)
+    try:
+        model, card = calibrate_ridge(ds, config, dataset_path=args.dataset)
+        model_path, card_path = write_ridge(model, card, out)
+    except CalibrationError as exc:
+        return _fail(str(exc))
+    except OSError as exc:
+        return _fail(f"cannot write {out}: {exc.strerror or exc}")
+    if args.json:
+        print(json.dumps(card, indent=2, default=json_default))
+        return 0
+    print(f"ridge baseline {model_path} (alpha {model.alpha:g}), card {card_path}")
+    print(f"split: {card['split']['method']}; labels: {card.get('labels')}")
+    for label, e in card["errors"].items():
+        if e.get("n") and "marker_rmse_mm_overall" in e:
+            print(f"{label:>12} (n={e['n']:>4}): marker RMSE {e['marker_rmse_mm_overall']:.3f} mm")
+    return 0
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
     try:
         ds = load_dataset(Path(args.dataset))
         config = CalibrationConfig(hidden=args.hidden, seed=args.seed, epochs=args.epochs,
-                                   restarts=args.restarts, end_to_end=args.end_to_end)
+                                   restarts=args.restarts, end_to_end=args.end_to_end, split=args.split)
         TrainbrConfig(hidden=args.hidden, epochs=args.epochs)  # validate early
         if args.end_to_end and ds.pose_targets is None:
             raise CalibrationError(f"{args.dataset}: no pose_targets in the dataset (needed for --end-to-end)")
@@ -60,6 +88,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'model.onnx'}")
+    if args.ridge:
+        if args.end_to_end:
+            return _fail("--ridge is the marker baseline; it does not combine with --end-to-end")
+        return run_ridge(ds, config, args)
     bar = None
     if not args.quiet:
         from tqdm import tqdm
@@ -102,7 +134,8 @@ def format_summary(result: CalibrationResult, model_path: Path, card_path: Path)
     lines = [f"model {model_path} ({card['network']['n_inputs']}-{card['network']['hidden']}-"
              f"{card['network']['n_outputs']}, {result.kind}), card {card_path}",
              f"trained {tr['seconds']:.1f} s: restart {tr['chosen_restart'] + 1}/{len(tr['restarts'])}, "
-             f"{tr['epochs']} epochs, stop {tr['stop_reason']}, gamma {tr['gamma']:.1f} of {tr['n_params']} parameters"]
+             f"{tr['epochs']} epochs, stop {tr['stop_reason']}, gamma {tr['gamma']:.1f} of {tr['n_params']} parameters",
+             f"split: {card['split']['method']} ({card['split']['description']}); labels: {card.get('labels')}"]
     for label, e in result.errors.items():
         if not e.get("n"):
             continue

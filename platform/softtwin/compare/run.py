@@ -254,3 +254,13 @@ def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: Mark
                 notes.append(f"{stream}: no bone score ({exc})")
         scores.append(VariantScore(variant_label(tracks, stream), stream, markers, bones, pos, ang))
     return scores
+
+
+def score_recording(recording: Path, truth: str) -> dict:
+    """Marker and tip errors of one recording against `truth` ("footage" or "sim"), for the demo's summary."""
+    result = run_compare([recording], CompareOptions(truth=truth))
+    if result.main is None:
+        return {"pairs": 0, "notes": result.notes}
+    s = result.main.summary()
+    return {"pairs": s["pairs"], "marker_rmse_mm": s["markers"]["rmse"], "marker_p95_mm": s["markers"]["p95"],
+            "tip_rmse_mm": s["tip"]["rmse"]}

@@ -1,6 +1,8 @@
 """Calibration: train the network on a dataset, evaluate it, write `model.onnx` and `model.card.json`.
 
-Split: a seeded random 70/15/15 permutation (MATLAB `dividerand`). trainbr trains on the training
+Split (`softtwin.model.split`): rows of a recorded dataset by contiguous blocks of configurations
+(or by session), a seeded random 70/15/15 permutation (MATLAB `dividerand`) only for the virtual
+actuator's independent rows; the card says which. trainbr trains on the training
 part only; validation does not stop training (as MATLAB's trainbr) but picks the best of
 `restarts` initialisations. Errors per split:
 
@@ -54,8 +56,13 @@ class CalibrationConfig:
     mu_inc: float = 10.0
     mu_max: float = 1e10
     min_grad: float = 1e-7
+    split: str = "auto"
 
     def __post_init__(self) -> None:
+        from softtwin.model.split import METHODS
+
+        if self.split not in METHODS:
+            raise CalibrationError(f"split must be one of {', '.join(METHODS)}")
         if self.restarts < 1:
             raise CalibrationError("restarts must be >= 1")
         if len(self.fractions) != 3 or min(self.fractions) < 0 or abs(sum(self.fractions) - 1) > 1e-9:
@@ -90,16 +97,12 @@ def restart_seed(seed: int, restart: int) -> int:
 def split_indices(n: int, seed: int = 0, fractions: tuple[float, float, float] = (0.70, 0.15, 0.15)
                   ) -> dict[str, np.ndarray]:
     """Seeded random train/validation/test indices (sorted within each part)."""
-    if n < 1:
-        raise CalibrationError("an empty dataset cannot be split")
-    n_val = int(round(n * fractions[1]))
-    n_test = int(round(n * fractions[2]))
-    n_train = n - n_val - n_test
-    if n_train < 2:
-        raise CalibrationError(f"{n} samples leave {n_train} for training; at least 2 are needed")
-    perm = np.random.default_rng(int(seed)).permutation(n)
-    return {"train": np.sort(perm[:n_train]), "validation": np.sort(perm[n_train:n_train + n_val]),
-            "test": np.sort(perm[n_train + n_val:])}
+    from softtwin.model.split import SplitError, random_split
+
+    try:
+        return random_split(n, seed, fractions)
+    except SplitError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 # ------------------------------------------------------------------ errors
@@ -244,8 +247,12 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
               bone_error: BoneErrorFn | None = None, dataset_path: str | Path | None = None) -> CalibrationResult:
     """Split, train `restarts` networks, keep the best on validation, evaluate every split, build the card."""
     t_start = time.perf_counter()
+    from softtwin.model.split import DESCRIPTIONS
+
     targets, names, kind = _targets(ds, config.end_to_end)
-    split = split_indices(len(ds), config.seed, config.fractions)
+    method, split, split_info = _split_or_fail(ds, config)
+    if len(split["train"]) < 2:
+        raise CalibrationError(f"the training part has {len(split['train'])} rows; at least 2 are needed")
     tr, va = split["train"], split["validation"]
     units = parameter_units(names, ds.meta) if kind == "pose" else None
     out_units = "mm" if kind == "markers" else ",".join(sorted(set(u for u in units if u))) or ""
@@ -300,9 +307,11 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                     "sha256": ds.sha256(), "samples": len(ds),
                     "contact_samples": None if ds.contact is None else int(ds.contact.sum()),
                     "meta": ds.meta},
-        "split": {"method": "seeded random permutation (MATLAB dividerand)", "seed": config.seed,
-                  "fractions": list(config.fractions),
+        "split": {"method": method, "description": DESCRIPTIONS[method], "seed": config.seed,
+                  "fractions": list(config.fractions), "groups": split_info,
                   "sizes": {k: int(len(v)) for k, v in split.items()}},
+        "labels": ds.meta.get("labels", "virtual truth" if "sim.dataset" in str(ds.meta.get("generator")) else None),
+        "provenance": {k: ds.meta[k] for k in ("sources", "camera_model_sha256", "labels", "pairing") if k in ds.meta},
         "hyperparameters": {"algorithm": "trainbr (Levenberg-Marquardt + Bayesian regularisation, MacKay)",
                             "hidden": config.hidden, "epochs": config.epochs, "restarts": config.restarts,
                             "mu": config.mu, "mu_dec": config.mu_dec, "mu_inc": config.mu_inc,
@@ -327,6 +336,61 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                              card=card, seconds=seconds, kind=kind)
 
 
+def _split_or_fail(ds: Dataset, config: CalibrationConfig):
+    from softtwin.model.split import SplitError, make_split
+
+    try:
+        return make_split(config.split, len(ds), ds.configuration, ds.session, config.fractions, config.seed)
+    except SplitError as exc:
+        raise CalibrationError(str(exc)) from None
+
+
+def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
+                    dataset_path: str | Path | None = None):
+    """The linear baseline (`softtwin.model.ridge`) on the same labels and split as the network; (model, card)."""
+    from softtwin.model.ridge import ALPHAS, fit_ridge
+    from softtwin.model.split import DESCRIPTIONS
+
+    t_start = time.perf_counter()
+    targets, names, _kind = _targets(ds, False)
+    method, split, split_info = _split_or_fail(ds, config)
+    model = fit_ridge(ds.inputs, targets, split["train"], split["validation"])
+    errors = {label: evaluate(model.predict, ds.inputs[idx], targets[idx], names=names)
+              for label, idx in split.items()}
+    card = {
+        "format": CARD_FORMAT, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "kind": "markers", "network": {"architecture": "ridge", "n_inputs": ds.inputs.shape[1],
+                                       "n_outputs": len(names), "alpha": model.alpha, "alphas": list(ALPHAS),
+                                       "formula": "y = ((x - x_mean) / x_scale) @ W.T + b",
+                                       "selection": "alpha with the lowest validation MSE"},
+        "dataset": {"path": str(Path(dataset_path).resolve()) if dataset_path else None, "sha256": ds.sha256(),
+                    "samples": len(ds), "meta": ds.meta},
+        "split": {"method": method, "description": DESCRIPTIONS[method], "seed": config.seed,
+                  "fractions": list(config.fractions), "groups": split_info,
+                  "sizes": {k: int(len(v)) for k, v in split.items()}},
+        "labels": ds.meta.get("labels", "virtual truth" if "sim.dataset" in str(ds.meta.get("generator")) else None),
+        "provenance": {k: ds.meta[k] for k in ("sources", "camera_model_sha256", "labels", "pairing") if k in ds.meta},
+        "training": {"seconds": time.perf_counter() - t_start},
+        "errors": errors, "input_names": list(ds.input_names), "input_units": "counts",
+        "output_names": list(names), "output_units": "mm", "software": software_versions(),
+    }
+    return model, card
+
+
+def write_ridge(model, card: dict, path: str | Path) -> tuple[Path, Path]:
+    from softtwin.model.ridge import export_ridge_onnx
+
+    path = Path(path)
+    sha = export_ridge_onnx(model, path, input_names=card["input_names"], output_names=card["output_names"],
+                            metadata={"dataset_sha256": card["dataset"]["sha256"], "card": card_path_for(path).name,
+                                      "labels": str(card.get("labels"))})
+    card = {**card, "model": {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": "float64",
+                              "input_tensor": "sensors", "output_tensor": "markers"}}
+    cp = card_path_for(path)
+    write_json(cp, card)
+    return path, cp
+
+
 def card_path_for(model_path: str | Path) -> Path:
     """`model.onnx` -> `model.card.json` (beside it)."""
     p = Path(model_path)
@@ -342,7 +406,7 @@ def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "fl
     output_name = "markers" if result.kind == "markers" else "pose"
     sha = export_onnx(result.network, path, dtype=dtype, output_name=output_name, metadata={
         "softtwin.kind": result.kind, "dataset_sha256": card["dataset"]["sha256"],
-        "card": card_path_for(path).name, **model_outputs_of(result).metadata()})
+        "card": card_path_for(path).name, "labels": str(card.get("labels")), **model_outputs_of(result).metadata()})
     card["model"] = {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": dtype,
                      "input_tensor": "sensors", "output_tensor": output_name}
     result.card = card

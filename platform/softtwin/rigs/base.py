@@ -20,6 +20,9 @@ class Rig(Protocol):
     """The profile's `[actuator] kind` this rig serves."""
     stage_names: tuple[str, ...]
     has_demo: bool
+    session: str
+    """What `softtwin session` records for this kind: "calibration" (set points held until the sensors
+    settle, camera footage for labels) or "station" (the pressure station's reference sequence at 10 Hz)."""
     """Whether `softtwin demo` (virtual actuator, calibrated network, recorded) exists for this kind."""
 
     def default_model(self, profile: RobotProfile) -> Path | None:

@@ -28,6 +28,7 @@ class BellowsRig:
     kind = "bellows"
     stage_names = tuple(BELLOWS_STAGES)
     has_demo = True
+    session = "calibration"
 
     def default_model(self, profile: RobotProfile) -> Path | None:
         return profile.model_path("ffnn")

@@ -100,6 +100,7 @@ class FlexRig:
     kind = "single-chamber"
     stage_names = FLEX_STAGE_NAMES
     has_demo = False
+    session = "station"
 
     def default_model(self, profile: RobotProfile) -> Path | None:
         """The state model only if it exists: without one the armature follows the camera."""
