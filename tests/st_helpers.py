@@ -51,3 +51,26 @@ def rrd_rows(path: Path) -> tuple[Counter, Counter, dict[str, set[str]]]:
         (temporal if "kind: index" in block else static)[entity] += rows
         columns.setdefault(entity, set()).update(re.findall(r"component: (\S+)", block))
     return temporal, static, columns
+
+
+def shown_mesh_frames(path: Path, rate_hz: float, tolerance_mm: float, robot: str = "f1") -> int:
+    """Mesh frames the view keeps: within the viewer rate (a token bucket on log times) and with some vertex
+    moved more than the tolerance since the frame last kept."""
+    import numpy as np
+
+    from softtwin.msgs import SchemaRegistry, type_from_encoding
+    from softtwin.replay.timeline import Timeline
+    from softtwin.view.rate import MeshBudget
+
+    reg, budget, last, kept = SchemaRegistry.default(), MeshBudget(rate_hz), None, 0
+    tl = Timeline([path], include=(f"softtwin/{robot}/mesh",))
+    try:
+        for s in tl.samples():
+            if not budget.take(s.log_time_ns):
+                continue
+            v = np.asarray(reg.decode(type_from_encoding(s.encoding), s.payload)["positions_mm"], np.float32)
+            if last is None or np.abs(v - last).max() > tolerance_mm:
+                kept, last = kept + 1, v
+    finally:
+        tl.close()
+    return kept

@@ -20,8 +20,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from softtwin.bus.ports import free_port
 from softtwin.profiles import load_profile
+from softtwin.view.convert import ConvertConfig
 from softtwin.shape.constant_curvature import CURVATURE_PARAMETER
-from st_helpers import RERUN, rrd_rows, run_softtwin, softtwin_cmd
+from st_helpers import RERUN, rrd_rows, run_softtwin, shown_mesh_frames, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 ROBOT = "flexrec"
@@ -84,7 +85,10 @@ def test_run_record_view(tmp_path):
     view = run_softtwin("view", str(out), "--save", str(rrd), "--robot", ROBOT, timeout=120)
     assert view.returncode == 0 and "Traceback" not in view.stderr, view.stderr
     temporal, static, columns = rrd_rows(rrd)
-    assert temporal[f"/world/{ROBOT}/mesh"] == len(per_topic["mesh"])
+    cfg = ConvertConfig()
+    mesh_shown = shown_mesh_frames(out, cfg.mesh_hz, cfg.mesh_tolerance_mm, ROBOT)
+    assert 0 < mesh_shown <= len(per_topic["mesh"])
+    assert temporal[f"/world/{ROBOT}/mesh"] == mesh_shown
     assert temporal[f"/world/{ROBOT}/armature/joints"] == len(per_topic["armature"])
     assert static[f"/world/{ROBOT}/mesh"] == 1 and "Mesh3D:triangle_indices" in columns[f"/world/{ROBOT}/mesh"]
     assert temporal[f"/camera/{ROBOT}/image"] == len(per_topic["camera/image"])

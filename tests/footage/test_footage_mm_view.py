@@ -22,6 +22,7 @@ def test_footage_markers_mm_in_the_3d_view(tmp_path):
     for i, m in enumerate((good, good, bad)):
         conv.add(i, ReplaySample(i + 1, i + 1, "softtwin/f1/footage/markers_mm", reg.encode(t, m), zenoh_encoding(t),
                                  None))
+    conv.flush()
     rec.flush()
     assert conv.stats.logged["/world/f1/footage/markers_mm"] == 2
     assert conv.stats.skipped["malformed footage/markers_mm"] == 1

@@ -15,7 +15,7 @@ from softtwin.keys import parse_data_key
 from softtwin.bus.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
-from st_helpers import CHUNK_LINE, RERUN, rrd_rows
+from st_helpers import CHUNK_LINE, RERUN, rrd_rows, shown_mesh_frames
 
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
 
@@ -34,27 +34,6 @@ def recorded_counts(path: Path) -> tuple[Counter, int]:
     finally:
         tl.close()
     return counts, len(stamps["markers"] & stamps["truth/markers"])
-
-
-def shown_mesh_frames(path: Path, rate_hz: float, tolerance_mm: float) -> int:
-    """Mesh frames the view keeps: within the viewer rate (a token bucket on log times) and with some vertex
-    moved more than the tolerance since the frame last kept."""
-    import numpy as np
-
-    from softtwin.view.rate import MeshBudget
-
-    reg, budget, last, kept = SchemaRegistry.default(), MeshBudget(rate_hz), None, 0
-    tl = Timeline([path], include=("softtwin/f1/mesh",))
-    try:
-        for s in tl.samples():
-            if not budget.take(s.log_time_ns):
-                continue
-            v = np.asarray(reg.decode(type_from_encoding(s.encoding), s.payload)["positions_mm"], np.float32)
-            if last is None or np.abs(v - last).max() > tolerance_mm:
-                kept, last = kept + 1, v
-    finally:
-        tl.close()
-    return kept
 
 
 def test_save_one_sample_per_message(demo_recording, tmp_path, capsys):

@@ -56,6 +56,14 @@ namespace Softtwin.Headset
         public PoseMsg[] poses;
     }
 
+    /// The box the mesh sweeps over its bending range (glTF frame, metres): where a headset frames the twin.
+    [Serializable]
+    public class BoxMsg
+    {
+        public float[] min;
+        public float[] max;
+    }
+
     [Serializable]
     public class MeshRefMsg
     {
@@ -63,6 +71,7 @@ namespace Softtwin.Headset
         public string path;
         public string sha256;
         public int vertices;
+        public BoxMsg bend_box_m;
     }
 
     /// softtwin/<robot>/rig (retained): what a headset that connects late needs to build its twin.
