@@ -1,2 +1,3 @@
 from softtwin.cli.main import main
+
 raise SystemExit(main())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+
 from softtwin.errors import SofttwinError
 
 ROBOT_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")

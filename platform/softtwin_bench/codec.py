@@ -1,6 +1,6 @@
 """Codec benchmark: softtwin's CDR codec against mcap_ros2's pure-Python one (medians, us).
 
-    python -m softtwin_bench.codec            # prints the figures as JSON
+python -m softtwin_bench.codec            # prints the figures as JSON
 """
 
 from __future__ import annotations

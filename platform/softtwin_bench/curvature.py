@@ -45,9 +45,8 @@ def _pin_one_core():
 
 
 def _run_variant(extractor, core, jpegs, images, seconds: float) -> dict:
-    from softtwin.msgs import header
-
     from softtwin.curvature.extract import STEPS
+    from softtwin.msgs import header
 
     for img in images:
         extractor.extract(img)                     # warm-up

@@ -27,8 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from softtwin_bench.procs import (MOSQUITTO, BenchError, Broker, Gateway, StageProcs, Subscriber, endpoint,
-                                  listen_ports)
+from softtwin_bench.procs import MOSQUITTO, BenchError, Broker, Gateway, StageProcs, Subscriber, endpoint, listen_ports
 
 PAPER = {"sensor_to_unity_ms": 5.18, "structure_and_send_mqtt_ms": 1.19}
 TARGETS = {"p50_ms": 1.5, "p99_ms": 3.0, "rss_growth_pct": 5.0}
@@ -76,9 +75,9 @@ class _Sensors:
 def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, rate_hz: float, seconds: float,
                  startup_timeout_s: float) -> dict:
     from softtwin import keys
-    from softtwin_bench.pipeline import profile_arg, stamp_ns_of
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import SchemaRegistry
+    from softtwin_bench.pipeline import profile_arg, stamp_ns_of
 
     robot = f"gwbench{os.getpid() % 100_000}"
     ep = [endpoint(p) for p in listen_ports(4)]
@@ -269,9 +268,9 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
     """The measurements of the module docstring (reconnect runs at the end of the throughput run)."""
     import platform as _platform
 
-    from softtwin_bench.pipeline import _Inputs
     from softtwin.pipeline.model_setup import ensure_model
     from softtwin.profiles import load_profile
+    from softtwin_bench.pipeline import _Inputs
 
     unknown = set(parts) - {"latency", "throughput"}
     if unknown:

@@ -70,8 +70,8 @@ class _Inputs:
         from softtwin.model.ffnn_stage import FfnnCore
         from softtwin.msgs import SENSOR_FRAME, SchemaRegistry
         from softtwin.shape.stage import ShapeCore
-        from softtwin.sources.live import sensor_frame
         from softtwin.sim.actuator import VirtualActuator
+        from softtwin.sources.live import sensor_frame
 
         self.registry = reg = SchemaRegistry.default()
         self.ffnn = FfnnCore(profile, model_path=model)

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+
 from softtwin.errors import SofttwinError
 
 MOSQUITTO = "/usr/sbin/mosquitto"

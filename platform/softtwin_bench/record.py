@@ -20,8 +20,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from softtwin import keys
-from softtwin.bus.ports import free_port
 from softtwin.bus.attachment import seq_attachment
+from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.recorder import Recorder, RecorderConfig

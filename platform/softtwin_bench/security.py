@@ -24,8 +24,8 @@ import numpy as np
 import zenoh
 
 from softtwin import keys
-from softtwin.bus.ports import free_port
 from softtwin.bus.certs import make_ca, make_leaf
+from softtwin.bus.ports import free_port
 from softtwin.bus.security import (
     NodeSecurity,
     TlsFiles,
@@ -33,8 +33,8 @@ from softtwin.bus.security import (
     write_config,
     write_dictionary,
 )
-from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.pipeline.policy import softtwin_policy
 
 CASES = ("tcp", "tls", "tls+auth+acl")
 

@@ -27,11 +27,31 @@ from pathlib import Path
 from typing import Callable
 
 from softtwin_bench.pipeline import profile_arg
-from softtwin_bench.procs import (BenchError, Broker, Gateway, StageProcs, Subscriber, child_env, collect_summary,
-                                  endpoint, interrupt, latency_percentiles_ms, listen_ports)
-from softtwin_bench.soak_checks import (TARGETS, cpu_by_kind, format_soak, per_robot_run_summaries, read_split_file,
-                                        replay_as_one, rss_growth, rss_max_by_period, softtwin_info,
-                                        split_run_summaries)
+from softtwin_bench.procs import (
+    BenchError,
+    Broker,
+    Gateway,
+    StageProcs,
+    Subscriber,
+    child_env,
+    collect_summary,
+    endpoint,
+    interrupt,
+    latency_percentiles_ms,
+    listen_ports,
+)
+from softtwin_bench.soak_checks import (
+    TARGETS,
+    cpu_by_kind,
+    format_soak,
+    per_robot_run_summaries,
+    read_split_file,
+    replay_as_one,
+    rss_growth,
+    rss_max_by_period,
+    softtwin_info,
+    split_run_summaries,
+)
 
 LAYERS = ("source", "ffnn", "shape", "skin")
 LAYOUTS = ("robot", "stage")
@@ -161,7 +181,7 @@ def available_mib() -> float:
 
 
 def _cpu_s(pid: int) -> float:
-    """utime + stime of a process in seconds (NaN when it is gone)."""
+    """Utime + stime of a process in seconds (NaN when it is gone)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -446,8 +466,8 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
               sources_s: float, mqtt_unparsed: int) -> dict:
     from softtwin import keys
-    from softtwin_bench.soak_checks import drop_report
     from softtwin.mcapio.records import RecordingError
+    from softtwin_bench.soak_checks import drop_report
 
     manifest = output.with_name(output.stem + ".session.json")
     splits = sorted(output.parent.glob(f"{output.stem}-[0-9][0-9][0-9][0-9].mcap"))

@@ -47,13 +47,13 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
     from softtwin.bus.diagnostics import StageCounters
     from softtwin.msgs import SchemaRegistry, header
     from softtwin.pipeline.runner import make_core
-    from softtwin.rigs.bellows import BELLOWS_STAGES
-    from softtwin.rigs.config import PipelineConfig
-    from softtwin.sources.live import sensor_frame, truth_messages
     from softtwin.profiles import load_profile
     from softtwin.record.writer import Received, SessionWriter, WriterConfig
+    from softtwin.rigs.bellows import BELLOWS_STAGES
+    from softtwin.rigs.config import PipelineConfig
     from softtwin.sim.actuator import VirtualActuator
     from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
+    from softtwin.sources.live import sensor_frame, truth_messages
 
     profile = load_profile(profile_name)
     reg = SchemaRegistry.default()
@@ -201,7 +201,7 @@ def time_conversion(recording: Path, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------------- (b)
 def _cpu_s(pid: int) -> float:
-    """utime + stime of a live process, in seconds (from /proc)."""
+    """Utime + stime of a live process, in seconds (from /proc)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -248,10 +248,10 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
                    rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
-    from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
-    from softtwin_bench.procs import StageProcs, endpoint, listen_ports
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.profiles import load_profile
+    from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
+    from softtwin_bench.procs import StageProcs, endpoint, listen_ports
 
     profile = load_profile(profile_name)
     inputs = _Inputs(profile, model, n=500)

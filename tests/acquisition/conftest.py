@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 import pytest
-
 from acq_helpers import TEST_TIMEOUT_S, make_board
+
 from softtwin.acquisition import BoardProtocol
 from softtwin.acquisition.emulator import BoardEmulator
 from softtwin.profiles import load_profile

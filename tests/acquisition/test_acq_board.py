@@ -9,11 +9,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from acq_helpers import TEST_TIMEOUT_S, make_board
 
 from softtwin.acquisition import BoardProtocol, Frame, FrameError, Reason, SensorBoard
 from softtwin.acquisition.emulator import RANDOM_FAULTS, BoardEmulator, Fault
-
-from acq_helpers import TEST_TIMEOUT_S, make_board
 
 LINE_FAULTS = [f for f in Fault if f is not Fault.UNPLUG]
 

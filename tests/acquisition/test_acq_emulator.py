@@ -11,11 +11,10 @@ import time
 import numpy as np
 import pytest
 import serial
+from acq_helpers import make_board
 
 from softtwin.acquisition import BoardProtocol, Frame
 from softtwin.acquisition.emulator import BoardEmulator, Fault, smooth_counts
-
-from acq_helpers import make_board
 
 
 def test_symlink_points_at_a_pty_and_goes_away(tmp_path, proto):

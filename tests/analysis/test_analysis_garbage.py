@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 from analysis_session import CHANNELS, PERIOD_NS, T0_NS, UNITS, write_session
-from st_helpers import run_softtwin
 
 from softtwin import keys
 from softtwin.analysis.load import load_session
 from softtwin.cli.main import main
 from softtwin.msgs import SchemaRegistry, header
 from softtwin.record.writer import Received, SessionWriter, WriterConfig
+from st_helpers import run_softtwin
 
 
 def _sensors(n: int, channels=CHANNELS, units=UNITS) -> list[dict]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from st_helpers import bus_flags, run_softtwin
 
 

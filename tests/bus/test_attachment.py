@@ -1,6 +1,7 @@
 import os
 
 import pytest
+
 from softtwin.bus.attachment import parse_seq, seq_attachment, unwrap_replayed, wrap_replayed
 
 

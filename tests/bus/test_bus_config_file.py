@@ -6,6 +6,7 @@ import argparse
 import json
 
 import pytest
+
 from softtwin.bus.config_file import ZenohConfigFileError, explain, load_zenoh_config
 from softtwin.bus.session import BusConfig, BusConfigError
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args

@@ -5,6 +5,7 @@ import struct
 import subprocess
 
 import pytest
+
 from softtwin.bus.cpu_latency import DEVICE, CpuLatencyError, CpuLatencyRequest
 from st_helpers import softtwin_cmd
 

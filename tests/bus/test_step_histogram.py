@@ -1,6 +1,7 @@
 """Run-long step-time percentiles in fixed memory."""
 
 import numpy as np
+
 from softtwin.bus.diagnostics import StageCounters, StepHistogram
 
 

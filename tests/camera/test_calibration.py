@@ -5,10 +5,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import BOARD, SIM_POSES, render_board, sim_renderer
 
+from conftest import BOARD, SIM_POSES, render_board, sim_renderer
 from softtwin.camera.calibration import (
-    BoardSpec, CalibrationError, CameraCalibration, calibrate, find_corners, load_image,
+    BoardSpec,
+    CalibrationError,
+    CameraCalibration,
+    calibrate,
+    find_corners,
+    load_image,
 )
 from softtwin.sim.camera import CameraConfig
 

@@ -7,8 +7,8 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from conftest import CALIB_DIR, real_images
 
+from conftest import CALIB_DIR, real_images
 from softtwin.camera.calibration import CameraCalibration
 from softtwin.cli.main import main
 

@@ -8,8 +8,8 @@ import math
 import cv2
 import numpy as np
 import pytest
-from conftest import BOARD, render_board, sim_calibration, sim_renderer
 
+from conftest import BOARD, render_board, sim_calibration, sim_renderer
 from softtwin.camera.calibration import find_corners
 from softtwin.camera.model import CameraModel, CameraModelError
 from softtwin.footage.markers import extract_markers

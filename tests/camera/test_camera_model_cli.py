@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from conftest import render_board, sim_calibration, sim_renderer
 
+from conftest import render_board, sim_calibration, sim_renderer
 from softtwin.camera.model import CameraModel
 from softtwin.cli.main import main
 from st_helpers import run_softtwin

@@ -12,13 +12,12 @@ import time
 import numpy as np
 import pytest
 from camvideo_helpers import write_virtual_video
-
 from mcap.reader import make_reader
 
 from softtwin import keys
-from softtwin.camera.model import CameraModel, model_from_recording
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.camera.model import CameraModel, model_from_recording
 from softtwin.msgs import SchemaRegistry, stamp_to_ns
 from st_helpers import softtwin_cmd
 

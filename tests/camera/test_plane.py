@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import BOARD, real_images, render_board, sim_calibration, sim_renderer
 
+from conftest import BOARD, real_images, render_board, sim_calibration, sim_renderer
 from softtwin.camera.calibration import CalibrationError, find_corners, load_image
 from softtwin.camera.plane import PlaneMapping, distort_points, undistort_points
 from softtwin.sim.camera import CameraConfig, CameraRenderer

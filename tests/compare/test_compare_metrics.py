@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtwin.compare.metrics import (compare_markers, curve_distance, error_stats, point_polyline_distance,
-                                      truth_curve)
+from softtwin.compare.metrics import compare_markers, curve_distance, error_stats, point_polyline_distance, truth_curve
 
 
 def test_point_polyline_distance_segments_and_ends():

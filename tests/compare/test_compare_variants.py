@@ -23,8 +23,8 @@ PROFILE = load_profile("bellows-finger")
 
 
 def test_forward_kinematics_of_the_true_armature_gives_the_true_markers():
-    from softtwin.sources.live import truth_messages
     from softtwin.sim.actuator import VirtualActuator
+    from softtwin.sources.live import truth_messages
 
     act = VirtualActuator(PROFILE, seed=4)
     fk = ArmatureMarkers(PROFILE)

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import json
 
-from st_helpers import run_softtwin
-
-from softtwin_bench.curvature import format_radius_bench
 from softtwin.curvature.extract import STEPS
+from softtwin_bench.curvature import format_radius_bench
+from st_helpers import run_softtwin
 
 
 def test_bench_cli_reports_rates_steps_and_accuracy():

@@ -171,8 +171,9 @@ def test_nearly_straight_skeleton_where_lm_from_the_mean_does_not_converge(monke
     """Skeleton points of a real session frame (curvature 2.8e-4 1/mm): after the robust trim the
     start at the points' mean is too far from the distant centre for LM; the algebraic restart
     finds the circle, whose sagitta says straight."""
-    import softtwin.curvature.fit as fit_module
     from pathlib import Path
+
+    import softtwin.curvature.fit as fit_module
 
     pts = np.loadtxt(Path(__file__).parents[1] / "data" / "curvature" / "near_straight_skeleton_mm.csv", delimiter=",")
     f = fit_circle(pts)

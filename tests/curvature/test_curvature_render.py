@@ -6,8 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
-from softtwin.curvature.render import (HD_CAMERA, FlexCamera, FlexCameraConfig, camera_config_for_profile,
-                                       finger_outline_mm, neutral_axis_mm)
+from softtwin.curvature.render import (
+    HD_CAMERA,
+    FlexCamera,
+    FlexCameraConfig,
+    camera_config_for_profile,
+    finger_outline_mm,
+    neutral_axis_mm,
+)
 from softtwin.profiles.profile import load_profile
 
 

@@ -234,7 +234,7 @@ class HostNetwork:
             time.sleep(0.02)
 
     def set_loss(self, host: str, loss_percent: float) -> None:
-        """netem loss on `host`'s eth0 (0 removes it); needs the sch_netem module."""
+        """Netem loss on `host`'s eth0 (0 removes it); needs the sch_netem module."""
         if not 0 <= loss_percent <= 100:
             raise ValueError(f"loss_percent must be 0..100, got {loss_percent}")
         netns = self._host(host).netns

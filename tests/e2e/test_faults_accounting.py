@@ -10,10 +10,10 @@ import pytest
 from mcap.reader import make_reader
 
 from softtwin.bus.attachment import SEQ_MODULO, seq_attachment
+from softtwin.mcapio.recover import recover
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.files import OutputError
 from softtwin.record.writer import DiskFullError, Received, SessionWriter, WriterConfig
-from softtwin.mcapio.recover import recover
 
 KEY = "softtwin/f1/sensors/raw"
 T0 = 1_700_000_000_000_000_000

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-
 from netns_hosts import HostNetwork, netns_unavailable, stray_namespaces
 
 pytestmark = pytest.mark.e2e

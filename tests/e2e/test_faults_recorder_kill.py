@@ -22,8 +22,8 @@ import pytest
 from mcap.reader import make_reader
 
 from softtwin.bus.ports import free_port
-from softtwin.replay.timeline import Timeline
 from softtwin.mcapio.sessions import session_files
+from softtwin.replay.timeline import Timeline
 from st_helpers import run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
@@ -39,7 +39,7 @@ def _recorder(out: Path, port: int) -> subprocess.Popen:
 
 
 def _wait_line(proc: subprocess.Popen, contains: str, timeout_s: float = 120) -> list[str]:
-    """stderr lines up to the first one containing `contains` (the recorder prints a few at start)."""
+    """Stderr lines up to the first one containing `contains` (the recorder prints a few at start)."""
     lines: list[str] = []
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

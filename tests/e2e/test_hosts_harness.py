@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import pytest
-
 from netns_hosts import PREFIX, HostNetwork, NetnsError, netns_unavailable, remove_stale, stray_namespaces
 
 pytestmark = pytest.mark.e2e

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-
 from netns_hosts import HostNetwork, netns_unavailable, stray_namespaces
 
 pytestmark = pytest.mark.e2e

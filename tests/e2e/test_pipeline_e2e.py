@@ -22,8 +22,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from st_helpers import run_softtwin, softtwin_cmd
 from softtwin.bus.ports import free_port
+from st_helpers import run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 ROBOT = "f1"
@@ -273,8 +273,6 @@ def test_hostile_robot_ids_are_refused_before_any_key_or_file(tmp_path, robot, c
 
 def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, model):
     """`softtwin run --robot a --robot b`: one pipeline per robot on one session, own seeds, own keys."""
-    import zenoh
-
     from softtwin.bus.session import BusConfig, open_session
     from softtwin.msgs import SchemaRegistry
 

@@ -16,9 +16,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from st_helpers import run_softtwin, softtwin_cmd
-from softtwin.bus.ports import free_port
 from softtwin.bus.attachment import parse_seq, unwrap_replayed
+from softtwin.bus.ports import free_port
+from st_helpers import run_softtwin, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 HERE = Path(__file__).parent

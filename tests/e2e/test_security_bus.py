@@ -16,9 +16,10 @@ from pathlib import Path
 import pytest
 import zenoh
 from netns_hosts import HostProcess
+
 from softtwin import keys
-from softtwin.bus.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
+from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.security import (
     NodeSecurity,
@@ -27,9 +28,9 @@ from softtwin.bus.security import (
     write_config,
     write_dictionary,
 )
-from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
 from softtwin.msgs import SchemaRegistry
+from softtwin.pipeline.policy import softtwin_policy
 from st_helpers import softtwin_cmd
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(OPENSSL is None, reason="needs the openssl CLI")]
@@ -282,9 +283,10 @@ def test_the_real_gateway_under_its_identity_forwards_armatures_and_nothing_deni
 def _armature_msg(i: int) -> dict:
     """A valid armature of the bellows finger, every bone rotated a little more each time."""
     import numpy as np
+
     from softtwin.msgs import header
-    from softtwin.shape.stage import armature_message
     from softtwin.profiles import load_profile
+    from softtwin.shape.stage import armature_message
     profile = load_profile("bellows-finger")
     n = len(profile.bone_names)
     angle = 0.01 * i

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from softtwin.bus.ports import free_port
+
 from softtwin.bus.config_file import load_zenoh_config
+from softtwin.bus.ports import free_port
 from softtwin.bus.security import (
     NodeSecurity,
     Policy,

@@ -13,17 +13,18 @@ from pathlib import Path
 
 import pytest
 from netns_hosts import HostProcess
+
 from softtwin import keys
-from softtwin.bus.ports import free_port
 from softtwin.bus.certs import OPENSSL, make_ca, make_leaf
+from softtwin.bus.ports import free_port
 from softtwin.bus.security import (
     NodeSecurity,
     TlsFiles,
     node_config,
     write_config,
 )
-from softtwin.pipeline.policy import softtwin_policy
 from softtwin.bus.session import BusConfig, BusConfigError, open_session
+from softtwin.pipeline.policy import softtwin_policy
 from st_helpers import softtwin_cmd
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(OPENSSL is None, reason="needs the openssl CLI")]

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from netns_hosts import HostProcess
+
 from softtwin import keys
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session

@@ -17,10 +17,10 @@ import time
 
 import pytest
 
-from st_helpers import bus_flags, softtwin_cmd
 from softtwin.acquisition.emulator import BoardEmulator
 from softtwin.profiles import load_profile
 from softtwin.station.firmware import StationEmulator
+from st_helpers import bus_flags, softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 PROFILE = load_profile("bellows-finger")

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from softtwin import keys
+from softtwin.gateway.formats import armature_json
 from softtwin_bench.procs import LATENCY_BIN_NS, LATENCY_BINS, armature_stamp_ns, latency_percentiles_ms
 from softtwin_bench.soak import SoakConfig, available_mib, cpu_by_kind, rss_kib
 from softtwin_bench.soak_checks import SequenceTally, drop_report, read_split_file, rss_growth, split_run_summaries
-from softtwin.gateway.formats import armature_json
 
 
 def test_rss_growth_compares_medians_of_the_windows():

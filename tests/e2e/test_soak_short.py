@@ -15,9 +15,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-from st_helpers import run_softtwin
 
 from softtwin_bench.soak import format_soak
+from st_helpers import run_softtwin
 
 pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("/usr/sbin/mosquitto").exists(),
                                 reason="needs mosquitto (apt-get install mosquitto)")

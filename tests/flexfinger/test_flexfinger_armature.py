@@ -9,9 +9,18 @@ import pytest
 from softtwin.msgs import ARMATURE_POSE, CURVATURE, SchemaRegistry, header
 from softtwin.profiles import load_profile
 from softtwin.shape.armature import quaternion_x_axis
-from softtwin.shape.constant_curvature import (CURVATURE_PARAMETER, STATUS_DEGENERATE, STATUS_NO_FIT, STATUS_OK,
-                                               STATUS_STRAIGHT, ArcConfig, ConstantCurvatureArmature,
-                                               ConstantCurvatureError, ArcCore, arc_points)
+from softtwin.shape.constant_curvature import (
+    CURVATURE_PARAMETER,
+    STATUS_DEGENERATE,
+    STATUS_NO_FIT,
+    STATUS_OK,
+    STATUS_STRAIGHT,
+    ArcConfig,
+    ArcCore,
+    ConstantCurvatureArmature,
+    ConstantCurvatureError,
+    arc_points,
+)
 
 PROFILE = load_profile("flex-finger")
 S0, L = PROFILE.actuator.arc_start_mm, PROFILE.actuator.chamber_length_mm   # 10, 100 mm

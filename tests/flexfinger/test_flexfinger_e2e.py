@@ -21,9 +21,9 @@ from softtwin import keys, msgs
 from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.cli.main import main
 from softtwin.profiles import load_profile
 from softtwin.shape.constant_curvature import STATUS_DEGENERATE, STATUS_NO_FIT, STATUS_OK, STATUS_STRAIGHT
-from softtwin.cli.main import main
 from st_helpers import softtwin_cmd
 
 pytestmark = pytest.mark.e2e

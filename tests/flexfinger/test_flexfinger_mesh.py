@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from softtwin.skin.stage import SkinConfig, SkinCore
 from softtwin.profiles import load_profile
-from softtwin.shape.constant_curvature import ArcConfig, ConstantCurvatureArmature, ArcCore, arc_points
+from softtwin.rigs import mesh_rig
+from softtwin.shape.constant_curvature import ArcConfig, ArcCore, ConstantCurvatureArmature, arc_points
 from softtwin.skin import LinearBlendSkinning, RigError
 from softtwin.skin.flex_mesh import flex_mesh, flex_rig
 from softtwin.skin.gltf import vertex_normals
 from softtwin.skin.mesh import signed_volume
-from softtwin.rigs import mesh_rig
+from softtwin.skin.stage import SkinConfig, SkinCore
 
 PROFILE = load_profile("flex-finger")
 ACT = PROFILE.actuator

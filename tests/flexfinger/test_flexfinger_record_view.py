@@ -20,8 +20,8 @@ from mcap_ros2.decoder import DecoderFactory
 
 from softtwin.bus.ports import free_port
 from softtwin.profiles import load_profile
-from softtwin.view.convert import ConvertConfig
 from softtwin.shape.constant_curvature import CURVATURE_PARAMETER
+from softtwin.view.convert import ConvertConfig
 from st_helpers import RERUN, rrd_rows, run_softtwin, shown_mesh_frames, softtwin_cmd
 
 pytestmark = pytest.mark.e2e

@@ -14,8 +14,8 @@ import pytest
 from softtwin import keys, msgs
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
-from softtwin.sources.station import StationSource, station_frame
 from softtwin.profiles import load_profile
+from softtwin.sources.station import StationSource, station_frame
 from softtwin.station.firmware import Fault
 
 pytestmark = pytest.mark.e2e

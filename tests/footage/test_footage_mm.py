@@ -8,9 +8,9 @@ from softtwin.camera.model import CameraModel
 from softtwin.footage.stage import FootageCore, MmConfig
 from softtwin.msgs import SchemaRegistry, header
 from softtwin.pipeline.runner import make_core
+from softtwin.profiles import load_profile
 from softtwin.rigs.bellows import BELLOWS_STAGES
 from softtwin.rigs.config import PipelineConfig, camera_model_of
-from softtwin.profiles import load_profile
 from softtwin.sim.actuator import VirtualActuator
 from softtwin.sim.camera import CameraConfig, CameraRenderer, encode_jpeg
 

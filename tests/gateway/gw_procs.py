@@ -21,8 +21,8 @@ from softtwin.bus.ports import free_port
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import ARMATURE_POSE, SchemaRegistry, header
-from softtwin.shape.stage import armature_message
 from softtwin.profiles import load_profile
+from softtwin.shape.stage import armature_message
 
 PROFILE = load_profile("bellows-finger")
 

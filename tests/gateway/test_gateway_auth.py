@@ -11,11 +11,10 @@ import json
 import ssl
 import time
 
+import gw_broker
 import numpy as np
 import paho.mqtt.client as mqtt
 import pytest
-
-import gw_broker
 from gw_procs import ArmatureFeed, Collector, Proc, gateway_cmd, random_pose, wait_status
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(not gw_broker.available(), reason="mosquitto/openssl not installed")]

@@ -7,9 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from softtwin.gateway.coords import (SOFTTWIN_TO_UNITY, PoseError, from_parent_relative, positions_to_unity_m,
-                                     quaternion_matrix, quaternion_multiply, quaternions_to_unity, rotate,
-                                     to_parent_relative, unity_local_poses)
+from softtwin.gateway.coords import (
+    SOFTTWIN_TO_UNITY,
+    PoseError,
+    from_parent_relative,
+    positions_to_unity_m,
+    quaternion_matrix,
+    quaternion_multiply,
+    quaternions_to_unity,
+    rotate,
+    to_parent_relative,
+    unity_local_poses,
+)
 
 AXES = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
 # where each softtwin axis lands in Unity: x (along the actuator) -> +Z (forward), y (bending side) -> -X, z -> +Y (up)

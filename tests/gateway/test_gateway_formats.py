@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from softtwin.gateway.coords import PoseError, unity_local_poses
-from softtwin.gateway.formats import (BIN_HEADER, armature_binary, armature_json, parse_binary, rig_json,
-                                      status_json, topic)
+from softtwin.gateway.formats import (
+    BIN_HEADER,
+    armature_binary,
+    armature_json,
+    parse_binary,
+    rig_json,
+    status_json,
+    topic,
+)
 from softtwin.gateway.ratelimit import LatestWins, RateLimitConfig
 
 NAMES = ["base", "b1", "b2"]

@@ -10,15 +10,15 @@ import json
 import sys
 import time
 
+import gw_broker
 import numpy as np
 import pytest
-
-import gw_broker
 from gw_procs import PROFILE, ArmatureFeed, Collector, Proc, gateway_cmd, random_pose, wait_status
-from st_helpers import run_softtwin
+
 from softtwin import keys
 from softtwin.bus.ports import free_port
 from softtwin.msgs import STAGE_DIAGNOSTICS, header
+from st_helpers import run_softtwin
 
 pytestmark = pytest.mark.skipif(not gw_broker.available(), reason="mosquitto/openssl not installed")
 

@@ -15,12 +15,11 @@ import sys
 import threading
 import time
 
+import gw_broker
 import numpy as np
 import pytest
+from gw_procs import PROFILE, ArmatureFeed, Collector, Proc, gateway_cmd, mosquitto_sub, random_pose, wait_status
 
-import gw_broker
-from gw_procs import (PROFILE, ArmatureFeed, Collector, Proc, gateway_cmd, mosquitto_sub, random_pose,
-                      wait_status)
 from softtwin import keys
 from softtwin.bus.ports import free_port
 from softtwin.gateway.coords import unity_local_poses

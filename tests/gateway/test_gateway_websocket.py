@@ -10,12 +10,12 @@ import socket
 import time
 import urllib.request
 
+import gw_broker
 import numpy as np
 import pytest
+from gw_procs import ArmatureFeed, Collector, Proc, gateway_cmd, random_pose, wait_status
 from websockets.sync.client import connect
 
-import gw_broker
-from gw_procs import ArmatureFeed, Collector, Proc, gateway_cmd, random_pose, wait_status
 from st_helpers import run_softtwin
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(not gw_broker.available(), reason="mosquitto/openssl not installed")]

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from softtwin.profiles import load_profile
-from softtwin.skin.gltf import rig_to_glb_bytes
 from softtwin.rigs import mesh_rig
+from softtwin.skin.gltf import rig_to_glb_bytes
 
 HERE = Path(__file__).resolve().parent
 VALIDATOR = HERE / "node_modules" / "gltf-validator" / "package.json"

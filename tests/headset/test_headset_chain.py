@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from headset_helpers import bones_differ, chromium_page, decode_png, mesh_region_change
-from st_helpers import softtwin_cmd
 
 from softtwin.bus.ports import free_port
+from st_helpers import softtwin_cmd
 
 pytestmark = pytest.mark.e2e
 ROBOT = "hx1"

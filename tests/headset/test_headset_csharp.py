@@ -176,7 +176,7 @@ def _glb_nodes(glb: bytes) -> list[dict]:
 
 
 def test_engine_free_csharp_compiles_and_converts_like_gltfast(tmp_path, finger, assets):
-    """mcs compiles the message classes and PoseMath; mono runs them: a wire pose lands on the local
+    """Mcs compiles the message classes and PoseMath; mono runs them: a wire pose lands on the local
     pose glTFast gives the same bone when it imports the .glb (glTF (x, y, z) -> (-x, y, z),
     quaternion (x, -y, -z, w)), likewise for a Z-flipping importer; bad messages are named."""
     mcs, mono = shutil.which("mcs"), shutil.which("mono")

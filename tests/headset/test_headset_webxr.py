@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from headset_helpers import (FingerPoses, assert_bones_match, bones_differ, chromium_page, decode_png,
-                             mesh_region_change)
+from headset_helpers import FingerPoses, assert_bones_match, bones_differ, chromium_page, decode_png, mesh_region_change
 
 from softtwin.gateway.rig_assets import rig_assets
 from softtwin.gateway.websocket import WebSocketFanout
@@ -165,8 +164,9 @@ def test_bad_messages_are_counted_and_the_page_keeps_going(served, finger):
 def test_page_frames_the_whole_bending_range(served, finger):
     """The rig message carries the box the body covers over its bending range; the page frames it, so the
     finger stays inside the page straight and fully bent (the tip used to leave the top when it bent)."""
-    from softtwin.profiles.framing import bending_range
     from headset_helpers import mesh_mask
+
+    from softtwin.profiles.framing import bending_range
 
     fanout, url = served
     full = bending_range(finger.profile).max_bend_rad

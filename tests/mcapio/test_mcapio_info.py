@@ -8,11 +8,11 @@ import json
 import pytest
 from mcapio_gen import BASE_NS, cut, truth, write_manifest, write_recording
 
-from softtwin.mcapio.inspection import NOT_FINALIZED, inspect_recording
 from softtwin.cli.info import add_arguments, format_info, info_as_dict, iso_utc, run
+from softtwin.mcapio.inspection import NOT_FINALIZED, inspect_recording
 from softtwin.mcapio.records import RecordingError
-from softtwin.mcapio.sessions import session_files
 from softtwin.mcapio.recover import recover
+from softtwin.mcapio.sessions import session_files
 
 STATS = {
     "received_total": "130",

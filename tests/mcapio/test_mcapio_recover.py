@@ -12,10 +12,10 @@ import pytest
 from mcapio_gen import cut, read_all, truth, write_recording
 
 from softtwin.cli.info import format_info, info_as_dict
+from softtwin.cli.recover import add_arguments, run
 from softtwin.mcapio.inspection import inspect_recording
 from softtwin.mcapio.records import OutputExistsError, RecordingError
 from softtwin.mcapio.recover import PLACEHOLDER_TOPIC_PREFIX, RECOVERY_METADATA, default_destination, recover
-from softtwin.cli.recover import add_arguments, run
 
 
 def expected_at(t, n: int):

@@ -11,9 +11,19 @@ import pytest
 from model_helpers import FIXTURE_JSON, MARKER_NAMES, synthetic_dataset
 
 from softtwin.cli.calibrate import add_calibrate_arguments, add_import_arguments, run_calibrate, run_import
-from softtwin.model.calibrate import (CalibrationConfig, CalibrationError, calibrate, card_path_for, evaluate,
-                                      evaluate_dataset, load_card, marker_groups, parameter_units, split_indices,
-                                      write_model)
+from softtwin.model.calibrate import (
+    CalibrationConfig,
+    CalibrationError,
+    calibrate,
+    card_path_for,
+    evaluate,
+    evaluate_dataset,
+    load_card,
+    marker_groups,
+    parameter_units,
+    split_indices,
+    write_model,
+)
 from softtwin.model.dataset import save_dataset
 from softtwin.model.runtime import NetworkRuntime
 

@@ -7,12 +7,12 @@ import onnx
 import pytest
 from model_helpers import FIXTURE_JSON, input_ranges
 
-from softtwin_bench.network import format_network_bench, run_network_bench
 from softtwin.model.matlab_import import load_matlab_json
 from softtwin.model.network import MinMaxScaling, MlpNetwork
 from softtwin.model.onnx_export import export_onnx
 from softtwin.model.runtime import ModelLoadError, NetworkRuntime
 from softtwin.profiles.profile import load_profile
+from softtwin_bench.network import format_network_bench, run_network_bench
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,19 @@ import numpy as np
 import pytest
 
 from softtwin.model.network import MinMaxScaling
-from softtwin.model.trainbr import (Dims, TrainbrConfig, TrainingError, forward_scaled, jacobian, nguyen_widrow,
-                                    normal_equations, pack, trainbr, trainbr_scaled, unpack)
+from softtwin.model.trainbr import (
+    Dims,
+    TrainbrConfig,
+    TrainingError,
+    forward_scaled,
+    jacobian,
+    nguyen_widrow,
+    normal_equations,
+    pack,
+    trainbr,
+    trainbr_scaled,
+    unpack,
+)
 
 
 def _fd_jacobian(params, xp, dims, h=1e-6):

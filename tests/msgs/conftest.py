@@ -78,7 +78,7 @@ def random_message(reg: SchemaRegistry, type_name: str, rng, empty: bool = False
 
 
 def to_plain(value):
-    """numpy arrays -> lists (mcap_ros2 refuses numpy), recursively; uint8 arrays -> bytes."""
+    """Numpy arrays -> lists (mcap_ros2 refuses numpy), recursively; uint8 arrays -> bytes."""
     if isinstance(value, dict):
         return {k: to_plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -7,8 +7,9 @@ import math
 
 import pytest
 
-from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
 from softtwin.profiles import load_profile
+from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
+
 
 @pytest.fixture(scope="module")
 def quick_model(tmp_path_factory):

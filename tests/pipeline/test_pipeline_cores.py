@@ -18,11 +18,11 @@ import zenoh
 from softtwin import keys, msgs
 from softtwin.bus.node import StageNode
 from softtwin.bus.publisher import StreamPublisher
-from softtwin.shape.stage import ShapeCore
-from softtwin.skin.stage import SkinConfig, SkinCore
+from softtwin.profiles import load_profile
 from softtwin.rigs import mesh_rig
 from softtwin.rigs.bellows import BELLOWS_STAGES
-from softtwin.profiles import load_profile
+from softtwin.shape.stage import ShapeCore
+from softtwin.skin.stage import SkinConfig, SkinCore
 
 REF_JSON = Path(__file__).resolve().parents[1] / "data" / "model" / "ffnn-16-10-12.json"
 T0 = 1_700_000_000_000_000_000

@@ -23,12 +23,11 @@ from softtwin.cli.main import main
 from softtwin.msgs import ARMATURE_POSE, MARKER_SET, MESH_TOPOLOGY, MESH_VERTICES, SENSOR_FRAME, SPLINE, stamp_to_ns
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.pipeline.reprocess import ReprocessError, parse_stages, reprocess
-from softtwin.sources.live import sensor_frame, truth_messages
 from softtwin.profiles import load_profile
 from softtwin.record import layout
 from softtwin.record.writer import Received, SessionWriter, WriterConfig
 from softtwin.replay.timeline import Timeline
-
+from softtwin.sources.live import sensor_frame, truth_messages
 
 ROBOT = "f1"
 T0 = 1_760_000_000_000_000_000

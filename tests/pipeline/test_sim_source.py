@@ -7,10 +7,11 @@ import threading
 import time
 
 import numpy as np
+
 from softtwin import keys
 from softtwin.msgs import header_ns
-from softtwin.sources.live import SimSource, sensor_frame, truth_messages
 from softtwin.profiles.profile import load_profile
+from softtwin.sources.live import SimSource, sensor_frame, truth_messages
 
 STREAMS = {"sensors/raw": "values", "truth/markers": "positions", "truth/armature": "orientations_xyzw"}
 """Each stream and a field that must not be empty."""

@@ -119,7 +119,7 @@ def test_both_clients_count_the_link_alike():
 
 
 def test_the_station_firmware_has_no_cli():
-    """argparse lives in softtwin.cli (`softtwin emulate-station`), and a firmware module never imports upwards."""
+    """Argparse lives in softtwin.cli (`softtwin emulate-station`), and a firmware module never imports upwards."""
     tree = ast.parse(Path(station_firmware.__file__).read_text())
     names = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
     names |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}

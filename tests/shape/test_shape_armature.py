@@ -4,9 +4,14 @@ import numpy as np
 import pytest
 
 from softtwin.profiles import load_profile
-from softtwin.shape import PoseLayout, ShapeConfig, ShapeConfigError, ArmatureSolver, pose_matrices
-from softtwin.shape.armature import (free_from_quaternions, matrix_quaternions, quaternion_matrices,
-                                     quaternion_x_axis, quaternions_from_free)
+from softtwin.shape import ArmatureSolver, PoseLayout, ShapeConfig, ShapeConfigError, pose_matrices
+from softtwin.shape.armature import (
+    free_from_quaternions,
+    matrix_quaternions,
+    quaternion_matrices,
+    quaternion_x_axis,
+    quaternions_from_free,
+)
 
 
 @pytest.fixture(scope="module")

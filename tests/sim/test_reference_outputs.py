@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from softtwin.sources.live import sensor_frame, truth_messages
+
 from softtwin.profiles.profile import load_profile
 from softtwin.sim.actuator import VirtualActuator
+from softtwin.sources.live import sensor_frame, truth_messages
 
 REFERENCE = Path(__file__).with_name("data") / "actuator_seed0.npz"
 STEPS, EVERY_ANGLES, EVERY_GEOMETRY = 2000, 2, 40

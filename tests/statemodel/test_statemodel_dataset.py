@@ -12,8 +12,14 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import sm_helpers  # noqa: E402
 
-from softtwin.statemodel.dataset import (NO_RADIUS, DatasetError, load_series,  # noqa: E402
-                                         series_from_messages, target_of, usual_step)
+from softtwin.statemodel.dataset import (  # noqa: E402
+    NO_RADIUS,
+    DatasetError,
+    load_series,
+    series_from_messages,
+    target_of,
+    usual_step,
+)
 from softtwin.statemodel.split import Normaliser, SplitConfig, split_by_time  # noqa: E402
 
 T0 = sm_helpers.T0_NS

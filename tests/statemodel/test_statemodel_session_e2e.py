@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from st_helpers import bus_flags, run_softtwin, softtwin_cmd  # noqa: E402
-
 from softtwin.bus.ports import free_port  # noqa: E402
+from st_helpers import bus_flags, run_softtwin, softtwin_cmd  # noqa: E402
 
 pytest.importorskip("torch", reason="training needs the optional extra: pip install 'softtwin[train]'")
 pytestmark = pytest.mark.e2e

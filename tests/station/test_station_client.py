@@ -8,7 +8,6 @@ from softtwin.station.client import ClientError, StampedSample, StationClient
 from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, StationFirmware
 from softtwin.station.plant import PlantConfig
 
-
 T = 0.2  # answer timeout: generous, a loaded shared machine must not turn good answers into timeouts
 
 

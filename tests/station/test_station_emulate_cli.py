@@ -8,8 +8,8 @@ import subprocess
 
 import pytest
 
-from st_helpers import softtwin_cmd
 from softtwin.station.client import StampedSample, StationClient
+from st_helpers import softtwin_cmd
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from softtwin.station.filters import (LowPass, LowPassConfig, PIConfig, PIController, lowpass_step_response,
-                                      tustin_lowpass_coefficients)
+from softtwin.station.filters import (
+    LowPass,
+    LowPassConfig,
+    PIConfig,
+    PIController,
+    lowpass_step_response,
+    tustin_lowpass_coefficients,
+)
 
 
 def test_coefficients_match_the_closed_form():

@@ -12,7 +12,6 @@ import pytest
 
 from softtwin.cli.main import main
 from softtwin.keys import parse_data_key
-from softtwin.bus.ports import free_port
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.replay.timeline import Timeline
 from st_helpers import CHUNK_LINE, RERUN, rrd_rows, shown_mesh_frames

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
+from test_view import RERUN, rrd_rows
 
 from softtwin.bus.ports import free_port
 from st_helpers import softtwin_cmd
-from test_view import RERUN, rrd_rows
 
 pytestmark = pytest.mark.skipif(RERUN is None, reason="the rerun CLI is not installed")
 ROBOT = f"vl{os.getpid() % 100000}"

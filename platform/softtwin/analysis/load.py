@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from softtwin import keys
+from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
-from softtwin.errors import SofttwinError
 
 SENSOR_CHANNELS = ("pressure", "strain")
 """Channels a station session must have; valve_duty and reference are read when present."""
@@ -67,8 +67,8 @@ class SessionData:
 
 
 def _open(sources: list[Path]):
-    from softtwin.replay.timeline import Timeline
     from softtwin.mcapio.records import RecordingError
+    from softtwin.replay.timeline import Timeline
 
     for src in sources:
         if not Path(src).exists():

@@ -15,6 +15,7 @@ import re
 from pathlib import Path
 
 import zenoh
+
 from softtwin.errors import SofttwinError
 
 SUFFIXES = (".json5", ".json", ".yaml", ".yml")
@@ -62,7 +63,7 @@ def _check_file(path: Path) -> None:
 
 
 def explain(path: Path, zenoh_text: str) -> str:
-    """zenoh's error text as `FILE:L:C: cause` (one line, no Rust source paths)."""
+    """Zenoh's error text as `FILE:L:C: cause` (one line, no Rust source paths)."""
     pest = _PEST.search(zenoh_text)
     if pest:
         line, column, expected = pest.group(1), pest.group(2), pest.group(3).strip()
@@ -78,7 +79,7 @@ def explain(path: Path, zenoh_text: str) -> str:
 
 
 def plain(zenoh_text: str) -> str:
-    """zenoh's error text on one line, without the Rust source locations it appends."""
+    """Zenoh's error text on one line, without the Rust source locations it appends."""
     return " ".join(_RUST_SOURCE.sub("", zenoh_text).split())
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
+
 from softtwin.errors import SofttwinError
 
 DEVICE = Path("/dev/cpu_dma_latency")

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from softtwin import keys
-from softtwin.ids import validate_robot_id
 from softtwin.errors import SofttwinError
+from softtwin.ids import validate_robot_id
 
 ANY_ROBOT = "*"
 _IDENTITY = re.compile(r"[A-Za-z0-9_.-]{1,64}")

@@ -1,7 +1,13 @@
 """Camera calibration (OpenCV) and board-plane pixel <-> millimetre conversion."""
 
 from softtwin.camera.calibration import (
-    BoardSpec, CalibrationError, CameraCalibration, calibrate, calibrate_images, find_corners, load_image,
+    BoardSpec,
+    CalibrationError,
+    CameraCalibration,
+    calibrate,
+    calibrate_images,
+    find_corners,
+    load_image,
 )
 from softtwin.camera.plane import PlaneMapping, undistort_points
 

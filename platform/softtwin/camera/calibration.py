@@ -15,6 +15,7 @@ from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 FORMAT = "softtwin.camera-calibration"

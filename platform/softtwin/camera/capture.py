@@ -25,6 +25,7 @@ from typing import Callable, Iterator
 
 import cv2
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 MAX_CONSECUTIVE_FAILURES = 30

@@ -14,7 +14,6 @@ calibration; `footage_errors` scores how far markers read through that model lan
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -70,9 +70,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_from_recordings(args: argparse.Namespace) -> int:
-    from softtwin.model.dataset import DatasetError, save_dataset
     from softtwin.footage.dataset import dataset_from_recordings
     from softtwin.footage.labels import REASONS, PairingConfig
+    from softtwin.model.dataset import DatasetError, save_dataset
 
     try:
         profile = load_profile(args.profile).require_bellows("softtwin dataset --from")

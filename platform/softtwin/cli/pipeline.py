@@ -24,9 +24,8 @@ from softtwin.cli.common import fail, host_metadata, software_versions, stop_eve
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages
-from softtwin.rigs import ALL_STAGE_NAMES
 from softtwin.profiles import ProfileError, load_profile
-from softtwin.rigs import rig_for
+from softtwin.rigs import ALL_STAGE_NAMES, rig_for
 
 
 def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: bool = False) -> None:
@@ -323,8 +322,8 @@ def run_demo(args: argparse.Namespace) -> int:
     stop = stop_event_on_signals()
     loop = None
     if args.model is None:
-        from softtwin.model.dataset import DatasetError
         from softtwin.compare.run import score_recording
+        from softtwin.model.dataset import DatasetError
         from softtwin.pipeline.demo_loop import LoopConfig, run_loop
         from softtwin.pipeline.reprocess import ReprocessError
 

@@ -19,8 +19,14 @@ import numpy as np
 
 from softtwin.compare.align import OffsetEstimate, interpolate_at
 from softtwin.compare.metrics import Comparison, compare_markers
-from softtwin.compare.tracks import (PREDICTION_STREAMS, TRUTH_STREAMS, CompareError, MarkerTrack, RecordingTracks,
-                                     SplineTrack)
+from softtwin.compare.tracks import (
+    PREDICTION_STREAMS,
+    TRUTH_STREAMS,
+    CompareError,
+    MarkerTrack,
+    RecordingTracks,
+    SplineTrack,
+)
 from softtwin.ids import validate_robot_id
 
 TRUTH_CHOICES = ("auto", "sim", "footage", "video")
@@ -221,8 +227,14 @@ def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: Mark
     """Every armature stream scored the same way: markers by forward kinematics against `truth`, bones
     against truth/armature (see `softtwin.compare.variants`)."""
     from softtwin.compare.control import recording_profile
-    from softtwin.compare.variants import (VARIANT_STREAMS, VariantScore, armature_marker_track, bone_errors,
-                                           moving_bones, variant_label)
+    from softtwin.compare.variants import (
+        VARIANT_STREAMS,
+        VariantScore,
+        armature_marker_track,
+        bone_errors,
+        moving_bones,
+        variant_label,
+    )
 
     streams = [s for s in VARIANT_STREAMS if s in tracks.armatures and len(tracks.armatures[s])]
     if not streams:

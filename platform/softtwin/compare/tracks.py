@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from softtwin import keys
+from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
-from softtwin.errors import SofttwinError
 
 PREDICTION_STREAMS = ("markers", "reprocessed/markers")
 TRUTH_STREAMS = ("truth/markers", "footage/markers_mm")
@@ -130,8 +130,8 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
     """Read the comparison streams of one robot; malformed messages are counted, not fatal."""
     from tqdm import tqdm
 
-    from softtwin.replay.timeline import Timeline
     from softtwin.mcapio.records import RecordingError
+    from softtwin.replay.timeline import Timeline
 
     try:
         timeline = Timeline(list(sources), include=("softtwin/**",))

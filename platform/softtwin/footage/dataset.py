@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from softtwin import keys
-from softtwin.model.dataset import Dataset, DatasetError
 from softtwin.footage.labels import REASONS, PairingConfig, Strip, configuration_of, pair_labels, sensor_outliers
+from softtwin.model.dataset import Dataset, DatasetError
 
 LABEL_STREAMS = {"footage": "footage/markers_mm", "truth": "truth/markers"}
 
@@ -33,9 +33,9 @@ def _sha256(path: Path) -> str:
 
 def _read(path: Path, robot: str | None, label_stream: str):
     """(robot, session metadata, attachments, sensors (t, values, names), labels (t, ids, points), set points)."""
+    from softtwin.mcapio.records import RecordingError
     from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
     from softtwin.replay.timeline import Timeline
-    from softtwin.mcapio.records import RecordingError
 
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")

@@ -19,6 +19,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 MM_TO_M = 0.001

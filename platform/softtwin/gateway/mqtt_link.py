@@ -25,6 +25,7 @@ from typing import Callable
 from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
+
 from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)

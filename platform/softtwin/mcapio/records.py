@@ -33,6 +33,7 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+
 from softtwin.errors import SofttwinError
 
 MAGIC = b"\x89MCAP0\r\n"

@@ -29,10 +29,10 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin.errors import SofttwinError
 from softtwin.model.dataset import Dataset
 from softtwin.model.network import MlpNetwork
 from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainResult, trainbr
-from softtwin.errors import SofttwinError
 
 CARD_FORMAT = "softtwin.model-card/1"
 BoneErrorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]

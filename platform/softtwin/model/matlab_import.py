@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.model.network import MinMaxScaling, MlpNetwork, NetworkError
 from softtwin.errors import SofttwinError
+from softtwin.model.network import MinMaxScaling, MlpNetwork, NetworkError
 
 
 class MatlabImportError(SofttwinError, ValueError):

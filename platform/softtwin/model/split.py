@@ -16,6 +16,7 @@ configuration and session each row comes from is split by groups:
 from __future__ import annotations
 
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 METHODS = ("auto", "blocks", "sessions", "random")

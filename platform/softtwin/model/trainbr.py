@@ -32,9 +32,9 @@ from typing import Callable, NamedTuple
 import numpy as np
 import scipy.linalg
 
+from softtwin.errors import SofttwinError
 from softtwin.model._blas import limit_blas_threads
 from softtwin.model.network import MinMaxScaling, MlpNetwork
-from softtwin.errors import SofttwinError
 
 
 class TrainingError(SofttwinError, ValueError):

@@ -1,6 +1,7 @@
 """Exceptions of the message layer."""
 
 from __future__ import annotations
+
 from softtwin.errors import SofttwinError
 
 

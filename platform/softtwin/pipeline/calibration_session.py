@@ -145,9 +145,9 @@ class CalibrationSession:
         from softtwin.acquisition.board_protocol import BoardProtocol
         from softtwin.bus.publisher import StreamPublisher
         from softtwin.camera.model import CameraModel
-        from softtwin.sources.live import TruthMessages, sensor_frame
         from softtwin.record.recorder import Recorder, RecorderConfig
         from softtwin.record.writer import WriterConfig
+        from softtwin.sources.live import TruthMessages, sensor_frame
 
         profile.require_bellows("a calibration session")
         validate_robot_id(robot)

@@ -17,9 +17,8 @@ inspected by hand.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,9 +70,9 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     import threading
 
     from softtwin.bus.session import open_session
+    from softtwin.footage.dataset import dataset_from_recordings
     from softtwin.model.calibrate import CalibrationConfig, calibrate, calibrate_ridge, write_model, write_ridge
     from softtwin.model.dataset import save_dataset
-    from softtwin.footage.dataset import dataset_from_recordings
     from softtwin.msgs import SchemaRegistry
     from softtwin.pipeline.reprocess import reprocess
 

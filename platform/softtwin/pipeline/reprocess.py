@@ -40,11 +40,11 @@ from typing import Iterable
 
 from softtwin import keys
 from softtwin.bus.attachment import seq_attachment
+from softtwin.errors import SofttwinError
 from softtwin.profiles import ProfileError, RobotProfile, load_profile
 from softtwin.record import layout
 from softtwin.record.files import OutputError, SessionPaths
 from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
-from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)
 
@@ -154,8 +154,8 @@ def software_versions() -> dict[str, str]:
 
 
 def _open_timeline(sources: list[Path]):
-    from softtwin.replay.timeline import Timeline
     from softtwin.mcapio.records import RecordingError
+    from softtwin.replay.timeline import Timeline
 
     for src in sources:
         if not src.exists():

@@ -13,9 +13,10 @@ from softtwin import keys
 from softtwin.bus.node import StageNode, StageSpec
 from softtwin.bus.publisher import LatchedPublisher
 from softtwin.msgs import header
+from softtwin.profiles import RobotProfile
 from softtwin.rigs import VIZ_SPEC, rig_for
 from softtwin.rigs.config import PipelineConfig
-from softtwin.profiles import RobotProfile
+
 
 def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
     """The stages this kind of robot has, by name: its rig's, and viz (every rig has an armature)."""

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
-from softtwin.ids import validate_robot_id
 from softtwin.errors import SofttwinError
+from softtwin.ids import validate_robot_id
 
 
 class ProfileError(SofttwinError, ValueError):

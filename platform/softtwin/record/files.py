@@ -13,6 +13,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+
 from softtwin.errors import SofttwinError
 
 ACTIVE_SUFFIX = ".active"

@@ -5,9 +5,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from softtwin.record.files import ACTIVE_SUFFIX, is_locked
 from softtwin.mcapio.records import RecordingError
 from softtwin.mcapio.recover import recover
+from softtwin.record.files import ACTIVE_SUFFIX, is_locked
 
 log = logging.getLogger(__name__)
 

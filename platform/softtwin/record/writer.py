@@ -24,10 +24,10 @@ from typing import NamedTuple
 from mcap.writer import CompressionType, Writer
 
 from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
+from softtwin.errors import SofttwinError
 from softtwin.record import layout
 from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
 from softtwin.record.resume import Resume, find_unfinished
-from softtwin.errors import SofttwinError
 
 log = logging.getLogger(__name__)
 

@@ -20,10 +20,9 @@ import zenoh
 from mcap.reader import make_reader
 
 from softtwin.bus.attachment import SEQ_LAYOUT, seq_attachment
-from softtwin.record import layout
 from softtwin.mcapio.records import RecordingError
 from softtwin.mcapio.sessions import session_files
-
+from softtwin.record import layout
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The colour-sensor bellows finger (the 2018 actuator): sensors -> ffnn -> markers -> shape -> skin.
 
-    sensors/raw --[ffnn]--> markers --[shape]--> spline, armature --[skin]--> mesh
-    camera/image --[footage]--> footage/markers, footage/markers_mm
+sensors/raw --[ffnn]--> markers --[shape]--> spline, armature --[skin]--> mesh
+camera/image --[footage]--> footage/markers, footage/markers_mm
 """
 
 from __future__ import annotations

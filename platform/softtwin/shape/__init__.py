@@ -6,10 +6,10 @@ quaternion and packing conventions and ``spline`` for the fit.
 
 from softtwin.shape.armature import (
     POSE_FIELDS,
+    ArmatureSolver,
     PoseLayout,
     ShapeConfig,
     ShapeConfigError,
-    ArmatureSolver,
     ShapeResult,
     pose_matrices,
 )

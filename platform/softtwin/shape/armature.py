@@ -67,8 +67,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from softtwin.shape.spline import _ONES, END_CONDITIONS, ArcLengthSpline, fit_spline
 from softtwin.errors import SofttwinError
+from softtwin.shape.spline import _ONES, END_CONDITIONS, ArcLengthSpline, fit_spline
 
 POSE_FIELDS = ("x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
 IDENTITY_XYZW = (0.0, 0.0, 0.0, 1.0)

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import SofttwinError
 from softtwin.profiles.profile import ChamberSpec
 from softtwin.shape.armature import POSE_FIELDS
-from softtwin.errors import SofttwinError
 
 STATUS_OK, STATUS_NO_FIT, STATUS_STRAIGHT, STATUS_DEGENERATE = 0, 1, 2, 3
 CURVATURE_PARAMETER = "arc.curvature_per_mm"

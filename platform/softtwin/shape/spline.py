@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
+
 from softtwin.errors import SofttwinError
 
 END_CONDITIONS = ("not-a-knot", "natural")

@@ -53,7 +53,7 @@ def _quadratic(z: np.ndarray) -> np.ndarray:
 
 
 def fit_baselines(x: np.ndarray, y: np.ndarray, config: AccuracyConfig) -> dict:
-    """name -> predict(x) for the four baselines, fitted on (x, y)."""
+    """Name -> predict(x) for the four baselines, fitted on (x, y)."""
     sc = _Scaled(x)
     z = sc(x)
 
@@ -138,7 +138,7 @@ def score(profile: RobotProfile, pred: np.ndarray, ds: Dataset, shapes, marker_s
 
 
 def _bins(profile: RobotProfile, ds: Dataset, shapes) -> dict:
-    """free (no load, no contact), load (no contact), contact, extreme (total bend over 75 % of the design's)."""
+    """Free (no load, no contact), load (no contact), contact, extreme (total bend over 75 % of the design's)."""
     a = profile.actuator
     load = np.array([bool(s.loads) for s in shapes])
     contact = np.asarray(ds.contact, dtype=bool)

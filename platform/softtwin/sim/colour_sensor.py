@@ -110,7 +110,7 @@ class ColourSensorModel:
                           self.raw_min.tolist())]
 
     def _raw(self, u: np.ndarray) -> np.ndarray:
-        """u (..., S) -> raw response (..., S, C)."""
+        """U (..., S) -> raw response (..., S, C)."""
         h = self.h0 + self.span * (u + 0.25 * u * u) / 1.25
         inten = 1.0 + self.beta * u - 0.1 * u * u
         return inten[..., None] * (1.0 + self.amplitude * np.cos(h[..., None] - self.phases))

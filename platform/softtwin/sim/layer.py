@@ -64,7 +64,7 @@ class Layer:
         return idx, local, 0.5 * (local / self.lengths[idx])
 
     def evaluate(self, angles: np.ndarray, q, headings: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """angles (B, n) -> positions (B, Q, 2) and headings (B, Q) (None unless `headings`) at the
+        """Angles (B, n) -> positions (B, Q, 2) and headings (B, Q) (None unless `headings`) at the
         query `q` from `query`."""
         idx, local, half_frac = q
         b = angles.shape[0]

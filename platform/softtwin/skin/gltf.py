@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.errors import SofttwinError
 from softtwin.shape.armature import matrix_quaternions
 from softtwin.skin.rig import Rig, RigError, normalize_influences
-from softtwin.errors import SofttwinError
 
 SOFTTWIN_TO_GLTF = np.eye(3)
 MM_TO_M = 0.001

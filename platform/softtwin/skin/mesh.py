@@ -64,7 +64,7 @@ def _silhouette(actuator, n_fine: int = 20_000) -> tuple[np.ndarray, np.ndarray]
 
 
 def _rings(actuator, n_rings: int) -> tuple[np.ndarray, np.ndarray]:
-    """x and relative depth of ``n_rings`` rings spaced evenly along the side silhouette."""
+    """X and relative depth of ``n_rings`` rings spaced evenly along the side silhouette."""
     x, r = _silhouette(actuator)
     y = r * actuator.height_mm
     seg = np.hypot(np.diff(x), np.diff(y))

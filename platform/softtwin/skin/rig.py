@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 MAX_INFLUENCES = 4

@@ -18,8 +18,8 @@ from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
-from softtwin.shape.stage import armature_message
 from softtwin.profiles import RobotProfile
+from softtwin.shape.stage import armature_message
 
 log = logging.getLogger(__name__)
 

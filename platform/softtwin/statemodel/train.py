@@ -19,8 +19,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from softtwin.statemodel.split import Block, Normaliser, Split
 from softtwin.errors import SofttwinError
+from softtwin.statemodel.split import Block, Normaliser, Split
 
 TORCH_HINT = "pip install 'softtwin[train]' (or: pip install torch==2.13.0)"
 

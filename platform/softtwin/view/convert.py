@@ -44,8 +44,15 @@ import rerun as rr
 
 from softtwin.keys import REPROCESSED, parse_data_key
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
-from softtwin.view.columns import (BatchConfig, ColumnBatcher, image_columns, mesh_columns, points_columns,
-                                   scalars_columns, strips_columns)
+from softtwin.view.columns import (
+    BatchConfig,
+    ColumnBatcher,
+    image_columns,
+    mesh_columns,
+    points_columns,
+    scalars_columns,
+    strips_columns,
+)
 from softtwin.view.rate import MeshBudget
 
 PREDICTED_COLOR = (255, 140, 0)

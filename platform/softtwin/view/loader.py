@@ -36,9 +36,9 @@ class Claim:
 def claim(path: Path) -> Claim:
     """A softtwin recording: a readable, finished MCAP (or a split session's manifest) with at least one
     softtwin data channel."""
-    from softtwin.replay.timeline import Timeline
     from softtwin.mcapio.records import MAGIC, RecordingError
     from softtwin.mcapio.sessions import MANIFEST_SUFFIX
+    from softtwin.replay.timeline import Timeline
     from softtwin.view.convert import softtwin_topics
 
     if not path.is_file():

@@ -20,6 +20,7 @@ import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
+
 from softtwin.errors import SofttwinError
 
 LOOPBACK = "127.0.0.1"

@@ -7,6 +7,7 @@ copy of these helpers (it sits above the stages), and tf needs only these few li
 from __future__ import annotations
 
 import numpy as np
+
 from softtwin.errors import SofttwinError
 
 
