@@ -5,8 +5,9 @@ and straight), JPEG-encoded and decoded once, as the stage sees them. The proces
 CPU (`sched_setaffinity`, restored afterwards) and OpenCV to one thread, so the figure is one
 core's. Reported per variant: frames/s and ms per frame of the extraction from a decoded frame,
 the mean ms of every step (all CPU time of the benchmark's thread, so other processes on a shared
-core do not count; the wall-clock rate is given beside it), and the whole stage step (`CurvatureCore.step`: JPEG decode to grey + extraction
-+ message) per frame; the worst radius error against the rendered truth.
+core do not count; the wall-clock rate is given beside it), and the whole stage step
+(`CurvatureCore.step`: JPEG decode to grey + extraction + message) per frame; the worst radius error
+against the rendered truth.
 Variants: the default (undistort the skeleton points, erosion sized to the finger) and the
 original's order (undistort the frame, square 31x31 erosion).
 """
@@ -120,13 +121,15 @@ def run_radius_bench(seconds: float = 2.0) -> dict:
 def format_radius_bench(results: dict) -> str:
     lo, hi = results["original_cpp_fps"]
     lines = [f"radius extraction on {results['size']} frames, one core ({len(results['radii_mm'])} frames: "
-             f"radius 33-250 mm and straight); target {results['target_fps']:.0f} frames/s, original C++ {lo:.0f}-{hi:.0f}"]
+             f"radius 33-250 mm and straight); target {results['target_fps']:.0f} frames/s, "
+             f"original C++ {lo:.0f}-{hi:.0f}"]
     for name in ("default", "original order"):
         r = results[name]
         steps = ", ".join(f"{k} {v:.2f}" for k, v in r["steps_ms"].items())
         lines.append(f"  {name}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms/frame CPU, "
                      f"{'meets' if r['meets_target'] else 'misses'} target; wall clock {r['wall_fps']:.0f} frames/s "
                      f"at load {results['load_average']}); steps ms: {steps}")
-        lines.append(f"    + JPEG decode to grey {r['jpeg_decode_ms']:.2f} ms: stage step {r['stage_step_fps']:.0f} frames/s "
+        lines.append(f"    + JPEG decode to grey {r['jpeg_decode_ms']:.2f} ms: "
+                     f"stage step {r['stage_step_fps']:.0f} frames/s "
                      f"({r['stage_step_ms']:.2f} ms); worst radius error {r['max_error_percent']:.2f} %")
     return "\n".join(lines)

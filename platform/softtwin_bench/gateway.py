@@ -292,7 +292,8 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
                         "paper": dict(PAPER), "targets": dict(TARGETS)}
         try:
             if "latency" in parts:
-                say(f"(a) sensor -> ffnn -> shape -> gateway -> mosquitto -> paho, {rate_hz:g} Hz for {seconds:g} s ...")
+                say("(a) sensor -> ffnn -> shape -> gateway -> mosquitto -> paho, "
+                    f"{rate_hz:g} Hz for {seconds:g} s ...")
                 result["latency"] = _latency_run(prof, Path(model), inputs.counts, broker, rate_hz, seconds,
                                                  startup_timeout_s)
             if "throughput" in parts:
@@ -329,7 +330,8 @@ def format_gateway_bench(r: dict) -> str:
         lines += [f"(b) {b['robots']} robots x {b['rate_hz_per_robot']:g} Hz for {b['minutes']:g} min: sent "
                   f"{b['sent']} ({b['send_rate_hz']:.0f}/s), received {b['received']}, lost {b['lost']}; "
                   f"armature -> MQTT p50 {m['p50_ms']:.2f} ms, p99 {m['p99_ms']:.2f} ms",
-                  f"    gateway RSS {b['rss_start_mib']:.1f} -> {b['rss_end_mib']:.1f} MiB (max {b['rss_max_mib']:.1f}), "
+                  f"    gateway RSS {b['rss_start_mib']:.1f} -> {b['rss_end_mib']:.1f} MiB "
+                  f"(max {b['rss_max_mib']:.1f}), "
                   f"growth {b['rss_growth_pct']:+.1f} %; CPU {b['gateway_cpu_pct']:.0f} % of one core, step p50 "
                   f"{b['gateway_step_p50_us']:.0f} us"]
         if b["reconnect_s"]:

@@ -7,6 +7,7 @@ and influences per vertex) and the cost of the spline plus bone placement.
 
 from __future__ import annotations
 
+import functools
 import platform as _platform
 import statistics
 import time
@@ -70,21 +71,24 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
             for method in methods:
                 if progress:
                     progress(f"{method} {n} vertices x {k}")
+                # partial binds this iteration's objects now (the loop deletes them at its end; fn is
+                # dropped after timing so the del below still frees them)
                 if method == "dense":
-                    fn = lambda: lbs.deform(pose, out=out)          # noqa: E731
+                    fn = functools.partial(lbs.deform, pose, out=out)
                     min_runs = 20
                 elif method == "blocks":
-                    fn = lambda: lbsb.deform(pose, out=out)         # noqa: E731
+                    fn = functools.partial(lbsb.deform, pose, out=out)
                     min_runs = 20
                 elif method == "blocks-2threads":
-                    fn = lambda: lbs2.deform(pose, out=out)         # noqa: E731
+                    fn = functools.partial(lbs2.deform, pose, out=out)
                     min_runs = 20
                 elif method == "gather":
-                    fn = lambda: lbs.deform_gather(pose, k)          # noqa: E731
+                    fn = functools.partial(lbs.deform_gather, pose, k)
                     min_runs = 5
                 else:
                     raise ValueError(f"unknown method {method!r}")
                 t = _frame_times(fn, min_runs, budget_s)
+                del fn
                 rows.append({"method": method, "vertices": int(n), "actual_vertices": rig.n_vertices,
                              "influences": int(k), "mean_influences": round(mean_infl, 3),
                              "median_ms": statistics.median(t) * 1e3,

@@ -400,7 +400,8 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
             _wait_port(rec_ep, rec.check_alive, cfg.startup_timeout_s)
             _wait_port(gw_ep, gw.check_alive, cfg.startup_timeout_s)
             per = {"robot": "one softtwin run process", "stage": "4 stage processes"}[cfg.layout]
-            per = per if cfg.robots_per_process == 1 else f"one softtwin run process per {cfg.robots_per_process} robots"
+            per = (per if cfg.robots_per_process == 1
+                   else f"one softtwin run process per {cfg.robots_per_process} robots")
             say(f"starting {per} per robot for {cfg.robots} robots at {cfg.rate_hz:g} Hz ...".replace(
                 "robots per robot", "robots"))
 

@@ -293,14 +293,16 @@ def format_soak(r: dict) -> str:
              f"({m['cpus']} CPUs, load average {m['load_avg_1min_at_start']:.1f} at start, median "
              f"{m['load_avg_1min_median']:.1f}, {m['load_avg_1min_at_end']:.1f} at end)",
              f"  drops                 {d['total']:>10}  {_ok(d['total'] == 0)}  (stages {d['stages']}, recorder "
-             f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
+             f"{d['recorder_dropped']}, sequence gaps {d['sequence_gaps']}, "
+             f"not recorded {d['outputs_not_recorded']}, not received downstream {d['outputs_not_received']}, "
              f"MQTT lost {d['mqtt_lost']} of {d['gateway_sent']} sent, {d.get('mqtt_unparsed', 0)} unparsed; "
              f"start-up head {d['head_missed']})",
              f"  sensor -> MQTT        p50 {_ms(lat.get('p50_ms'))}, p99 {_ms(lat.get('p99_ms'))} (every pose, at this "
              f"load; {lat.get('slow_parsed', 0)} stamps by the full JSON parse"
              + (f"; subscriber's link lost: {lat['link_error']})" if lat.get("link_error") else ")"),
              f"  memory growth (worst) {w['growth_pct']:>+9.1f} %  {_ok(w['growth_pct'] < TARGETS['rss_growth_pct'])}  "
-             f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; medians of {r['memory_window_s']:.0f} s "
+             f"({w['process']}: {w['first_mib']:.1f} -> {w['last_mib']:.1f} MiB; "
+             f"medians of {r['memory_window_s']:.0f} s "
              f"windows from {r.get('memory_warmup_s', c.get('warmup_s') or 0):.0f} s, {r['memory_samples']} samples of "
              f"{len(r['memory'])} processes)",
              "  RSS max per split period (MiB): " + "; ".join(
@@ -308,12 +310,14 @@ def format_soak(r: dict) -> str:
                  for label, mem in sorted(r["memory"].items()) if label in ("recorder", "gateway") or
                  label.endswith("/run")),
              f"  source rate           {r['source_rate_hz']['median']:>10.1f} Hz median per robot (min "
-             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; {r['source_rate_hz']['recorded_median']:.1f} Hz "
+             f"{r['source_rate_hz']['min']:.1f}, target {c['rate_hz']:g}; "
+             f"{r['source_rate_hz']['recorded_median']:.1f} Hz "
              f"recorded); cores used: "
              + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r["cpu_cores_by_kind"].items())),
              "  growth by kind (max)  " + ", ".join(f"{k} {v:+.1f} %" for k, v in
                                                      sorted(r["memory_by_kind_max_growth_pct"].items())),
-             f"  split files           {len(r['splits']):>10}  {_ok(r['all_splits_readable'])}  (mcap reader + softtwin "
+             f"  split files           {len(r['splits']):>10}  {_ok(r['all_splits_readable'])}  "
+             "(mcap reader + softtwin "
              f"info; {sum(f['size_mb'] for f in r['splits']):.0f} MB, "
              f"{sum(f['messages_read'] for f in r['splits'])} messages)",
              f"  one timeline          {tl.get('messages_replayed', 0):>10}  "

@@ -1,4 +1,4 @@
-"""`softtwin bench session`: does the full session loop hold 10 Hz with host-stamp jitter p99 < 2 ms?
+"""`softtwin bench session`: whether the full session loop holds 10 Hz with host-stamp jitter p99 < 2 ms.
 
 Runs the real thing: ``StationSession`` against the emulated station on a pty (its own process),
 recording to a temporary MCAP through the recorder, once without a camera and once with the

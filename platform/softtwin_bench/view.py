@@ -15,9 +15,9 @@ b. **live**: the pipeline's sensor-to-armature latency with and without a live v
    run. `softtwin stage ffnn|shape|skin` as processes (the skin at 100 k vertices, mesh at 30 Hz),
    sensor frames fed from this process and the armature subscribed here, as `softtwin bench
    pipeline` (c) does; phases alternate between no viewer and `softtwin view --live --save`
-   (or `--serve`: the served web viewer's gRPC sink, no disk) (connected to every process) logging everything, the 100 k mesh included. Reported: latency
-   p50/p99 of each condition, their ratio (target: at most 1.2), the viewer's achieved mesh rate,
-   its drops and its CPU use.
+   (or `--serve`: the served web viewer's gRPC sink, no disk) (connected to every process) logging
+   everything, the 100 k mesh included. Reported: latency p50/p99 of each condition, their ratio
+   (target: at most 1.2), the viewer's achieved mesh rate, its drops and its CPU use.
 """
 
 from __future__ import annotations
@@ -294,7 +294,8 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
             feeder.close()
         stages = procs.stop()
         session.close()
-    return {"rate_hz": rate_hz, "mesh_vertices": mesh_vertices, "viewer_sink": sink, "skin_mesh_rate_hz": skin_mesh_rate_hz,
+    return {"rate_hz": rate_hz, "mesh_vertices": mesh_vertices, "viewer_sink": sink,
+            "skin_mesh_rate_hz": skin_mesh_rate_hz,
             "phase_s": phase_s, "rounds": rounds, "phases": phases, "stages": stages, **_live_summary(phases)}
 
 
@@ -370,7 +371,8 @@ def format_view_bench(r: dict) -> str:
         lines.append(f"(a) softtwin view --save: {c['messages']} messages of a {c['recording_s']:.1f} s recording: "
                      f"conversion {c['convert_s']:.2f} s wall = {c['x_real_time']:.0f} x real time, "
                      f"{c['convert_cpu_s']:.2f} s CPU = {c['x_real_time_cpu']:.0f} x real time on one core ({verdict} "
-                     f"the target 50 x); process {c['wall_s']:.2f} s wall ({c['x_real_time_process']:.0f} x), {c['cpu_s']:.2f} s "
+                     f"the target 50 x); process {c['wall_s']:.2f} s wall ({c['x_real_time_process']:.0f} x), "
+                     f"{c['cpu_s']:.2f} s "
                      f"CPU, peak RSS {c['peak_rss_bytes'] / 2**20:.0f} MiB")
         size = "no larger than" if c["rrd_bytes"] <= c["mcap_bytes"] else "LARGER than"
         lines.append(f"    .rrd {c['rrd_bytes'] / 2**20:.1f} MiB, {size} the MCAP ({c['mcap_bytes'] / 2**20:.1f} MiB, "
@@ -379,12 +381,14 @@ def format_view_bench(r: dict) -> str:
         if rr_:
             lines.append(f"    rerun mcap convert, same file, same run: {rr_['wall_s']:.2f} s wall "
                          f"({rr_['x_real_time']:.0f} x real time), {rr_['cpu_s']:.2f} s CPU, peak RSS "
-                         f"{rr_['peak_rss_bytes'] / 2**20:.0f} MiB, .rrd {rr_['rrd_bytes'] / 2**20:.1f} MiB; softtwin / "
+                         f"{rr_['peak_rss_bytes'] / 2**20:.0f} MiB, "
+                         f".rrd {rr_['rrd_bytes'] / 2**20:.1f} MiB; softtwin / "
                          f"rerun: {c['vs_rerun_wall']:.1f} x the wall time, {c['vs_rerun_cpu']:.1f} x the CPU time")
     if "live" in r:
         lv = r["live"]
         a, b = lv["without_viewer"], lv["with_viewer"]
-        lines.append(f"(b) sensor -> armature, process per stage, {lv['rate_hz']:g} Hz, skin {lv['mesh_vertices'] // 1000} k "
+        lines.append("(b) sensor -> armature, process per stage, "
+                     f"{lv['rate_hz']:g} Hz, skin {lv['mesh_vertices'] // 1000} k "
                      f"vertices, {lv['rounds']} x {lv['phase_s']:g} s each way; viewer: softtwin view --live "
                      f"--{lv.get('viewer_sink', 'save')}:")
         lines.append(f"    without viewer: p50 {a['p50_us'] / 1e3:.2f} ms, p99 {a['p99_us'] / 1e3:.2f} ms "

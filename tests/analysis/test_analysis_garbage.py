@@ -71,7 +71,8 @@ def test_robot_choice(tmp_path, capsys):
     for robot in ("flex1", "flex2"):
         for m in _sensors(30):
             t = m["header"]["stamp"]["sec"] * 1_000_000_000 + m["header"]["stamp"]["nanosec"]
-            writer.write(Received(t, keys.data_key(robot, "sensors/raw"), reg.encode(keys.stream("sensors/raw").type_name, m),
+            writer.write(Received(t, keys.data_key(robot, "sensors/raw"),
+                                  reg.encode(keys.stream("sensors/raw").type_name, m),
                                   reg.zenoh_encoding(keys.stream("sensors/raw").type_name), None, t))
     writer.finish({})
     err = _fails(capsys, path)
@@ -91,7 +92,8 @@ def test_undecodable_messages_are_counted_not_fatal(tmp_path):
     for i, m in enumerate(_sensors(40)):
         t = T0_NS + i * PERIOD_NS
         payload = reg.encode(type_name, m) if i % 10 else b"\x00\x01garbage"
-        writer.write(Received(t, keys.data_key("flex1", "sensors/raw"), payload, reg.zenoh_encoding(type_name), None, t))
+        writer.write(Received(t, keys.data_key("flex1", "sensors/raw"), payload,
+                              reg.zenoh_encoding(type_name), None, t))
     writer.finish({})
     data = load_session([path])
     assert len(data.t_ns) == 36 and data.skipped["undecodable sensors/raw"] == 4

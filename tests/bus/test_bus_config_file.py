@@ -77,7 +77,8 @@ def test_zenoh_errors_become_file_line_column_cause(tmp_path, text, expected):
 
 
 def test_unknown_zenoh_text_is_kept_on_one_line(tmp_path):
-    assert explain(tmp_path / "z.json5", "first\n  second at /x/y/lib.rs:12.") == f"{tmp_path / 'z.json5'}: first second"
+    assert (explain(tmp_path / "z.json5", "first\n  second at /x/y/lib.rs:12.")
+            == f"{tmp_path / 'z.json5'}: first second")
 
 
 def test_folder_and_unreadable_file(tmp_path):

@@ -45,7 +45,8 @@ def test_video_through_the_footage_stage_in_mm(tmp_path):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rec_path = tmp_path / "cam.mcap"
     rec_ep = f"tcp/127.0.0.1:{free_port()}"   # peers do not route for each other: the streamer connects to both
-    recorder = subprocess.Popen(softtwin_cmd("record", keys.robot_keys(ROBOT), "-o", str(rec_path), "--attach", str(cam),
+    recorder = subprocess.Popen(softtwin_cmd("record", keys.robot_keys(ROBOT), "-o", str(rec_path),
+                                             "--attach", str(cam),
                                              "--no-multicast", "--listen", rec_ep, "--connect", stage_ep),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err: list[str] = []

@@ -155,9 +155,10 @@ def test_fit_on_exact_points():
 
 
 def test_configs_are_validated():
-    for bad in ({"undistort": "both"}, {"finger": "grey"}, {"roi_px": (0, 0, 4, 100)}, {"roi_px": (-1, 0, 100, 100)},
-                {"roi_px": (0, 0, 100)}, {"roi_px": (0.5, 0, 100, 100)}, {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0},
-                {"erode_fraction": 1.0}, {"layer_offset_mm": -1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
+    for bad in ({"undistort": "both"}, {"finger": "grey"}, {"roi_px": (0, 0, 4, 100)},
+                {"roi_px": (-1, 0, 100, 100)}, {"roi_px": (0, 0, 100)}, {"roi_px": (0.5, 0, 100, 100)},
+                {"blur_px": 4}, {"threshold": 300}, {"erode_px": 0}, {"erode_fraction": 1.0},
+                {"layer_offset_mm": -1.0}, {"min_area_fraction": 0.6}, {"min_elongation": 0}, {"fit": 3}):
         with pytest.raises((ValueError, TypeError)):
             ExtractConfig(**bad)
     for bad in ({"straight_sagitta_mm": 0}, {"max_residual_mm": -1}, {"min_points": 2}, {"refits": -1}):
@@ -209,4 +210,5 @@ def test_a_region_of_interest_leaves_a_dark_clamp_out(cam):
     r = RadiusExtractor(dark.camera_model, roi).extract(img)
     assert r.status == OK and abs(r.radius_mm - 90.0) < 1.8
     assert r.skeleton_px[:, 0].min() >= x0
-    assert RadiusExtractor(dark.camera_model, ExtractConfig(roi_px=(1200, 0, 200, 720))).extract(img).status == DEGENERATE
+    assert RadiusExtractor(dark.camera_model,
+                           ExtractConfig(roi_px=(1200, 0, 200, 720))).extract(img).status == DEGENERATE

@@ -64,7 +64,8 @@ def test_bad_arguments_and_configs():
             cam.render(*args)
     with pytest.raises(ValueError):
         cam.render(0.01, 100.0, thickness_mm=0.0)
-    for bad in ({"thickness_mm": 0}, {"arc_start_mm": -1.0}, {"finger_bgr": (0, 0, 300)}, {"shadow_strength": 1.0}, {"shadow_blur_px": 4},
+    for bad in ({"thickness_mm": 0}, {"arc_start_mm": -1.0}, {"finger_bgr": (0, 0, 300)}, {"shadow_strength": 1.0},
+                {"shadow_blur_px": 4},
                 {"vignette": -0.1}, {"noise_sigma": -1}, {"arc_samples": 3}, {"clamp_mm": (-1.0, 2.0)}):
         with pytest.raises(ValueError):
             FlexCameraConfig(**bad)

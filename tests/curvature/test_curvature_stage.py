@@ -69,4 +69,5 @@ def test_garbage_frames_are_degenerate_and_counted(cam):
              "data": encode_jpeg(cam.render(0.02, 100.0)[:360, :640].copy())}
     assert core.step(small)["status"] == DEGENERATE and core.counters.size_mismatch == 1
     assert "640x360" in core.counters.last_reason
-    assert core.step({"header": msgs.header(8, "camera"), "format": "jpeg", "data": "text, not bytes"})["status"] == DEGENERATE
+    assert core.step({"header": msgs.header(8, "camera"),
+                      "format": "jpeg", "data": "text, not bytes"})["status"] == DEGENERATE

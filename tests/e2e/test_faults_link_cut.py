@@ -159,6 +159,7 @@ def test_link_cut_for_5_s_then_restored_resumes_and_accounts_for_every_sample(tm
         assert s["dropped"] == s["decode_errors"] == s["step_errors"] == 0, (name, s)
     if lease_ms is not None:
         assert missing > 0, "a cut longer than the lease lost nothing? the transport should have closed"
-    print(json.dumps({"lease_ms": lease_ms, "resume_after_restore_s": round(resume_s, 3), "hole_s": round(holes[widest] / 1e9, 3),
+    print(json.dumps({"lease_ms": lease_ms, "resume_after_restore_s": round(resume_s, 3),
+                      "hole_s": round(holes[widest] / 1e9, 3),
                       "sensor_frames_sent": seqs[-1] + 1, "recorded": len(seqs), "lost_counted": missing,
                       "ffnn_in": summaries["ffnn"]["in"], "shape_in": summaries["shape"]["in"]}))

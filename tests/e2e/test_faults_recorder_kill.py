@@ -80,7 +80,8 @@ def test_recorder_killed_and_restarted_continues_the_session_in_a_new_split(tmp_
     port = free_port()
     first = _recorder(out, port)
     _wait_line(first, "Ctrl-C to stop")
-    publisher = subprocess.Popen([sys.executable, str(HERE / "publish_streams.py"), "--connect", f"tcp/127.0.0.1:{port}",
+    publisher = subprocess.Popen([sys.executable, str(HERE / "publish_streams.py"),
+                                  "--connect", f"tcp/127.0.0.1:{port}",
                                   "--rate", str(RATE_HZ), "--seconds", "600", "--wait-match", "60"],
                                  stdout=subprocess.PIPE, text=True)
     second = None

@@ -284,7 +284,8 @@ def test_one_run_process_serves_several_robots_each_on_its_own_keys(tmp_path, mo
         reg.decode("softtwin_msgs/msg/MarkerSet", s.payload.to_bytes())["positions"]))
     try:
         r = run_softtwin("run", "--robot", "multi-a", "--robot", "multi-b", "--model", str(model), "--rate", "50",
-                         "--duration", "3", "--camera-fps", "0", "--mesh-vertices", "500", "--stages", "ffnn,shape,skin",
+                         "--duration", "3", "--camera-fps", "0", "--mesh-vertices", "500",
+                         "--stages", "ffnn,shape,skin",
                          "--no-multicast",
                          "--connect", f"tcp/127.0.0.1:{port}", "--listen", f"tcp/127.0.0.1:{free_port()}",
                          cwd=tmp_path, timeout=90)

@@ -263,7 +263,8 @@ def test_the_real_gateway_under_its_identity_forwards_armatures_and_nothing_deni
         gw.wait_line("err", "Ctrl-C to stop", timeout=60)
         allowed = StreamPublisher(sessions["shape"], armature, keys.stream("armature").type_name, registry)
         assert _wait(lambda: allowed.matched, 60), "the shape identity never matched the gateway"
-        intruder = sessions["robot"].declare_publisher(armature, encoding="application/cdr;" + keys.stream("armature").type_name)
+        intruder = sessions["robot"].declare_publisher(armature,
+                                                       encoding="application/cdr;" + keys.stream("armature").type_name)
         time.sleep(SETTLE_S)
         for i in range(n):
             allowed.put(_armature_msg(i))

@@ -149,7 +149,8 @@ def test_router_with_a_missing_certificate_is_one_clear_error(tmp_path, files):
                                     tls=TlsFiles(files["ca.pem"], files["cert.pem"], files["key.pem"])))
     conf["transport"]["link"]["tls"]["listen_certificate"] = str(tmp_path / "gone.pem")
     path = write_config(tmp_path / "router.json5", conf)
-    done = subprocess.run(softtwin_cmd("router", "--zenoh-config", str(path)), check=False, capture_output=True, text=True,
+    done = subprocess.run(softtwin_cmd("router", "--zenoh-config", str(path)), check=False,
+                          capture_output=True, text=True,
                           timeout=60)
     assert done.returncode != 0
     assert "Traceback" not in done.stderr

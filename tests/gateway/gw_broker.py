@@ -45,7 +45,8 @@ def make_certificates(folder: Path) -> dict[str, Path]:
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     _run(["openssl", "req", "-x509", *ec, "-keyout", str(f["ca.key"]), "-out", str(f["ca.crt"]), "-days", "2",
           "-subj", "/CN=softtwin-test-ca"])
-    _run(["openssl", "req", *ec, "-keyout", str(f["server.key"]), "-out", str(f["server.csr"]), "-subj", "/CN=localhost"])
+    _run(["openssl", "req", *ec, "-keyout", str(f["server.key"]), "-out", str(f["server.csr"]),
+          "-subj", "/CN=localhost"])
     f["san.cnf"].write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
     _run(["openssl", "x509", "-req", "-in", str(f["server.csr"]), "-CA", str(f["ca.crt"]), "-CAkey", str(f["ca.key"]),
           "-CAcreateserial", "-out", str(f["server.crt"]), "-days", "2", "-extfile", str(f["san.cnf"])])
@@ -80,7 +81,8 @@ class Mosquitto:
         for user, password in USERS.items():
             (folder / f"{user}.pass").write_text(password + "\n")
         lines = ["user root", "persistence false", "log_dest stderr", "log_type error", "log_type warning",
-                 "set_tcp_nodelay true", "allow_anonymous false", f"password_file {self.password_file}", f"acl_file {self.acl_file}",
+                 "set_tcp_nodelay true", "allow_anonymous false", f"password_file {self.password_file}",
+                 f"acl_file {self.acl_file}",
                  f"listener {self.port} 127.0.0.1"]
         if tls:
             lines += [f"listener {self.tls_port} 127.0.0.1", f"cafile {self.certs['ca.crt']}",

@@ -201,7 +201,8 @@ def wait_status(col: Collector, robot: str, state: str, timeout: float = 20.0, a
     return next(m for m in col.on(topic) if m.t_ns >= after and json.loads(m.payload)["state"] == state)
 
 
-def mosquitto_sub(port: int, out: Path, count: int | None = None, topic: str = "softtwin/+/armature") -> subprocess.Popen:
+def mosquitto_sub(port: int, out: Path, count: int | None = None,
+                  topic: str = "softtwin/+/armature") -> subprocess.Popen:
     from gw_broker import USERS
     cmd = ["mosquitto_sub", "-h", "127.0.0.1", "-p", str(port), "-u", "headset", "-P", USERS["headset"], "-t", topic,
            "-v"]

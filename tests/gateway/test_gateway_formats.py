@@ -120,7 +120,8 @@ def test_binary_layout_is_20_plus_28_bytes_per_bone_little_endian():
 
 
 @pytest.mark.parametrize("data, match", [
-    (b"", "shorter"), (b"XXXX" + bytes(16), "magic"), (BIN_HEADER.pack(b"STP1", 0, 0, 0, 2, 0) + bytes(28), "bytes for 2"),
+    (b"", "shorter"), (b"XXXX" + bytes(16), "magic"),
+    (BIN_HEADER.pack(b"STP1", 0, 0, 0, 2, 0) + bytes(28), "bytes for 2"),
 ])
 def test_garbage_binary_is_refused_by_the_parser(data, match):
     with pytest.raises(ValueError, match=match):

@@ -21,7 +21,8 @@ def _msg(rng, t_ns: int, names=NAMES, frame: str = "base") -> dict:
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return {"header": header(t_ns, frame), "bone_names": list(names), "parent_indices": [-1] + list(range(n - 1)),
-            "relative_to_parent": False, "positions_mm": rng.normal(scale=20, size=3 * n), "orientations_xyzw": q.ravel(),
+            "relative_to_parent": False, "positions_mm": rng.normal(scale=20, size=3 * n),
+            "orientations_xyzw": q.ravel(),
             "parameter_names": [f"p{i}" for i in range(2 * n)], "parameters": rng.normal(size=2 * n),
             "free_parameter_indices": [1, 3]}
 

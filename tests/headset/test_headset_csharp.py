@@ -44,7 +44,7 @@ def root_class(subscriber: str) -> str:
 
 
 def check(value, cs_type: str, classes: dict, where: str) -> None:
-    """Does a JSON value parse into this C# type with JsonUtility (exact names, no surprises)?"""
+    """Whether a JSON value parses into this C# type with JsonUtility (exact names, no surprises)."""
     if cs_type.endswith("[]"):
         assert isinstance(value, list), f"{where}: C# {cs_type}, JSON {type(value).__name__}"
         assert not cs_type[:-2].endswith("[]"), f"{where}: JsonUtility has no 2-D arrays"
@@ -137,13 +137,15 @@ public static class Harness
             foreach (RigFrame f in new[] { RigFrame.GltfFast, RigFrame.GltfFlipZ, RigFrame.Protocol })
             {
                 BonePose b = PoseMath.ToRigFrame(Pose(v), f);
-                row += string.Format(inv, "{0:R} {1:R} {2:R} {3:R} {4:R} {5:R} {6:R} ", b.px, b.py, b.pz, b.qx, b.qy, b.qz, b.qw);
+                row += string.Format(inv, "{0:R} {1:R} {2:R} {3:R} {4:R} {5:R} {6:R} ",
+                                     b.px, b.py, b.pz, b.qx, b.qy, b.qz, b.qw);
             }
             Console.WriteLine(row.Trim());
         }
         var good = new ArmatureMsg { header = new HeaderMsg { seq = 1, stamp = new TimeMsg(), frame_id = "f1/base" },
                                      name = new[] { "a", "b" },
-                                     poses = new[] { Pose(new float[] { 0, 0, 0, 0, 0, 0, 1 }), Pose(new float[] { 0, 0, 0, 0, 0, 0, 1 }) } };
+                                     poses = new[] { Pose(new float[] { 0, 0, 0, 0, 0, 0, 1 }),
+                                                     Pose(new float[] { 0, 0, 0, 0, 0, 0, 1 }) } };
         Console.WriteLine("good:" + (PoseMath.Problem(good) ?? "ok"));
         good.poses = new[] { good.poses[0] };
         Console.WriteLine("short:" + (PoseMath.Problem(good) ?? "ok"));

@@ -12,7 +12,8 @@ from pathlib import Path, PurePosixPath
 from softtwin.gateway.websocket import bundled_webxr_dir
 
 ROOT = Path(__file__).resolve().parents[2]
-_IMPORT = re.compile(r"""(?:^|[\s;])(?:import|export)\s[^'"]*?from\s*['"]([^'"]+)['"]|import\(\s*['"]([^'"]+)['"]\s*\)""", re.M)
+_IMPORT = re.compile(r"""(?:^|[\s;])(?:import|export)\s[^'"]*?from\s*['"]([^'"]+)['"]"""
+                     r"""|import\(\s*['"]([^'"]+)['"]\s*\)""", re.M)
 
 
 def _import_map(page: Path) -> dict[str, str]:

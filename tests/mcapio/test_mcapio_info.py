@@ -86,8 +86,11 @@ def test_summary_and_scan_agree(tmp_path):
     a, b = inspect_recording(p), inspect_recording(q)
     assert a.files[0].indexed and not b.files[0].indexed
     assert not b.finalized
-    strip = lambda info: [(c.topic, c.schema_name, c.message_encoding, c.count, c.first_ns, c.last_ns, c.metadata)
-                          for c in info.channels + info.attachment_channels]
+
+    def strip(info):
+        return [(c.topic, c.schema_name, c.message_encoding, c.count, c.first_ns, c.last_ns, c.metadata)
+                for c in info.channels + info.attachment_channels]
+
     assert strip(a) == strip(b)
     assert [(m.name, m.data) for m in a.metadata] == [(m.name, m.data) for m in b.metadata]
     assert [(x.name, x.size) for x in a.attachments] == [(x.name, x.size) for x in b.attachments]

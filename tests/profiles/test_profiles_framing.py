@@ -17,7 +17,8 @@ def test_envelope_holds_the_centreline_at_every_bend_and_the_eye_sees_it(name):
     lo, hi = envelope_mm(r)
     for bend in np.linspace(0.0, r.max_bend_rad, 7):
         line = centreline_mm(r, bend)
-        assert np.isclose(np.linalg.norm(np.diff(line, axis=0), axis=1).sum(), r.length_mm, rtol=3e-3)  # chords of the arc
+        # chords of the arc
+        assert np.isclose(np.linalg.norm(np.diff(line, axis=0), axis=1).sum(), r.length_mm, rtol=3e-3)
         assert (line >= lo[:2]).all() and (line <= hi[:2]).all()
     f = frame(r, fov_y_deg=55.0, aspect=1.0)
     assert f.up == (0.0, 1.0, 0.0) and f.eye_mm[:2] == f.target_mm[:2]  # on +z: perpendicular to x-y

@@ -95,7 +95,8 @@ def test_live_programme_has_contact_and_free_phases(profile):
     assert np.abs(np.diff(cmd, 2)).max() < 1.0
     for s in samples:
         if s.obstacle is not None:
-            assert s.obstacle.clearance(s.layer_mm[None])[0] >= -0.25    # the penalty contact's sink under the largest live forces
+            # the penalty contact's sink under the largest live forces
+            assert s.obstacle.clearance(s.layer_mm[None])[0] >= -0.25
 
 
 def test_command_generator_is_deterministic(kin):

@@ -90,7 +90,8 @@ def test_handle_answers_every_line():
     assert proto.parse_board_line(ans) == proto.Ack("DUT", 0.2)
     fw.run_for(0.1)
     ans, s = fw.handle(proto.encode_sample_request())
-    assert s.counter == 1 and s.valve_duty == pytest.approx(0.2) and math.isnan(proto.parse_board_line(ans).reference_bar)
+    assert (s.counter == 1 and s.valve_duty == pytest.approx(0.2)
+            and math.isnan(proto.parse_board_line(ans).reference_bar))
     for bad, code in ((b"$REF,9*00", "checksum"), (proto.frame("REF,9"), "range"), (b"hello", "garbage"),
                       (proto.frame("XYZ"), "unknown")):
         ans, s = fw.handle(bad)

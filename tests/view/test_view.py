@@ -29,7 +29,8 @@ def recorded_counts(path: Path) -> tuple[Counter, int]:
             robot, stream = parse_data_key(s.key)
             counts[stream] += 1
             if stream in stamps:
-                stamps[stream].add(stamp_to_ns(reg.decode(type_from_encoding(s.encoding), s.payload)["header"]["stamp"]))
+                stamps[stream].add(stamp_to_ns(reg.decode(type_from_encoding(s.encoding),
+                                                          s.payload)["header"]["stamp"]))
     finally:
         tl.close()
     return counts, len(stamps["markers"] & stamps["truth/markers"])
@@ -210,7 +211,8 @@ def test_footage_markers_drawn_in_pixels(tmp_path):
     rec.save(str(tmp_path / "f.rrd"))
     conv = Converter(rec)
     for i, m in enumerate((good, bad)):
-        conv.add(i, ReplaySample(i + 1, i + 1, "softtwin/f1/footage/markers", reg.encode(t, m), zenoh_encoding(t), None))
+        conv.add(i, ReplaySample(i + 1, i + 1, "softtwin/f1/footage/markers",
+                                 reg.encode(t, m), zenoh_encoding(t), None))
     rec.flush()
     assert conv.stats.logged["/camera/f1/footage/markers"] == 1
     assert conv.stats.skipped["malformed footage/markers"] == 1

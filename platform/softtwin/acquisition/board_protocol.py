@@ -1,4 +1,4 @@
-"""Pure parsing of the 2018 sensor board protocol: bytes in, a frame or a typed error out.
+r"""Pure parsing of the 2018 sensor board protocol: bytes in, a frame or a typed error out.
 
 The protocol (see ``shared/data/softgripper-2018/PROVENANCE.md``): the host writes one request
 byte (``a``); the board reads its ``count`` sensors and answers ``count`` lines, one per sensor,
@@ -12,9 +12,9 @@ Nothing here does I/O and nothing here raises on bad input: :func:`parse_respons
 :class:`FrameError` whose :class:`Reason` says what went wrong.
 
 Timing at 9600 baud (8N1, 10 bits on the wire per byte): a typical line of the bellows finger
-such as ``1599,3279,4432,9577\\r\\n`` is 21 bytes, a frame of 4 lines 84 bytes plus the request
+such as ``1599,3279,4432,9577\r\n`` is 21 bytes, a frame of 4 lines 84 bytes plus the request
 byte, so ``85 x 10 / 9600 = 88.5 ms`` per frame: at most **~11 frames/s**; the longest possible
-frame (``65535,65535,65535,65535\\r\\n`` x 4 + 1 = 101 bytes) takes 105 ms, ~9.5 frames/s. The
+frame (``65535,65535,65535,65535\r\n`` x 4 + 1 = 101 bytes) takes 105 ms, ~9.5 frames/s. The
 profile's 100 Hz sensor rate needs at least ``85 x 10 x 100 = 85 000`` bit/s, i.e. 115200 baud
 (~135 frames/s). :meth:`BoardProtocol.max_frame_rate_hz` computes this for any profile.
 """

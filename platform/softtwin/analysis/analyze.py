@@ -229,7 +229,8 @@ def summary_dict(result: AnalysisResult) -> dict:
         mods[name] = {"unit": m.unit, "samples": int(len(m.raw)), "present": m.present, "outliers": f.count,
                       "outlier_percent": round(100 * f.count / max(m.present, 1), 3),
                       "filter": {"method": "hampel", "window": result.config.filters[name].window,
-                                 "k": result.config.filters[name].k, "min_sigma": result.config.filters[name].min_sigma}}
+                                 "k": result.config.filters[name].k,
+                                 "min_sigma": result.config.filters[name].min_sigma}}
     return {"robot": d.robot, "samples": int(len(d.t_ns)), "duration_s": round(d.duration_s, 3),
             "camera_frames": d.camera_frames, "camera_status": result.camera_status, "modalities": mods,
             "hysteresis": {k: v.summary() for k, v in result.loops.items()}, "truth": result.truth,

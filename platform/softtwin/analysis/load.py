@@ -97,7 +97,8 @@ def _pick_robot(topics: list[str], robot: str | None) -> str:
     except ValueError as exc:
         raise AnalysisError(str(exc)) from None
     if robot not in robots:
-        raise AnalysisError(f"robot {robot!r} has no sensors/raw in this recording (robots: {', '.join(robots) or 'none'})")
+        raise AnalysisError(f"robot {robot!r} has no sensors/raw in this recording "
+                            f"(robots: {', '.join(robots) or 'none'})")
     return robot
 
 
@@ -160,7 +161,8 @@ def load_session(sources: list[Path], robot: str | None = None) -> SessionData:
         items.sort(key=lambda r: r[0])
         data.curvature[name] = CurvatureSeries(
             stream=next(s for s, n in CURVATURE_STREAMS.items() if n == name),
-            t_ns=np.array([r[0] for r in items], dtype=np.int64), status=np.array([r[1] for r in items], dtype=np.uint8),
+            t_ns=np.array([r[0] for r in items], dtype=np.int64),
+            status=np.array([r[1] for r in items], dtype=np.uint8),
             curvature_per_mm=np.array([r[2] for r in items]), radius_mm=np.array([r[3] for r in items]),
             sources=tuple(sorted({r[4] for r in items})))
     return data

@@ -118,7 +118,8 @@ def _plot_modalities(result: AnalysisResult, folder: Path) -> None:
                 ax.plot((truth.t_ns - t0) / 1e9, camera_curvature(truth), color="C2", lw=0.9, label="truth (sim)")
             failed = ~np.isfinite(m.raw)
             if failed.any():
-                ax.plot(t[failed], np.zeros(int(failed.sum())), "|", color="C3", ms=10, label=f"no fit ({int(failed.sum())})")
+                ax.plot(t[failed], np.zeros(int(failed.sum())), "|", color="C3", ms=10,
+                        label=f"no fit ({int(failed.sum())})")
             ax.set_ylabel("camera curvature (1/mm)\nradius = 1 / curvature")
         else:
             ax.set_ylabel(f"{name} ({m.unit})")
@@ -255,7 +256,8 @@ td:first-child,th:first-child,td:last-child{{text-align:left}}img{{max-width:100
 it is replaced by that median.</p>
 <table><tr><th>modality</th><th>unit</th><th>values</th><th>outliers</th><th>share</th><th>filter</th></tr>{rows}</table>
 <h2>Hysteresis</h2>
-<p>Loading and unloading branches (by the last pressure change); the gap is unloading minus loading at the same pressure.</p>
+<p>Loading and unloading branches (by the last pressure change); the gap is \
+unloading minus loading at the same pressure.</p>
 <table><tr><th>loop</th><th>bins</th><th>widest gap</th><th>at (bar)</th><th>% of span</th></tr>{loops}</table>
 {truth}
 <h2>Notes</h2><ul>{notes}</ul>

@@ -114,7 +114,8 @@ def plane_view(camera: CameraConfig, config: LabConfig) -> np.ndarray:
     bx, by = config.plane_origin_mm
     t_board = t + r @ np.array([bx, by, 0.0])
     cfg = CameraConfig(**{**camera.__dict__, "rvec": _rodrigues(r), "tvec": tuple(t_board), "noise_sigma": 0.0})
-    return degrade(render_board(CameraRenderer(cfg), config.plane_board), config, np.random.default_rng([config.seed, 7]))
+    return degrade(render_board(CameraRenderer(cfg), config.plane_board), config,
+                   np.random.default_rng([config.seed, 7]))
 
 
 def lab_model(out_dir: str | Path, config: LabConfig = LabConfig(), camera: CameraConfig | None = None):
@@ -135,11 +136,13 @@ def lab_model(out_dir: str | Path, config: LabConfig = LabConfig(), camera: Came
 
 
 def face_up_model(board_pose: CameraModel, config: LabConfig) -> CameraModel:
-    """The base-frame model from the plane board's detected pose (`CameraModel.from_board` with the
-    base at the board's origin). The camera looks at the bending plane from the base's +z side, so the
-    frame OpenCV detects (z away from the camera) is the base's turned by pi about x, its origin at
-    the board's corner of largest base y: `from_board`'s (x, y, angle about z) cannot say that, so the
-    turn is composed here. (`softtwin camera model --base-in-board` has the same limit.)"""
+    """The base-frame model from the plane board's detected pose.
+
+    Built as `CameraModel.from_board` with the base at the board's origin. The camera looks at the
+    bending plane from the base's +z side, so the frame OpenCV detects (z away from the camera) is the
+    base's turned by pi about x, its origin at the board's corner of largest base y: `from_board`'s
+    (x, y, angle about z) cannot say that, so the turn is composed here. (`softtwin camera model
+    --base-in-board` has the same limit.)"""
     bx, by = config.plane_origin_mm
     b = config.plane_board
     r_b, _ = cv2.Rodrigues(np.asarray(board_pose.rvec, dtype=np.float64))
@@ -183,7 +186,8 @@ def main() -> int:
                "cy": float(cal.camera_matrix[1, 2]), "true_cy": truth.cy,
                "k1": float(cal.dist_coeffs.ravel()[0]), "true_k1": truth.k1,
                "k2": float(cal.dist_coeffs.ravel()[1]), "true_k2": truth.k2,
-               "lab_model_marker_rms_mm": float(np.sqrt((lab ** 2).mean())), "lab_model_marker_max_mm": float(lab.max()),
+               "lab_model_marker_rms_mm": float(np.sqrt((lab ** 2).mean())),
+               "lab_model_marker_max_mm": float(lab.max()),
                "exact_model_marker_rms_mm": float(np.sqrt((exact ** 2).mean()))}, sys.stdout, indent=1)
     print()
     return 0

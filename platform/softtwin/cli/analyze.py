@@ -40,11 +40,13 @@ def format_summary(summary: dict, folder: Path) -> str:
         if h["max_gap"] is None:
             lines.append(f"  {name} loop: not enough samples on both branches")
         else:
-            share = "" if h["max_gap_percent_of_span"] is None else f" ({h['max_gap_percent_of_span']:.1f} % of the span)"
+            share = ("" if h["max_gap_percent_of_span"] is None
+                     else f" ({h['max_gap_percent_of_span']:.1f} % of the span)")
             lines.append(f"  {name} loop: widest gap {h['max_gap']:.4g} at {h['at']:.2f} bar{share}")
     if summary.get("truth"):
         t = summary["truth"]
-        lines.append(f"  camera vs truth: RMS {t['raw_rms_per_mm']:.3g} 1/mm raw, {t['cleaned_rms_per_mm']:.3g} cleaned")
+        lines.append(f"  camera vs truth: RMS {t['raw_rms_per_mm']:.3g} 1/mm raw, "
+                     f"{t['cleaned_rms_per_mm']:.3g} cleaned")
     for note in summary["notes"]:
         lines.append(f"  note: {note}")
     lines.append(f"report: {folder / 'index.html'}")

@@ -167,7 +167,8 @@ def _run_bench(args: argparse.Namespace) -> int:
             print(f"footage markers in mm (640x480): conversion {mm['conversion_fps']:.0f} frames/s "
                   f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
                   f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
-                  f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, max {mm['max_error_mm']:.4f}")
+                  f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, "
+                  f"max {mm['max_error_mm']:.4f}")
         return 0
     elif args.bench == "radius":
         from softtwin_bench.curvature import format_radius_bench, run_radius_bench
@@ -323,7 +324,8 @@ def format_results(results: dict) -> str:
     if "blocked_memory" in results:
         r = results["blocked_memory"]
         lines.append(f"writer blocked until the queue is full: {r['queue_depth']} queued, payload "
-                     f"{r['queued_payload_mb']:.0f} MB, bound counted {r['queue_bytes_counted_mb']:.0f} MB, anonymous RSS "
+                     f"{r['queued_payload_mb']:.0f} MB, bound counted {r['queue_bytes_counted_mb']:.0f} MB, "
+                     "anonymous RSS "
                      f"+{r['anon_growth_mb']:.0f} MB ({r['anon_per_entry_b']:.0f} B per entry beyond the payload), "
                      f"{r['dropped_queue_full']} dropped at the bound")
     if "replay_1khz" in results:
@@ -331,7 +333,8 @@ def format_results(results: dict) -> str:
         b = r["bare_publisher"]
         lines.append(f"replay {r['rate_hz']:g} Hz: player lateness p50 {r['lateness_p50_us']:.0f} us, p99 "
                      f"{r['lateness_p99_us']:.0f} us, max {r['lateness_max_us']:.0f} us ({r['received']}/"
-                     f"{r['published']} received) | bare Zenoh sleep-until publisher p50 {b['lateness_p50_us']:.0f} us, "
+                     f"{r['published']} received) | bare Zenoh sleep-until publisher "
+                     f"p50 {b['lateness_p50_us']:.0f} us, "
                      f"p99 {b['lateness_p99_us']:.0f} us, max {b['lateness_max_us']:.0f} us | ratio p50 "
                      f"{r['ratio_p50']:.2f}, p99 {r['ratio_p99']:.2f}")
     if "seek" in results:

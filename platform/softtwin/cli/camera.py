@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "calibrate", help="intrinsics and distortion from checkerboard images (OpenCV), with reprojection error",
         description="Estimate camera intrinsics and distortion from checkerboard images (OpenCV calibrateCamera; "
                     "2 radial coefficients by default) and report the reprojection error per image and overall.")
-    cal.add_argument("images", nargs="+", metavar="IMAGE", help="checkerboard images (all the same size) or directories of them")
+    cal.add_argument("images", nargs="+", metavar="IMAGE",
+                     help="checkerboard images (all the same size) or directories of them")
     cal.add_argument("--board", default="8x6", help="inner corners COLSxROWS (default 8x6)")
     cal.add_argument("--square-mm", type=_positive_float, default=30.0, help="square size in mm (default 30)")
     cal.add_argument("--radial", type=int, choices=(2, 3), default=2,

@@ -103,7 +103,8 @@ def format_info(info: RecordingInfo) -> str:
             rate = c.rate_hz
             schema = c.schema_name or ("(no schema)" if not c.payload else f"(no schema, {c.payload})")
             rows.append([c.topic, schema, c.message_encoding, str(c.count),
-                         "-" if rate is None else f"{rate:.2f}", _rel(c.first_ns, info.start_ns), _rel(c.last_ns, info.start_ns)])
+                         "-" if rate is None else f"{rate:.2f}", _rel(c.first_ns, info.start_ns),
+                         _rel(c.last_ns, info.start_ns)])
         out += _table(["topic", "schema", "encoding", "count", "rate Hz", "first", "last"], rows, right={3, 4, 5, 6})
     if info.attachment_channels:
         out.append("")
@@ -138,7 +139,8 @@ def format_info(info: RecordingInfo) -> str:
         if d.by_key:
             out.append("  drops per key:")
             out += _table(["key", "dropped", "received"],
-                          [[k, str(v), str(s.get(f"received.{k}", "-"))] for k, v in sorted(d.by_key.items(), key=lambda kv: -kv[1])],
+                          [[k, str(v), str(s.get(f"received.{k}", "-"))]
+                           for k, v in sorted(d.by_key.items(), key=lambda kv: -kv[1])],
                           right={1, 2})
         out += _gaps_and_clocks(s)
 

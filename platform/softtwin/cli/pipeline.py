@@ -209,7 +209,8 @@ def _replay_source(session, source: str, robot: str):
 
 def run(args: argparse.Namespace) -> int:
     replay = args.source.startswith("replay:")
-    stages = None if args.stages is None else tuple(dict.fromkeys(x.strip() for x in args.stages.split(",") if x.strip()))
+    stages = (None if args.stages is None
+              else tuple(dict.fromkeys(x.strip() for x in args.stages.split(",") if x.strip())))
     if stages == ():
         return fail("--stages names no stage")
     return _run_pipeline(args, stages, "none" if replay else args.source, replay, "the pipeline",
@@ -253,7 +254,8 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
     pipelines: list[Pipeline] = []
     try:
         for k, name in enumerate(robots):
-            pipelines.append(Pipeline(session, profile, name, registry, dataclasses.replace(config, seed=config.seed + k)))
+            pipelines.append(Pipeline(session, profile, name, registry,
+                                      dataclasses.replace(config, seed=config.seed + k)))
         player = _replay_source(session, args.source, robot) if replay else None
     except Exception as exc:
         for pipeline in pipelines:

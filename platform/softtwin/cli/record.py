@@ -25,7 +25,8 @@ from softtwin.record.writer import DEFAULT_CHUNK_SIZE_BYTES, WriterConfig
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("keyexprs", nargs="*", default=[keys.ALL_DATA], metavar="KEYEXPR",
                    help=f"key expressions to record (default: {keys.ALL_DATA})")
-    p.add_argument("--exclude", action="append", default=[], metavar="KEYEXPR", help="key expression to skip (repeatable)")
+    p.add_argument("--exclude", action="append", default=[], metavar="KEYEXPR",
+                   help="key expression to skip (repeatable)")
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="output file (default: recordings/rec-<UTC time>.mcap)")
     p.add_argument("--split-size", type=float, default=None, metavar="MB", help="start a new file after MB megabytes")

@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="MCAP files, a NAME.session.json manifest or a session folder; one timeline")
     speed = p.add_mutually_exclusive_group()
     speed.add_argument("--rate", type=float, default=1.0, help="playback speed factor, 0.01 to 100 (default 1)")
-    speed.add_argument("--as-fast-as-possible", action="store_true", help="no timing: publish as fast as the bus takes it")
+    speed.add_argument("--as-fast-as-possible", action="store_true",
+                       help="no timing: publish as fast as the bus takes it")
     p.add_argument("--start", type=float, default=0.0, metavar="S", help="start S seconds into the recording")
     p.add_argument("--end", type=float, default=None, metavar="S", help="stop S seconds into the recording")
     p.add_argument("--loop", action="store_true", help="play again from --start when the end is reached")

@@ -76,7 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _progress(info: dict) -> None:
     radius = info.get("radius_mm")
     rtxt = "straight/none" if radius is None else f"{radius:6.1f} mm"
-    line = (f"  {info['elapsed_s']:6.1f} / {info['duration_s']:g} s  ref {info.get('reference_bar', float('nan')):4.2f} bar"
+    line = (f"  {info['elapsed_s']:6.1f} / {info['duration_s']:g} s"
+            f"  ref {info.get('reference_bar', float('nan')):4.2f} bar"
             f"  p {info.get('pressure_bar', float('nan')):5.2f} bar  strain {info.get('strain_v', float('nan')):5.3f} V"
             f"  radius {rtxt}  samples {info['samples']}  errors {info['errors']}")
     if sys.stderr.isatty():
@@ -89,7 +90,8 @@ def format_summary(s: dict, files: list[str]) -> str:
     t, c = s["timing"], s["client"]
     lines = [f"softtwin session: {s['profile']} as {s['robot']} from {s['source']}, ended: {s['ended']}",
              f"  {s['samples']} samples of {s['requests']} requests over {s['duration_s']:.1f} s"
-             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)" if s.get("skipped_ticks") else "")]
+             + (f" ({s['skipped_ticks']} ticks skipped: the loop overran its period)"
+                if s.get("skipped_ticks") else "")]
     if t.get("intervals"):
         lines.append(f"  host stamp jitter: p50 {t['jitter_p50_ms']:.3f} ms, p99 {t['jitter_p99_ms']:.3f} ms, "
                      f"max {t['jitter_max_ms']:.3f} ms")
@@ -100,7 +102,8 @@ def format_summary(s: dict, files: list[str]) -> str:
         lines.append("  camera radius: " + ", ".join(f"{k}={v}" for k, v in sorted(s["radius"].items())))
     if "camera" in s:
         cam = s["camera"]
-        lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (worker behind), {cam['failed']} failed")
+        lines.append(f"  camera: {cam['frames']} frames, {cam['dropped']} dropped (worker behind), "
+                     f"{cam['failed']} failed")
     if "emulator" in s:
         e = s["emulator"]
         lines.append(f"  emulator: faults {e['faults'] or 'none'}, outlier glitches {e['outlier_glitches']}")

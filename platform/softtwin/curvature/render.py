@@ -150,7 +150,8 @@ class FlexCamera:
         clamp_len, clamp_h = cfg.clamp_mm
         if clamp_len > 0 and clamp_h > 0:
             x0, yc = cfg.arc_start_mm, -cfg.thickness_mm / 2
-            rect = np.array([[x0, yc - clamp_h / 2], [x0 - clamp_len, yc - clamp_h / 2], [x0 - clamp_len, yc + clamp_h / 2],
+            rect = np.array([[x0, yc - clamp_h / 2], [x0 - clamp_len, yc - clamp_h / 2],
+                             [x0 - clamp_len, yc + clamp_h / 2],
                              [x0, yc + clamp_h / 2]])
             edge = np.linspace(0.0, 1.0, 16)[:, None]
             poly = np.concatenate([a + edge * (b - a) for a, b in zip(rect, np.roll(rect, -1, axis=0))])

@@ -69,7 +69,8 @@ class CurvatureCore:
         c.frames += 1
         hdr = message.get("header") or {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}
         fmt = str(message.get("format", "jpeg")).lower()
-        image = decode_jpeg(message.get("data", b""), grey=True) if ("jpeg" in fmt or "jpg" in fmt or "png" in fmt or not fmt) else None
+        image = (decode_jpeg(message.get("data", b""), grey=True)
+                 if ("jpeg" in fmt or "jpg" in fmt or "png" in fmt or not fmt) else None)
         if image is None:
             c.undecodable += 1
             result = RadiusResult(DEGENERATE, reason=f"undecodable frame (format {fmt!r})")

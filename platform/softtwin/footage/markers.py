@@ -223,7 +223,8 @@ def _weighted_centre(img: np.ndarray, hsv: np.ndarray, redness: np.ndarray, sel:
     hue = hsv_roi[..., 0]
     red_roi = redness[y0:y1, x0:x1]
     med = float(np.median(redness[y:y + bh, x:x + bw][sel]))
-    ok = ((hue <= cfg.hue_low_max) | (hue >= cfg.hue_high_min)) & ((red_roi >= 0.5 * med) | (hsv_roi[..., 1] < cfg.sat_min))
+    ok = (((hue <= cfg.hue_low_max) | (hue >= cfg.hue_high_min))
+          & ((red_roi >= 0.5 * med) | (hsv_roi[..., 1] < cfg.sat_min)))
     near &= ok.astype(np.uint8)
     roi = img[y0:y1, x0:x1].astype(np.float32)
     red = np.where(near > 0, roi[..., 2] - roi[..., 0], 0.0)

@@ -80,7 +80,8 @@ class MqttConfig:
 
     def __post_init__(self) -> None:
         if self.mqtt_version not in MQTT_VERSIONS:
-            raise MqttConfigError(f"--mqtt-version must be one of {', '.join(MQTT_VERSIONS)}, got {self.mqtt_version!r}")
+            raise MqttConfigError(f"--mqtt-version must be one of {', '.join(MQTT_VERSIONS)}, "
+                                  f"got {self.mqtt_version!r}")
         if not 0 < self.port < 65536:
             raise MqttConfigError(f"broker port {self.port} out of range")
         if self.password is not None and self.username is None:
@@ -162,7 +163,8 @@ class MqttLink:
         """Write the message to the connection now; False (counted) when down: nothing is kept for later."""
         if self._connected.is_set():  # checked before the lock too: a (re)connect in progress holds it
             with self._io:
-                info = self._client.publish(topic, payload, qos=qos, retain=retain) if self._connected.is_set() else None
+                info = (self._client.publish(topic, payload, qos=qos, retain=retain)
+                        if self._connected.is_set() else None)
                 backlog = info is not None and self._client.want_write()
             if backlog:  # a full socket kept part of it: the network thread writes the rest when it drains
                 self._wake()

@@ -138,7 +138,8 @@ class GatewayNode:
         self._rig_parents_i32 = np.asarray(self._rig_parents, dtype=np.int32).tobytes()
         self._closed = False
         self._stop = threading.Event()
-        self._status_pub = session.declare_publisher(keys.status_key(STAGE), encoding=zenoh.Encoding("application/json"))
+        self._status_pub = session.declare_publisher(keys.status_key(STAGE),
+                                                     encoding=zenoh.Encoding("application/json"))
         for r in config.robots:
             self._robot(r)
         self._flusher = threading.Thread(target=self._flush_loop, name="gateway-flush", daemon=True)
@@ -273,7 +274,8 @@ class GatewayNode:
                 sent = state.link.publish(state.topic_json, js)
             else:
                 v = np.array(pose.values).reshape(-1, 7)
-                sent = state.link.publish(state.topic_bin, armature_binary(state.seq, pose.stamp_ns, v[:, :3], v[:, 3:]))
+                sent = state.link.publish(state.topic_bin,
+                                          armature_binary(state.seq, pose.stamp_ns, v[:, :3], v[:, 3:]))
         except PoseError as exc:
             state.invalid_pose += 1
             state.counters.record_step_error()

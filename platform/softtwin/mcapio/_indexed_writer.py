@@ -240,7 +240,8 @@ class IndexedWriter:
             begin = rb.count
             for r in records:
                 r.write(rb)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin, group_length=rb.count - begin))
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                         group_length=rb.count - begin))
 
         group(Opcode.SCHEMA, (self.schemas[k] for k in sorted(self.schemas)))
         group(Opcode.CHANNEL, (self.channels[k] for k in sorted(self.channels)))
@@ -266,5 +267,6 @@ class IndexedWriter:
         crc = zlib.crc32(summary)
         crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._write(summary)
-        self._write(_record_bytes(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)))
+        self._write(_record_bytes(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                                         summary_crc=crc)))
         self._write(MAGIC)

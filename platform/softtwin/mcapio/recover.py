@@ -147,7 +147,8 @@ class Recovery:
         if schema is not None:
             self.report.restored_from_summary += 1
         else:
-            schema = Schema(id=schema_id, name=f"unknown (schema {schema_id} lost in a corrupt chunk)", encoding="", data=b"")
+            schema = Schema(id=schema_id, name=f"unknown (schema {schema_id} lost in a corrupt chunk)",
+                            encoding="", data=b"")
             self.report.placeholders += 1
         pending.append(schema)
         defined.add(schema_id)

@@ -62,7 +62,8 @@ def session_files(path: str | Path) -> list[Path]:
             return _load_manifest(manifests[0])
         if len(manifests) > 1:
             names = ", ".join(m.name for m in manifests)
-            raise RecordingError(f"{p}: the folder holds {len(manifests)} session manifests ({names}); name one of them")
+            raise RecordingError(f"{p}: the folder holds {len(manifests)} session manifests ({names}); "
+                                 "name one of them")
         finished = {f.name for f in p.glob("*.mcap") if f.is_file()}
         files = [p / n for n in finished]
         for f in p.glob("*.mcap" + ACTIVE_SUFFIX):

@@ -49,7 +49,8 @@ def read_summary(f: BinaryIO, size: int) -> SummaryResult:
     if summary_start == 0:
         return SummaryResult(None, footer, True, "the file has no summary section")
     if not len(MAGIC) <= summary_start <= footer_pos:
-        return SummaryResult(None, footer, True, f"the footer points to a summary at an impossible offset {summary_start}")
+        return SummaryResult(None, footer, True, "the footer points to a summary "
+                                                 f"at an impossible offset {summary_start}")
     f.seek(summary_start)
     data = f.read(footer_pos - summary_start)
     if summary_crc != 0:
@@ -93,7 +94,8 @@ def read_record_at(f: BinaryIO, offset: int, size: int, expected: int):
     f.seek(offset)
     opcode, length = struct.unpack("<BQ", f.read(RECORD_HEADER_SIZE))
     if opcode != expected:
-        raise CorruptRecordError(f"expected a {opcode_name(expected)} record at offset {offset}, found {opcode_name(opcode)}")
+        raise CorruptRecordError(f"expected a {opcode_name(expected)} record at offset {offset}, "
+                                 f"found {opcode_name(opcode)}")
     if offset + RECORD_HEADER_SIZE + length > size:
         raise CorruptRecordError(f"record at offset {offset} runs past the end of the file")
     return parse_record(opcode, f.read(length))

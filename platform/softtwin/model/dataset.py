@@ -45,7 +45,8 @@ class Dataset:
     def __post_init__(self) -> None:
         n = self.inputs.shape[0] if self.inputs.ndim == 2 else -1
         if n < 1 or self.targets.ndim != 2 or self.targets.shape[0] != n:
-            raise DatasetError(f"inputs {self.inputs.shape} and targets {self.targets.shape} must be (N, k) with the same N")
+            raise DatasetError(f"inputs {self.inputs.shape} and targets {self.targets.shape} "
+                               "must be (N, k) with the same N")
         if len(self.input_names) != self.inputs.shape[1] or len(self.target_names) != self.targets.shape[1]:
             raise DatasetError("one name per input and per target column is required")
         if self.pose_targets is not None and (self.pose_targets.shape[0] != n

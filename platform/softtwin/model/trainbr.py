@@ -11,7 +11,8 @@ Objective F(w) = beta * E_D + alpha * E_W with E_D the sum of squared errors (ta
 
 Stops on max epochs, mu > mu_max, or |grad F| < min_grad (grad F = 2 (beta J'r + alpha w)).
 There is no validation stop (trainbr disables it). Parameters and normal-equation entries below
-1e-150 in magnitude are flushed to 0 (denormals would make LAPACK ~6x slower; see `_flush_tiny`). Initialisation: Nguyen-Widrow for the tanh
+1e-150 in magnitude are flushed to 0 (denormals would make LAPACK ~6x slower; see `_flush_tiny`).
+Initialisation: Nguyen-Widrow for the tanh
 layer (MATLAB `initnw`: inputs and net inputs in [-1, 1] and the tanh active range [-2, 2]),
 uniform [-1, 1] for the linear output layer.
 

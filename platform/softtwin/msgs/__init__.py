@@ -36,7 +36,8 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 __all__ = [
     "ARMATURE_POSE", "CDR_ENCODING_PREFIX", "COMPRESSED_IMAGE", "CURVATURE", "DecodeError", "HEADER",
-    "MARKER", "MARKER_ARRAY", "MARKER_SET", "MESH_TOPOLOGY", "MESH_VERTICES", "MessageCodec", "MessageDef", "MessageError",
+    "MARKER", "MARKER_ARRAY", "MARKER_SET", "MESH_TOPOLOGY", "MESH_VERTICES",
+    "MessageCodec", "MessageDef", "MessageError",
     "SENSOR_FRAME", "SPLINE", "STAGE_DIAGNOSTICS", "SchemaError", "SchemaRegistry", "TF_MESSAGE", "TIME",
     "header", "header_ns", "normalize_type_name", "schemas_root", "stamp_from_ns", "stamp_to_ns",
     "type_from_encoding", "zenoh_encoding",

@@ -311,7 +311,8 @@ def build_decoder(
             continue
         flush()
         if t.base == "wstring":
-            raise MessageError("wstring is not supported (no interoperable CDR mapping across ROS 2 middlewares)", f.name)
+            raise MessageError("wstring is not supported "
+                               "(no interoperable CDR mapping across ROS 2 middlewares)", f.name)
         if not t.is_primitive:
             sub = sub_plans[t.base]
             ops.append(_nested_array_op(f, sub, u32) if t.is_array else _nested_op(f, sub))

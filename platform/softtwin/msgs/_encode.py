@@ -346,7 +346,8 @@ def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodeP
             continue
         flush()
         if t.base == "wstring":
-            raise MessageError("wstring is not supported (no interoperable CDR mapping across ROS 2 middlewares)", f.name)
+            raise MessageError("wstring is not supported "
+                               "(no interoperable CDR mapping across ROS 2 middlewares)", f.name)
         if not t.is_primitive:
             sub = sub_plans[t.base]
             ops.append(_nested_array_op(f, sub) if t.is_array else _nested_op(f, sub))

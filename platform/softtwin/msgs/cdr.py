@@ -87,7 +87,8 @@ class MessageCodec:
         if type(data) is not bytes:
             data = _as_bytes(data, self.type_name)
         if len(data) < 4:
-            raise DecodeError(f"payload of {len(data)} bytes is shorter than the 4-byte CDR header", None, self.type_name)
+            raise DecodeError(f"payload of {len(data)} bytes is shorter than "
+                              "the 4-byte CDR header", None, self.type_name)
         if data[1] == 1 and data[0] == 0:
             run = self._dec if copy_unaligned else self._dec_view
         elif data[1] == 0 and data[0] == 0:  # CDR big-endian: rare, decoded through byte-swapping copies

@@ -133,7 +133,8 @@ def format_summary(s: dict) -> str:
         lines.append(f"marker error vs virtual truth ({q['pairs_markers']} frames): RMSE {q['marker_rmse_mm']:.3f} mm, "
                      f"p95 {q['marker_p95_mm']:.3f} mm, tip RMSE {q['tip_rmse_mm']:.3f} mm")
     if "bone_rmse_mm" in q:
-        lines.append(f"bone position error vs virtual truth: RMSE {q['bone_rmse_mm']:.3f} mm, p95 {q['bone_p95_mm']:.3f} mm")
+        lines.append(f"bone position error vs virtual truth: RMSE {q['bone_rmse_mm']:.3f} mm, "
+                     f"p95 {q['bone_p95_mm']:.3f} mm")
     rej = s.get("ffnn_rejected", {})
     if rej.get("out_of_range"):
         lines.append(f"sensor frames rejected as outliers by ffnn: {rej['out_of_range']}")

@@ -75,13 +75,15 @@ class TruthComparison:
         out: dict = {"pairs_markers": int(markers.shape[0]), "pairs_bones": int(bones.shape[0])}
         if markers.size:
             moving = markers[:, 1:]
-            out.update(marker_rmse_mm=float(np.sqrt(np.mean(moving ** 2))), marker_p95_mm=float(np.percentile(moving, 95)),
+            out.update(marker_rmse_mm=float(np.sqrt(np.mean(moving ** 2))),
+                       marker_p95_mm=float(np.percentile(moving, 95)),
                        tip_rmse_mm=float(np.sqrt(np.mean(markers[:, -1] ** 2))))
         if bones.size:
             moving = bones[:, 1:]
             out.update(bone_rmse_mm=float(np.sqrt(np.mean(moving ** 2))), bone_p95_mm=float(np.percentile(moving, 95)))
         if latency.size:
-            out.update(latency_p50_us=float(np.percentile(latency, 50)), latency_p99_us=float(np.percentile(latency, 99)))
+            out.update(latency_p50_us=float(np.percentile(latency, 50)),
+                       latency_p99_us=float(np.percentile(latency, 99)))
         return out
 
     def close(self) -> None:

@@ -353,7 +353,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
 
         registry = SchemaRegistry.default()
         input_key = keys.data_key(robot, input_stream)
-        input_type = keys.stream(input_stream).type_name
+        keys.stream(input_stream)                   # validates the input stream (raises InvalidKey)
         out_streams = [s for name in stages for s in specs[name].output_streams]
         out_keys = {s: keys.reprocessed_key(robot, s) for s in out_streams}
         out_types = {s: keys.stream(s).type_name for s in out_streams}
@@ -554,7 +554,8 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         report.written_new = dict(written_new)
         stats = {"received_total": str(report.messages_read), "written_total": str(writer.written_total),
                  "dropped_total": str(report.refused_type_change),
-                 "dropped_type_change": str(report.refused_type_change), "copied": str(report.copied), "input_frames": str(report.input_frames),
+                 "dropped_type_change": str(report.refused_type_change),
+                 "copied": str(report.copied), "input_frames": str(report.input_frames),
                  "decode_errors": str(report.decode_errors),
                  "reprocess": json.dumps({n: t.as_dict() for n, t in tallies.items()})}
         for stream, n in written_new.items():

@@ -73,7 +73,8 @@ class Pipeline:
             self.cores[name] = core
             self.nodes.append(StageNode(session, specs[name], core, robot, registry))
             if name == "skin":
-                topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"), keys.stream("mesh/topology").type_name,
+                topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"),
+                                        keys.stream("mesh/topology").type_name,
                                         registry)
                 topo.put(core.topology_message(header(time.time_ns(), "base")))
                 self._latched.append(topo)

@@ -64,7 +64,8 @@ def _from_manifest(paths: SessionPaths) -> Resume | None:
         session_id = str(doc["session_id"])
         finished = bool(doc["finished"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise OutputError(f"{paths.manifest}: cannot continue this session, the manifest is unreadable ({exc})") from None
+        raise OutputError(f"{paths.manifest}: cannot continue this session, "
+                          f"the manifest is unreadable ({exc})") from None
     if finished:
         return None
     files = [paths.folder / n for n in names]

@@ -41,7 +41,8 @@ class RecorderService:
         self.recorder: Recorder | None = make_recorder(config) if start else None
         self.finished: list[str] = []
         self._last_counts: tuple[float, int, int] | None = None
-        self._status_pub = session.declare_publisher(keys.status_key(SERVICE), encoding=zenoh.Encoding("application/json"))
+        self._status_pub = session.declare_publisher(keys.status_key(SERVICE),
+                                                     encoding=zenoh.Encoding("application/json"))
         self._queryables = [session.declare_queryable(keys.control_key(SERVICE, verb), self._handler(verb))
                             for verb in VERBS]
         self._stop = threading.Event()

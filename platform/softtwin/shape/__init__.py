@@ -1,7 +1,7 @@
 """The shape stage: an arc-length spline through the markers and the bones placed on it.
 
-``ArmatureSolver(profile).solve(markers_mm)`` is the array-level algorithm, ``stage.ArmatureSolver`` the stage's core; see ``armature`` for the frame,
-quaternion and packing conventions and ``spline`` for the fit.
+``ArmatureSolver(profile).solve(markers_mm)`` is the array-level algorithm, ``stage.ArmatureSolver`` the
+stage's core; see ``armature`` for the frame, quaternion and packing conventions and ``spline`` for the fit.
 """
 
 from softtwin.shape.armature import (

@@ -30,7 +30,8 @@ class AccuracyConfig:
     unit_a: int = 2018
     unit_b: int = 7
     ridge_alphas: tuple[float, ...] = (1e-8, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
-    """Ridge strengths tried (on inputs scaled to [-1, 1]); the best on a held-back fifth of the training set is used."""
+    """Ridge strengths tried (on inputs scaled to [-1, 1]); the best on a held-back fifth of the training set
+    is used."""
     knn_k: int = 5
     recal_weight: int = 10
     """How often each unit-B configuration is repeated when the fit is redone with them."""

@@ -22,7 +22,8 @@ def _build(cls, table: dict, where: str):
     kwargs = {}
     for key, value in table.items():
         if key not in fields or key.startswith("_"):
-            raise ValueError(f"unknown key {where}.{key} (known: {', '.join(sorted(k for k in fields if k[0] != '_'))})")
+            raise ValueError(f"unknown key {where}.{key} "
+                             f"(known: {', '.join(sorted(k for k in fields if k[0] != '_'))})")
         hint = hints[key]
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, dict):

@@ -114,17 +114,17 @@ class Rod:
     # ------------------------------------------------------------------ equilibrium
     def _chain(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Element start points (n + 1, 2: the last is the tip's start), start headings (n + 1,), midpoints (n, 2)."""
-        l = self.element_mm
+        element_mm = self.element_mm
         head = np.concatenate(([0.0], np.cumsum(phi)))
         half = 0.5 * phi
-        chord = l * _sinc(half)
+        chord = element_mm * _sinc(half)
         ang = head[:-1] + half
         nodes = np.empty((self.n + 1, 2))
         nodes[0] = (self.start_mm, 0.0)
         nodes[1:, 0] = self.start_mm + np.cumsum(chord * np.cos(ang))
         nodes[1:, 1] = np.cumsum(chord * np.sin(ang))
         quarter = 0.5 * half
-        hc = 0.5 * l * _sinc(quarter)
+        hc = 0.5 * element_mm * _sinc(quarter)
         ma = head[:-1] + quarter
         mids = np.empty((self.n, 2))
         np.multiply(hc, np.cos(ma), out=mids[:, 0])

@@ -64,12 +64,14 @@ class StationSource:
                 from softtwin.station.firmware import FirmwareConfig
                 from softtwin.station.session import plant_config_for
 
-                self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config_for(profile, seed)), seed=seed).start()
+                self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config_for(profile, seed)),
+                                                seed=seed).start()
                 port = self.emulator.path
                 if camera:
                     from softtwin.curvature.render import FlexCamera
 
-                    self.camera = FlexCamera(seed=seed)     # the flex finger's virtual camera, the radius stage's default
+                    # the flex finger's virtual camera, the radius stage's default
+                    self.camera = FlexCamera(seed=seed)
             self.source = f"station:{'emulated' if self.emulator is not None else port}"
             self.client = StationClient(port, baud=profile.serial.baud,
                                         timeout_s=min(profile.serial.timeout_s, 0.5 / self.rate_hz))

@@ -103,7 +103,8 @@ class CameraWorker:
         try:
             msg = self._conn.recv()
         except (EOFError, OSError):
-            msg = ("error", "it exited at start-up (a script starting it needs an `if __name__ == \"__main__\":` guard)")
+            msg = ("error", "it exited at start-up "
+                            "(a script starting it needs an `if __name__ == \"__main__\":` guard)")
         if msg[0] != "ready":
             self.close()
             raise OSError(f"the camera worker did not start: {msg[1]}")

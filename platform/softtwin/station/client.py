@@ -1,4 +1,4 @@
-"""`StationClient`: the host side of the pressure-station protocol over pyserial.
+r"""`StationClient`: the host side of the pressure-station protocol over pyserial.
 
 One call, one exchange: write a command, read lines until its answer or ``timeout_s``; it never
 raises for anything the line or the device does, and returns either the answer or a
@@ -16,7 +16,7 @@ scheduling. The request time is the one the host controls, so the 10 Hz grid of 
 regular as the host's clock and the camera frame taken at the same stamp pairs with it.
 
 Before each command stale input (a late answer to an earlier request, noise) is read, counted as
-``stale_bytes`` and discarded. Garbage in front of an answer (``\\x93\\xff$SMP,...``) is counted and
+``stale_bytes`` and discarded. Garbage in front of an answer (``\x93\xff$SMP,...``) is counted and
 cut off at the ``$``, so the answer still counts. A gap in the board's sample counter is counted
 as ``lost_answers``. When the device disappears (SerialException / OSError: unplugged USB, closed
 pty) the port is closed and reopened with exponential backoff (``reconnect_min_s`` doubling up to

@@ -109,7 +109,8 @@ class EmulatorProcess:
         try:
             msg = parent.recv()
         except (EOFError, OSError):
-            msg = ("error", "it exited at start-up (a script starting it needs an `if __name__ == \"__main__\":` guard)")
+            msg = ("error", "it exited at start-up "
+                            "(a script starting it needs an `if __name__ == \"__main__\":` guard)")
         if msg[0] != "ready":
             self.stop()
             raise OSError(f"the emulated station did not start: {msg[1]}")

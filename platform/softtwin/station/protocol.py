@@ -1,12 +1,12 @@
-"""Pure codec of the pressure-station serial protocol: bytes in, typed messages or typed errors out.
+r"""Pure codec of the pressure-station serial protocol: bytes in, typed messages or typed errors out.
 
 Line format (ASCII, 115200 baud 8N1 by default), NMEA-like::
 
-    $<BODY>*<HH>\\r\\n
+    $<BODY>*<HH>\r\n
 
 ``BODY`` is comma-separated fields, ``HH`` two upper-case hex digits: the XOR of every byte of
 ``BODY`` (between ``$`` and ``*``). A line is at most :data:`MAX_LINE_BYTES` bytes including the
-line ending; the receiver accepts ``\\n`` or ``\\r\\n`` and ignores empty lines. Every command gets
+line ending; the receiver accepts ``\n`` or ``\r\n`` and ignores empty lines. Every command gets
 exactly one answer line, so the host can run a synchronous request/answer loop.
 
 Host -> board:
@@ -238,7 +238,7 @@ def parse_board_line(line: bytes) -> BoardMessage | ProtocolError:
 
 
 class LineSplitter:
-    """Cuts a byte stream into lines (``\\n``-terminated, ``\\r`` stripped by the parsers).
+    r"""Cuts a byte stream into lines (``\n``-terminated, ``\r`` stripped by the parsers).
 
     An overlong line is dropped up to its end and reported once as ``ProtocolError(OVERLONG)``;
     empty lines are skipped. ``feed`` returns the complete lines and errors in arrival order.

@@ -7,8 +7,9 @@ is not made up, the grid stays). At each tick, in this order:
    taken just before the write, is the stamp of everything recorded for this tick;
 2. the answer becomes ``sensors/raw`` (board time, pressure, strain, valve duty, reference);
 3. when emulated, the true curvature at the sampled instant (paired by the board's sample counter,
-   taken without waiting: normally at once, else a tick later) goes out as ``truth/radius``; the camera frame for that stamp is handed to the camera worker
-   process (:mod:`softtwin.station.camera_worker`: the virtual camera renders that true state, or a
+   taken without waiting: normally at once, else a tick later) goes out as ``truth/radius``; the camera
+   frame for that stamp is handed to the camera worker process (:mod:`softtwin.station.camera_worker`:
+   the virtual camera renders that true state, or a
    real camera's latest frame is taken), which returns the JPEG and its radius
    (``softtwin.curvature.stage.CurvatureCore``), published as ``camera/image`` and ``camera/radius``
    with the sample's stamp a tick or two later;
