@@ -105,3 +105,23 @@ def test_bad_pairing_options_are_refused():
         PairingConfig(mode="closest")
     with pytest.raises(ValueError, match="positive"):
         PairingConfig(tolerance_ns=0)
+
+
+def test_the_strip_is_measured_from_the_units_own_footage():
+    """A unit whose markers are glued 1.5 mm off their nominal places is a plausible strip once measured;
+    a swapped pair of ids is still mis-ordered against the measured strip."""
+    glued = np.array([[15.8, 0.4], [34.0, 0.4], [49.5, 0.4]])
+    rng = np.random.default_rng(0)
+    frames = glued + rng.normal(0.0, 0.05, (40, 3, 2))
+    assert not plausible(frames[:1], STRIP, PairingConfig(chord_slack_mm=0.2)).all()
+    measured = Strip.measured(frames, STRIP)
+    assert np.allclose(measured.base_rest_mm, glued[0], atol=0.05)
+    assert np.allclose(np.diff(measured.rest_s_mm), [18.2, 15.5], atol=0.1)
+    assert plausible(frames, measured, PairingConfig(chord_slack_mm=0.2)).all()
+    swapped = frames[:1][:, [0, 2, 1]]
+    assert not plausible(swapped, measured, PairingConfig()).any()
+
+
+def test_too_few_full_frames_keep_the_nominal_strip():
+    frames = np.full((5, 3, 2), np.nan)
+    assert Strip.measured(frames, STRIP) is STRIP

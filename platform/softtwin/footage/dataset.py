@@ -132,7 +132,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         raise DatasetError(f"labels must be footage or truth, got {labels!r}")
     profile.require_bellows("a dataset from recordings")
     cfg = config or PairingConfig()
-    strip = Strip.from_profile(profile)
+    nominal_strip = Strip.from_profile(profile)
     n_markers = profile.markers.count
     rows_x, rows_y, rows_cfg, rows_session = [], [], [], []
     sources, per_file = [], []
@@ -155,6 +155,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         st = st[order]
         sv = np.asarray(sv)[order]
         ft, fp = _track(lt, lids, lpts, n_markers)
+        strip = Strip.measured(fp, nominal_strip)
         pairing = pair_labels(st, ft, fp, strip, cfg)
         pairing.reason[sensor_outliers(sv, profile.sensors.range_counts)] = "sensor_outlier"
         pairing.labels_mm[~pairing.kept] = np.nan
@@ -163,7 +164,13 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         config_of = np.maximum(configuration_of(st, sp_t, sp_i), 0) if len(sp_t) else np.zeros(len(st), dtype=np.int64)
         keep = pairing.kept
         rows_x.append(sv[keep])
-        rows_y.append(pairing.labels_mm[keep].reshape(-1, n_markers * 2))
+        y = pairing.labels_mm[keep].reshape(-1, n_markers, 2)
+        # a fixed marker (on the rigid base) never moves: its footage position is measurement noise only
+        # (checked by `mis_ordered`); as a target its spread of hundredths of a mm would dominate the
+        # network's per-column scaled error, so it gets this unit's measured rest position
+        for i in profile.markers.fixed:
+            y[:, i] = strip.base_rest_mm if i == 0 else (profile.markers.rest_s_mm[i], 0.0)
+        rows_y.append(y.reshape(-1, n_markers * 2))
         rows_cfg.append(config_of[keep] + configuration_offset)
         rows_session.append(np.full(int(keep.sum()), s_index))
         configuration_offset += int(config_of.max()) + 1 if len(config_of) else 0
@@ -185,11 +192,6 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         raise DatasetError(f"no frame kept of {totals['sensor_frames']} sensor frames ({dropped}); check "
                            f"--tolerance-ms and --max-speed, or the recording's footage")
     targets3 = np.concatenate(rows_y).reshape(-1, n_markers, 2)
-    # a fixed marker (on the rigid base) never moves: its footage position is measurement noise only
-    # (checked by `mis_ordered`); as a target its spread of hundredths of a mm would dominate the
-    # network's per-column scaled error, so it gets its rest position as the virtual dataset has
-    for i in profile.markers.fixed:
-        targets3[:, i] = (profile.markers.rest_s_mm[i], 0.0)
     dims = profile.markers.dims
     targets = np.zeros((len(targets3), n_markers * dims))
     targets.reshape(-1, n_markers, dims)[:, :, :2] = targets3.reshape(-1, n_markers, 2)

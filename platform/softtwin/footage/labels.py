@@ -63,6 +63,22 @@ class Strip:
         s = profile.markers.rest_s_mm
         return cls(tuple(float(v) for v in s), (float(s[0]), 0.0))
 
+    @classmethod
+    def measured(cls, footage_mm: np.ndarray, nominal: "Strip", min_frames: int = 20) -> "Strip":
+        """The strip of this unit as its own footage shows it: markers are glued near, not exactly at, their
+        nominal places, so the spacing is the median chord between neighbours over the frames where every
+        marker was found, and the base marker's rest point its median position (`nominal` with too few
+        frames). A swapped id or a stray blob is still far outside these, a unit's glueing error is not."""
+        p = np.asarray(footage_mm, dtype=np.float64)
+        full = np.isfinite(p).all(axis=(1, 2)) if p.ndim == 3 else np.zeros(0, dtype=bool)
+        if int(full.sum()) < min_frames:
+            return nominal
+        q = p[full]
+        chords = np.median(np.linalg.norm(np.diff(q, axis=1), axis=2), axis=0)
+        s0 = nominal.rest_s_mm[0]
+        rest = np.concatenate([[s0], s0 + np.cumsum(chords)])
+        return cls(tuple(float(v) for v in rest), tuple(float(v) for v in np.median(q[:, 0], axis=0)))
+
 
 @dataclass
 class Pairing:
