@@ -112,7 +112,9 @@ def test_dataset_from_footage_has_provenance_and_counts_per_reason(chain):
     assert counts["kept"] == len(ds) and counts["kept"] + dropped == counts["sensor_frames"]
     assert ds.configuration is not None and set(ds.configuration.tolist()) <= set(range(6))
     assert ds.input_names[0] == "s0.r" and ds.target_names[:2] == ("m0.x", "m0.y")
-    np.testing.assert_allclose(ds.targets[:, :2], np.tile([15.0, 0.0], (len(ds), 1)))   # the fixed base marker
+    # the fixed base marker: one target for the session, its rest position as this unit's footage measures it
+    np.testing.assert_allclose(ds.targets[:, :2], np.tile(ds.targets[0, :2], (len(ds), 1)))
+    np.testing.assert_allclose(ds.targets[0, :2], [15.0, 0.0], atol=0.5)
 
 
 def test_model_card_says_footage_labels_and_the_block_split(chain):
