@@ -113,20 +113,19 @@ def format_summary(s: dict, files: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.bus.session import BusConfigError, open_session
+    from softtwin.bus.session import BusConfigError
     from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
+    from softtwin.cli.common import fail
+    from softtwin.ids import validate_robot_id
     from softtwin.msgs import SchemaRegistry
     from softtwin.profiles import ProfileError, load_profile
+    from softtwin.rigs import rig_for
     from softtwin.station.session import SessionConfig, StationSession
 
     try:
         profile = load_profile(args.profile)
     except ProfileError as exc:
         return fail(str(exc))
-    from softtwin.rigs import rig_for
-
     if rig_for(profile).session == "calibration":
         return run_calibration(args, profile)
     if getattr(profile.sensors, "kind", None) != "station":
@@ -156,32 +155,14 @@ def run(args: argparse.Namespace) -> int:
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ValueError, BusConfigError) as exc:
         return fail(str(exc))
-    if output.exists() or Path(f"{output}.active").exists():
-        return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
-    stop = stop_event_on_signals()
-    try:
-        session = open_session(bus)
-    except BusConfigError as exc:
-        return fail(str(exc))
-    try:
-        try:
-            meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
-            station = StationSession(session, profile, robot, config, SchemaRegistry.default(), meta)
-        except (ValueError, InvalidRobotIdError, OSError) as exc:
-            return fail(str(exc))
-        print(f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references from "
-              f"{station.source}, camera {args.camera}, recording to {output}", file=sys.stderr, flush=True)
-        try:
-            summary = station.run(stop.is_set, None if args.json else _progress)
-        finally:
-            if sys.stderr.isatty() and not args.json:
-                print(file=sys.stderr)
-            result = station.close()
-    finally:
-        session.close()
-    files = [str(f) for f in result.get("files", [])]
-    summary["recording"] = {"files": files, "error": result.get("error"),
-                            "written": int(result.get("stats", {}).get("written_total", 0))}
+    done = _record_session(
+        bus, output, args.json, _progress,
+        lambda session, meta: StationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
+        lambda station: f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references "
+                        f"from {station.source}, camera {args.camera}, recording to {output}")
+    if isinstance(done, int):
+        return done
+    summary, files = done
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary, files))
     if summary["ended"] == "station stopped answering":
         print(f"softtwin: error: the station stopped answering ({config.max_failures} requests in a row); "
@@ -226,10 +207,10 @@ def format_calibration_summary(s: dict, files: list[str]) -> str:
 
 def run_calibration(args: argparse.Namespace, profile) -> int:
     """The bellows-finger calibration session (see softtwin.pipeline.calibration_session)."""
-    from softtwin.bus.session import BusConfigError, open_session
+    from softtwin.bus.session import BusConfigError
     from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
+    from softtwin.cli.common import fail
+    from softtwin.ids import validate_robot_id
     from softtwin.msgs import SchemaRegistry
     from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
     from softtwin.station.configurations import PlanConfig, SettleConfig, parse_bands
@@ -264,6 +245,28 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ValueError, BusConfigError) as exc:
         return fail(str(exc))
+    done = _record_session(
+        bus, output, args.json, _progress_calibration,
+        lambda session, meta: CalibrationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
+        lambda cal: f"session: {profile.name} as {robot}, {plan.count} {plan.kind} configurations from {cal.source}, "
+                    f"camera {args.camera}, recording to {output}")
+    if isinstance(done, int):
+        return done
+    summary, files = done
+    print(json.dumps(summary, indent=2) if args.json else format_calibration_summary(summary, files))
+    if summary["ended"].endswith("stopped answering"):
+        print(f"softtwin: error: the {summary['ended']}; the recording was finalized", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _record_session(bus, output: Path, as_json: bool, progress, make, describe) -> tuple[dict, list[str]] | int:
+    """What both kinds of session share: refuse an existing output, open the bus, run until the plan ends or a
+    signal, always finalize the recording. Returns (summary, files), or the exit code of a failure before the run."""
+    from softtwin.bus.session import BusConfigError, open_session
+    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+    from softtwin.ids import InvalidRobotIdError
+
     if output.exists() or Path(f"{output}.active").exists():
         return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
     stop = stop_event_on_signals()
@@ -274,24 +277,19 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
     try:
         try:
             meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
-            cal = CalibrationSession(session, profile, robot, config, SchemaRegistry.default(), meta)
+            runner = make(session, meta)
         except (ValueError, InvalidRobotIdError, OSError) as exc:
             return fail(str(exc))
-        print(f"session: {profile.name} as {robot}, {plan.count} {plan.kind} configurations from {cal.source}, "
-              f"camera {args.camera}, recording to {output}", file=sys.stderr, flush=True)
+        print(describe(runner), file=sys.stderr, flush=True)
         try:
-            summary = cal.run(stop.is_set, None if args.json else _progress_calibration)
+            summary = runner.run(stop.is_set, None if as_json else progress)
         finally:
-            if sys.stderr.isatty() and not args.json:
+            if sys.stderr.isatty() and not as_json:
                 print(file=sys.stderr)
-            result = cal.close()
+            result = runner.close()
     finally:
         session.close()
     files = [str(f) for f in result.get("files", [])]
     summary["recording"] = {"files": files, "error": result.get("error"),
                             "written": int(result.get("stats", {}).get("written_total", 0))}
-    print(json.dumps(summary, indent=2) if args.json else format_calibration_summary(summary, files))
-    if summary["ended"].endswith("stopped answering"):
-        print(f"softtwin: error: the {summary['ended']}; the recording was finalized", file=sys.stderr)
-        return 1
-    return 0
+    return summary, files
