@@ -231,9 +231,14 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     """Shared by `run` and `stage`: set up, serve until the duration or a signal, print the summary."""
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
-        _model_ready(args, profile, config, can_train=what == "the pipeline" and source == "sim")
-        cpu_latency = cpu_latency_request_from_args(args)
+        cpu_latency = cpu_latency_request_from_args(args)   # a bad flag is refused before any model is made
     except (ProfileError, InvalidRobotIdError, CpuLatencyError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    try:
+        _model_ready(args, profile, config, can_train=what == "the pipeline" and source == "sim")
+    except (ValueError, OSError) as exc:
+        if cpu_latency is not None:
+            cpu_latency.close()
         return fail(str(exc))
     if cpu_latency is not None:
         print(f"holding /dev/cpu_dma_latency at {cpu_latency.limit_us} us while running", file=sys.stderr)
