@@ -50,7 +50,7 @@ def test_policy_sections_are_accepted_by_zenoh_and_cover_the_roles(files):
     _zenoh_accepts({"access_control": section})
     assert section["default_permission"] == "deny" and section["enabled"] is True
     assert {p["id"] for p in section["policies"]} == {"robot", "recorder", "gateway", "ffnn", "shape", "skin",
-                                                      "footage", "viz"}
+                                                      "footage", "pose", "viz"}
     rule_ids = {r["id"] for r in section["rules"]}
     assert len(rule_ids) == len(section["rules"])
     assert all(set(p["rules"]) <= rule_ids for p in section["policies"])
