@@ -11,10 +11,10 @@ late.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.parse
@@ -31,7 +31,8 @@ class ViewerSinkError(SofttwinError, RuntimeError):
 
 
 def rerun_executable() -> str | None:
-    """The `rerun` binary shipped with rerun-sdk (the Rust one, not the Python shim), else `rerun` on PATH."""
+    """The `rerun` binary shipped with rerun-sdk (the Rust one, not the Python shim), else the venv's `rerun`
+    beside this interpreter; never PATH, which the README's `.venv/bin/python -m pytest` does not extend."""
     try:
         import rerun_cli
 
@@ -40,7 +41,8 @@ def rerun_executable() -> str | None:
             return str(exe)
     except ImportError:
         pass
-    return shutil.which("rerun")
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.is_file() and os.access(beside, os.X_OK) else None
 
 
 def _port_free(port: int) -> bool:
