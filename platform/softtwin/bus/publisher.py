@@ -70,3 +70,12 @@ class LatchedPublisher(StreamPublisher):
     def close(self) -> None:
         self._queryable.undeclare()
         super().close()
+
+
+def close_publishers(publishers) -> None:
+    """Undeclare every publisher; one whose session is already closed cannot undeclare and has nothing to keep."""
+    for pub in publishers:
+        try:
+            pub.close()
+        except Exception:  # noqa: BLE001 - see the docstring
+            pass

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from softtwin import keys
+from softtwin.bus.publisher import close_publishers
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
 from softtwin.station.configurations import PlanConfig, SettleConfig, SettleDetector, plan
@@ -348,11 +349,7 @@ class CalibrationSession:
             result = self.recorder.stop()
             result["stats"] = self.recorder.stats()
             self.recorder = None
-        for pub in self._pubs.values():
-            try:
-                pub.close()
-            except Exception:  # noqa: BLE001 - a closed session cannot undeclare; nothing to keep
-                pass
+        close_publishers(self._pubs.values())
         self._pubs = {}
         for part in ("camera", "sensors", "actuator", "rig"):
             obj = getattr(self, part, None)
