@@ -60,3 +60,11 @@ def test_a_missing_port_is_a_clear_error(tmp_path):
     board = ActuatorBoard(str(tmp_path / "nothing"))
     assert not board.open()
     assert "cannot open the actuator board" in board.open_error
+
+
+def test_garbage_answers_are_failed_acks_not_errors():
+    junk = bytes(range(256)).decode("ascii", "replace")      # what the reader makes of binary noise
+    for lines in ([junk], ["P7"], ["p70"], ["P70 "], ["?"], ["L", "L"], ["x" * 10_000]):
+        ack = parse_ack("P70", lines)
+        assert not ack.ok and len(ack.detail) < 200 and "\n" not in ack.detail, lines   # one bounded line
+    assert parse_ack("P70", [junk, "P70"]).ok                 # noise before the echo does not hide it
