@@ -22,7 +22,10 @@ def test_shape_and_names(profile, ds):
 
 
 def test_contact_fraction(ds):
-    assert 0.2 < ds.contact.mean() < 0.36
+    # 30 % of the configurations get an obstacle; on the elastic rod about 17 % end in contact (the
+    # finger slips past a frictionless rod near its tip, a load can lift it off): the first simulator's
+    # obstacles always held, so the lower bound was 0.2
+    assert 0.12 < ds.contact.mean() < 0.36
 
 
 def test_deterministic(profile, ds):
@@ -55,6 +58,6 @@ def test_counts_are_informative_for_markers(profile, ds):
     w = np.linalg.solve(f.T @ f + 1e-6 * len(f) * np.eye(f.shape[1]), f.T @ ds.targets)
     err = (feats(test.inputs) @ w - test.targets).reshape(len(test), -1, 2)
     per_marker = np.sqrt((err ** 2).sum(-1))
-    assert test.contact.sum() > 20
+    assert test.contact.sum() > 15      # 17 % of configurations end in contact on the rod (was > 20)
     assert np.sqrt((per_marker ** 2).mean()) < 0.6
     assert np.sqrt((per_marker[test.contact] ** 2).mean()) < 0.8

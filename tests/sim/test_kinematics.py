@@ -3,7 +3,14 @@ import math
 import numpy as np
 import pytest
 
-from softtwin.sim.kinematics import Kinematics, Obstacle
+from softtwin.sim.kinematics import BendConfig, Kinematics, Obstacle
+
+
+@pytest.fixture(scope="module")
+def kin(profile):
+    """These tests pin the first simulator's model (one arc per bellow, contact by straightening):
+    `BendConfig(model="arcs")`. The elastic rod, the default, is tested in test_rod.py."""
+    return Kinematics(profile, BendConfig(model="arcs"))
 
 
 def _arc_length(points):

@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--obstacle-fraction", type=float, default=0.3,
                    help="share of configurations with an obstacle in the way (default 0.3)")
+    p.add_argument("--unit", type=int, default=None,
+                   help="seed of the simulated print (default: the built-in unit 2018): calibrate on one unit, "
+                        "evaluate on another")
     rec = p.add_argument_group("labels from recorded sessions (--from)")
     rec.add_argument("--from", dest="sources", nargs="+", type=Path, default=None, metavar="FILE.mcap",
                      help="calibration sessions (softtwin session --profile bellows-finger): each sensor frame "
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=args.samples, desc="configurations", unit="cfg", file=sys.stderr,
               disable=not sys.stderr.isatty()) as bar:
         ds = make_calibration_dataset(profile, n=args.samples, seed=args.seed,
-                                      obstacle_fraction=args.obstacle_fraction,
+                                      obstacle_fraction=args.obstacle_fraction, unit=args.unit,
                                       progress=lambda i, n: bar.update(1))
     try:
         save_dataset(args.output, ds)

@@ -230,6 +230,8 @@ class RobotProfile:
     serial: SerialSpec = field(default_factory=SerialSpec)
     sensor_rate_hz: float = 100.0
     models: dict[str, str] = field(default_factory=dict)
+    sim: dict = field(default_factory=dict, compare=False)
+    """The `[sim]` table: switches and magnitudes of the virtual actuator (`softtwin.sim.profile_config`)."""
     source_path: Path | None = None
     builtin: bool = False
 
@@ -346,7 +348,7 @@ def profile_from_dict(data: dict, path: Path | None = None) -> RobotProfile:
                             description=robot.get("description", ""), sensors=sensors, markers=markers,
                             bones=bones, actuator=actuator, mesh=mesh, serial=serial,
                             sensor_rate_hz=float(robot.get("sensor_rate_hz", 100.0)),
-                            models=dict(data.get("models", {})), source_path=path)
+                            models=dict(data.get("models", {})), sim=dict(data.get("sim", {})), source_path=path)
     except ProfileError as exc:
         raise ProfileError(f"{where}{exc}") from None
     except KeyError as exc:

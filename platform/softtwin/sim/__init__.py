@@ -2,8 +2,15 @@
 
 - `pressure`: commanded -> chamber pressure (first order) -> effective pressure (hysteresis)
 - `kinematics`: bending with an inextensible layer, obstacle contact, markers and bone poses
+  (model "rod", the default, or "arcs", the first simulator's one arc per bellow)
+- `rod`: the layer as a continuous elastic rod (elements, stiffness, loads, penalty contact, Newton)
+- `loads`: external forces (tip load, pinch, distributed push) and their random draw
 - `layer`: the layer's closed-form geometry (a batch path in numpy, a one-sample path in scalar math)
 - `colour_sensor`: RGBC counts from the local bending (cross-talk, shot noise, outliers)
+- `sensor_effects`: silicone lag (hysteresis, creep), temperature drift, light leak, saturation, a dead sensor
+- `profile_config`: `SimConfig` from a profile's `[sim]` table
+- `accuracy`: baselines and the network scored on fresh configurations, unit A and unit B (docs/sim.md)
+- `camera_lab`: a camera model obtained as a lab would (rendered boards, `calibrate_images`, `from_board`)
 - `actuator`: `VirtualActuator`, `SimSample`, `CommandGenerator`, `SimConfig`
 - `dataset`: `make_calibration_dataset`, `write_calibration_dataset`
 - `camera`: `CameraRenderer` (checkerboard, strip, red markers, lens distortion), `encode_jpeg`

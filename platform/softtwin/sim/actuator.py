@@ -22,7 +22,9 @@ import numpy as np
 from softtwin.profiles.profile import RobotProfile
 from softtwin.sim.colour_sensor import ColourSensorModel, SensorConfig
 from softtwin.sim.kinematics import BendConfig, Kinematics, Obstacle, ObstacleConfig, Shape
+from softtwin.sim.loads import Load, LoadConfig, sample_load
 from softtwin.sim.pressure import PressureConfig, PressureModel
+from softtwin.sim.sensor_effects import SensorEffects, SensorEffectsConfig
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,11 @@ class CommandConfig:
     """Chance that an obstacle appears at a new set point (when there is none)."""
     obstacle_hold_s: tuple[float, float] = (2.0, 8.0)
     """How long an obstacle stays."""
+    load_probability: float = 0.3
+    """Chance that an external load (tip, pinch, push) appears at a new set point (when there is none)."""
+    load_hold_s: tuple[float, float] = (1.0, 5.0)
+    load_ramp_s: float = 0.4
+    """Loads come and go with a raised-cosine ramp of this length (no jumps in the shape)."""
 
 
 @dataclass(frozen=True)
@@ -46,8 +53,19 @@ class SimConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     obstacle: ObstacleConfig = field(default_factory=ObstacleConfig)
     command: CommandConfig = field(default_factory=CommandConfig)
+    loads: LoadConfig = field(default_factory=LoadConfig)
+    effects: SensorEffectsConfig = field(default_factory=SensorEffectsConfig)
+    load_fraction: float = 0.3
+    """Share of calibration configurations with an external load (`make_calibration_dataset`)."""
     t0_ns: int = 0
     """Start of the internal clock (used when `step` is not given a `t_ns`)."""
+
+
+    def for_unit(self, unit_seed: int) -> "SimConfig":
+        """The same design, another print: every per-unit property drawn from `unit_seed`."""
+        from dataclasses import replace
+        return replace(self, bend=replace(self.bend, unit_seed=int(unit_seed)),
+                       sensor=replace(self.sensor, unit_seed=int(unit_seed)))
 
 
 @dataclass(frozen=True)
@@ -71,6 +89,10 @@ class SimSample:
     """A sensor outlier (spike or dropped channel) was injected into `counts`."""
     obstacle: Obstacle | None = None
     _shape: Shape | None = field(default=None, repr=False, compare=False)
+    load: Load | None = None
+    """The external load acting (scaled by its ramp), if any."""
+    temperature_c: float = 23.0
+    """The sensors' temperature (a state the network does not see)."""
 
     @property
     def layer_mm(self) -> np.ndarray:
@@ -82,13 +104,15 @@ class SimSample:
 class Command:
     pressure_kpa: float
     obstacle: Obstacle | None
+    load: Load | None = None
 
 
 class CommandGenerator:
     """Smooth random pressure set points and random obstacles, deterministic with the seed."""
 
     def __init__(self, kinematics: Kinematics, seed: int | np.random.SeedSequence = 0,
-                 config: CommandConfig | None = None, obstacle_config: ObstacleConfig | None = None) -> None:
+                 config: CommandConfig | None = None, obstacle_config: ObstacleConfig | None = None,
+                 load_config: LoadConfig | None = None) -> None:
         self.kin = kinematics
         self.config = config or CommandConfig()
         self.obstacle_config = obstacle_config or ObstacleConfig()
@@ -101,6 +125,10 @@ class CommandGenerator:
         self._end = 0.0
         self.obstacle: Obstacle | None = None
         self._obstacle_until = 0.0
+        self.load_config = load_config or LoadConfig()
+        self._load: Load | None = None
+        self._load_t = 0.0
+        self._load_until = 0.0
         self._next_segment()
 
     def _next_segment(self) -> None:
@@ -116,6 +144,27 @@ class CommandGenerator:
             hit = float(self.rng.uniform(lo_f, hi_f)) * self.pmax
             self.obstacle = self.kin.sample_obstacle(self.rng, hit, self.obstacle_config)
             self._obstacle_until = float(self.rng.uniform(*c.obstacle_hold_s))
+        if self._load is None and c.load_probability > 0 and self.rng.random() < c.load_probability:
+            a = self.kin.profile.actuator
+            self._load = sample_load(self.rng, a.base_length_mm, a.length_mm, self._headings, self.load_config)
+            self._load_t = 0.0
+            self._load_until = float(self.rng.uniform(*c.load_hold_s))
+
+    def _headings(self, s_mm):
+        """Headings of the free shape at the current set point (loads push across the body)."""
+        return self.kin.positions_at(self.kin.free_angles(self._to), s_mm)[1][0]
+
+    def _current_load(self, dt_s: float) -> Load | None:
+        if self._load is None:
+            return None
+        self._load_t += dt_s
+        ramp = self.config.load_ramp_s
+        t, end = self._load_t, self._load_until + 2 * ramp
+        if t >= end:
+            self._load = None
+            return None
+        x = min(t, end - t) / ramp if ramp > 0 else 1.0
+        return self._load.scaled(0.5 - 0.5 * math.cos(math.pi * min(x, 1.0)))
 
     def step(self, dt_s: float) -> Command:
         self._t += dt_s
@@ -129,7 +178,7 @@ class CommandGenerator:
             self._t = over
         x = min(self._t / self._ramp, 1.0) if self._ramp > 0 else 1.0
         w = 0.5 - 0.5 * math.cos(math.pi * x)
-        return Command(self._from + (self._to - self._from) * w, self.obstacle)
+        return Command(self._from + (self._to - self._from) * w, self.obstacle, self._current_load(dt_s))
 
 
 class VirtualActuator:
@@ -138,13 +187,25 @@ class VirtualActuator:
     def __init__(self, profile: RobotProfile, seed: int = 0, config: SimConfig | None = None) -> None:
         self.profile = profile
         self.seed = int(seed)
-        self.config = cfg = config or SimConfig()
+        if config is None:
+            from softtwin.sim.profile_config import sim_config
+            config = sim_config(profile)
+        self.config = cfg = config
         self.kinematics = Kinematics(profile, cfg.bend)
         self.pressure = PressureModel(profile.actuator.max_pressure_kpa, cfg.pressure)
-        self.sensors = ColourSensorModel(profile, self.kinematics.theta_max, cfg.sensor)
-        noise_ss, cmd_ss = np.random.SeedSequence([self.seed, 0x50F7]).spawn(2)
+        rod = self.kinematics.rod
+        if rod is None:
+            self.sensors = ColourSensorModel(profile, self.kinematics.theta_max, cfg.sensor)
+        else:
+            self.sensors = ColourSensorModel(profile, self.kinematics.theta_max, cfg.sensor, element_s_mm=rod.mid_s,
+                                             element_theta_max=rod.preferred(self.kinematics.theta_max),
+                                             expand_bellows=rod.preferred)
+        noise_ss, cmd_ss, effects_ss = np.random.SeedSequence([self.seed, 0x50F7]).spawn(3)
         self._noise = np.random.default_rng(noise_ss)
-        self.commands = CommandGenerator(self.kinematics, cmd_ss, cfg.command, cfg.obstacle)
+        self.effects = SensorEffects(cfg.effects, self.sensors.n_sensors, self.sensors.n_channels,
+                                     cfg.sensor.unit_seed, np.random.default_rng(effects_ss))
+        self.load: Load | None = None
+        self.commands = CommandGenerator(self.kinematics, cmd_ss, cfg.command, cfg.obstacle, cfg.loads)
         self.t_ns = int(cfg.t0_ns)
         self.obstacle: Obstacle | None = None
         self._pending: Obstacle | None | bool = False   # False: nothing pending
@@ -171,28 +232,36 @@ class VirtualActuator:
             self._pending = False
 
     # ------------------------------------------------------------------ stepping
+    def set_load(self, load: Load | None) -> None:
+        """Apply (or remove with None) an external load from the next step on (model "rod")."""
+        self.load = load
+
     def step(self, dt_s: float, commanded_pressure_kpa: float, t_ns: int | None = None,
              outlier_rate: float | None = None) -> SimSample:
         """Advance by `dt_s` at `commanded_pressure_kpa` and take one sensor reading.
         `t_ns` stamps the sample (default: the internal clock, advanced by dt_s)."""
         chamber, eff = self.pressure.step(dt_s, commanded_pressure_kpa)
         self._apply_pending()
-        self.shape = self.kinematics.solve(eff, self.obstacle)
+        loads = (self.load,) if self.load is not None and self.kinematics.rod is not None else ()
+        self.shape = self.kinematics.solve(eff, self.obstacle, loads)
         if t_ns is None:
             self.t_ns += int(round(dt_s * 1e9))
             t_ns = self.t_ns
         else:
             self.t_ns = int(t_ns)
-        counts, outlier = self.sensors.read(self.shape.angles_rad, self._noise, outlier_rate)
+        counts, outlier = self.sensors.read(self.shape.sensed_angles_rad, self._noise, outlier_rate,
+                                            self.effects, dt_s)
         s = self.shape
         return SimSample(t_ns=int(t_ns), counts=counts, markers_mm=s.markers_mm, bellow_angles_rad=s.angles_rad,
                          bone_poses=s.bone_poses, contact=s.contact,
                          chamber_pressure_kpa=chamber, commanded_pressure_kpa=self.pressure.commanded_kpa,
-                         effective_pressure_kpa=eff, outlier=outlier, obstacle=self.obstacle, _shape=s)
+                         effective_pressure_kpa=eff, outlier=outlier, obstacle=self.obstacle, _shape=s,
+                         load=loads[0] if loads else None, temperature_c=self.effects.temperature_c)
 
     def step_auto(self, dt_s: float, t_ns: int | None = None) -> SimSample:
         """One step driven by the built-in `CommandGenerator` (pressure programme and obstacles)."""
         cmd = self.commands.step(dt_s)
         if cmd.obstacle is not self.obstacle and (self._pending is False or cmd.obstacle is not self._pending):
             self.set_obstacle(cmd.obstacle)
+        self.load = cmd.load
         return self.step(dt_s, cmd.pressure_kpa, t_ns)

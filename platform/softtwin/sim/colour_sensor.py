@@ -42,12 +42,26 @@ class SensorConfig:
     outlier_rate: float = 0.002
     max_count: int = 65535
     unit_seed: int = 2018
+    """The print: small per-sensor deviations of the patch (hue, span, slope, channel phases)."""
+    design_seed: int = 2018
+    """The design: which colour each sensor's patch starts at (the same for every print)."""
+    unit_hue_sd_rad: float = 0.12
+    """SD of a print's hue offset from the design (patch moulding and placement)."""
+    patch_sigma_mm: float = 5.0
+    """Reach of a sensor's patch along the layer when it reads a rod's element turns (Gaussian SD)."""
 
 
 class ColourSensorModel:
     """Noise-free responses and noisy readings of all sensors of one unit."""
 
-    def __init__(self, profile: RobotProfile, theta_max: np.ndarray, config: SensorConfig | None = None) -> None:
+    def __init__(self, profile: RobotProfile, theta_max: np.ndarray, config: SensorConfig | None = None,
+                 element_s_mm: np.ndarray | None = None, element_theta_max: np.ndarray | None = None,
+                 expand_bellows=None) -> None:
+        """`element_s_mm`, `element_theta_max`: read the turns of a rod's elements (midpoints at these arc
+        lengths) through a patch of `patch_sigma_mm`, instead of whole bellow angles; `expand_bellows`
+        (bellow angles (..., n_bellows) -> element turns) lets `expected` take bellow angles too."""
+        self._expand = expand_bellows
+        self._n_bellows = profile.actuator.bellows
         self.config = cfg = config or SensorConfig()
         spec = profile.sensors
         a = profile.actuator
@@ -56,17 +70,22 @@ class ColourSensorModel:
         self.n_inputs = spec.n_inputs
         centres = a.base_length_mm + a.bellow_pitch_mm * (np.arange(a.bellows) + 0.5)
         s = np.asarray(spec.arc_s_mm)[:, None]
-        self.weights = np.exp(-0.5 * ((s - centres[None, :]) / cfg.crosstalk_sigma_mm) ** 2)
+        if element_s_mm is not None:
+            self.weights = np.exp(-0.5 * ((s - np.asarray(element_s_mm)[None, :]) / cfg.patch_sigma_mm) ** 2)
+            theta_max = element_theta_max
+        else:
+            self.weights = np.exp(-0.5 * ((s - centres[None, :]) / cfg.crosstalk_sigma_mm) ** 2)
         self.weights[self.weights < 1e-4] = 0.0
         self.b_max = self.weights @ np.asarray(theta_max, dtype=np.float64)
-        rng = np.random.default_rng([cfg.unit_seed, 7])
-        self.h0 = rng.uniform(0, 2 * np.pi, spec.count)
-        self.span = cfg.hue_span_rad * rng.uniform(0.85, 1.15, spec.count)
-        self.beta = cfg.intensity_slope * rng.uniform(0.8, 1.2, spec.count)
+        design = np.random.default_rng([cfg.design_seed, 7])
+        rng = np.random.default_rng([cfg.unit_seed, 8])
+        self.h0 = design.uniform(0, 2 * np.pi, spec.count) + rng.normal(0.0, cfg.unit_hue_sd_rad, spec.count)
+        self.span = cfg.hue_span_rad * rng.uniform(0.92, 1.08, spec.count)
+        self.beta = cfg.intensity_slope * rng.uniform(0.9, 1.1, spec.count)
         base_phases = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3, 0.7])[: self.n_channels]
         if self.n_channels > 4:
             base_phases = np.linspace(0, 2 * np.pi, self.n_channels, endpoint=False)
-        self.phases = base_phases[None, :] + rng.normal(0, 0.1, (spec.count, self.n_channels))
+        self.phases = base_phases[None, :] + rng.normal(0, 0.05, (spec.count, self.n_channels))
         amp = np.full(self.n_channels, cfg.channel_amplitude)
         if self.n_channels == 4 and spec.channels[3].lower() == "c":
             amp[3] = 0.05
@@ -97,8 +116,11 @@ class ColourSensorModel:
         return inten[..., None] * (1.0 + self.amplitude * np.cos(h[..., None] - self.phases))
 
     def local_bend(self, angles: np.ndarray) -> np.ndarray:
-        """Bellow angles (..., n_bellows) -> normalised local bend u (..., n_sensors)."""
-        return np.asarray(angles) @ self.weights.T / self.b_max
+        """Bellow angles (..., n_bellows) (or a rod's element turns) -> normalised local bend u (..., n_sensors)."""
+        angles = np.asarray(angles, dtype=np.float64)
+        if self._expand is not None and angles.shape[-1] == self._n_bellows != self.weights.shape[1]:
+            angles = self._expand(angles)
+        return angles @ self.weights.T / self.b_max
 
     def expected(self, angles: np.ndarray) -> np.ndarray:
         """Noise-free counts (..., n_inputs), sensor-major."""
@@ -108,13 +130,23 @@ class ColourSensorModel:
 
     def _expected1(self, angles) -> list[float]:
         """`expected` of one angle vector, in scalar math (the same numbers)."""
+        return self._counts1(self._bend1(angles))
+
+    def _bend1(self, angles) -> list[float]:
+        """`local_bend` of one angle vector, in scalar math."""
         out = []
-        cos = math.cos
-        for weights, b_max, h0, span, beta, channels in self._rows:
+        for weights, b_max, *_ in self._rows:
             u = 0.0
             for j, w in weights:
                 u += angles[j] * w
-            u /= b_max
+            out.append(u / b_max)
+        return out
+
+    def _counts1(self, bends: list[float]) -> list[float]:
+        """Noise-free counts from the local bend of every sensor, in scalar math."""
+        out = []
+        cos = math.cos
+        for u, (weights, b_max, h0, span, beta, channels) in zip(bends, self._rows):
             uu = u * u
             h = h0 + span * (u + 0.25 * uu) / 1.25
             inten = 1.0 + beta * u - 0.1 * uu
@@ -126,16 +158,23 @@ class ColourSensorModel:
         """A spike: 2x to 4x the reading, at least twice the top of the channel's range, or saturated."""
         return float(min(self.config.max_count, max(value, 2.0 * self.range_hi[j]) * rng.uniform(1.0, 2.0)))
 
-    def read(self, angles: np.ndarray, rng: np.random.Generator, outlier_rate: float | None = None
-             ) -> tuple[np.ndarray, bool]:
-        """One noisy reading of all sensors: (counts uint16 (n_inputs,), outlier injected)."""
+    def read(self, angles: np.ndarray, rng: np.random.Generator, outlier_rate: float | None = None,
+             effects=None, dt_s: float = 0.0) -> tuple[np.ndarray, bool]:
+        """One noisy reading of all sensors: (counts uint16 (n_inputs,), outlier injected).
+        `effects` (a `sensor_effects.SensorEffects`), advanced by `dt_s`, adds what silicone and light do."""
         cfg = self.config
         if isinstance(angles, np.ndarray):
             angles = angles.tolist()
         gain, var0, top = cfg.shot_gain, cfg.read_noise_counts ** 2, cfg.max_count
-        mean = self._expected1(angles)
+        if effects is None:
+            mean = self._expected1(angles)
+        else:
+            effects.advance(dt_s)
+            mean = effects.optical(self._counts1(effects.material(self._bend1(angles), dt_s)))
         x = [float(round(m + math.sqrt(gain * (m if m > 0.0 else 0.0) + var0) * z))
              for m, z in zip(mean, rng.standard_normal(len(mean)).tolist())]
+        if effects is not None:
+            x = [float(round(v)) for v in effects.adc(x)]
         rate = cfg.outlier_rate if outlier_rate is None else outlier_rate
         outlier = False
         if rate > 0 and rng.random() < rate:

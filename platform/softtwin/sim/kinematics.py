@@ -1,5 +1,10 @@
 """Planar kinematics of a bellows actuator with an inextensible layer, and obstacle contact.
 
+Two models (`BendConfig.model`). "rod" (the default): the layer is a continuous elastic rod
+(`rod`): several elements per bellow, external loads (`loads`), a penalty contact with a force,
+markers at the unit's glued arc lengths (`marker_s_mm`), a dense truth every 1 mm. "arcs": the first
+simulator, described below; the free bending curve is shared by both (the rod's preferred shape).
+
 Geometry (base frame of `softtwin.profiles.profile`: x along the actuator at rest, y toward the
 bending side, mm and rad). The inextensible layer is the reference curve: a rigid straight base
 of `base_length_mm`, then `bellows` constant-curvature arcs of fixed arc length `bellow_pitch_mm`
@@ -35,6 +40,8 @@ import numpy as np
 
 from softtwin.profiles.profile import RobotProfile
 from softtwin.sim.layer import Layer
+from softtwin.sim.loads import Load
+from softtwin.sim.rod import Rod, RodConfig
 
 
 @dataclass(frozen=True)
@@ -49,7 +56,20 @@ class BendConfig:
     unit_seed: int = 2018
     """Seeds the per-bellow spread: the same unit (same physics) for every run seed."""
     substeps: int = 8
-    """Layer samples per bellow for contact checks and the dense curve."""
+    """Layer samples per bellow for contact checks and the dense curve (model "arcs")."""
+    model: str = "rod"
+    """"rod": the layer is a continuous elastic rod (`rod`) with loads and contact forces;
+    "arcs": one constant-curvature arc per bellow, contact by straightening (the first simulator)."""
+    rod: RodConfig = field(default_factory=RodConfig)
+    marker_offset_sd_mm: float = 0.7
+    """Markers are glued near, not at, the bellow boundaries: the unit's true arc length of every
+    moving marker is the profile's plus a normal offset of this SD (model "rod"; 0 puts them exactly)."""
+    marker_measure_sd_mm: float = 0.2
+    """SD of the arc lengths a lab measures on the unit at calibration (`measured_marker_s_mm`)."""
+
+    def __post_init__(self) -> None:
+        if self.model not in ("rod", "arcs"):
+            raise ValueError("BendConfig.model must be 'rod' or 'arcs'")
 
 
 @dataclass(frozen=True)
@@ -141,6 +161,18 @@ class Shape:
     contact: bool
     effective_kpa: float = 0.0
     obstacle: Obstacle | None = field(default=None, repr=False, compare=False)
+    element_angles_rad: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """(n_elements,) turn of every rod element (model "rod"; None for "arcs")."""
+    loads: tuple[Load, ...] = field(default=(), repr=False, compare=False)
+    contact_force_n: float = 0.0
+    """Total normal force on the obstacle (model "rod")."""
+    converged: bool = True
+    """False when the rod's equilibrium was not found (a jam the solver could not resolve)."""
+
+    @property
+    def sensed_angles_rad(self) -> np.ndarray:
+        """What the colour sensors' model reads: the element turns of a rod, else the bellow angles."""
+        return self.angles_rad if self.element_angles_rad is None else self.element_angles_rad
 
     @property
     def layer_mm(self) -> np.ndarray:
@@ -245,6 +277,93 @@ class Kinematics:
         self._splits: dict[int, tuple] = {}
         self._dense_s = self.layer.dense_s.copy()
         self._dense_s.flags.writeable = False     # shared by every Shape
+        self.rod: Rod | None = None
+        self.marker_s_mm = np.array(profile.markers.rest_s_mm, dtype=np.float64)
+        self.measured_marker_s_mm = self.marker_s_mm.copy()
+        if cfg.model == "rod":
+            self._init_rod(profile, cfg)
+
+    def _init_rod(self, profile: RobotProfile, cfg: BendConfig) -> None:
+        """The rod of this unit, and its markers where they were glued (a property of the unit)."""
+        rng = np.random.default_rng([cfg.unit_seed, 0x60D])
+        self.rod = rod = Rod(profile, cfg.rod, rng)
+        nominal = np.array(profile.markers.rest_s_mm, dtype=np.float64)
+        offset = rng.normal(0.0, cfg.marker_offset_sd_mm, len(nominal)) if cfg.marker_offset_sd_mm > 0 else 0 * nominal
+        offset[list(profile.markers.fixed)] = 0.0
+        true_s = np.clip(nominal + offset, 0.0, rod.total_mm)
+        self.marker_s_mm = true_s
+        self.measured_marker_s_mm = true_s + (rng.normal(0.0, cfg.marker_measure_sd_mm, len(true_s))
+                                              if cfg.marker_measure_sd_mm > 0 else 0.0)
+        self._rod_ends_s = np.concatenate([true_s, [b.rest_s_mm for b in profile.bones]])
+        self._dense_s = rod.dense_s.copy()
+        self._dense_s.flags.writeable = False
+        self._warm: np.ndarray | None = None
+        self._warm_key: Obstacle | None = None
+        self._first_contact: tuple[Obstacle, float] | None = None
+        self._dense_bellow = np.clip(np.searchsorted(self.layer.starts, rod.dense_s, side="right") - 2, 0, self.n - 1)
+
+    def _rod_first_contact(self, obstacle: Obstacle) -> float:
+        """Effective pressure at which the free rod first touches `obstacle` (grid, then bisection; cached):
+        a small rod can be swept past, so the first crossing is searched, not any."""
+        if self._first_contact is not None and self._first_contact[0] == obstacle:
+            return self._first_contact[1]
+        rod = self.rod
+        clear = lambda p: obstacle.clearance1(rod.dense(rod.preferred(self._free1(p))))  # noqa: E731
+        grid = np.linspace(0.0, float(self.max_pressure_kpa), 33)
+        bad = [i for i, p in enumerate(grid.tolist()) if clear(p) < 0.0]
+        if not bad:
+            p1 = float(grid[-1])
+        elif bad[0] == 0:
+            p1 = 0.0
+        else:
+            lo, hi = float(grid[bad[0] - 1]), float(grid[bad[0]])
+            for _ in range(16):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if clear(mid) >= 0.0 else (lo, mid)
+            p1 = lo
+        self._first_contact = (obstacle, p1)
+        return p1
+
+    def _solve_rod(self, effective_kpa: float, obstacle: Obstacle | None, loads: tuple[Load, ...]) -> Shape:
+        rod = self.rod
+        p = float(min(max(effective_kpa, 0.0), self.max_pressure_kpa))
+        phi0 = rod.preferred(self._free1(p))
+        s = np.array([v for ld in loads for v in ld.s_mm], dtype=np.float64)
+        f = np.array([v for ld in loads for v in ld.force_n], dtype=np.float64).reshape(-1, 2)
+        loaded = obstacle is not None or len(s) > 0
+        comp = rod.compliance(p / self.max_pressure_kpa)
+        warm = self._warm if loaded and self._warm_key == obstacle else None
+        phi, contact, lam = rod.solve(phi0, comp, s, f, obstacle, warm=warm) if (warm is not None or not loaded) \
+            else (None, False, 0.0)
+        for fine in (1, 4):               # no solution nearby, or Newton lost it: walk there in small steps
+            if phi is not None and rod.last_residual <= rod.config.converged_rad:
+                break
+            phi, contact, lam = self._walk(p, obstacle, s, f, fine)
+        converged = rod.last_residual <= rod.config.converged_rad
+        self._warm, self._warm_key = (phi, obstacle) if loaded and converged else (None, None)
+        pos, head = rod.pose_at(phi, self._rod_ends_s)
+        nm = len(self.marker_s_mm)
+        bones = np.concatenate([pos[nm:], head[nm:, None]], axis=1)
+        return Shape(angles_rad=rod.bellow_angles(phi), markers_mm=pos[:nm].copy(), bone_poses=bones,
+                     _layer=functools.partial(rod.dense, phi), layer_s_mm=self._dense_s, contact=contact,
+                     effective_kpa=p, obstacle=obstacle, element_angles_rad=phi, loads=tuple(loads),
+                     contact_force_n=lam, converged=converged)
+
+    def _walk(self, p: float, obstacle: Obstacle | None, s: np.ndarray, f: np.ndarray, fine: int):
+        """Continuation from a shape clear of the obstacle (free, below its first contact) to the target,
+        in steps of pressure (4 kPa / fine) and load (0.1 N / fine); Newton converges from each."""
+        rod = self.rod
+        pmax = self.max_pressure_kpa
+        p_start = min(p, self._rod_first_contact(obstacle)) if obstacle is not None else p
+        n_p = math.ceil((p - p_start) * fine / 4.0)
+        n_f = math.ceil(float(np.abs(f).sum()) * fine / 0.1) if len(s) else 0
+        steps = int(min(12 * fine, max(n_p, n_f, 1)))
+        warm = rod.preferred(self._free1(p_start))
+        for tau in np.arange(1, steps + 1) / steps:
+            pt = p_start + tau * (p - p_start)
+            warm, contact, lam = rod.solve(rod.preferred(self._free1(pt)), rod.compliance(pt / pmax), s, f * tau,
+                                           obstacle, warm=warm)
+        return warm, contact, lam
 
     def _free1(self, p: float) -> list[float]:
         """`free_angles` of one pressure in scalar math (the same numbers, without numpy calls)."""
@@ -262,8 +381,14 @@ class Kinematics:
 
     # ---------------------------------------------------------------- geometry
     def dense(self, angles: np.ndarray) -> np.ndarray:
-        """(B, n) -> (B, P, 2) layer samples."""
+        """(B, n) bellow angles -> (B, P, 2) layer samples (a rod's bellows bent with their free profile)."""
+        if self.rod is not None:
+            return self.rod.layer.evaluate(self._rod_phi(angles), self.rod._q_dense, headings=False)[0]
         return self.layer.evaluate(np.atleast_2d(angles), self._q_dense, headings=False)[0]
+
+    def _rod_phi(self, angles: np.ndarray) -> np.ndarray:
+        a = np.atleast_2d(np.asarray(angles, dtype=np.float64))
+        return a[:, self.rod.bellow_of] * self.rod.weights
 
     def shape(self, angles: np.ndarray, contact: bool = False, effective_kpa: float = 0.0,
               obstacle: Obstacle | None = None) -> Shape:
@@ -283,7 +408,10 @@ class Kinematics:
         return np.array(self.layer.points1(angle_list, self._g_dense))
 
     def positions_at(self, angles: np.ndarray, s_mm) -> tuple[np.ndarray, np.ndarray]:
-        """Layer points and headings at arbitrary arc lengths: (B, Q, 2), (B, Q)."""
+        """Layer points and headings at arbitrary arc lengths: (B, Q, 2), (B, Q). A rod's bellows are
+        bent with their free profile (exact for free bending, an approximation under loads)."""
+        if self.rod is not None:
+            return self.rod.layer.evaluate(self._rod_phi(angles), self.rod.layer.query(np.atleast_1d(s_mm)))
         return self.layer.evaluate(np.atleast_2d(angles), self.layer.query(np.atleast_1d(s_mm)))
 
     # ---------------------------------------------------------------- contact
@@ -354,6 +482,9 @@ class Kinematics:
 
     def solve_angles(self, effective_kpa: float, obstacle: Obstacle | None) -> tuple[np.ndarray, bool]:
         """Bellow angles at `effective_kpa` with `obstacle` (or none), and whether it is in contact."""
+        if self.rod is not None:
+            shape = self.solve(effective_kpa, obstacle)
+            return shape.angles_rad, shape.contact
         angles, contact = self._solve1(effective_kpa, obstacle)
         return np.array(angles), contact
 
@@ -400,7 +531,12 @@ class Kinematics:
                                        self.layer.query_groups(q[i - 1:] for q in ql))
         return split
 
-    def solve(self, effective_kpa: float, obstacle: Obstacle | None = None) -> Shape:
+    def solve(self, effective_kpa: float, obstacle: Obstacle | None = None, loads: tuple[Load, ...] = ()) -> Shape:
+        """The shape at `effective_kpa` with an obstacle and external loads (loads need model "rod")."""
+        if self.rod is not None:
+            return self._solve_rod(effective_kpa, obstacle, tuple(loads))
+        if loads:
+            raise ValueError('external loads need BendConfig(model="rod")')
         angles, contact = self._solve1(effective_kpa, obstacle)
         return self._shape1(np.array(angles), angles, contact, effective_kpa, obstacle)
 
@@ -408,6 +544,11 @@ class Kinematics:
     def _valid(self, obstacle: Obstacle, checks: int = 6) -> bool:
         """The solver keeps the actuator out of `obstacle` over the whole pressure range."""
         ps = np.linspace(0.0, self.max_pressure_kpa, checks)
+        if self.rod is not None:
+            warm = self._warm
+            ok = all(self.solve(p, obstacle).clearance_mm >= -0.2 for p in ps)
+            self._warm = warm
+            return ok
         shapes = np.array([self.solve_angles(p, obstacle)[0] for p in ps])
         return bool(np.all(obstacle.clearance(self.dense(shapes)) >= -1e-6))
 

@@ -42,6 +42,19 @@ class Layer:
         dense.append(self.total)
         self.dense_s = np.array(dense)
 
+    @classmethod
+    def from_lengths(cls, lengths, dense_s) -> "Layer":
+        """A chain of arbitrary segments (first and last rigid, the others bending), sampled at `dense_s`:
+        the elastic rod's elements (`rod`), several per bellow."""
+        self = cls.__new__(cls)
+        self.lengths = np.asarray(lengths, dtype=np.float64)
+        self.n = len(self.lengths) - 2
+        self.starts = np.concatenate([[0.0], np.cumsum(self.lengths)[:-1]])
+        self.total = float(self.lengths.sum())
+        self.lengths_list = [float(v) for v in self.lengths]
+        self.dense_s = np.asarray(dense_s, dtype=np.float64)
+        return self
+
     def query(self, s: np.ndarray):
         """Segment index, local arc length and half the fraction of its segment of every query
         (clamped to the actuator)."""
