@@ -10,7 +10,6 @@
 - `sensor_effects`: silicone lag (hysteresis, creep), temperature drift, light leak, saturation, a dead sensor
 - `profile_config`: `SimConfig` from a profile's `[sim]` table
 - `accuracy`: baselines and the network scored on fresh configurations, unit A and unit B (docs/sim.md)
-- `camera_lab`: a camera model obtained as a lab would (rendered boards, `calibrate_images`, `from_board`)
 - `actuator`: `VirtualActuator`, `SimSample`, `CommandGenerator`, `SimConfig`
 - `dataset`: `make_calibration_dataset`, `write_calibration_dataset`
 - `camera`: `CameraRenderer` (checkerboard, strip, red markers, lens distortion), `encode_jpeg`

@@ -97,9 +97,9 @@ def fit_baselines(x: np.ndarray, y: np.ndarray, config: AccuracyConfig) -> dict:
 def _curve_distance(profile: RobotProfile, pred: np.ndarray, shapes, marker_s_mm: np.ndarray) -> np.ndarray:
     """Per sample: RMS distance of the dense truth between the first and last marker to the spline
     the shape stage fits through the predicted markers."""
-    from softtwin.shape import ShapeCore
+    from softtwin.shape import ArmatureSolver
 
-    core = ShapeCore(profile)
+    core = ArmatureSolver(profile)
     dims = profile.markers.dims
     out = np.empty(len(pred))
     for i, (row, shape) in enumerate(zip(pred, shapes)):

@@ -163,7 +163,7 @@ def footage_errors(model: CameraModel, markers_mm: np.ndarray, camera: CameraCon
 
 
 def main() -> int:
-    """The lab's camera model against the truth, as JSON (python -m softtwin.sim.camera_lab)."""
+    """The lab's camera model against the truth, as JSON (python -m softtwin.camera.lab)."""
     import json
     import sys
     import tempfile

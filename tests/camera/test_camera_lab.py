@@ -1,9 +1,16 @@
 """A camera model obtained as a lab would (rendered boards, blur, noise, JPEG; calibrate, then the plane board)."""
 
 import numpy as np
+import pytest
 
+from softtwin.camera.lab import LabConfig, footage_errors, lab_model
+from softtwin.profiles import load_profile
 from softtwin.sim.camera import CameraConfig
-from softtwin.sim.camera_lab import LabConfig, footage_errors, lab_model
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("bellows-finger")
 
 
 def test_lab_model_reads_markers_close_to_the_truth(tmp_path, profile):
