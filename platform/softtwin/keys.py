@@ -1,7 +1,8 @@
 """The stream table and the key builders: the one source of truth for Zenoh keys.
 
 Data keys are `softtwin/<robot>/<stream>`; control queryables live under
-`softtwin/@ctl/<service>/<verb>` and status under `softtwin/@status/<service>`,
+`softtwin/@ctl/<service>/<verb>`, status under `softtwin/@status/<service>` and the
+liveliness tokens of robot ids in use under `softtwin/@robot/<robot>/<holder>`,
 whose `@` chunks are never matched by `softtwin/**`, so a recorder of
 `softtwin/**` records data and not its own control traffic.
 """
@@ -119,6 +120,11 @@ def control_key(service: str, verb: str) -> str:
 def status_key(service: str) -> str:
     """`softtwin/@status/<service>`: live status of a service (not data, never recorded by default)."""
     return f"{ROOT}/@status/{_service(service)}"
+
+
+def robot_claim_key(robot: str, holder: str = "*") -> str:
+    """`softtwin/@robot/<robot>/<holder>`: the liveliness token of the one process that sources a robot."""
+    return f"{ROOT}/@robot/{validate_robot_id(robot)}/{holder if holder == '*' else _service(holder)}"
 
 
 def parse_data_key(key: str) -> tuple[str, str] | None:

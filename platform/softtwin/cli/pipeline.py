@@ -13,6 +13,7 @@ from pathlib import Path
 
 from softtwin import keys
 from softtwin.bus.cpu_latency import CpuLatencyError
+from softtwin.bus.robot_claim import RobotIdInUseError, first_free_robot
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import (
     add_bus_arguments,
@@ -309,6 +310,18 @@ def _adopt_model(model: Path, profile_model: Path | None, say) -> None:
     say(f"demo: {profile_model} had no model: the footage-trained one is copied there (softtwin run uses it)")
 
 
+def _free_robot(bus, preferred: str, say) -> str:
+    """The demo's robot id: the profile's, or the next free one when another process on this bus uses it."""
+    session = open_session(bus)
+    try:
+        robot = first_free_robot(session, preferred)
+    finally:
+        session.close()
+    if robot != preferred:
+        say(f"demo: robot id {preferred} is in use on this bus (another softtwin process); this demo runs as {robot}")
+    return robot
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from softtwin.pipeline.demo import DemoConfig, format_summary, run_demo_session
 
@@ -325,6 +338,12 @@ def run_demo(args: argparse.Namespace) -> int:
     meta = {**software_versions(), **host_metadata(), "command": " ".join(sys.argv)}
     def say(message: str) -> None:
         print(message, file=sys.stderr)
+
+    if args.robot is None:
+        try:
+            robot = _free_robot(bus, robot, say)
+        except (BusConfigError, RobotIdInUseError, OSError) as exc:
+            return fail(str(exc))
 
     stop = stop_event_on_signals()
     loop = None

@@ -33,6 +33,7 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.bus.publisher import close_publishers
+from softtwin.bus.robot_claim import RobotClaim
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
 from softtwin.station.configurations import PlanConfig, SettleConfig, SettleDetector, plan
@@ -157,7 +158,9 @@ class CalibrationSession:
         self._pubs: dict = {}
         self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "")
         self._truth = TruthMessages(profile)
+        self._claim = None
         try:
+            self._claim = RobotClaim(session, robot, "session")
             if config.port is None:
                 from softtwin.station.virtual_bellows import VirtualBellowsRig
 
@@ -356,4 +359,7 @@ class CalibrationSession:
             if obj is not None:
                 obj.close()
                 setattr(self, part, None)
+        if self._claim is not None:
+            self._claim.close()
+            self._claim = None
         return result

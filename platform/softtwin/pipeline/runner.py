@@ -12,6 +12,7 @@ import time
 from softtwin import keys
 from softtwin.bus.node import StageNode, StageSpec
 from softtwin.bus.publisher import LatchedPublisher
+from softtwin.bus.robot_claim import RobotClaim
 from softtwin.msgs import header
 from softtwin.profiles import RobotProfile
 from softtwin.rigs import VIZ_SPEC, rig_for
@@ -59,6 +60,7 @@ class Pipeline:
         self.source = None
         self.camera_source = None
         self.camera_model = None
+        self._claim = None
         try:
             self._build(session, registry, on_sim_sample)
         except BaseException:       # a stage or a source that cannot start: nothing left running
@@ -84,6 +86,8 @@ class Pipeline:
         if config.camera is not None:
             from softtwin.sources.live import CameraSource
             self.camera_source = CameraSource(session, robot, registry, config.camera)
+        if config.source != "none":   # a source publishes the robot's data: one process per robot id
+            self._claim = RobotClaim(session, robot, "run")
         self.source = rig_for(profile).make_source(session, profile, robot, registry, config, on_sim_sample)
 
     def start(self) -> None:
@@ -105,3 +109,5 @@ class Pipeline:
             node.close()
         for pub in self._latched:
             pub.close()
+        if self._claim is not None:
+            self._claim.close()
