@@ -23,10 +23,13 @@ PROFILE = load_profile("bellows-finger")
 
 
 def test_forward_kinematics_of_the_true_armature_gives_the_true_markers():
-    from softtwin.sim.actuator import VirtualActuator
+    """On arcs with markers glued exactly at the bellow boundaries (the default rod glues them off by
+    SD 0.7 mm, so forward kinematics of the nominal armature cannot land on them)."""
+    from softtwin.sim.actuator import SimConfig, VirtualActuator
+    from softtwin.sim.kinematics import BendConfig
     from softtwin.sources.live import truth_messages
 
-    act = VirtualActuator(PROFILE, seed=4)
+    act = VirtualActuator(PROFILE, seed=4, config=SimConfig(bend=BendConfig(model="arcs", marker_offset_sd_mm=0.0)))
     fk = ArmatureMarkers(PROFILE)
     worst = 0.0
     for i in range(300):

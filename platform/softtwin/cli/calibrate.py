@@ -47,19 +47,21 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
                    help="train/validation/test split: blocks of configurations (a recorded dataset), whole "
                         "sessions (several), random rows (only the virtual actuator's independent rows); "
                         "auto picks the honest one [auto]")
-    p.add_argument("--ridge", action="store_true",
-                   help="train the linear baseline instead (ridge regression on the same labels and split)")
+    p.add_argument("--baseline", choices=("ridge", "neighbours"), default=None,
+                   help="train a baseline instead, on the same labels and split: ridge regression (what a linear "
+                        "map gives) or k nearest neighbours (what look-up in the calibration set gives)")
+    p.add_argument("--ridge", action="store_const", const="ridge", dest="baseline", help="the same as --baseline ridge")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the model card as JSON")
 
 
-def run_ridge(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
-    from softtwin.model.calibrate import calibrate_ridge, write_ridge
+def run_baseline(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
+    from softtwin.model.calibrate import calibrate_baseline, write_baseline
 
     out = Path(args.output)
     try:
-        model, card = calibrate_ridge(ds, config, dataset_path=args.dataset)
-        model_path, card_path = write_ridge(model, card, out)
+        model, card = calibrate_baseline(ds, args.baseline, config, dataset_path=args.dataset)
+        model_path, card_path = write_baseline(model, card, out)
     except CalibrationError as exc:
         return _fail(str(exc))
     except OSError as exc:
@@ -67,7 +69,8 @@ def run_ridge(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(card, indent=2, default=json_default))
         return 0
-    print(f"ridge baseline {model_path} (alpha {model.alpha:g}), card {card_path}")
+    chosen = f"alpha {model.alpha:g}" if args.baseline == "ridge" else f"k {model.k}"
+    print(f"{args.baseline} baseline {model_path} ({chosen}), card {card_path}")
     print(f"split: {card['split']['method']}; labels: {card.get('labels')}")
     for label, e in card["errors"].items():
         if e.get("n") and "marker_rmse_mm_overall" in e:
@@ -88,10 +91,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'model.onnx'}")
-    if args.ridge:
+    if args.baseline:
         if args.end_to_end:
-            return _fail("--ridge is the marker baseline; it does not combine with --end-to-end")
-        return run_ridge(ds, config, args)
+            return _fail(f"--baseline {args.baseline} predicts markers; it does not combine with --end-to-end")
+        return run_baseline(ds, config, args)
     bar = None
     if not args.quiet:
         from tqdm import tqdm

@@ -269,10 +269,17 @@ def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: Mark
 
 
 def score_recording(recording: Path, truth: str) -> dict:
-    """Marker and tip errors of one recording against `truth` ("footage" or "sim"), for the demo's summary."""
+    """Marker, tip, curve and bone errors of one recording against `truth` ("footage" or "sim"), for the demo's
+    summary (bones only against the virtual truth: footage has no bone poses)."""
     result = run_compare([recording], CompareOptions(truth=truth))
     if result.main is None:
         return {"pairs": 0, "notes": result.notes}
     s = result.main.summary()
-    return {"pairs": s["pairs"], "marker_rmse_mm": s["markers"]["rmse"], "marker_p95_mm": s["markers"]["p95"],
-            "tip_rmse_mm": s["tip"]["rmse"]}
+    out = {"pairs": s["pairs"], "marker_rmse_mm": s["markers"]["rmse"], "marker_p95_mm": s["markers"]["p95"],
+           "tip_rmse_mm": s["tip"]["rmse"], "curve_mean_mm": s["curve_mean"]["mean"]}
+    bones = [v.summary() for v in result.variants if v.bone_position_mm is not None
+             and v.stream in ("reprocessed/armature", "armature")]
+    if bones:
+        out["bone_position_rmse_mm"] = bones[0]["bone_position_mm"]["rmse"]
+        out["bone_orientation_rmse_deg"] = bones[0]["bone_orientation_deg"]["rmse"]
+    return out

@@ -345,24 +345,45 @@ def _split_or_fail(ds: Dataset, config: CalibrationConfig):
         raise CalibrationError(str(exc)) from None
 
 
-def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
-                    dataset_path: str | Path | None = None):
-    """The linear baseline (`softtwin.model.ridge`) on the same labels and split as the network; (model, card)."""
-    from softtwin.model.ridge import ALPHAS, fit_ridge
+BASELINES = {
+    "ridge": {"formula": "y = ((x - x_mean) / x_scale) @ W.T + b", "selection": "alpha with the lowest validation MSE"},
+    "neighbours": {"formula": "y = sum_k w_k y_k / sum_k w_k over the k nearest training samples in standardised "
+                              "input space, w_k = 1 / (distance_k + 1e-6)",
+                   "selection": "k with the lowest validation MSE"},
+}
+"""The baselines a network is measured against, on the same labels and the same split."""
+
+
+def _fit_baseline(kind: str, ds: Dataset, targets: np.ndarray, split: dict):
+    if kind == "ridge":
+        from softtwin.model.ridge import ALPHAS, fit_ridge
+
+        model = fit_ridge(ds.inputs, targets, split["train"], split["validation"])
+        return model, {"alpha": model.alpha, "alphas": list(ALPHAS)}
+    if kind == "neighbours":
+        from softtwin.model.neighbours import KS, fit_neighbours
+
+        model = fit_neighbours(ds.inputs, targets, split["train"], split["validation"])
+        return model, {"k": model.k, "ks": list(KS)}
+    raise CalibrationError(f"unknown baseline {kind!r}; one of {', '.join(BASELINES)}")
+
+
+def calibrate_baseline(ds: Dataset, kind: str, config: CalibrationConfig = CalibrationConfig(), *,
+                       dataset_path: str | Path | None = None):
+    """A baseline (`ridge`: `softtwin.model.ridge`, `neighbours`: `softtwin.model.neighbours`) on the same
+    labels and split as the network; (model, card)."""
     from softtwin.model.split import DESCRIPTIONS
 
     t_start = time.perf_counter()
     targets, names, _kind = _targets(ds, False)
     method, split, split_info = _split_or_fail(ds, config)
-    model = fit_ridge(ds.inputs, targets, split["train"], split["validation"])
+    model, chosen = _fit_baseline(kind, ds, targets, split)
     errors = {label: evaluate(model.predict, ds.inputs[idx], targets[idx], names=names)
               for label, idx in split.items()}
     card = {
         "format": CARD_FORMAT, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "kind": "markers", "network": {"architecture": "ridge", "n_inputs": ds.inputs.shape[1],
-                                       "n_outputs": len(names), "alpha": model.alpha, "alphas": list(ALPHAS),
-                                       "formula": "y = ((x - x_mean) / x_scale) @ W.T + b",
-                                       "selection": "alpha with the lowest validation MSE"},
+        "kind": "markers", "network": {"architecture": kind, "n_inputs": ds.inputs.shape[1],
+                                       "n_outputs": len(names), **chosen, **BASELINES[kind]},
         "dataset": {"path": str(Path(dataset_path).resolve()) if dataset_path else None, "sha256": ds.sha256(),
                     "samples": len(ds), "meta": ds.meta},
         "split": {"method": method, "description": DESCRIPTIONS[method], "seed": config.seed,
@@ -377,13 +398,16 @@ def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig()
     return model, card
 
 
-def write_ridge(model, card: dict, path: str | Path) -> tuple[Path, Path]:
+def write_baseline(model, card: dict, path: str | Path) -> tuple[Path, Path]:
+    """The baseline as ONNX (it runs in the ffnn stage like a network) and its card beside it."""
+    from softtwin.model.neighbours import NeighboursModel, export_neighbours_onnx
     from softtwin.model.ridge import export_ridge_onnx
 
     path = Path(path)
-    sha = export_ridge_onnx(model, path, input_names=card["input_names"], output_names=card["output_names"],
-                            metadata={"dataset_sha256": card["dataset"]["sha256"], "card": card_path_for(path).name,
-                                      "labels": str(card.get("labels"))})
+    export = export_neighbours_onnx if isinstance(model, NeighboursModel) else export_ridge_onnx
+    sha = export(model, path, input_names=card["input_names"], output_names=card["output_names"],
+                 metadata={"dataset_sha256": card["dataset"]["sha256"], "card": card_path_for(path).name,
+                           "labels": str(card.get("labels"))})
     card = {**card, "model": {"file": path.name, "sha256": sha, "format": "onnx", "opset": 17, "dtype": "float64",
                               "input_tensor": "sensors", "output_tensor": "markers"}}
     cp = card_path_for(path)

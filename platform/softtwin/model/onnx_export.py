@@ -96,7 +96,28 @@ def build_onnx_model(net: MlpNetwork, *, dtype: str = "float64", input_name: str
 def export_onnx(net: MlpNetwork, path: str | Path, *, dtype: str = "float64", metadata: dict | None = None,
                 input_name: str = INPUT_NAME, output_name: str = OUTPUT_NAME) -> str:
     """Write `net` to `path` (atomically); returns the sha256 of the written file."""
-    model = build_onnx_model(net, dtype=dtype, metadata=metadata, input_name=input_name, output_name=output_name)
+    return write_onnx(build_onnx_model(net, dtype=dtype, metadata=metadata, input_name=input_name,
+                                       output_name=output_name), path)
+
+
+def save_baseline_onnx(graph: onnx.GraphProto, path: str | Path, *, kind: str, input_names, output_names,
+                       props: dict[str, str], metadata: dict | None = None) -> str:
+    """A baseline's graph (input ``sensors``, output ``markers``, mm) with the metadata the ffnn stage reads,
+    checked and written atomically; returns the file's sha256."""
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name=PRODUCER)
+    model.ir_version = min(model.ir_version, 8)
+    meta = {"softtwin.format": f"{kind}/1", "softtwin.kind": kind, **props,
+            "input_tensor": INPUT_NAME, "output_tensor": OUTPUT_NAME,
+            "input_names": json.dumps(list(input_names)), "output_names": json.dumps(list(output_names)),
+            "input_units": "counts", "output_units": "mm"}
+    meta.update({str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()})
+    helper.set_model_props(model, meta)
+    onnx.checker.check_model(model, full_check=True)
+    return write_onnx(model, path)
+
+
+def write_onnx(model: onnx.ModelProto, path: str | Path) -> str:
+    """Serialise `model` to `path` through a temporary file (a reader never sees half a model); its sha256."""
     data = model.SerializeToString()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

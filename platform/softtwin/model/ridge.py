@@ -9,8 +9,6 @@ validation part is empty). The ONNX graph (``Sub -> Div -> Gemm``, input ``senso
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,10 +59,9 @@ def fit_ridge(x: np.ndarray, y: np.ndarray, train: np.ndarray, validation: np.nd
 def export_ridge_onnx(model: RidgeModel, path: str | Path, *, input_names, output_names,
                       metadata: dict | None = None) -> str:
     """Write the ONNX graph (float64); returns the file's sha256."""
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    from softtwin.model.onnx_export import INPUT_NAME, OPSET, OUTPUT_NAME
+    from softtwin.model.onnx_export import INPUT_NAME, OUTPUT_NAME, save_baseline_onnx
 
     n_in, n_out = model.coef.shape[1], model.coef.shape[0]
     inits = [numpy_helper.from_array(np.asarray(v, dtype=np.float64), name) for name, v in
@@ -76,19 +73,5 @@ def export_ridge_onnx(model: RidgeModel, path: str | Path, *, input_names, outpu
                               [helper.make_tensor_value_info(INPUT_NAME, TensorProto.DOUBLE, ["N", n_in])],
                               [helper.make_tensor_value_info(OUTPUT_NAME, TensorProto.DOUBLE, ["N", n_out])],
                               initializer=inits, doc_string="ridge regression: y = ((x - x_mean) / x_scale) @ W.T + b")
-    onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="softtwin")
-    onnx_model.ir_version = min(onnx_model.ir_version, 8)
-    props = {"softtwin.format": "ridge/1", "softtwin.kind": "ridge", "alpha": repr(model.alpha),
-             "input_tensor": INPUT_NAME, "output_tensor": OUTPUT_NAME,
-             "input_names": json.dumps(list(input_names)), "output_names": json.dumps(list(output_names)),
-             "input_units": "counts", "output_units": "mm"}
-    props.update({str(k): v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()})
-    helper.set_model_props(onnx_model, props)
-    onnx.checker.check_model(onnx_model, full_check=True)
-    data = onnx_model.SerializeToString()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-    return hashlib.sha256(data).hexdigest()
+    return save_baseline_onnx(graph, path, kind="ridge", input_names=input_names, output_names=output_names,
+                              props={"alpha": repr(model.alpha)}, metadata=metadata)

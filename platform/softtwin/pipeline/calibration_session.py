@@ -50,6 +50,7 @@ class CalibrationSessionConfig:
     actuator_port: str | None = None        # the actuator board (needed with port)
     camera: str = "sim"                     # sim | device:N
     camera_model_json: str | None = None    # required for a real camera; the virtual camera's otherwise
+    render_blur_px: float = 0.0             # the virtual camera's lens blur (Gaussian SD, px)
     rate_hz: float = 20.0
     camera_every: int = 2                   # a frame every N-th sample
     plan: PlanConfig = field(default_factory=PlanConfig)
@@ -88,15 +89,17 @@ class FootageThread:
     cv2 releases the GIL in the heavy parts; at most ``max_pending`` jobs wait, more are dropped
     and counted, so a slow machine loses frames, never the sampling grid."""
 
-    def __init__(self, pubs: dict, profile, camera_model, render: bool, seed: int, max_pending: int) -> None:
+    def __init__(self, pubs: dict, profile, camera_model, render: bool, seed: int, max_pending: int,
+                 blur_px: float = 0.0) -> None:
         from softtwin.footage.stage import FootageCore, MmConfig
 
         self.core = FootageCore(camera_model=camera_model, mm=MmConfig.from_profile(profile))
         self._renderer = None
         if render:
-            from softtwin.sim.camera import CameraRenderer, encode_jpeg
+            from softtwin.sim.camera import CameraConfig, CameraRenderer, encode_jpeg
 
-            self._renderer, self._encode = CameraRenderer(seed=seed), encode_jpeg
+            self._renderer = CameraRenderer(CameraConfig(blur_sigma_px=blur_px), seed=seed)
+            self._encode = encode_jpeg
         self._pubs = pubs
         self.submitted = self.completed = self.dropped = self.failed = 0
         self._q: queue.Queue = queue.Queue(maxsize=max_pending)
@@ -193,7 +196,8 @@ class CalibrationSession:
             self._pubs = {n: StreamPublisher(session, keys.data_key(robot, n), keys.stream(n).type_name, registry)
                           for n in names}
             self.footage = FootageThread(self._pubs, profile, camera_model, render=self.rig is not None,
-                                         seed=config.seed, max_pending=config.footage_queue)
+                                         seed=config.seed, max_pending=config.footage_queue,
+                                         blur_px=config.render_blur_px)
             self.recorder = Recorder(session, RecorderConfig(writer=WriterConfig(output=config.output),
                                                              keyexprs=(keys.robot_keys(robot),)),
                                      registry, session_metadata=self._metadata(metadata or {}),

@@ -1,12 +1,17 @@
 """The real calibration loop of `softtwin demo`, on the virtual rig: what a lab does with the real one.
 
+0. the camera calibrated the way a lab does it (`softtwin camera calibrate` on checkerboard views,
+   `softtwin camera model` on a board in the bending plane: `camera.lab`), through lens blur, noise
+   and JPEG; the footage stage of both sessions converts pixels to mm with that model, not with
+   the virtual camera's exact one, and the sessions' frames are rendered with the same blur;
 1. a calibration session (`softtwin session --profile bellows-finger`: set points, camera,
    footage in mm) over obstacle angles ``calibration_angles``;
 2. labels from its footage (`softtwin dataset --from`), and, for comparison only, the same
    frames labelled with the virtual truth (``--labels truth``);
-3. three models on the same frames and the same block split: the network on the footage labels
-   (the lab's model), the network on the virtual truth (what perfect labels would give), and the
-   ridge baseline on the footage labels (what a linear map gives);
+3. four models on the same frames and the same block split: the network on the footage labels
+   (the lab's model), the network on the virtual truth (what perfect labels would give), and two
+   baselines on the footage labels: ridge (what a linear map gives) and k nearest neighbours
+   (what look-up in the calibration set gives);
 4. an evaluation session with obstacle angles none of the calibration had (``evaluation_angles``);
 5. each model rerun over it (`softtwin reprocess`, ffnn and shape) and compared (`softtwin
    compare`) against its footage and against the virtual truth.
@@ -25,7 +30,7 @@ from pathlib import Path
 from softtwin.profiles import RobotProfile
 
 MODELS = (("footage", "network, footage labels"), ("truth", "network, virtual-truth labels"),
-          ("ridge", "ridge, footage labels"))
+          ("ridge", "ridge, footage labels"), ("neighbours", "nearest neighbours, footage labels"))
 
 
 @dataclass(frozen=True)
@@ -48,12 +53,12 @@ class LoopConfig:
 
 
 def _session(zsession, profile, robot: str, output: Path, count: int, angles, seed: int, registry, metadata,
-             stop) -> dict:
+             stop, camera_model_json: str, blur_px: float) -> dict:
     from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
     from softtwin.station.configurations import PlanConfig
 
     config = CalibrationSessionConfig(output=output, plan=PlanConfig(count=count, angle_bands=angles, seed=seed),
-                                      seed=seed)
+                                      seed=seed, camera_model_json=camera_model_json, render_blur_px=blur_px)
     cal = CalibrationSession(zsession, profile, robot, config, registry, metadata)
     try:
         summary = cal.run(stop.is_set)
@@ -70,8 +75,9 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     import threading
 
     from softtwin.bus.session import open_session
+    from softtwin.camera.lab import LabConfig, lab_model
     from softtwin.footage.dataset import dataset_from_recordings
-    from softtwin.model.calibrate import CalibrationConfig, calibrate, calibrate_ridge, write_model, write_ridge
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, calibrate_baseline, write_baseline, write_model
     from softtwin.model.dataset import save_dataset
     from softtwin.msgs import SchemaRegistry
     from softtwin.pipeline.reprocess import reprocess
@@ -86,13 +92,23 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     registry = SchemaRegistry.default()
     out: dict = {"folder": str(folder), "steps_s": {}}
     t = time.monotonic()
+    lab = LabConfig(seed=loop.seed)
+    say(f"demo 0/5: the camera calibrated as a lab does it: {lab.views} views of a checkerboard, one board in the "
+        f"bending plane, blur {lab.blur_sigma_px:g} px, noise, JPEG {lab.jpeg_quality} -> {folder / 'camera'}")
+    camera_model, camera_cal = lab_model(folder / "camera", lab)
+    camera_model.save(folder / "camera-model.json")
+    out["camera"] = {"model": str(folder / "camera-model.json"), "calibration_rms_px": camera_cal.calibration.rms_px,
+                     "marker_error_mm": _camera_error(profile, camera_model)}
+    out["steps_s"]["camera"] = time.monotonic() - t
+    t = time.monotonic()
+    sessions = {"camera_model_json": camera_model.to_json(), "blur_px": lab.blur_sigma_px}
     zsession = open_session(bus)
     try:
         say(f"demo 1/5: calibration session, {loop.calibration_configurations} configurations, obstacle angles "
             f"{_bands(loop.calibration_angles)} -> {paths['calibration']}")
         out["calibration_session"] = _session(zsession, profile, robot, paths["calibration"],
                                               loop.calibration_configurations, loop.calibration_angles, loop.seed,
-                                              registry, metadata, stop)
+                                              registry, metadata, stop, **sessions)
         out["steps_s"]["calibration_session"] = time.monotonic() - t
         if stop.is_set():
             raise KeyboardInterrupt
@@ -110,17 +126,18 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
             f"{reports['footage']['sensor_outlier']})")
         out["steps_s"]["labels"] = time.monotonic() - t
         t = time.monotonic()
-        say(f"demo 3/5: training the network on footage labels, on virtual-truth labels, and the ridge baseline "
-            f"({loop.restarts} restarts x {loop.epochs} epochs) ...")
+        say(f"demo 3/5: training the network on footage labels, on virtual-truth labels, and the ridge and "
+            f"nearest-neighbour baselines ({loop.restarts} restarts x {loop.epochs} epochs) ...")
         cfg = CalibrationConfig(seed=loop.seed, epochs=loop.epochs, restarts=loop.restarts)
         models, cards = {}, {}
         for labels in ("footage", "truth"):
             result = calibrate(datasets[labels], cfg, dataset_path=folder / f"calibration-{labels}.npz")
             models[labels], _card_path = write_model(result, folder / f"model-{labels}.onnx")
             cards[labels] = result.card
-        ridge, ridge_card = calibrate_ridge(datasets["footage"], cfg, dataset_path=folder / "calibration-footage.npz")
-        models["ridge"], _ = write_ridge(ridge, ridge_card, folder / "model-ridge.onnx")
-        cards["ridge"] = ridge_card
+        for kind in ("ridge", "neighbours"):
+            baseline, cards[kind] = calibrate_baseline(datasets["footage"], kind, cfg,
+                                                       dataset_path=folder / "calibration-footage.npz")
+            models[kind], _ = write_baseline(baseline, cards[kind], folder / f"model-{kind}.onnx")
         out["models"] = {name: {"file": str(models[name]), "split": cards[name]["split"]["method"],
                                 "test_marker_rmse_mm": cards[name]["errors"]["test"].get("marker_rmse_mm_overall")}
                          for name in models}
@@ -130,7 +147,7 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
             f"{_bands(loop.evaluation_angles)} (none seen in calibration) -> {paths['evaluation']}")
         out["evaluation_session"] = _session(zsession, profile, robot, paths["evaluation"],
                                              loop.evaluation_configurations, loop.evaluation_angles, loop.seed + 1,
-                                             registry, metadata, stop)
+                                             registry, metadata, stop, **sessions)
         out["steps_s"]["evaluation_session"] = time.monotonic() - t
     finally:
         zsession.close()
@@ -150,6 +167,18 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     return out
 
 
+def _camera_error(profile: RobotProfile, model) -> dict:
+    """How far markers read through the lab's model land from where they are (exact pixels, 200 shapes)."""
+    import numpy as np
+
+    from softtwin.camera.lab import footage_errors
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    ds = make_calibration_dataset(profile, n=200, seed=1)
+    err = footage_errors(model, ds.targets.reshape(len(ds), -1, profile.markers.dims)[:, 1:])
+    return {"rms": float(np.sqrt((err ** 2).mean())), "max": float(err.max())}
+
+
 def _bands(bands) -> str:
     return ",".join(f"{lo}-{hi}" for lo, hi in bands)
 
@@ -161,17 +190,23 @@ def format_loop(s: dict) -> list[str]:
              f"{s['calibration_session']['samples']} sensor frames; footage labels kept {lab['kept']}, dropped "
              f"missing {lab['missing']}, occluded {lab['occluded']}, mis-ordered {lab['mis_ordered']}, "
              f"too fast {lab['too_fast']}, sensor outliers {lab['sensor_outlier']}",
+             f"  camera: the lab's model (reprojection RMS {s['camera']['calibration_rms_px']:.3f} px) puts markers "
+             f"{s['camera']['marker_error_mm']['rms']:.3f} mm RMS (max {s['camera']['marker_error_mm']['max']:.3f}) "
+             f"from where the true camera's does",
              f"  evaluation: {s['evaluation_session']['configurations']['done']} configurations with obstacle "
              f"angles the calibration never used",
-             f"  {'model':<32} {'vs footage':>11} {'vs virtual truth':>17} {'tip vs truth':>13}   (marker RMSE, mm)"]
+             f"  {'model':<36} {'markers vs footage':>18} {'vs virtual truth':>16} {'tip':>6} {'curve':>6} "
+             f"{'bones':>6} {'bones deg':>9}",
+             f"  {'':<36} {'(marker RMSE, mm; curve: mean distance of the truth curve; bones: RMSE vs truth)':>65}"]
 
     def f(v) -> str:
         return "-" if v is None else f"{v:.3f}"
 
     for name, label in MODELS:
-        e = s["evaluation"][name]
-        lines.append(f"  {label:<32} {f(e['vs_footage'].get('marker_rmse_mm')):>11} "
-                     f"{f(e['vs_truth'].get('marker_rmse_mm')):>17} {f(e['vs_truth'].get('tip_rmse_mm')):>13}")
+        e, t = s["evaluation"][name], s["evaluation"][name]["vs_truth"]
+        lines.append(f"  {label:<36} {f(e['vs_footage'].get('marker_rmse_mm')):>18} "
+                     f"{f(t.get('marker_rmse_mm')):>16} {f(t.get('tip_rmse_mm')):>6} {f(t.get('curve_mean_mm')):>6} "
+                     f"{f(t.get('bone_position_rmse_mm')):>6} {f(t.get('bone_orientation_rmse_deg')):>9}")
     steps = ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in s["steps_s"].items())
     lines.append(f"  time: {steps}")
     return lines

@@ -57,6 +57,9 @@ class CameraConfig:
     vignette: float = 0.18
     noise_sigma: float = 2.0
     """Per-pixel Gaussian noise (grey levels), from precomputed textures: no per-frame cost."""
+    blur_sigma_px: float = 0.0
+    """Lens blur (Gaussian SD, px) before the noise; 0: a perfectly focused lens. A calibration session on the
+    virtual rig uses the lab's 0.8 px (`camera.lab.LabConfig`)."""
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(R, t): X_cam = R @ X_world + t, in mm."""
@@ -192,6 +195,8 @@ class CameraRenderer:
                      lineType=cv2.LINE_AA, shift=4)
         discs = self.project(markers[:, None, :] + self._circle[None])
         cv2.fillPoly(img, list(np.rint(discs * s).astype(np.int32)), cfg.marker_bgr, lineType=cv2.LINE_AA, shift=4)
+        if cfg.blur_sigma_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), cfg.blur_sigma_px)
         if self._noise:
             pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
             img = cv2.subtract(cv2.add(img, pos), neg)
