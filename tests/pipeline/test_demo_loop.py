@@ -1,5 +1,5 @@
 """The demo's calibration loop, small: two sessions on the virtual rig, three models, each compared on the
-evaluation session against its footage and against the virtual truth."""
+evaluation session against its footage and against the virtual truth; the camera modelled as a lab does."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_loop_trains_on_footage_and_evaluates_on_unseen_obstacles(tmp_path):
     said = []
     s = run_loop(load_profile("bellows-finger"), "f1", loop, bus, {"command": "test"}, score=score_recording,
                  say=said.append)
-    assert [m.split(":")[0] for m in said if m.startswith("demo ")] == [f"demo {i}/5" for i in range(1, 6)]
+    assert [m.split(":")[0] for m in said if m.startswith("demo ")] == [f"demo {i}/5" for i in range(0, 6)]
     assert s["calibration_session"]["configurations"]["done"] == 10
     assert s["evaluation_session"]["configurations"]["done"] == 3
     assert s["labels"]["footage"]["kept"] > 0 and s["labels"]["truth"]["kept"] >= s["labels"]["footage"]["kept"]
@@ -33,10 +33,15 @@ def test_loop_trains_on_footage_and_evaluates_on_unseen_obstacles(tmp_path):
             assert e[truth]["pairs"] > 0 and math.isfinite(e[truth]["marker_rmse_mm"]), (name, truth, e)
         assert s["models"][name]["split"] == "blocks"
     for f in ("calibration.mcap", "evaluation.mcap", "calibration-footage.npz", "calibration-truth.npz",
-              "model-footage.onnx", "model-truth.onnx", "model-ridge.onnx", "evaluation-ridge.mcap"):
+              "model-footage.onnx", "model-truth.onnx", "model-ridge.onnx", "evaluation-ridge.mcap",
+              "model-neighbours.onnx", "evaluation-neighbours.mcap", "camera-model.json", "camera/plane.png"):
         assert (loop.folder / f).is_file(), f
     text = "\n".join(format_loop(s))
-    assert "ridge, footage labels" in text and "vs virtual truth" in text and "too fast" in text
+    assert "ridge, footage labels" in text and "nearest neighbours, footage labels" in text
+    assert "virtual truth" in text and "too fast" in text and "the lab's model" in text
+    assert 0 < s["camera"]["calibration_rms_px"] < 0.5 and s["camera"]["marker_error_mm"]["max"] < 0.1
+    truth = s["evaluation"]["footage"]["vs_truth"]
+    assert math.isfinite(truth["bone_orientation_rmse_deg"]) and math.isfinite(truth["curve_mean_mm"])
     with pytest.raises(ValueError, match="already exists"):
         run_loop(load_profile("bellows-finger"), "f1", loop, bus, {}, score=score_recording, say=said.append)
 

@@ -4,8 +4,8 @@ The virtual camera renders with its true intrinsics and pose (`camera.CameraConf
 know them: it photographs a checkerboard in several poses (`calibration_views`), calibrates
 (`softtwin camera calibrate`, `softtwin.camera.calibration.calibrate_images`), then photographs a
 smaller board laid in the bending plane at a known place (`plane_view`) and solves for the pose
-(`softtwin camera model --board-image`, `CameraModel.from_board`, composed with the board's face-up
-turn: `face_up_model`). Every image goes through lens blur
+(`softtwin camera model --board-image --face-up`, `CameraModel.from_board(..., face_up=True)`).
+Every image goes through lens blur
 (`blur_sigma_px`), sensor noise, and JPEG at the stream's quality, as the real images would.
 
 `lab_model(out_dir, LabConfig())` writes the images, runs both steps and returns the model with the
@@ -118,39 +118,44 @@ def plane_view(camera: CameraConfig, config: LabConfig) -> np.ndarray:
                    np.random.default_rng([config.seed, 7]))
 
 
-def lab_model(out_dir: str | Path, config: LabConfig = LabConfig(), camera: CameraConfig | None = None):
-    """Write the lab's images to `out_dir`, calibrate, locate the plane board: (CameraModel, ImagesResult)."""
+def base_in_board(config: LabConfig) -> tuple[float, float, float]:
+    """Where the base frame sits on the plane board, for `CameraModel.from_board(..., face_up=True)`.
+
+    The camera looks at the bending plane from the base's +z side, so the board frame OpenCV detects
+    (z away from the camera) is the base's turned by pi about x, its origin at the board's first inner
+    corner, which lies at the corner of largest base y: the base origin is at board
+    (-x0, y0 + (rows - 1) * square), x0, y0 the first corner's place in the base frame."""
+    bx, by = config.plane_origin_mm
+    b = config.plane_board
+    return (-bx, by + (b.rows - 1) * b.square_mm, 0.0)
+
+
+def write_views(out_dir: str | Path, config: LabConfig = LabConfig(),
+                camera: CameraConfig | None = None) -> tuple[list[Path], Path]:
+    """The lab's photographs as files: the calibration board views and the board in the bending plane."""
     camera = camera or CameraConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for i, img in enumerate(calibration_views(camera, config)):
         p = out / f"board_{i:02d}.png"
-        cv2.imwrite(str(p), img)
+        if not cv2.imwrite(str(p), img):
+            raise OSError(f"{p}: cannot write")
         paths.append(p)
-    result = calibrate_images(paths, config.board)
     plane = out / "plane.png"
-    cv2.imwrite(str(plane), plane_view(camera, config))
-    board_pose = CameraModel.from_board(result.calibration, str(plane), config.plane_board)
-    return face_up_model(board_pose, config), result
+    if not cv2.imwrite(str(plane), plane_view(camera, config)):
+        raise OSError(f"{plane}: cannot write")
+    return paths, plane
 
 
-def face_up_model(board_pose: CameraModel, config: LabConfig) -> CameraModel:
-    """The base-frame model from the plane board's detected pose.
-
-    Built as `CameraModel.from_board` with the base at the board's origin. The camera looks at the
-    bending plane from the base's +z side, so the frame OpenCV detects (z away from the camera) is the
-    base's turned by pi about x, its origin at the board's corner of largest base y: `from_board`'s
-    (x, y, angle about z) cannot say that, so the turn is composed here. (`softtwin camera model
-    --base-in-board` has the same limit.)"""
-    bx, by = config.plane_origin_mm
-    b = config.plane_board
-    r_b, _ = cv2.Rodrigues(np.asarray(board_pose.rvec, dtype=np.float64))
-    t_b = np.asarray(board_pose.tvec_mm, dtype=np.float64)
-    turn = np.diag([1.0, -1.0, -1.0])                       # base -> detected board axes
-    origin = np.array([-bx, by + (b.rows - 1) * b.square_mm, 0.0])
-    rvec, _ = cv2.Rodrigues(r_b @ turn)
-    return CameraModel(board_pose.calibration, rvec.ravel(), r_b @ origin + t_b, origin="board")
+def lab_model(out_dir: str | Path, config: LabConfig = LabConfig(), camera: CameraConfig | None = None):
+    """Write the lab's images to `out_dir`, calibrate, locate the plane board: (CameraModel, ImagesResult).
+    The same two steps as `softtwin camera calibrate` and `softtwin camera model --face-up`."""
+    paths, plane = write_views(out_dir, config, camera)
+    result = calibrate_images(paths, config.board)
+    model = CameraModel.from_board(result.calibration, str(plane), config.plane_board, base_in_board(config),
+                                   face_up=True)
+    return model, result
 
 
 def footage_errors(model: CameraModel, markers_mm: np.ndarray, camera: CameraConfig | None = None) -> np.ndarray:

@@ -87,14 +87,16 @@ class CameraModel:
 
     @classmethod
     def from_board(cls, calibration: CameraCalibration, board_image_or_corners, board_spec: BoardSpec,
-                   base_in_board: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> "CameraModel":
+                   base_in_board: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                   face_up: bool = False) -> "CameraModel":
         """For a real rig: a checkerboard laid in the actuator's bending plane and seen once.
 
         `board_image_or_corners` is an image (array or file path) of the board or its detected
         inner corners (cols*rows, 2). `base_in_board` = (x_mm, y_mm, angle_rad): the base frame's
         origin on the board (OpenCV's board frame: origin at the first inner corner, x along a row)
         and the angle of its x axis from the board's x axis, about the board's z axis; base y is
-        board y turned by the same angle, base z = board z."""
+        board y turned by the same angle, base z = board z. `face_up`: the base's z axis points at the
+        camera (OpenCV's board z points away from it), so base y and z are the turned board's -y and -z."""
         corners = _board_corners(board_image_or_corners, board_spec)
         obj = board_spec.object_points().astype(np.float64).reshape(-1, 1, 3)
         try:
@@ -113,6 +115,8 @@ class CameraModel:
         r_b, _ = cv2.Rodrigues(rvec_b)
         c, s = math.cos(angle), math.sin(angle)
         r_base_in_board = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        if face_up:
+            r_base_in_board = r_base_in_board @ np.diag([1.0, -1.0, -1.0])
         r = r_b @ r_base_in_board
         t = r_b @ np.array([x_mm, y_mm, 0.0]) + tvec_b.ravel()
         rvec, _ = cv2.Rodrigues(r)

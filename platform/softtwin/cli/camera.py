@@ -1,5 +1,6 @@
-"""`softtwin camera ...`: `calibrate` (intrinsics), `model` (pixels -> base-frame mm) and `stream`
-(frames of a device or a video file on the bus)."""
+"""`softtwin camera ...`: `calibrate` (intrinsics), `model` (pixels -> base-frame mm), `stream`
+(frames of a device or a video file on the bus) and `virtual-views` (the virtual rig's photographs
+of the boards, for the first two as a lab would run them)."""
 
 from __future__ import annotations
 
@@ -40,6 +41,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     cal.set_defaults(camera_run=run_calibrate)
     _add_model_parser(sub)
     _add_stream_parser(sub)
+    _add_views_parser(sub)
+
+
+def _add_views_parser(sub) -> None:
+    vv = sub.add_parser(
+        "virtual-views", help="the virtual camera's photographs of the calibration board and the plane board",
+        description="Render what a lab photographs to model its camera, with the virtual camera's true intrinsics "
+                    "and pose, lens blur, sensor noise and JPEG: views of the 8x6 / 30 mm calibration board, and an "
+                    "8x6 / 12 mm board laid in the bending plane. Prints the `camera calibrate` and `camera model` "
+                    "commands that turn them into a camera model.")
+    vv.add_argument("output", type=Path, metavar="DIR", help="folder for board_NN.png and plane.png")
+    vv.add_argument("--views", type=int, default=12, help="calibration board views (default 12)")
+    vv.add_argument("--seed", type=int, default=0, help="seed of the board poses and the noise (default 0)")
+    vv.set_defaults(camera_run=run_views)
 
 
 def _add_model_parser(sub) -> None:
@@ -56,6 +71,9 @@ def _add_model_parser(sub) -> None:
     mod.add_argument("--square-mm", type=_positive_float, default=30.0, help="square size in mm (default 30)")
     mod.add_argument("--base-in-board", default="0,0,0", metavar="X_MM,Y_MM,ANGLE_RAD",
                      help="the base frame's origin on the board and its x axis angle (default 0,0,0)")
+    mod.add_argument("--face-up", action="store_true",
+                     help="the base's z axis points at the camera (the board is seen from the side the actuator "
+                          "bends towards the viewer): base y and z are the board's -y and -z")
     mod.add_argument("-o", "--output", metavar="MODEL.json", required=True)
     mod.set_defaults(camera_run=run_model)
 
@@ -176,7 +194,7 @@ def run_model(args: argparse.Namespace) -> int:
             except ValueError:
                 return _fail(f"--base-in-board must be X_MM,Y_MM,ANGLE_RAD, got {args.base_in_board!r}")
             model = CameraModel.from_board(CameraCalibration.load(args.calibration), args.board_image,
-                                           BoardSpec.parse(args.board, args.square_mm), base)
+                                           BoardSpec.parse(args.board, args.square_mm), base, face_up=args.face_up)
         model.save(args.output)
     except CalibrationError as e:
         return _fail(str(e))
@@ -185,6 +203,28 @@ def run_model(args: argparse.Namespace) -> int:
     c = model.camera_centre_mm
     print(f"camera model ({model.origin}): camera centre at ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm in the base "
           f"frame; wrote {args.output}")
+    return 0
+
+
+def run_views(args: argparse.Namespace) -> int:
+    from softtwin.camera.lab import LabConfig, base_in_board, write_views
+
+    if args.views < 3:
+        return _fail("--views must be at least 3 (a calibration needs several poses of the board)")
+    config = LabConfig(views=args.views, seed=args.seed)
+    try:
+        boards, plane = write_views(args.output, config)
+    except OSError as e:
+        return _fail(str(e))
+    b, pb = config.board, config.plane_board
+    x, y, a = base_in_board(config)
+    out = args.output
+    print(f"wrote {len(boards)} calibration board views and {plane.name} to {out}; then, as with a real camera:")
+    print(f"  softtwin camera calibrate {out}/board_*.png --board {b.cols}x{b.rows} --square-mm {b.square_mm:g} "
+          f"-o {out}/calibration.json")
+    print(f"  softtwin camera model --calibration {out}/calibration.json --board-image {plane} --board "
+          f"{pb.cols}x{pb.rows} --square-mm {pb.square_mm:g} --base-in-board={x:g},{y:g},{a:g} --face-up "
+          f"-o {out}/camera-model.json")
     return 0
 
 

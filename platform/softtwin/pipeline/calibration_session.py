@@ -50,7 +50,7 @@ class CalibrationSessionConfig:
     actuator_port: str | None = None        # the actuator board (needed with port)
     camera: str = "sim"                     # sim | device:N
     camera_model_json: str | None = None    # required for a real camera; the virtual camera's otherwise
-    render_blur_px: float = 0.0             # the virtual camera's lens blur (Gaussian SD, px)
+    render_blur_px: float = 0.8             # the virtual camera's lens blur (Gaussian SD, px): camera.lab.LabConfig's
     rate_hz: float = 20.0
     camera_every: int = 2                   # a frame every N-th sample
     plan: PlanConfig = field(default_factory=PlanConfig)

@@ -195,18 +195,19 @@ def format_loop(s: dict) -> list[str]:
              f"from where the true camera's does",
              f"  evaluation: {s['evaluation_session']['configurations']['done']} configurations with obstacle "
              f"angles the calibration never used",
-             f"  {'model':<36} {'markers vs footage':>18} {'vs virtual truth':>16} {'tip':>6} {'curve':>6} "
-             f"{'bones':>6} {'bones deg':>9}",
-             f"  {'':<36} {'(marker RMSE, mm; curve: mean distance of the truth curve; bones: RMSE vs truth)':>65}"]
+             "  marker RMSE against the footage and the virtual truth, tip marker RMSE, mean distance of the true "
+             "markers from the spline, bone position RMSE (mm) and orientation RMSE (deg), all but the first "
+             "against the virtual truth:",
+             f"  {'model':<36} {'footage':>8} {'truth':>7} {'tip':>6} {'curve':>6} {'bones':>6} {'deg':>6}"]
 
     def f(v) -> str:
         return "-" if v is None else f"{v:.3f}"
 
     for name, label in MODELS:
         e, t = s["evaluation"][name], s["evaluation"][name]["vs_truth"]
-        lines.append(f"  {label:<36} {f(e['vs_footage'].get('marker_rmse_mm')):>18} "
-                     f"{f(t.get('marker_rmse_mm')):>16} {f(t.get('tip_rmse_mm')):>6} {f(t.get('curve_mean_mm')):>6} "
-                     f"{f(t.get('bone_position_rmse_mm')):>6} {f(t.get('bone_orientation_rmse_deg')):>9}")
+        lines.append(f"  {label:<36} {f(e['vs_footage'].get('marker_rmse_mm')):>8} "
+                     f"{f(t.get('marker_rmse_mm')):>7} {f(t.get('tip_rmse_mm')):>6} {f(t.get('curve_mean_mm')):>6} "
+                     f"{f(t.get('bone_position_rmse_mm')):>6} {f(t.get('bone_orientation_rmse_deg')):>6}")
     steps = ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in s["steps_s"].items())
     lines.append(f"  time: {steps}")
     return lines
