@@ -43,6 +43,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("camera/image", "sensor_msgs/msg/CompressedImage", 30.0, doc="camera frames (JPEG)"),
     Stream("truth/markers", "softtwin_msgs/msg/MarkerSet", 100.0, doc="markers extracted from footage or simulation"),
     Stream("truth/armature", "softtwin_msgs/msg/ArmaturePose", 100.0, doc="bone poses of the virtual actuator"),
+    Stream("truth/state", "softtwin_msgs/msg/SensorFrame", 100.0,
+           doc="the virtual actuator's hidden state: contact force, external load, bend, sensor temperature"),
     Stream("footage/markers", "softtwin_msgs/msg/MarkerSet", 30.0, doc="markers extracted from camera frames (px)"),
     Stream("camera/radius", "softtwin_msgs/msg/Curvature", 30.0, doc="radius of curvature measured in camera frames"),
     Stream("radius", "softtwin_msgs/msg/Curvature", 10.0, doc="radius of curvature predicted by a learned state model"),

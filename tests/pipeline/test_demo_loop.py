@@ -42,6 +42,9 @@ def test_loop_trains_on_footage_and_evaluates_on_unseen_obstacles(tmp_path):
     assert 0 < s["camera"]["calibration_rms_px"] < 0.5 and s["camera"]["marker_error_mm"]["max"] < 0.1
     truth = s["evaluation"]["footage"]["vs_truth"]
     assert math.isfinite(truth["bone_orientation_rmse_deg"]) and math.isfinite(truth["curve_mean_mm"])
+    assert truth["bins"] and set(truth["bins"]) <= {"free", "load", "contact", "extreme"}
+    assert sum(b["n"] for k, b in truth["bins"].items() if k != "extreme") == truth["pairs"]
+    assert "by difficulty" in text
     with pytest.raises(ValueError, match="already exists"):
         run_loop(load_profile("bellows-finger"), "f1", loop, bus, {}, score=score_recording, say=said.append)
 

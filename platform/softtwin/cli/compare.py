@@ -76,6 +76,9 @@ def format_summary(summary: dict, folder: Path) -> str:
         lines.append(f"  {c['label'][:26]:<26} {c['pairs']:>6} {f(c['markers']['rmse']):>12} "
                      f"{f(c['markers']['p95']):>8} "
                      f"{f(c['tip']['rmse']):>10} {f(c['curve_mean']['mean']):>11}   (mm)")
+    if summary.get("bins"):
+        lines.append("  by difficulty (the virtual actuator's state at each truth frame): " + ", ".join(
+            f"{name} {f(b['rmse'])} mm ({b['frames']} frames)" for name, b in summary["bins"].items()))
     if summary.get("variants"):
         lines += format_variants(summary["variants"])
     for note in summary["notes"]:

@@ -73,6 +73,8 @@ def summary_dict(result: CompareResult, sources: list[Path]) -> dict:
         out["control_permutation"] = result.control_permutation
     if result.variants:
         out["variants"] = [v.summary() for v in result.variants]
+    if result.bins:
+        out["bins"] = result.bins
     return _finite(out)
 
 

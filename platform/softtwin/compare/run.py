@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.compare.align import OffsetEstimate, interpolate_at
+from softtwin.compare.bins import bin_scores, difficulty_masks
 from softtwin.compare.metrics import Comparison, compare_markers
 from softtwin.compare.tracks import (
     PREDICTION_STREAMS,
@@ -82,6 +83,9 @@ class CompareResult:
     video_frames: dict = field(default_factory=dict)
     variants: list = field(default_factory=list)
     """`VariantScore`s of the armature streams (markers + spline vs holistic), side by side."""
+    bins: dict = field(default_factory=dict)
+    """The main comparison's marker errors by difficulty (`softtwin.compare.bins`), when the recording has
+    the virtual actuator's `truth/state`."""
 
     @property
     def main(self) -> Comparison | None:
@@ -181,6 +185,8 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
         result.notes.append(f"no {truth.stream} sample lies within {options.max_gap_ms:g} ms of a reconstruction: "
                             "check the offset or the robot")
     result.comparisons.append(main)
+    if tracks.state is not None and len(main.t_ns):
+        result.bins = bin_scores(main.marker_error_mm, difficulty_masks(tracks.state, main.t_ns, max_gap_ns))
     if options.control:
         from softtwin.compare.control import recording_profile, shuffled_control
 
@@ -276,7 +282,8 @@ def score_recording(recording: Path, truth: str) -> dict:
         return {"pairs": 0, "notes": result.notes}
     s = result.main.summary()
     out = {"pairs": s["pairs"], "marker_rmse_mm": s["markers"]["rmse"], "marker_p95_mm": s["markers"]["p95"],
-           "tip_rmse_mm": s["tip"]["rmse"], "curve_mean_mm": s["curve_mean"]["mean"]}
+           "tip_rmse_mm": s["tip"]["rmse"], "curve_mean_mm": s["curve_mean"]["mean"],
+           "bins": {name: {"n": b["frames"], "marker_rmse_mm": b["rmse"]} for name, b in result.bins.items()}}
     bones = [v.summary() for v in result.variants if v.bone_position_mm is not None
              and v.stream in ("reprocessed/armature", "armature")]
     if bones:

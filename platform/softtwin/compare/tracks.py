@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin import keys
+from softtwin.compare.bins import StateTrack
 from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
@@ -22,7 +23,7 @@ from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 PREDICTION_STREAMS = ("markers", "reprocessed/markers")
 TRUTH_STREAMS = ("truth/markers", "footage/markers_mm")
 ARMATURE_STREAMS = ("armature", "reprocessed/armature", "truth/armature")
-_WANTED = {"markers", "spline", "sensors/raw", "truth/markers", "footage/markers_mm", "footage/markers",
+_WANTED = {"markers", "spline", "sensors/raw", "truth/markers", "truth/state", "footage/markers_mm", "footage/markers",
            "reprocessed/markers", "reprocessed/spline", "camera/image", *ARMATURE_STREAMS}
 
 
@@ -86,6 +87,8 @@ class RecordingTracks:
     splines: dict[str, SplineTrack] = field(default_factory=dict)
     armatures: dict[str, ArmatureTrack] = field(default_factory=dict)
     sensors: SensorTrack | None = None
+    state: StateTrack | None = None
+    """The virtual actuator's `truth/state` (contact, load, bend), None for a real rig."""
     camera_frames: int = 0
     footage_px_frames: int = 0
     skipped: Counter = field(default_factory=Counter)
@@ -158,6 +161,7 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
         splines: dict[str, tuple[list, list]] = {}
         armatures: dict[str, tuple[list, list, list, list]] = {}
         sensors: list[dict] = []
+        states: list[tuple[int, list[str], np.ndarray]] = []
         bar = tqdm(total=timeline.message_count, unit="msg", desc="compare: reading", leave=False,
                    disable=not progress, mininterval=0.5)
         try:
@@ -176,6 +180,12 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
                     if stream == "sensors/raw":
                         if keep_sensors:
                             sensors.append(msg)
+                    elif stream == "truth/state":
+                        names = [str(n) for n in msg["channel_names"]]
+                        values = np.asarray(msg["values"], dtype=np.float64)
+                        if len(values) != len(names) or (states and names != states[0][1]):
+                            raise ValueError("state channels changed")
+                        states.append((stamp, names, values))
                     elif stream.endswith("spline"):
                         dims = int(msg["dims"])
                         p = np.asarray(msg["points_mm"], dtype=np.float64).reshape(-1, dims)
@@ -224,6 +234,10 @@ def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: boo
                                                   np.stack(pos)[order], np.stack(quat)[order])
         if keep_sensors:
             out.sensors = SensorTrack(sensors)
+        if states:
+            states.sort(key=lambda r: r[0])
+            out.state = StateTrack(np.array([r[0] for r in states], dtype=np.int64), states[0][1],
+                                   np.stack([r[2] for r in states]))
         return out
     finally:
         timeline.close()

@@ -192,7 +192,7 @@ class CalibrationSession:
                 self.camera = open_device_camera(parse_camera(config.camera)[1])
             names = ["sensors/raw", "actuator/setpoint", "camera/image", "footage/markers", "footage/markers_mm"]
             if self.rig is not None:
-                names += ["truth/markers", "truth/armature"]
+                names += ["truth/markers", "truth/armature", "truth/state"]
             self._pubs = {n: StreamPublisher(session, keys.data_key(robot, n), keys.stream(n).type_name, registry)
                           for n in names}
             self.footage = FootageThread(self._pubs, profile, camera_model, render=self.rig is not None,

@@ -208,6 +208,11 @@ def format_loop(s: dict) -> list[str]:
         lines.append(f"  {label:<36} {f(e['vs_footage'].get('marker_rmse_mm')):>8} "
                      f"{f(t.get('marker_rmse_mm')):>7} {f(t.get('tip_rmse_mm')):>6} {f(t.get('curve_mean_mm')):>6} "
                      f"{f(t.get('bone_position_rmse_mm')):>6} {f(t.get('bone_orientation_rmse_deg')):>6}")
+    for name, label in MODELS:
+        bins = s["evaluation"][name]["vs_truth"].get("bins") or {}
+        if bins:
+            lines.append(f"  {label:<36} by difficulty vs truth: " + ", ".join(
+                f"{b} {f(v['marker_rmse_mm'])} (n={v['n']})" for b, v in bins.items()))
     steps = ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in s["steps_s"].items())
     lines.append(f"  time: {steps}")
     return lines

@@ -30,6 +30,11 @@ def sensor_frame(profile: RobotProfile, t_ns: int, index: int, values: np.ndarra
             "units": ["count"] * len(names), "values": np.asarray(values, dtype=np.float64)}
 
 
+STATE_CHANNELS = ("contact", "contact_force_n", "load_n", "bend_fraction", "temperature_c")
+"""`truth/state`: what makes a frame hard, for scoring by difficulty (free, load, contact, extreme).
+`bend_fraction` is the total bend over the design's maximum (n_bellows x max bend per bellow)."""
+
+
 class TruthMessages:
     """Builds the ground-truth messages of virtual-actuator samples; the parts that do not change
     from sample to sample (ids, names, parents, empty arrays) are made once."""
@@ -40,6 +45,10 @@ class TruthMessages:
                          "ids": np.arange(profile.markers.count, dtype=np.uint32),
                          "positions": np.zeros(0), "confidence": np.zeros(0, dtype=np.float32)}
         self._armature = armature_message(hdr, profile, np.zeros((0, 3)), np.zeros((0, 4)))
+        self._state = {"header": hdr, "source": "sim", "sample_index": 0, "channel_names": list(STATE_CHANNELS),
+                       "units": ["1", "N", "N", "1", "degC"], "values": np.zeros(len(STATE_CHANNELS))}
+        act = profile.actuator
+        self._max_bend_rad = act.bellows * act.max_bend_rad_per_bellow
 
     def __call__(self, sample, hdr: dict | None = None) -> dict[str, dict]:
         """`hdr`: the sample's header when the caller has made it already."""
@@ -54,7 +63,13 @@ class TruthMessages:
                    "positions": np.asarray(sample.markers_mm, dtype=np.float64).ravel()}
         armature = {**self._armature, "header": hdr, "positions_mm": np.array(positions).reshape(-1, 3),
                     "orientations_xyzw": np.array(quats).reshape(-1, 4)}
-        return {"truth/markers": markers, "truth/armature": armature}
+        shape, load = getattr(sample, "_shape", None), getattr(sample, "load", None)
+        state = {**self._state, "header": hdr, "values": np.array([
+            1.0 if sample.contact else 0.0, float(getattr(shape, "contact_force_n", 0.0) or 0.0),
+            float(load.total_n) if load is not None else 0.0,
+            float(np.sum(sample.bellow_angles_rad)) / self._max_bend_rad,
+            float(getattr(sample, "temperature_c", 0.0))])}
+        return {"truth/markers": markers, "truth/armature": armature, "truth/state": state}
 
 
 def truth_messages(profile: RobotProfile, sample) -> dict[str, dict]:
@@ -112,7 +127,7 @@ class SimSource:
         self._truth = TruthMessages(profile)
         self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "sim")  # names, units: once
         self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
-                      for name in ("sensors/raw", "truth/markers", "truth/armature")}
+                      for name in ("sensors/raw", "truth/markers", "truth/armature", "truth/state")}
         self._camera = None
         if camera_fps > 0:
             from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg

@@ -1,0 +1,59 @@
+"""Errors by difficulty from the virtual actuator's truth/state: which frame goes in which bin."""
+
+import numpy as np
+
+from softtwin.compare.bins import BINS, StateTrack, bin_scores, difficulty_masks
+from softtwin.profiles import load_profile
+from softtwin.sim.actuator import VirtualActuator
+from softtwin.sources.live import STATE_CHANNELS, TruthMessages
+
+MS = 1_000_000
+
+
+def _state(rows):
+    """rows: (t_ms, contact, load_n, bend_fraction)."""
+    t = np.array([r[0] * MS for r in rows], dtype=np.int64)
+    v = np.array([[r[1], 0.2 * r[1], r[2], r[3], 23.0] for r in rows], dtype=np.float64)
+    return StateTrack(t, list(STATE_CHANNELS), v)
+
+
+def test_frames_go_to_the_bin_of_the_nearest_state_within_the_gap():
+    state = _state([(0, 0, 0.0, 0.1), (10, 1, 0.0, 0.9), (20, 0, 0.2, 0.5), (30, 1, 0.3, 0.2)])
+    t = np.array([1, 9, 21, 29, 200], dtype=np.int64) * MS
+    m = difficulty_masks(state, t, max_gap_ns=5 * MS)
+    assert m["free"].tolist() == [True, False, False, False, False]
+    assert m["contact"].tolist() == [False, True, False, True, False]   # contact wins over a load
+    assert m["load"].tolist() == [False, False, True, False, False]
+    assert m["extreme"].tolist() == [False, True, False, False, False]
+    assert not any(mask[-1] for mask in m.values())                    # 200 ms: no state near it
+
+
+def test_bin_scores_only_for_bins_with_frames():
+    state = _state([(0, 0, 0.0, 0.1), (10, 1, 0.0, 0.2)])
+    t = np.array([0, 10], dtype=np.int64) * MS
+    err = np.array([[1.0, 1.0], [3.0, 3.0]])
+    scores = bin_scores(err, difficulty_masks(state, t, 5 * MS))
+    assert set(scores) == {"free", "contact"} and set(scores) <= set(BINS)
+    assert scores["free"]["rmse"] == 1.0 and scores["contact"]["rmse"] == 3.0 and scores["contact"]["frames"] == 1
+
+
+def test_no_state_no_bins():
+    assert difficulty_masks(StateTrack(np.zeros(0, dtype=np.int64), list(STATE_CHANNELS), np.zeros((0, 5))),
+                            np.array([1, 2]), 5 * MS) == {}
+
+
+def test_the_truth_state_message_reports_contact_load_and_bend():
+    profile = load_profile("bellows-finger")
+    act = VirtualActuator(profile, seed=3)
+    truth = TruthMessages(profile)
+    seen = {"contact": False, "load": False}
+    for i in range(3000):
+        s = act.step_auto(0.01, t_ns=i * 10 * MS)
+        msg = truth(s)["truth/state"]
+        assert list(msg["channel_names"]) == list(STATE_CHANNELS)
+        contact, force, load, bend, temp = msg["values"]
+        assert contact == (1.0 if s.contact else 0.0) and force >= 0 and load >= 0 and 0 <= bend <= 1.2
+        assert 15 < temp < 40
+        seen["contact"] |= bool(contact)
+        seen["load"] |= load > 0
+    assert seen == {"contact": True, "load": True}
