@@ -72,3 +72,18 @@ def test_ridge_is_exact_on_a_linear_map():
     idx = np.arange(len(x))
     m = fit_ridge(x, y, idx[:300], idx[300:], alphas=(1e-9,))
     np.testing.assert_allclose(m.predict(x[300:]), y[300:], rtol=1e-6, atol=1e-4)
+
+
+def test_a_network_card_carries_both_baselines_on_its_own_split():
+    from softtwin.model.calibrate import calibrate
+
+    x, y = _data(300)
+    contact = np.arange(300) % 4 == 0
+    ds = Dataset(inputs=x, targets=y, input_names=[f"s{i}" for i in range(16)],
+                 target_names=[f"m{i // 2}.{'xy'[i % 2]}" for i in range(12)], contact=contact, meta={})
+    card = calibrate(ds, CalibrationConfig(split="random", seed=2, epochs=30, restarts=1)).card
+    assert set(card["baselines"]) == {"ridge", "neighbours"}
+    for kind, b in card["baselines"].items():
+        assert b["test"]["n"] == card["split"]["sizes"]["test"]
+        assert np.isfinite(b["test"]["marker_rmse_mm_overall"]) and "test_contact" in b and "test_free" in b
+    assert "alpha" in card["baselines"]["ridge"]["chosen"] and "k" in card["baselines"]["neighbours"]["chosen"]

@@ -152,6 +152,14 @@ def format_summary(result: CalibrationResult, model_path: Path, card_path: Path)
         if "rmse_per_parameter" in e and label == "test":
             lines.append("    " + "  ".join(f"{k} {v['rmse']:.4g}{(' ' + v['unit']) if v['unit'] else ''}"
                                           for k, v in e["rmse_per_parameter"].items()))
+    test = result.errors.get("test", {}).get("marker_rmse_mm_overall")
+    for kind, b in card.get("baselines", {}).items():
+        rmse = b["test"].get("marker_rmse_mm_overall")
+        if rmse is None:
+            continue
+        ratio = f"; network / baseline {test / rmse:.2f}" if test else ""
+        chosen = ", ".join(f"{k} {v:g}" for k, v in b["chosen"].items() if k in ("alpha", "k"))
+        lines.append(f"{'baseline':>12} {kind} ({chosen}), same split, test marker RMSE {rmse:.3f} mm{ratio}")
     return "\n".join(lines)
 
 

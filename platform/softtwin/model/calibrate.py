@@ -293,6 +293,7 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                 errors[label] = evaluate(net, ds.inputs[idx], targets[idx], names=names, kind=kind, units=units,
                                          pose_targets=None if ds.pose_targets is None else ds.pose_targets[idx],
                                          bone_error=bone_error)
+    baselines = _baseline_errors(ds, targets, split, names) if kind == "markers" else {}
     seconds = time.perf_counter() - t_start
     card = {
         "format": CARD_FORMAT,
@@ -321,6 +322,7 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
         "training": {"chosen_restart": best_k, **best.summary(), "seconds": seconds,
                      "chosen_restart_seconds": best.seconds, "restarts": summaries},
         "errors": errors,
+        "baselines": baselines,
         "error_definitions": {
             "mse_scaled": "MSE with targets in the training split's mapminmax [-1, 1] scaling",
             "nmse": "mean over non-constant target columns of MSE / variance of the split's targets",
@@ -366,6 +368,22 @@ def _fit_baseline(kind: str, ds: Dataset, targets: np.ndarray, split: dict):
         model = fit_neighbours(ds.inputs, targets, split["train"], split["validation"])
         return model, {"k": model.k, "ks": list(KS)}
     raise CalibrationError(f"unknown baseline {kind!r}; one of {', '.join(BASELINES)}")
+
+
+def _baseline_errors(ds: Dataset, targets: np.ndarray, split: dict, names) -> dict:
+    """Each baseline fitted on the network's training part (choice on its validation part) and scored on its
+    test part, split by contact when the dataset flags it: what the network's figures mean beside."""
+    out = {}
+    te = split["test"]
+    for kind in BASELINES:
+        model, chosen = _fit_baseline(kind, ds, targets, split)
+        scores = {"chosen": chosen, "test": evaluate(model.predict, ds.inputs[te], targets[te], names=names)}
+        if ds.contact is not None and len(te):
+            for label, mask in (("test_contact", ds.contact[te]), ("test_free", ~ds.contact[te])):
+                if mask.any():
+                    scores[label] = evaluate(model.predict, ds.inputs[te[mask]], targets[te[mask]], names=names)
+        out[kind] = scores
+    return out
 
 
 def calibrate_baseline(ds: Dataset, kind: str, config: CalibrationConfig = CalibrationConfig(), *,
