@@ -20,7 +20,7 @@ from softtwin.model.runtime import ModelLoadError
 from softtwin.pipeline.runner import stages_for_model
 from softtwin.profiles import load_profile
 from softtwin.sim.dataset import make_calibration_dataset
-from softtwin.sim.kinematics import Kinematics
+from softtwin.sim.kinematics import BendConfig, Kinematics
 
 PROFILE = load_profile("bellows-finger")
 
@@ -47,7 +47,7 @@ def test_bends_to_bone_angles_and_forward_kinematics_match_the_virtual_actuator(
     np.testing.assert_allclose(core.free_parameters(bends), [0.0, *np.cumsum(bends)], atol=1e-15)
     positions, _q = core.shape.pose_from_free(core.free_parameters(bends))
     rest_s = np.array([b.rest_s_mm for b in PROFILE.bones])
-    truth, _ = Kinematics(PROFILE).positions_at(bends, rest_s)
+    truth, _ = Kinematics(PROFILE, BendConfig(model="arcs")).positions_at(bends, rest_s)  # one arc per bellow
     np.testing.assert_allclose(positions[:, :2], truth[0], atol=1e-9)
     w = bend_to_angle_matrix([15.0, 23.5, 100.0], 15.0, 17.0, 5)      # halfway into bellow 1 counts half its bend
     np.testing.assert_allclose(w, [[0, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [1, 1, 1, 1, 1]])
