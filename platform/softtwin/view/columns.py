@@ -166,3 +166,55 @@ class ColumnBatcher:
     def flush(self) -> None:
         for rows in self._rows.values():
             self._send(rows)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Whole blocks of rows, already flat (the file conversion decodes a batch of messages at once): one array per
+# component and the number of instances per row, no list of per-row parts.
+_BLOB = _descriptor(rr.EncodedImage.columns(blob=[b"\0"], media_type=["image/jpeg"]))
+_MEDIA = list(rr.EncodedImage.columns(blob=[b"\0"], media_type=["image/jpeg"]))[1].descriptor
+_BLOB_T = rr.components.BlobBatch([b"\0"]).as_arrow_array().type
+
+
+def points_block(flat: np.ndarray, lengths: np.ndarray, dims: int) -> list[ComponentColumn]:
+    """(m, dims) points of n rows, `lengths[i]` points in row i."""
+    return [ComponentColumn(_POS3 if dims == 3 else _POS2, _Arrow(_vectors(flat, dims)),
+                            lengths=np.asarray(lengths, dtype=np.int32))]
+
+
+def mesh_block(flat: np.ndarray, lengths: np.ndarray) -> list[ComponentColumn]:
+    return [ComponentColumn(_MESH, _Arrow(_vectors(flat, 3)), lengths=np.asarray(lengths, dtype=np.int32))]
+
+
+def strips_block(flat: np.ndarray, strip_sizes: np.ndarray, strips_per_row: np.ndarray,
+                 dims: int) -> list[ComponentColumn]:
+    """(m, dims) points cut into strips of `strip_sizes` points, `strips_per_row[i]` strips in row i."""
+    offsets = np.zeros(len(strip_sizes) + 1, dtype=np.int32)
+    np.cumsum(strip_sizes, out=offsets[1:])
+    strips = pa.ListArray.from_arrays(pa.array(offsets), _vectors(flat, dims),
+                                      type=_STRIP3_T if dims == 3 else _STRIP2_T)
+    return [ComponentColumn(_STRIP3 if dims == 3 else _STRIP2, _Arrow(strips),
+                            lengths=np.asarray(strips_per_row, dtype=np.int32))]
+
+
+def scalars_block(flat: np.ndarray, lengths: np.ndarray) -> list[ComponentColumn]:
+    return [ComponentColumn(_SCALARS, _Arrow(pa.array(np.asarray(flat, dtype=np.float64))),
+                            lengths=np.asarray(lengths, dtype=np.int32))]
+
+
+def image_block(blobs: list[np.ndarray], media: list[str]) -> list[ComponentColumn]:
+    """One encoded image per row: its bytes (uint8 arrays) and media type."""
+    sizes = np.fromiter((len(b) for b in blobs), dtype=np.int32, count=len(blobs))
+    offsets = np.zeros(len(blobs) + 1, dtype=np.int32)
+    np.cumsum(sizes, out=offsets[1:])
+    values = pa.array(np.concatenate(blobs) if blobs else np.zeros(0, np.uint8), type=pa.uint8())
+    blob = pa.ListArray.from_arrays(pa.array(offsets), values, type=_BLOB_T)
+    ones = np.ones(len(blobs), dtype=np.int32)
+    return [ComponentColumn(_BLOB, _Arrow(blob), lengths=ones),
+            ComponentColumn(_MEDIA, _Arrow(pa.array(media, type=pa.string())), lengths=ones)]
+
+
+def time_columns(index: np.ndarray, log_ns: np.ndarray, pub_ns: np.ndarray) -> list:
+    return [rr.TimeColumn(TIMELINES[0], sequence=np.asarray(index, dtype=np.int64)),
+            rr.TimeColumn(TIMELINES[1], timestamp=np.asarray(log_ns, dtype=np.int64).view("datetime64[ns]")),
+            rr.TimeColumn(TIMELINES[2], timestamp=np.asarray(pub_ns, dtype=np.int64).view("datetime64[ns]"))]

@@ -464,9 +464,48 @@ def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
         return None
     if model is None:
         return None
+    fast = _numpy_projector(model)
+    if fast is not None:
+        return fast
 
     def project(points_mm: np.ndarray) -> np.ndarray:
         return model.base_mm_to_pixels(np.asarray(points_mm, dtype=np.float64))
+
+    return project
+
+
+def _numpy_projector(model) -> Callable[[np.ndarray], np.ndarray] | None:
+    """`model.base_mm_to_pixels` (OpenCV's pinhole with radial and tangential distortion, up to 8 coefficients)
+    in numpy: `cv2.projectPoints` computes its Jacobian on every call, which cost more than the conversion of
+    the points themselves. None for a distortion model it does not cover (thin prism, tilted sensor)."""
+    import cv2
+
+    dist = np.asarray(model.calibration.dist_coeffs, dtype=np.float64).ravel()
+    if len(dist) not in (0, 4, 5, 8):
+        return None
+    k = np.zeros(8)
+    k[:len(dist)] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = k.tolist()
+    cam = np.asarray(model.calibration.camera_matrix, dtype=np.float64)
+    fx, skew, cx, fy, cy = cam[0, 0], cam[0, 1], cam[0, 2], cam[1, 1], cam[1, 2]
+    rot, _ = cv2.Rodrigues(np.asarray(model.rvec, dtype=np.float64).reshape(3, 1))
+    rt = np.ascontiguousarray(rot.T)
+    t = np.asarray(model.tvec_mm, dtype=np.float64).ravel()
+
+    def project(points_mm: np.ndarray) -> np.ndarray:
+        q = np.asarray(points_mm, dtype=np.float64)
+        if len(q) == 0:
+            return np.zeros((0, 2))
+        c = q @ rt + t
+        z = c[:, 2]
+        z = np.where(z != 0, 1.0 / np.where(z != 0, z, 1.0), 1.0)  # as OpenCV: z = 0 maps to the image centre
+        x, y = c[:, 0] * z, c[:, 1] * z
+        r2 = x * x + y * y
+        radial = (1 + ((k3 * r2 + k2) * r2 + k1) * r2) / (1 + ((k6 * r2 + k5) * r2 + k4) * r2)
+        a1, a2, a3 = 2 * x * y, r2 + 2 * x * x, r2 + 2 * y * y
+        xd = x * radial + p1 * a1 + p2 * a2
+        yd = y * radial + p1 * a3 + p2 * a1
+        return np.column_stack([fx * xd + skew * yd + cx, fy * yd + cy])
 
     return project
 
@@ -483,19 +522,25 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
 
     from tqdm import tqdm
 
+    from softtwin.view.fileconv import convert_chunked
+    from softtwin.view.mcapscan import chunked
+
     conv = Converter(rec, project=project, config=config)
     t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
                leave=False, mininterval=0.5)
-    add = conv.add
-    i = -1
     try:
-        for i, sample in enumerate(timeline.samples(file_order=True)):
-            add(i, sample)
-            if not i & 1023:
-                bar.update(i + 1 - bar.n)
-        conv.flush()
-        bar.update(i + 1 - bar.n)
+        if chunked(timeline):
+            convert_chunked(timeline, conv, on_chunk=bar.update)
+        else:  # an unchunked MCAP: message by message
+            add = conv.add
+            i = -1
+            for i, sample in enumerate(timeline.samples(file_order=True)):
+                add(i, sample)
+                if not i & 1023:
+                    bar.update(i + 1 - bar.n)
+            conv.flush()
+            bar.update(i + 1 - bar.n)
     finally:
         bar.close()
     conv.stats.wall_s = time.perf_counter() - t0

@@ -1,0 +1,136 @@
+"""The messages of a recording chunk by chunk, as payload bytes per channel: the file conversion's reader.
+
+`scan` walks the chunk index of each file of a `Timeline` in file order, skips chunks that hold none of the
+wanted channels, decompresses each other chunk once (zstd, lz4 or none) and hands its messages back per
+channel: the payloads of the channel laid end to end in one bytes object, with their sizes, log and publish
+times and indexes (the index of the message among the timeline's accepted messages, in file order, as
+`Timeline.samples(file_order=True)` numbers them). Latched messages that a split session repeats at the head
+of a file come once, as `Timeline.samples` gives them. One chunk is held at a time, so memory does not grow
+with the recording. A file without a chunk index (an unchunked MCAP) is not read here: `chunked(timeline)`
+says whether every file has one.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from softtwin.mcapio.records import CorruptRecordError, parse_chunk
+
+_HEAD = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")
+_OP_CHUNK, _OP_MESSAGE = 0x06, 0x05
+
+
+@dataclass
+class ChannelRows:
+    """The messages of one channel in one chunk."""
+
+    topic: str
+    encoding: str
+    payload: bytes = b""
+    sizes: list = field(default_factory=list)
+    log_ns: list = field(default_factory=list)
+    pub_ns: list = field(default_factory=list)
+    index: list = field(default_factory=list)
+    starts: list = field(default_factory=list)  # in `data`, for the topics read in place
+    data: bytes = b""
+
+
+def chunked(timeline) -> bool:
+    return all(f.summary.chunk_indexes or not f.message_count for f in timeline.files)
+
+
+def _decompress(chunk, decompressors: dict) -> bytes:
+    usize = chunk.uncompressed_size
+    if chunk.compression == "":
+        return bytes(chunk.data)
+    if chunk.compression == "zstd":
+        d = decompressors.get("zstd")
+        if d is None:
+            import zstandard
+
+            d = decompressors["zstd"] = zstandard.ZstdDecompressor()
+        data = d.decompress(chunk.data, max_output_size=max(usize, 1))
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    else:
+        raise CorruptRecordError(f"unsupported chunk compression {chunk.compression!r}")
+    if len(data) != usize:
+        raise CorruptRecordError(f"chunk decompresses to {len(data)} bytes, its header says {usize}")
+    return data
+
+
+def scan(timeline, wanted: set[str], views: frozenset[str] = frozenset()) -> Iterator[tuple[int, list[ChannelRows]]]:
+    """(accepted messages in the chunk, the wanted channels' rows) per chunk, in file order. For a topic in
+    `views` the payloads are not copied: `data` is the chunk's data and `starts` where each payload begins
+    (valid until the next chunk is read)."""
+    accepted = set(timeline.topics())
+    repeats = set().union(*(f.repeats for f in timeline.files)) if len(timeline.files) > 1 else set()
+    emitted: set = set()
+    decompressors: dict = {}
+    index = 0
+    for f in timeline.files:
+        chans = {cid: ch for cid, ch in f.channels.items() if not ch.companion and ch.topic in accepted}
+        keep = {cid for cid, ch in chans.items() if ch.topic in wanted}
+        for ci in sorted(f.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            present = ci.message_index_offsets.keys() if ci.message_index_offsets else None
+            if present is not None and not (present & keep):
+                continue
+            f.handle.seek(ci.chunk_start_offset)
+            record = f.handle.read(ci.chunk_length)
+            if len(record) < _HEAD.size or record[0] != _OP_CHUNK:
+                raise CorruptRecordError(f"{f.path}: no chunk at offset {ci.chunk_start_offset}")
+            data = _decompress(parse_chunk(record[_HEAD.size:]), decompressors)
+            rows: dict[int, ChannelRows] = {}
+            n, pos, end = 0, 0, len(data)
+            unpack_head, unpack_msg = _HEAD.unpack_from, _MSG.unpack_from
+            while pos < end:
+                op, length = unpack_head(data, pos)
+                body = pos + 9
+                pos = body + length
+                if op != _OP_MESSAGE or pos > end:
+                    continue
+                cid, seq, log_ns, pub_ns = unpack_msg(data, body)
+                if cid not in chans:
+                    continue
+                if repeats:
+                    ident = (chans[cid].topic, log_ns, seq)
+                    if ident in repeats:
+                        if ident in emitted:
+                            continue
+                        emitted.add(ident)
+                n += 1
+                index += 1
+                if cid not in keep:
+                    continue
+                r = rows.get(cid)
+                if r is None:
+                    r = rows[cid] = ChannelRows(chans[cid].topic, chans[cid].encoding)
+                r.starts.append(body + 22)
+                r.sizes.append(length - 22)
+                r.log_ns.append(log_ns)
+                r.pub_ns.append(pub_ns)
+                r.index.append(index - 1)
+            if pos > end:
+                raise CorruptRecordError(f"{f.path}: a record runs past the end of the chunk at "
+                                         f"{ci.chunk_start_offset}")
+            out = []
+            for r in rows.values():
+                if r.topic in views:
+                    r.data = data
+                else:
+                    r.payload = b"".join([data[s:s + k] for s, k in zip(r.starts, r.sizes)])
+                    r.starts = []
+                out.append(r)
+            yield n, out
+
+
+def as_arrays(r: ChannelRows) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return (np.asarray(r.sizes, dtype=np.int64), np.asarray(r.log_ns, dtype=np.int64),
+            np.asarray(r.pub_ns, dtype=np.int64), np.asarray(r.index, dtype=np.int64))
