@@ -202,15 +202,14 @@ def scalars_block(flat: np.ndarray, lengths: np.ndarray) -> list[ComponentColumn
                             lengths=np.asarray(lengths, dtype=np.int32))]
 
 
-def image_block(blobs: list[np.ndarray], media: list[str]) -> list[ComponentColumn]:
-    """One encoded image per row: its bytes (uint8 arrays) and media type."""
-    sizes = np.fromiter((len(b) for b in blobs), dtype=np.int32, count=len(blobs))
-    offsets = np.zeros(len(blobs) + 1, dtype=np.int32)
+def blob_block(blob: tuple[np.ndarray, np.ndarray], media: list[str]) -> list[ComponentColumn]:
+    """One encoded image per row: (their bytes end to end, the size of each) and the media types."""
+    values, sizes = blob
+    offsets = np.zeros(len(sizes) + 1, dtype=np.int32)
     np.cumsum(sizes, out=offsets[1:])
-    values = pa.array(np.concatenate(blobs) if blobs else np.zeros(0, np.uint8), type=pa.uint8())
-    blob = pa.ListArray.from_arrays(pa.array(offsets), values, type=_BLOB_T)
-    ones = np.ones(len(blobs), dtype=np.int32)
-    return [ComponentColumn(_BLOB, _Arrow(blob), lengths=ones),
+    arr = pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=pa.uint8()), type=_BLOB_T)
+    ones = np.ones(len(sizes), dtype=np.int32)
+    return [ComponentColumn(_BLOB, _Arrow(arr), lengths=ones),
             ComponentColumn(_MEDIA, _Arrow(pa.array(media, type=pa.string())), lengths=ones)]
 
 

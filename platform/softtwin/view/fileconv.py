@@ -26,7 +26,7 @@ from softtwin.view.cdrbatch import BatchDecoder, LayoutError, Run
 from softtwin.view.mcapscan import ChannelRows, scan
 from softtwin.view.rate import MeshBudget
 
-_MESH_STREAMS = ("mesh",)
+_IN_PLACE = ("mesh", "camera/image")  # read in the chunk's buffer; only what is shown is copied, once
 
 
 @dataclass
@@ -110,10 +110,13 @@ class FileConverter:
         self._bone_pairs: dict[bytes, np.ndarray] = {}
         self._mesh_budget: dict[str, MeshBudget] = {}
         self._mesh_last: dict[str, np.ndarray] = {}
+        self._frames: dict[str, _Frames] = {}
+        self._blobs: dict[str, _Blobs] = {}
+        self._diff: np.ndarray | None = None
         self._handlers: dict[str, Callable] = {
             "sensors/raw": self._sensors, "markers": self._markers, "truth/markers": self._markers,
             "spline": self._spline, "armature": self._armature, "truth/armature": self._armature,
-            "camera/image": self._camera, "footage/markers": self._footage, "footage/markers_mm": self._footage_mm,
+            "footage/markers": self._footage, "footage/markers_mm": self._footage_mm,
             "camera/radius": self._curvature, "truth/radius": self._curvature, "radius": self._curvature,
         }
 
@@ -133,7 +136,7 @@ class FileConverter:
             handler = self._handlers.get(stream)
             if handler is None and stream.startswith("diag/"):
                 handler = self._diag
-            if stream in _MESH_STREAMS or stream == "mesh/topology":
+            if stream in _IN_PLACE or stream == "mesh/topology":
                 handler = stream
             type_name = type_from_encoding(encoding)
             if handler is not None and type_name is not None:
@@ -149,7 +152,7 @@ class FileConverter:
         if stream.startswith(REPROCESSED + "/"):
             stream = stream[len(REPROCESSED) + 1:]
         if type_from_encoding(encoding) is None and (stream in self._handlers or stream.startswith("diag/")
-                                                     or stream in ("mesh", "mesh/topology")):
+                                                     or stream in _IN_PLACE or stream == "mesh/topology"):
             return f"not CDR ({encoding})"
         return f"no view for stream {stream}"
 
@@ -172,6 +175,8 @@ class FileConverter:
         robot, infix, stream, handler, type_name = r
         if handler == "mesh":
             self._mesh_rows(robot, infix, type_name, rows)
+        elif handler == "camera/image":
+            self._camera_rows(robot, infix, type_name, rows)
         elif handler == "mesh/topology":
             for k in range(n):
                 self._topology(robot, infix, type_name, self._nth(rows, k))
@@ -215,6 +220,14 @@ class FileConverter:
                     self._by_row(handler, robot, infix, stream, run, t_all)
             if bad:
                 self.stats.skipped[f"undecodable {stream}"] += len(bad)
+        for path, frames in self._frames.items():
+            if frames.count:
+                t, flat, lengths = frames.take()
+                self._put(path, "mesh", t, flat, lengths)
+        for path, blobs in self._blobs.items():
+            if blobs.count:
+                t, blob, media = blobs.take()
+                self._put(path, "image", t, blob, None, media)
         self._send_blocks()
 
     def _by_row(self, handler, robot, infix, stream, run: Run, t_all: _T) -> None:
@@ -260,7 +273,9 @@ class FileConverter:
             elif b.kind == "scalars":
                 columns = cols.scalars_block(cat(b.values), cat(b.lengths))
             elif b.kind == "image":
-                columns = cols.image_block([x for v in b.values for x in v], [x for v in b.extra for x in v])
+                blob = b.values[0] if len(b.values) == 1 else (np.concatenate([v[0] for v in b.values]),
+                                                                np.concatenate([v[1] for v in b.values]))
+                columns = cols.blob_block(blob, [x for v in b.extra for x in v])
             else:  # pragma: no cover
                 raise AssertionError(b.kind)
             rr.send_columns(path, indexes=cols.time_columns(index, log, pub), columns=columns, recording=self.rec)
@@ -430,12 +445,6 @@ class FileConverter:
         self._put(f"{base}/bones", "strips", t, segs.reshape(-1, 3), np.full(run.n, len(pairs)),
                   np.full(run.n * len(pairs), 2))
 
-    def _camera(self, robot, infix, stream, run: Run, t: _T) -> None:
-        fmt = run.string("format").lower()
-        media = "image/png" if "png" in fmt else "image/jpeg"
-        data = run.array("data")
-        self._put(f"/camera/{robot}/{infix}image", "image", t, list(data), None, [media] * run.n)
-
     def _curvature(self, robot, infix, stream, run: Run, t: _T) -> None:
         from softtwin.view.convert import CURVATURE_OK, CURVATURE_STRAIGHT
 
@@ -470,51 +479,161 @@ class FileConverter:
             return
         self._mesh_last.pop(f"/world/{robot}/{infix}mesh", None)
 
+    def _in_place(self, rows: ChannelRows):
+        """(uint8 view of the payload bytes, start of each payload) of rows read in place (or copied)."""
+        if rows.data:
+            return np.frombuffer(rows.data, dtype=np.uint8), rows.starts
+        starts = np.zeros(len(rows.sizes), dtype=np.int64)
+        np.cumsum(rows.sizes[:-1], out=starts[1:])
+        return np.frombuffer(rows.payload, dtype=np.uint8), starts.tolist()
+
     def _mesh_rows(self, robot, infix, type_name, rows: ChannelRows) -> None:
         cfg = self.conv.config
         path = f"/world/{robot}/{infix}mesh"
         dec = self._decoder(type_name)
-        u8 = np.frombuffer(rows.data, dtype=np.uint8) if rows.data else None
-        kept_v, kept_i = [], []
+        u8, starts = self._in_place(rows)
         budget = self._mesh_budget.get(path)
         if budget is None and cfg.mesh_hz is not None:
             budget = self._mesh_budget[path] = MeshBudget(cfg.mesh_hz)
         last = self._mesh_last.get(path)
-        at = 0
+        tol = cfg.mesh_tolerance_mm
         for k, size in enumerate(rows.sizes):
-            start = rows.starts[k] if u8 is not None else at
-            at += size
             if budget is not None and not budget.take(rows.log_ns[k]):
                 self.stats.skipped["mesh frames above the viewer rate"] += 1
                 continue
-            src = u8 if u8 is not None else np.frombuffer(rows.payload, dtype=np.uint8)
+            start = starts[k]
             try:
-                lay = dec._layout(src, start, size)
+                lay = dec._layout(u8, start, size)
                 _kind, off, count, dt = lay.spans["positions_mm"]
-                v = np.frombuffer(src, dtype=dt, count=count, offset=start + off)
-                if count % 3:
-                    raise LayoutError("positions_mm is not a multiple of 3")
-                v = v.reshape(-1, 3)
-            except (LayoutError, KeyError, ValueError):
+                if count % 3 or dt != np.float32:
+                    raise LayoutError("positions_mm is not float32 triples")
+            except (LayoutError, KeyError):
                 self.stats.skipped["undecodable mesh"] += 1
                 continue
-            if (cfg.mesh_tolerance_mm > 0 and last is not None and last.shape == v.shape
-                    and float(np.abs(v - last).max()) <= cfg.mesh_tolerance_mm):
-                self.stats.skipped["mesh frames without a visible change"] += 1
-                continue
-            last = v.astype(np.float32)  # a copy: the chunk's data goes with the next chunk
-            kept_v.append(last)
-            kept_i.append(k)
+            frames = self._frames.get(path)
+            if frames is None or frames.width != count:
+                if frames is not None and frames.count:
+                    t, flat, lengths = frames.take()
+                    self._put(path, "mesh", t, flat, lengths)
+                frames = self._frames[path] = _Frames(count, self.batch.max_bytes)
+            cur = frames.slot()  # the frame is copied once, into the block sent to Rerun (aligned there)
+            cur[:] = u8[start + off:start + off + 4 * count].view(np.float32)
+            if tol > 0 and last is not None and last.shape == cur.shape:
+                d = self._diff
+                if d is None or d.shape != cur.shape:
+                    d = self._diff = np.empty_like(cur)
+                np.subtract(cur, last, out=d)
+                np.abs(d, out=d)
+                if float(d.max()) <= tol:
+                    self.stats.skipped["mesh frames without a visible change"] += 1
+                    continue
+            last = cur
+            frames.commit(rows.index[k], rows.log_ns[k], rows.pub_ns[k])
+            self._held_rows += 1
+            self._held_bytes += 4 * count
+            if frames.full:
+                t, flat, lengths = frames.take()
+                self._put(path, "mesh", t, flat, lengths)
         if last is not None:
             self._mesh_last[path] = last
-        if not kept_i:
-            return
-        i = np.asarray(kept_i)
-        t = _T(np.asarray(rows.index)[i], np.asarray(rows.log_ns)[i], np.asarray(rows.pub_ns)[i])
-        flat = np.concatenate(kept_v)
-        self._put(path, "mesh", t, flat, np.fromiter((len(v) for v in kept_v), dtype=np.int64, count=len(kept_v)))
-        self._held_bytes += flat.nbytes
-        self._held_rows += len(kept_i)
+
+    def _camera_rows(self, robot, infix, type_name, rows: ChannelRows) -> None:
+        """Encoded frames: the image bytes copied once, straight from the chunk into the blob column."""
+        path = f"/camera/{robot}/{infix}image"
+        dec = self._decoder(type_name)
+        u8, starts = self._in_place(rows)
+        blobs = self._blobs.get(path)
+        if blobs is None:
+            blobs = self._blobs[path] = _Blobs(self.batch.max_bytes)
+        for k, size in enumerate(rows.sizes):
+            start = starts[k]
+            try:
+                lay = dec._layout(u8, start, size)
+                _kind, off, count, dt = lay.spans["data"]
+                _kind, foff, flen, _dt = lay.spans["format"]
+                if dt.itemsize != 1:
+                    raise LayoutError("image data is not bytes")
+            except (LayoutError, KeyError):
+                self.stats.skipped["undecodable camera/image"] += 1
+                continue
+            fmt = u8[start + foff:start + foff + flen].tobytes().lower()
+            media = "image/png" if b"png" in fmt else "image/jpeg"
+            if not blobs.fits(count) and blobs.count:
+                t, blob, media_list = blobs.take()
+                self._put(path, "image", t, blob, None, media_list)
+            blobs.add(u8[start + off:start + off + count], media, rows.index[k], rows.log_ns[k], rows.pub_ns[k])
+            self._held_rows += 1
+            self._held_bytes += count
+
+
+class _Frames:
+    """Mesh frames of one entity for the next chunk sent, in one preallocated float32 block."""
+
+    def __init__(self, width: int, max_bytes: int) -> None:
+        self.width = width
+        self.cap = max(1, max_bytes // (4 * width))
+        self._new()
+
+    def _new(self) -> None:
+        self.block = np.empty((self.cap, self.width), dtype=np.float32)
+        self.count = 0
+        self.times: list[tuple[int, int, int]] = []
+
+    @property
+    def full(self) -> bool:
+        return self.count >= self.cap
+
+    def slot(self) -> np.ndarray:
+        return self.block[self.count]
+
+    def commit(self, index: int, log_ns: int, pub_ns: int) -> None:
+        self.count += 1
+        self.times.append((index, log_ns, pub_ns))
+
+    def take(self) -> tuple[_T, np.ndarray, np.ndarray]:
+        tt = np.asarray(self.times, dtype=np.int64).reshape(-1, 3)
+        out = (_T(tt[:, 0], tt[:, 1], tt[:, 2]), self.block[:self.count].reshape(-1, 3),
+               np.full(self.count, self.width // 3))
+        self._new()
+        return out
+
+
+class _Blobs:
+    """Encoded images of one entity for the next chunk sent: their bytes end to end in one buffer."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._new(max_bytes)
+
+    def _new(self, capacity: int) -> None:
+        self.buf = np.empty(capacity, dtype=np.uint8)
+        self.used = 0
+        self.sizes: list[int] = []
+        self.media: list[str] = []
+        self.times: list[tuple[int, int, int]] = []
+
+    @property
+    def count(self) -> int:
+        return len(self.sizes)
+
+    def fits(self, n: int) -> bool:
+        return self.used + n <= len(self.buf)
+
+    def add(self, data: np.ndarray, media: str, index: int, log_ns: int, pub_ns: int) -> None:
+        n = len(data)
+        if not self.fits(n):  # a single image larger than the batch: a buffer of its own
+            self._new(max(self.max_bytes, n))
+        self.buf[self.used:self.used + n] = data
+        self.used += n
+        self.sizes.append(n)
+        self.media.append(media)
+        self.times.append((index, log_ns, pub_ns))
+
+    def take(self) -> tuple[_T, tuple[np.ndarray, np.ndarray], list[str]]:
+        tt = np.asarray(self.times, dtype=np.int64).reshape(-1, 3)
+        out = (_T(tt[:, 0], tt[:, 1], tt[:, 2]), (self.buf[:self.used], np.asarray(self.sizes)), self.media)
+        self._new(self.max_bytes)
+        return out
 
 
 def convert_chunked(timeline, conv, *, on_chunk: Callable[[int], None] = lambda _n: None) -> None:
@@ -532,7 +651,7 @@ def convert_chunked(timeline, conv, *, on_chunk: Callable[[int], None] = lambda 
                 conv.stats.skipped[fc.skip_reason(ch.topic, ch.encoding)] += counts.get(cid, 0)
                 continue
             wanted.add(ch.topic)
-            if r[3] == "mesh":
+            if r[3] in _IN_PLACE:
                 views.add(ch.topic)
     for n, rows in scan(timeline, wanted, frozenset(views)):
         for r in rows:

@@ -18,7 +18,7 @@ from typing import Iterator
 
 import numpy as np
 
-from softtwin.mcapio.records import CorruptRecordError, parse_chunk
+from softtwin.mcapio.records import CorruptRecordError
 
 _HEAD = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
@@ -44,36 +44,86 @@ def chunked(timeline) -> bool:
     return all(f.summary.chunk_indexes or not f.message_count for f in timeline.files)
 
 
-def _decompress(chunk, decompressors: dict) -> bytes:
-    usize = chunk.uncompressed_size
-    if chunk.compression == "":
-        return bytes(chunk.data)
-    if chunk.compression == "zstd":
-        d = decompressors.get("zstd")
-        if d is None:
-            import zstandard
+class _Buffers:
+    """The file read and decompression buffers, reused chunk after chunk: a fresh 1 MiB bytes object per chunk
+    cost more in page faults than the decompression itself."""
 
-            d = decompressors["zstd"] = zstandard.ZstdDecompressor()
-        data = d.decompress(chunk.data, max_output_size=max(usize, 1))
-    elif chunk.compression == "lz4":
-        import lz4.frame
+    def __init__(self) -> None:
+        self.record = bytearray(0)
+        self.data = bytearray(0)
+        self._zstd = None
 
-        data = lz4.frame.decompress(chunk.data)
-    else:
-        raise CorruptRecordError(f"unsupported chunk compression {chunk.compression!r}")
-    if len(data) != usize:
-        raise CorruptRecordError(f"chunk decompresses to {len(data)} bytes, its header says {usize}")
-    return data
+    def read(self, handle, offset: int, length: int) -> memoryview:
+        if len(self.record) < length:
+            self.record = bytearray(max(length, 2 * len(self.record)))
+        handle.seek(offset)
+        mv = memoryview(self.record)[:length]
+        got = handle.readinto(mv)
+        if got != length:
+            raise CorruptRecordError(f"chunk at {offset}: {got} of {length} bytes")
+        return mv
+
+    def decompress(self, compression: str, src: memoryview, usize: int) -> memoryview:
+        if compression == "":
+            return src
+        if len(self.data) < usize:
+            self.data = bytearray(max(usize, 2 * len(self.data)))
+        out = memoryview(self.data)[:usize]
+        if compression == "zstd":
+            if self._zstd is None:
+                import zstandard
+
+                self._zstd = zstandard.ZstdDecompressor()
+            got = 0
+            with self._zstd.stream_reader(src) as reader:
+                while got < usize:
+                    n = reader.readinto(out[got:])
+                    if not n:
+                        break
+                    got += n
+                extra = reader.read(1) if got == usize else b""
+        elif compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(bytes(src))
+            got, extra = len(data), b""
+            if got == usize:
+                out[:] = data
+        else:
+            raise CorruptRecordError(f"unsupported chunk compression {compression!r}")
+        if got != usize or extra:
+            raise CorruptRecordError(f"chunk decompresses to {'more than ' if extra else ''}{got} bytes, its "
+                                     f"header says {usize}")
+        return out
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII")
+
+
+def _chunk(mv: memoryview) -> tuple[str, int, memoryview]:
+    """(compression, uncompressed size, compressed data) of a Chunk record (with its 9-byte record header)."""
+    try:
+        _start, _end, usize, _crc, clen = _CHUNK_HEAD.unpack_from(mv, 9)
+        pos = 9 + _CHUNK_HEAD.size
+        compression = bytes(mv[pos:pos + clen]).decode("utf-8")
+        pos += clen
+        (rlen,) = struct.unpack_from("<Q", mv, pos)
+        pos += 8
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CorruptRecordError(f"chunk record does not parse ({exc})") from None
+    if pos + rlen > len(mv):
+        raise CorruptRecordError("chunk data runs past the end of the record")
+    return compression, usize, mv[pos:pos + rlen]
 
 
 def scan(timeline, wanted: set[str], views: frozenset[str] = frozenset()) -> Iterator[tuple[int, list[ChannelRows]]]:
     """(accepted messages in the chunk, the wanted channels' rows) per chunk, in file order. For a topic in
     `views` the payloads are not copied: `data` is the chunk's data and `starts` where each payload begins
-    (valid until the next chunk is read)."""
+    (valid until the next chunk is read: the buffer is reused)."""
     accepted = set(timeline.topics())
     repeats = set().union(*(f.repeats for f in timeline.files)) if len(timeline.files) > 1 else set()
     emitted: set = set()
-    decompressors: dict = {}
+    buffers = _Buffers()
     index = 0
     for f in timeline.files:
         chans = {cid: ch for cid, ch in f.channels.items() if not ch.companion and ch.topic in accepted}
@@ -82,11 +132,11 @@ def scan(timeline, wanted: set[str], views: frozenset[str] = frozenset()) -> Ite
             present = ci.message_index_offsets.keys() if ci.message_index_offsets else None
             if present is not None and not (present & keep):
                 continue
-            f.handle.seek(ci.chunk_start_offset)
-            record = f.handle.read(ci.chunk_length)
+            record = buffers.read(f.handle, ci.chunk_start_offset, ci.chunk_length)
             if len(record) < _HEAD.size or record[0] != _OP_CHUNK:
                 raise CorruptRecordError(f"{f.path}: no chunk at offset {ci.chunk_start_offset}")
-            data = _decompress(parse_chunk(record[_HEAD.size:]), decompressors)
+            compression, usize, compressed = _chunk(record)
+            data = buffers.decompress(compression, compressed, usize)
             rows: dict[int, ChannelRows] = {}
             n, pos, end = 0, 0, len(data)
             unpack_head, unpack_msg = _HEAD.unpack_from, _MSG.unpack_from
