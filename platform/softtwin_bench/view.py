@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -161,7 +162,7 @@ def _run_measured(cmd: list[str]) -> dict:
             "stdout": stdout}
 
 
-def time_conversion(recording: Path, out: Path) -> dict:
+def time_conversion(recording: Path, out: Path, *, rerun: bool = True) -> dict:
     """`softtwin view REC --save OUT` and `rerun mcap convert REC -o OUT2`, each as its own process, on the same
     file in the same run: wall and CPU time, peak memory, output size. The conversion's own time (from its
     summary line: reading, decoding, logging and flushing, without interpreter start-up and imports) gives the
@@ -186,17 +187,188 @@ def time_conversion(recording: Path, out: Path) -> dict:
               "peak_rss_bytes": ours["peak_rss_bytes"], "rrd_bytes": out.stat().st_size,
               "x_real_time": duration_s / convert_s, "x_real_time_process": duration_s / ours["wall_s"],
               "view_output": ours["stdout"].strip().splitlines()[0] if ours["stdout"] else ""}
-    exe = rerun_executable()
+    exe = rerun_executable() if rerun else None
     if exe is not None:
         theirs_out = out.with_name(out.stem + "-rerun-mcap.rrd")
         theirs = _run_measured([exe, "mcap", "convert", str(recording), "-o", str(theirs_out)])
         result["rerun_mcap_convert"] = {"wall_s": theirs["wall_s"], "cpu_s": theirs["cpu_s"],
                                         "peak_rss_bytes": theirs["peak_rss_bytes"],
                                         "rrd_bytes": theirs_out.stat().st_size,
-                                        "x_real_time": duration_s / theirs["wall_s"]}
+                                        "x_real_time": duration_s / theirs["wall_s"],
+                                        "x_real_time_cpu": duration_s / theirs["cpu_s"] if theirs["cpu_s"]
+                                        else float("nan")}
+        theirs_out.unlink(missing_ok=True)
+        # the conversion (ours without interpreter start-up and imports) against Rerun's whole process, and
+        # process against process
+        result["vs_rerun_convert_cpu"] = convert_cpu_s / theirs["cpu_s"] if theirs["cpu_s"] else float("nan")
+        result["vs_rerun_convert_wall"] = convert_s / theirs["wall_s"]
         result["vs_rerun_wall"] = ours["wall_s"] / theirs["wall_s"]
         result["vs_rerun_cpu"] = ours["cpu_s"] / theirs["cpu_s"] if theirs["cpu_s"] else float("nan")
     return result
+
+
+def stretch_recording(src: Path, dst: Path, minutes: float, *, level: int = 1) -> dict:
+    """A long recording made of `src` repeated end to end: every chunk again and again with its message log and
+    publish times, and the header stamps of its CDR payloads, shifted by the source's length (rounded up to whole
+    seconds) each time; schemas, channels, session metadata and attachments copied once. The streams, their rates
+    and their bytes are the source's, at any length, written as fast as zstd compresses (no pipeline to run).
+    """
+    import math
+
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.reader import make_reader
+    from mcap.records import (
+        AttachmentIndex,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        Header,
+        MetadataIndex,
+        Statistics,
+    )
+
+    from softtwin.mcapio.records import MAGIC
+    from softtwin.msgs import SchemaRegistry, type_from_encoding
+    from softtwin.replay.timeline import _channel_of
+    from softtwin.view.mcapscan import _HEAD, _MSG, _Buffers, _chunk
+
+    reg = SchemaRegistry.default()
+    t0 = time.perf_counter()
+    with open(src, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        attachments = list(reader.iter_attachments())
+        metadata = list(reader.iter_metadata())
+        stats = summary.statistics
+        period_s = math.ceil((stats.message_end_time - stats.message_start_time) / 1e9 + 0.05)
+        reps = max(1, math.ceil(minutes * 60 / period_s))
+        stamped = set()  # channels whose payload starts with a std_msgs/Header: the stamp is shifted too
+        for cid, ch in summary.channels.items():
+            type_name = type_from_encoding(_channel_of(ch, summary.schemas.get(ch.schema_id)).encoding)
+            if type_name and reg.definition(type_name).fields[:1] and \
+                    reg.definition(type_name).fields[0].type.base == "std_msgs/msg/Header":
+                stamped.add(cid)
+        buffers = _Buffers()
+        chunks = []  # (data, record offsets, log-time offsets, stamp offsets, per-channel (offset, log) lists)
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            compression, usize, comp = _chunk(buffers.read(fh, ci.chunk_start_offset, ci.chunk_length))
+            data = bytes(buffers.decompress(compression, comp, usize))
+            offs, stamps, per_channel = [], [], {}
+            pos = 0
+            while pos < len(data):
+                op, length = _HEAD.unpack_from(data, pos)
+                if op == 0x05:
+                    cid, _seq, log_ns, _pub = _MSG.unpack_from(data, pos + 9)
+                    offs.append(pos)
+                    per_channel.setdefault(cid, []).append((log_ns, pos))
+                    if cid in stamped and length >= 22 + 12:
+                        stamps.append(pos + 9 + 22 + 4)
+                pos += 9 + length
+            chunks.append((data, np.asarray(offs, dtype=np.int64), np.asarray(stamps, dtype=np.int64), per_channel,
+                           ci.message_start_time, ci.message_end_time))
+    u64 = np.arange(8)
+    i32 = np.arange(4)
+    cctx = zstandard.ZstdCompressor(level=level)
+    counts: dict[int, int] = {}
+    chunk_indexes = []
+    total = 0
+    with open(dst, "wb") as out:
+        b = RecordBuilder()
+        out.write(MAGIC)
+        Header("", "softtwin bench view (stretched)").write(b)
+        for schema in summary.schemas.values():
+            schema.write(b)
+        for ch in summary.channels.values():
+            ch.write(b)
+        out.write(b.end())
+        meta_idx, att_idx = [], []
+        for a in attachments:
+            start = out.tell()
+            a.write(b)
+            out.write(b.end())
+            att_idx.append(AttachmentIndex(start, out.tell() - start, a.log_time, a.create_time, len(a.data), a.name,
+                                           a.media_type))
+        for m in metadata:
+            start = out.tell()
+            m.write(b)
+            out.write(b.end())
+            meta_idx.append(MetadataIndex(start, out.tell() - start, m.name))
+        for rep in range(reps):
+            shift_ns, shift_s = rep * period_s * 1_000_000_000, rep * period_s
+            for data, offs, stamps, per_channel, t_start, t_end in chunks:
+                buf = np.frombuffer(bytearray(data), dtype=np.uint8)
+                for at in (15, 23):  # log and publish time of each message record
+                    idx = offs[:, None] + (at + u64)
+                    buf[idx] = (buf[idx].copy().view("<u8") + np.uint64(shift_ns)).view(np.uint8).reshape(-1, 8)
+                if len(stamps):
+                    idx = stamps[:, None] + i32
+                    buf[idx] = (buf[idx].copy().view("<i4") + np.int32(shift_s)).view(np.uint8).reshape(-1, 4)
+                raw = buf.tobytes()
+                comp = cctx.compress(raw)
+                start = out.tell()
+                head = struct.pack("<QQQI", t_start + shift_ns, t_end + shift_ns, len(raw), 0)
+                comp_name = b"zstd"
+                body = head + struct.pack("<I", len(comp_name)) + comp_name + struct.pack("<Q", len(comp))
+                out.write(struct.pack("<BQ", 0x06, len(body) + len(comp)))
+                out.write(body)
+                out.write(comp)
+                chunk_len = out.tell() - start
+                mi_offsets = {}
+                mi_start = out.tell()
+                for cid, recs in per_channel.items():
+                    pairs = np.asarray(recs, dtype=np.uint64)
+                    pairs[:, 0] += np.uint64(shift_ns)
+                    mi_offsets[cid] = out.tell()
+                    payload = struct.pack("<HI", cid, pairs.nbytes) + pairs.astype("<u8").tobytes()
+                    out.write(struct.pack("<BQ", 0x04, len(payload)))
+                    out.write(payload)
+                    counts[cid] = counts.get(cid, 0) + len(recs)
+                    total += len(recs)
+                chunk_indexes.append(ChunkIndex(chunk_len, start, "zstd", len(comp), t_end + shift_ns,
+                                                out.tell() - mi_start, mi_offsets, t_start + shift_ns, len(raw)))
+        DataEnd(0).write(b)
+        out.write(b.end())
+        summary_start = out.tell()
+        for schema in summary.schemas.values():
+            schema.write(b)
+        for ch in summary.channels.values():
+            ch.write(b)
+        shift_end = (reps - 1) * period_s * 1_000_000_000
+        Statistics(len(attachments), len(summary.channels), counts, len(chunk_indexes), total,
+                   stats.message_end_time + shift_end, stats.message_start_time, len(metadata),
+                   len(summary.schemas)).write(b)
+        for x in (*meta_idx, *att_idx, *chunk_indexes):
+            x.write(b)
+        out.write(b.end())
+        Footer(summary_start, 0, 0).write(b)
+        out.write(b.end())
+        out.write(MAGIC)
+    return {"file": str(dst), "source": str(src), "minutes": reps * period_s / 60, "repeats": reps,
+            "messages": total, "bytes": dst.stat().st_size, "generate_s": time.perf_counter() - t0}
+
+
+def memory_vs_length(recording: Path, minutes: float, work: Path, say: Callable[[str], None]) -> dict:
+    """`softtwin view --save` of `recording` and of copies stretched to `minutes` / 6 and `minutes`
+    (`stretch_recording`): peak RSS, conversion CPU and the .rrd of each, so memory can be read against length."""
+    rows = []
+    for m in (None, minutes / 6, minutes):
+        if m is None:
+            path = recording
+        else:
+            path = work / f"stretched-{m:g}min.mcap"
+            say(f"(m) stretching {recording.name} to {m:g} min ...")
+            gen = stretch_recording(recording, path, m)
+        say(f"(m) softtwin view {path.name} --save ...")
+        r = time_conversion(path, work / "memory.rrd", rerun=False)
+        r["file"] = str(path)
+        if m is not None:
+            r["generate_s"] = gen["generate_s"]
+        rows.append(r)
+        (work / "memory.rrd").unlink(missing_ok=True)
+        if m is not None:
+            path.unlink(missing_ok=True)
+    return {"rows": rows}
 
 
 # ---------------------------------------------------------------------------------------------- (b)
@@ -331,7 +503,7 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
 
     if sink not in ("save", "serve"):
         raise ValueError(f"the live viewer's sink is save or serve, not {sink!r}")
-    unknown = set(parts) - {"convert", "live"}
+    unknown = set(parts) - {"convert", "live", "memory"}
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
     result: dict = {"machine": {"cpus": os.cpu_count(), "load_avg_1min_start": os.getloadavg()[0]}}
@@ -349,6 +521,10 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
                 recording = Path(result["recording"]["file"])
             say(f"(a) softtwin view {recording} --save ...")
             result["convert"] = time_conversion(Path(recording), work / "demo.rrd")
+        if "memory" in parts:
+            if recording is None or not Path(recording).exists():
+                raise ValueError("--parts memory stretches an existing recording: give --recording R.mcap")
+            result["memory"] = memory_vs_length(Path(recording), minutes, work, say)
         if "live" in parts:
             say(f"(b) sensor -> armature latency with and without softtwin view --live, {rounds} rounds ...")
             result["live"] = run_live_bench(Path(model), rate_hz=rate_hz, phase_s=phase_s, rounds=rounds,
@@ -380,10 +556,21 @@ def format_view_bench(r: dict) -> str:
         rr_ = c.get("rerun_mcap_convert")
         if rr_:
             lines.append(f"    rerun mcap convert, same file, same run: {rr_['wall_s']:.2f} s wall "
-                         f"({rr_['x_real_time']:.0f} x real time), {rr_['cpu_s']:.2f} s CPU, peak RSS "
-                         f"{rr_['peak_rss_bytes'] / 2**20:.0f} MiB, "
-                         f".rrd {rr_['rrd_bytes'] / 2**20:.1f} MiB; softtwin / "
-                         f"rerun: {c['vs_rerun_wall']:.1f} x the wall time, {c['vs_rerun_cpu']:.1f} x the CPU time")
+                         f"({rr_['x_real_time']:.0f} x real time), {rr_['cpu_s']:.2f} s CPU "
+                         f"({rr_.get('x_real_time_cpu', float('nan')):.0f} x real time), peak RSS "
+                         f"{rr_['peak_rss_bytes'] / 2**20:.0f} MiB, .rrd {rr_['rrd_bytes'] / 2**20:.1f} MiB "
+                         f"({rr_['rrd_bytes'] / c['mcap_bytes']:.2f} x the MCAP)")
+            lines.append(f"    softtwin / rerun: conversion {c.get('vs_rerun_convert_cpu', float('nan')):.2f} x the "
+                         f"CPU time and {c.get('vs_rerun_convert_wall', float('nan')):.2f} x the wall time of rerun "
+                         f"mcap convert; whole process (with Python start-up and imports) "
+                         f"{c['vs_rerun_cpu']:.2f} x the CPU, {c['vs_rerun_wall']:.2f} x the wall time")
+    if "memory" in r:
+        lines.append("(m) memory against length, softtwin view --save (the recording, then stretched copies):")
+        for row in r["memory"]["rows"]:
+            lines.append(f"    {row['recording_s'] / 60:7.1f} min, {row['messages']:9d} messages, MCAP "
+                         f"{row['mcap_bytes'] / 2**20:8.0f} MiB: peak RSS {row['peak_rss_bytes'] / 2**20:4.0f} MiB, "
+                         f"conversion {row['convert_cpu_s']:.1f} s CPU = {row['x_real_time_cpu']:.0f} x real time, "
+                         f".rrd {row['rrd_bytes'] / row['mcap_bytes']:.2f} x the MCAP")
     if "live" in r:
         lv = r["live"]
         a, b = lv["without_viewer"], lv["with_viewer"]

@@ -202,23 +202,19 @@ class BatchDecoder:
         bounds = np.concatenate(([0], cuts, [n])).tolist()
         for a, b in zip(bounds[:-1], bounds[1:]):
             size = int(sizes[a])
-            s0 = int(starts[a])
-            if b - a >= self.min_run:
+            rows = u8[int(starts[a]):int(starts[a]) + (b - a) * size].reshape(b - a, size)
+            at = 0
+            while at < b - a:  # the longest stretch sharing the layout of its first payload, then the next
                 try:
-                    lay = self._layout(u8, s0, size)
+                    lay = self._layout(u8, int(starts[a + at]), size)
                 except LayoutError:
-                    lay = None
-                if lay is not None:
-                    rows = u8[s0:s0 + (b - a) * size].reshape(b - a, size)
-                    same = (rows[:, lay.fixed] == rows[0, lay.fixed]).all(axis=1)
-                    if same.all():
-                        yield Run(lay, rows, np.arange(a, b))
-                        continue
-            for i in range(a, b):  # one by one: a short run, or payloads of one size with different layouts
-                s = int(starts[i])
-                try:
-                    lay = self._layout(u8, s, size)
-                except LayoutError:
-                    bad(i)
+                    bad(a + at)
+                    at += 1
                     continue
-                yield Run(lay, u8[s:s + size].reshape(1, size), np.arange(i, i + 1))
+                k = 1
+                if b - a - at >= self.min_run:
+                    rest = rows[at:]
+                    same = (rest[:, lay.fixed] == rest[0, lay.fixed]).all(axis=1)
+                    k = len(same) if same.all() else int(np.argmin(same))
+                yield Run(lay, rows[at:at + k], np.arange(a + at, a + at + k))
+                at += k

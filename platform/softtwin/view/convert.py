@@ -487,7 +487,7 @@ def _numpy_projector(model) -> Callable[[np.ndarray], np.ndarray] | None:
     k[:len(dist)] = dist
     k1, k2, p1, p2, k3, k4, k5, k6 = k.tolist()
     cam = np.asarray(model.calibration.camera_matrix, dtype=np.float64)
-    fx, skew, cx, fy, cy = cam[0, 0], cam[0, 1], cam[0, 2], cam[1, 1], cam[1, 2]
+    fx, cx, fy, cy = cam[0, 0], cam[0, 2], cam[1, 1], cam[1, 2]  # OpenCV ignores a skew term
     rot, _ = cv2.Rodrigues(np.asarray(model.rvec, dtype=np.float64).reshape(3, 1))
     rt = np.ascontiguousarray(rot.T)
     t = np.asarray(model.tvec_mm, dtype=np.float64).ravel()
@@ -505,7 +505,7 @@ def _numpy_projector(model) -> Callable[[np.ndarray], np.ndarray] | None:
         a1, a2, a3 = 2 * x * y, r2 + 2 * x * x, r2 + 2 * y * y
         xd = x * radial + p1 * a1 + p2 * a2
         yd = y * radial + p1 * a3 + p2 * a1
-        return np.column_stack([fx * xd + skew * yd + cx, fy * yd + cy])
+        return np.column_stack([fx * xd + cx, fy * yd + cy])
 
     return project
 
