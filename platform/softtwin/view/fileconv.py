@@ -332,8 +332,8 @@ class FileConverter:
         hits, entries = [], []
         for i, s in enumerate(stamps.tolist()):
             e = other.pop(s, None)
-            if e is None:
-                mine[s] = (ids[i], pts[i], t.index[i], t.log[i], t.pub[i])
+            if e is None:  # copies: a view would keep its whole batch alive while it waits for its pair
+                mine[s] = (ids[i].copy(), pts[i].copy(), int(t.index[i]), int(t.log[i]), int(t.pub[i]))
             else:
                 hits.append(i)
                 entries.append(e)
