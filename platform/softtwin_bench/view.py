@@ -11,6 +11,10 @@ a. **convert**: `softtwin view REC.mcap --save out.rrd` of a recording (`--recor
    spline, armature, the 10 k-vertex mesh at its rate limit (mesh topology once), camera JPEG
    frames at 30 fps with the footage stage's markers, and per-stage diagnostics once a second
    (sample time). Then the conversion runs as a separate `softtwin view` process and is timed.
+m. **memory**: `softtwin view --save` of `--recording` and of copies of it stretched to `minutes` / 6 and
+   `minutes` (`stretch_recording`: the same chunks again and again, times and header stamps shifted; e.g.
+   `--minutes 60` for an hour at the demo's rates and bytes): peak RSS, conversion CPU and .rrd size of each,
+   to read memory against length.
 b. **live**: the pipeline's sensor-to-armature latency with and without a live viewer, in one
    run. `softtwin stage ffnn|shape|skin` as processes (the skin at 100 k vertices, mesh at 30 Hz),
    sensor frames fed from this process and the armature subscribed here, as `softtwin bench

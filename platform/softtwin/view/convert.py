@@ -1,11 +1,12 @@
 """A recording into Rerun columns: one Rerun row per recorded message and entity, sent a chunk at a time.
 
-`convert(timeline, rec)` walks a :class:`softtwin.replay.timeline.Timeline` (one or more
-files, a split session as one timeline), decodes each softtwin message with the schema
-registry and appends a row per entity, sent in columns (`softtwin.view.columns`, `rr.send_columns`)
-on the given ``rr.RecordingStream``; where the stream goes (an .rrd
-file, a spawned viewer, a served web viewer) is the caller's business. Live viewing
-(`softtwin.view.live`) feeds Zenoh samples through the same `Converter.add_message`.
+`convert(timeline, rec)` converts a :class:`softtwin.replay.timeline.Timeline` (one or more
+files, a split session as one timeline) on the given ``rr.RecordingStream``; where the stream goes (an
+.rrd file, a spawned viewer, a served web viewer) is the caller's business. A chunked MCAP (every
+recording softtwin writes) goes a batch of messages at a time through `softtwin.view.fileconv`; the
+`Converter` here takes one message at a time (live viewing, `softtwin.view.live`, feeds it Zenoh
+samples; an unchunked MCAP goes through it too) and defines what both log: the same entities, styles,
+timelines and values.
 
 Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 ``reprocessed/`` infix):

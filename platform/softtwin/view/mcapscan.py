@@ -137,7 +137,7 @@ def scan(timeline, wanted: set[str], views: frozenset[str] = frozenset()) -> Ite
                 raise CorruptRecordError(f"{f.path}: no chunk at offset {ci.chunk_start_offset}")
             compression, usize, compressed = _chunk(record)
             data = buffers.decompress(compression, compressed, usize)
-            rows: dict[int, ChannelRows] = {}
+            found: dict[int, list] = {}  # channel -> [(payload start, size, log, publish, index), ...]
             n, pos, end = 0, 0, len(data)
             unpack_head, unpack_msg = _HEAD.unpack_from, _MSG.unpack_from
             while pos < end:
@@ -157,26 +157,23 @@ def scan(timeline, wanted: set[str], views: frozenset[str] = frozenset()) -> Ite
                         emitted.add(ident)
                 n += 1
                 index += 1
-                if cid not in keep:
-                    continue
-                r = rows.get(cid)
-                if r is None:
-                    r = rows[cid] = ChannelRows(chans[cid].topic, chans[cid].encoding)
-                r.starts.append(body + 22)
-                r.sizes.append(length - 22)
-                r.log_ns.append(log_ns)
-                r.pub_ns.append(pub_ns)
-                r.index.append(index - 1)
+                if cid in keep:
+                    lst = found.get(cid)
+                    if lst is None:
+                        lst = found[cid] = []
+                    lst.append((body + 22, length - 22, log_ns, pub_ns, index - 1))
             if pos > end:
                 raise CorruptRecordError(f"{f.path}: a record runs past the end of the chunk at "
                                          f"{ci.chunk_start_offset}")
             out = []
-            for r in rows.values():
+            for cid, lst in found.items():
+                starts, sizes, logs, pubs, idx = (list(c) for c in zip(*lst))
+                r = ChannelRows(chans[cid].topic, chans[cid].encoding, sizes=sizes, log_ns=logs, pub_ns=pubs,
+                                index=idx)
                 if r.topic in views:
-                    r.data = data
+                    r.data, r.starts = data, starts
                 else:
-                    r.payload = b"".join([data[s:s + k] for s, k in zip(r.starts, r.sizes)])
-                    r.starts = []
+                    r.payload = b"".join([data[s:s + k] for s, k in zip(starts, sizes)])
                 out.append(r)
             yield n, out
 
