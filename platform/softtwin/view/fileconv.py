@@ -67,6 +67,26 @@ class _T:
         return len(self.index)
 
 
+def _malloc_trim():
+    """The C library's `malloc_trim` (glibc), or a no-op elsewhere."""
+    import ctypes
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            trim = ctypes.CDLL("libc.so.6").malloc_trim
+            return lambda: trim(0)
+        except (OSError, AttributeError):
+            pass
+    return lambda: None
+
+
+# After each batch the allocator gives back the pages of what was freed: the batches' buffers (a few MiB, sizes
+# varying from batch to batch) left holes in the heap that were kept, and the peak RSS of a conversion crept up
+# with the recording's length (about 3 MiB a minute of recording); with this it stays flat.
+_trim = _malloc_trim()
+
+
 def _rot(u: np.ndarray, w: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (n, 3) by unit quaternions (u: xyz (n, 3), w (n, 1))."""
     c = np.cross(u, v) + w * v
@@ -229,6 +249,7 @@ class FileConverter:
                 t, blob, media = blobs.take()
                 self._put(path, "image", t, blob, None, media)
         self._send_blocks()
+        _trim()
 
     def _by_row(self, handler, robot, infix, stream, run: Run, t_all: _T) -> None:
         """A run a handler could not take whole (rows that disagree on a count): row by row."""
