@@ -263,9 +263,10 @@ def _run_files(args: argparse.Namespace, server) -> int:
                               robots=_robots(timeline.topics()))
         except ViewerSinkError as exc:
             return _fail(str(exc))
+        project = camera_projector(timeline)  # before the clock: it imports OpenCV (the session's camera model)
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            stats = convert(timeline, rec, progress=not args.no_progress, project=camera_projector(timeline))
+            stats = convert(timeline, rec, progress=not args.no_progress, project=project)
         except Exception as exc:
             rec.disconnect()
             return _fail(f"conversion failed: {type(exc).__name__}: {exc}")

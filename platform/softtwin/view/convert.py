@@ -42,6 +42,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 import rerun as rr
+from tqdm import tqdm
 
 from softtwin.keys import REPROCESSED, parse_data_key
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
@@ -54,6 +55,8 @@ from softtwin.view.columns import (
     scalars_columns,
     strips_columns,
 )
+from softtwin.view.fileconv import convert_chunked
+from softtwin.view.mcapscan import chunked
 from softtwin.view.rate import MeshBudget
 
 PREDICTED_COLOR = (255, 140, 0)
@@ -520,11 +523,6 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
     a batch is full, so memory stays bounded by the batch sizes whatever the recording's length.
     `project` maps base-frame mm to camera pixels for the 2D overlay (see `camera_projector`)."""
     import time
-
-    from tqdm import tqdm
-
-    from softtwin.view.fileconv import convert_chunked
-    from softtwin.view.mcapscan import chunked
 
     conv = Converter(rec, project=project, config=config)
     t0, c0 = time.perf_counter(), time.process_time()
