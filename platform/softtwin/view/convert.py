@@ -1,11 +1,12 @@
 """A recording into Rerun columns: one Rerun row per recorded message and entity, sent a chunk at a time.
 
-`convert(timeline, rec)` walks a :class:`softtwin.replay.timeline.Timeline` (one or more
-files, a split session as one timeline), decodes each softtwin message with the schema
-registry and appends a row per entity, sent in columns (`softtwin.view.columns`, `rr.send_columns`)
-on the given ``rr.RecordingStream``; where the stream goes (an .rrd
-file, a spawned viewer, a served web viewer) is the caller's business. Live viewing
-(`softtwin.view.live`) feeds Zenoh samples through the same `Converter.add_message`.
+`convert(timeline, rec)` converts a :class:`softtwin.replay.timeline.Timeline` (one or more
+files, a split session as one timeline) on the given ``rr.RecordingStream``; where the stream goes (an
+.rrd file, a spawned viewer, a served web viewer) is the caller's business. A chunked MCAP (every
+recording softtwin writes) goes a batch of messages at a time through `softtwin.view.fileconv`; the
+`Converter` here takes one message at a time (live viewing, `softtwin.view.live`, feeds it Zenoh
+samples; an unchunked MCAP goes through it too) and defines what both log: the same entities, styles,
+timelines and values.
 
 Entity layout (``<r>`` is the robot id; ``reprocessed/<stream>`` streams get a
 ``reprocessed/`` infix):
@@ -41,6 +42,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 import rerun as rr
+from tqdm import tqdm
 
 from softtwin.keys import REPROCESSED, parse_data_key
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
@@ -53,6 +55,8 @@ from softtwin.view.columns import (
     scalars_columns,
     strips_columns,
 )
+from softtwin.view.fileconv import convert_chunked
+from softtwin.view.mcapscan import chunked
 from softtwin.view.rate import MeshBudget
 
 PREDICTED_COLOR = (255, 140, 0)
@@ -464,9 +468,48 @@ def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
         return None
     if model is None:
         return None
+    fast = _numpy_projector(model)
+    if fast is not None:
+        return fast
 
     def project(points_mm: np.ndarray) -> np.ndarray:
         return model.base_mm_to_pixels(np.asarray(points_mm, dtype=np.float64))
+
+    return project
+
+
+def _numpy_projector(model) -> Callable[[np.ndarray], np.ndarray] | None:
+    """`model.base_mm_to_pixels` (OpenCV's pinhole with radial and tangential distortion, up to 8 coefficients)
+    in numpy: `cv2.projectPoints` computes its Jacobian on every call, which cost more than the conversion of
+    the points themselves. None for a distortion model it does not cover (thin prism, tilted sensor)."""
+    import cv2
+
+    dist = np.asarray(model.calibration.dist_coeffs, dtype=np.float64).ravel()
+    if len(dist) not in (0, 4, 5, 8):
+        return None
+    k = np.zeros(8)
+    k[:len(dist)] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = k.tolist()
+    cam = np.asarray(model.calibration.camera_matrix, dtype=np.float64)
+    fx, cx, fy, cy = cam[0, 0], cam[0, 2], cam[1, 1], cam[1, 2]  # OpenCV ignores a skew term
+    rot, _ = cv2.Rodrigues(np.asarray(model.rvec, dtype=np.float64).reshape(3, 1))
+    rt = np.ascontiguousarray(rot.T)
+    t = np.asarray(model.tvec_mm, dtype=np.float64).ravel()
+
+    def project(points_mm: np.ndarray) -> np.ndarray:
+        q = np.asarray(points_mm, dtype=np.float64)
+        if len(q) == 0:
+            return np.zeros((0, 2))
+        c = q @ rt + t
+        z = c[:, 2]
+        z = np.where(z != 0, 1.0 / np.where(z != 0, z, 1.0), 1.0)  # as OpenCV: z = 0 maps to the image centre
+        x, y = c[:, 0] * z, c[:, 1] * z
+        r2 = x * x + y * y
+        radial = (1 + ((k3 * r2 + k2) * r2 + k1) * r2) / (1 + ((k6 * r2 + k5) * r2 + k4) * r2)
+        a1, a2, a3 = 2 * x * y, r2 + 2 * x * x, r2 + 2 * y * y
+        xd = x * radial + p1 * a1 + p2 * a2
+        yd = y * radial + p1 * a3 + p2 * a1
+        return np.column_stack([fx * xd + cx, fy * yd + cy])
 
     return project
 
@@ -481,21 +524,22 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
     `project` maps base-frame mm to camera pixels for the 2D overlay (see `camera_projector`)."""
     import time
 
-    from tqdm import tqdm
-
     conv = Converter(rec, project=project, config=config)
     t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,
                leave=False, mininterval=0.5)
-    add = conv.add
-    i = -1
     try:
-        for i, sample in enumerate(timeline.samples(file_order=True)):
-            add(i, sample)
-            if not i & 1023:
-                bar.update(i + 1 - bar.n)
-        conv.flush()
-        bar.update(i + 1 - bar.n)
+        if chunked(timeline):
+            convert_chunked(timeline, conv, on_chunk=bar.update)
+        else:  # an unchunked MCAP: message by message
+            add = conv.add
+            i = -1
+            for i, sample in enumerate(timeline.samples(file_order=True)):
+                add(i, sample)
+                if not i & 1023:
+                    bar.update(i + 1 - bar.n)
+            conv.flush()
+            bar.update(i + 1 - bar.n)
     finally:
         bar.close()
     conv.stats.wall_s = time.perf_counter() - t0
