@@ -5,125 +5,374 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from softtwin.cli.bus_args import add_cpu_latency_argument
 
 
+def _record_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--count", type=int, default=300_000, help="64 B messages per run")
+    p.add_argument("--big-count", type=int, default=400, help="1 MiB messages per run")
+    p.add_argument("--seek-gb", type=float, default=1.0, help="size of the recording sought into")
+    p.add_argument("--json", action="store_true")
+
+
+def _replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
+    p.add_argument("--seconds", type=float, default=5.0, help="length of the recording (default 5)")
+    p.add_argument("--rounds", type=int, default=3, help="alternating bare/player runs (default 3)")
+    p.add_argument("--json", action="store_true")
+
+
+def _codec_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true")
+
+
+def _network_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true")
+
+
+def _footage_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument("--json", action="store_true")
+
+
+def _radius_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
+    p.add_argument("--json", action="store_true")
+
+
+def _session_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=20.0, help="duration of each case (default 20)")
+    p.add_argument("--cases", default="none,sim", help="camera cases: none, sim or both (default)")
+    p.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                   help="run the sampling thread with SCHED_FIFO at this priority (as softtwin session --realtime)")
+    p.add_argument("--json", action="store_true")
+
+
+def _skinning_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
+    p.add_argument("--max-vertices", type=int, default=1_000_000)
+    p.add_argument("--json", action="store_true")
+
+
+def _pipeline_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    p.add_argument("--e2e-model", type=Path, default=None,
+                   help="end-to-end ONNX model (calibrate --end-to-end) for the holistic row "
+                   "(default: train one into a temp folder)")
+    p.add_argument("--parts", default="steps,in_process,zenoh,robots", metavar="A,B,...",
+                   help="which measurements: steps, in_process, zenoh, robots (default all)")
+    p.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
+    p.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
+    p.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
+    p.add_argument("--skin-vertices", type=int, default=100_000)
+    p.add_argument("--json", action="store_true")
+    add_cpu_latency_argument(p)
+
+
+def _gateway_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    p.add_argument("--seconds", type=float, default=5.0, help="duration of the latency run (default 5)")
+    p.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="sensor rate of the latency run")
+    p.add_argument("--robots", type=int, default=10)
+    p.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--minutes", type=float, default=1.0, help="duration of the throughput run (default 1)")
+    p.add_argument("--rss-period", type=float, default=5.0, metavar="S", help="RSS sampling period (default 5 s)")
+    p.add_argument("--json", action="store_true")
+    add_cpu_latency_argument(p)
+
+
+def _websocket_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
+    p.add_argument("--clients", type=int, default=10, help="clients of the second run (default 10)")
+    p.add_argument("--json", action="store_true")
+
+
+def _view_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--minutes", type=float, default=10.0, help="length of the generated recording (default 10)")
+    p.add_argument("--recording", type=Path, default=None,
+                   help="convert this recording (generated here first when the file does not exist)")
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
+    p.add_argument("--parts", default="convert,live", help="convert, live or both (default)")
+    p.add_argument("--phase-seconds", type=float, default=10.0, help="each live phase (default 10)")
+    p.add_argument("--rounds", type=int, default=3, help="live phases without/with the viewer (default 3 each)")
+    p.add_argument("--rate", type=float, default=120.0, metavar="HZ",
+                   help="sensor rate of the live part (default 120: the skin stage then emits every 4th, 30 Hz)")
+    p.add_argument("--viewer-sink", choices=("save", "serve"), default="save",
+                   help="live part: the viewer writes an .rrd (default) or feeds a served web viewer")
+    p.add_argument("--json", action="store_true")
+
+
+def _router_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
+    p.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
+    p.add_argument("--json", action="store_true")
+
+
+def _security_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
+    p.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
+    p.add_argument("--json", action="store_true")
+
+
+def _soak_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--minutes", type=float, default=30.0, help="duration of the soak (default 30)")
+    p.add_argument("--robots", type=int, default=10, help="robots (default 10)")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sensor rate per robot (default 100)")
+    p.add_argument("--split-minutes", type=float, default=5.0, help="recorder split duration (default 5)")
+    p.add_argument("--rss-period", type=float, default=10.0, metavar="S", help="RSS sampling period (default 10)")
+    p.add_argument("--warmup", type=float, default=None, metavar="S",
+                   help="start of the first memory window (default: when the first split has closed, plus 60 s; "
+                   "at most a third of the run)")
+    p.add_argument("--layout", choices=("robot", "stage"), default="robot",
+                   help="robot: one `softtwin run` process per robot (default); stage: one `softtwin stage` "
+                   "process per stage (source, ffnn, shape, skin) per robot")
+    p.add_argument("--robots-per-process", type=int, default=1, metavar="N",
+                   help="layout robot: N robots per `softtwin run` process (one pipeline each, default 1)")
+    add_cpu_latency_argument(p)
+    p.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
+    p.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                   help="work folder to keep (recording, logs); default a temporary one, removed")
+    p.add_argument("--json", action="store_true")
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def _print(args: argparse.Namespace, results: dict, formatted: Callable[[dict], str] | None = None) -> int:
+    """The figures as JSON with --json, else the bench's own text (record/replay/codec: :func:`format_results`)."""
+    print(json.dumps(results, indent=2) if args.json else (formatted or format_results)(results))
+    return 0
+
+
+def _run_record(args: argparse.Namespace) -> int:
+    from softtwin_bench.codec import run_codec_bench
+    from softtwin_bench.record import run_record_bench
+    results = run_record_bench(args.count, args.big_count, args.seek_gb, progress=_say)
+    results["codec"] = run_codec_bench()
+    return _print(args, results)
+
+
+def _run_replay(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from softtwin_bench.record import replay_lateness
+    with tempfile.TemporaryDirectory() as tmp:
+        results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
+    return _print(args, results)
+
+
+def _run_codec(args: argparse.Namespace) -> int:
+    from softtwin_bench.codec import run_codec_bench
+    return _print(args, {"codec": run_codec_bench()})
+
+
+def _run_network(args: argparse.Namespace) -> int:
+    from softtwin_bench.network import format_network_bench, run_network_bench
+    return _print(args, run_network_bench(), format_network_bench)
+
+
+def _format_footage(results: dict) -> str:
+    lines = []
+    for size in ("640x480", "1280x720"):
+        r = results[size]
+        lines.append(f"footage markers {size}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms, "
+                     f"target {r['target_fps']:.0f}) on one thread")
+    mm = results["mm"]
+    lines.append(f"footage markers in mm (640x480): conversion {mm['conversion_fps']:.0f} frames/s "
+                 f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
+                 f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
+                 f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, "
+                 f"max {mm['max_error_mm']:.4f}")
+    return "\n".join(lines)
+
+
+def _run_footage(args: argparse.Namespace) -> int:
+    from softtwin_bench.footage import run_footage_bench
+    return _print(args, run_footage_bench(args.seconds), _format_footage)
+
+
+def _run_radius(args: argparse.Namespace) -> int:
+    from softtwin_bench.curvature import format_radius_bench, run_radius_bench
+    if not args.seconds > 0:
+        print("softtwin: error: --seconds must be positive", file=sys.stderr)
+        return 2
+    return _print(args, run_radius_bench(args.seconds), format_radius_bench)
+
+
+def _run_session(args: argparse.Namespace) -> int:
+    from softtwin_bench.station import format_session_bench, run_session_bench
+    cases = tuple(x.strip() for x in args.cases.split(",") if x.strip())
+    if not args.seconds > 0 or not cases or any(c not in ("none", "sim") for c in cases):
+        print("softtwin: error: --seconds must be positive and --cases a list of none, sim", file=sys.stderr)
+        return 2
+    results = run_session_bench(args.seconds, cases=cases, realtime_priority=args.realtime, say=_say)
+    return _print(args, results, format_session_bench)
+
+
+def _run_skinning(args: argparse.Namespace) -> int:
+    from softtwin_bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
+    counts = tuple(n for n in (10_000, 100_000, 1_000_000) if n <= args.max_vertices)
+    results = run_skinning_bench(vertex_counts=counts)
+    shape = run_shape_bench()
+    plot_skinning(results, args.plot)
+    if args.json:
+        print(json.dumps({"skinning": results, "shape": shape}, indent=2, default=str))
+    else:
+        print(skinning_table(results))
+        print(f"shape (spline + bones): {json.dumps(shape)}")
+        print(f"plot: {args.plot}")
+    return 0
+
+
+def _run_pipeline(args: argparse.Namespace) -> int:
+    from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench
+    if args.e2e_model is not None:
+        from softtwin.model.outputs import model_outputs_of_file
+
+        outputs = model_outputs_of_file(args.e2e_model) if args.e2e_model.is_file() else None
+        if outputs is None or outputs.kind != "pose":
+            print(f"softtwin: error: --e2e-model {args.e2e_model}: "
+                  + ("not found" if not args.e2e_model.is_file() else
+                     "not an end-to-end model (train one with `softtwin calibrate --end-to-end`)"),
+                  file=sys.stderr)
+            return 2
+    parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
+    unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+    if unknown or not parts:
+        print(f"softtwin: error: --parts takes steps, in_process, zenoh, robots; got {args.parts!r}",
+              file=sys.stderr)
+        return 2
+    results = run_pipeline_bench(args.model, e2e_model=args.e2e_model, seconds=args.seconds, rate_hz=args.rate,
+                                 parts=parts, robots=args.robots,
+                                 robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
+                                 skin_vertices=args.skin_vertices, say=_say)
+    return _print(args, results, format_pipeline_bench)
+
+
+def _run_gateway(args: argparse.Namespace) -> int:
+    from softtwin_bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
+    try:
+        results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
+                                    robot_rate_hz=args.robot_rate, minutes=args.minutes,
+                                    rss_period_s=args.rss_period, say=_say)
+    except BenchError as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 2
+    return _print(args, results, format_gateway_bench)
+
+
+def _run_websocket(args: argparse.Namespace) -> int:
+    from softtwin_bench.websocket import format_websocket_bench, run_websocket_bench
+    return _print(args, run_websocket_bench(seconds=args.seconds, many=args.clients), format_websocket_bench)
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    from softtwin_bench.view import format_view_bench, run_view_bench
+    results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
+                             parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
+                             phase_s=args.phase_seconds, rounds=args.rounds, rate_hz=args.rate,
+                             sink=args.viewer_sink, say=_say)
+    return _print(args, results, format_view_bench)
+
+
+def _run_router(args: argparse.Namespace) -> int:
+    from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
+    try:
+        cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
+    except ValueError as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 2
+    return _print(args, run_router_bench(cfg), format_router_bench)
+
+
+def _run_security(args: argparse.Namespace) -> int:
+    from softtwin_bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
+    try:
+        cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
+    except ValueError as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        results = run_security_bench(cfg)
+    except RuntimeError as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 1
+    return _print(args, results, format_security_bench)
+
+
+def _run_soak(args: argparse.Namespace) -> int:
+    from softtwin_bench.gateway import BenchError
+    from softtwin_bench.soak import SoakConfig, format_soak, run_soak
+    try:
+        cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
+                         split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
+                         layout=args.layout, robots_per_process=args.robots_per_process)
+        results = run_soak(cfg, model=args.model, keep=args.keep, say=_say)
+    except (ValueError, BenchError, RuntimeError) as exc:
+        print(f"softtwin: error: {exc}", file=sys.stderr)
+        return 2
+    return _print(args, results, format_soak)
+
+
+# the bench verbs: name, its arguments, its run, its help (as cli/main.py's commands)
+BENCHES = (
+    ("record", _record_arguments, _run_record,
+     "recorder throughput vs bare mcap, replay lateness, seek time, codec"),
+    ("replay", _replay_arguments, _run_replay,
+     "replay lateness at a paced rate beside a bare Zenoh publisher's "
+     "sleep-until loop on the same samples, in the same run"),
+    ("codec", _codec_arguments, _run_codec,
+     "CDR encode/decode against mcap_ros2"),
+    ("network", _network_arguments, _run_network,
+     "the 16-10-12 network: numpy, ONNX Runtime single sample and batch"),
+    ("footage", _footage_arguments, _run_footage,
+     "marker extraction frames/s at 640x480 and 1280x720 on one core"),
+    ("radius", _radius_arguments, _run_radius,
+     "radius of curvature from camera frames: frames/s on 1280x720 on one core, "
+     "per-step breakdown"),
+    ("session", _session_arguments, _run_session,
+     "the softtwin session loop against the emulated station, recorded: "
+     "10 Hz sampling and host-stamp jitter (p99 target < 2 ms), without and with the camera"),
+    ("skinning", _skinning_arguments, _run_skinning,
+     "skinning cost against vertex count and influences (table and plot)"),
+    ("pipeline", _pipeline_arguments, _run_pipeline,
+     "stage steps, sensor -> armature in one process and over Zenoh "
+     "(process per stage, 1 kHz), many robots; beside the paper's figures"),
+    ("gateway", _gateway_arguments, _run_gateway,
+     "sensor stamp -> MQTT subscriber latency (stages in separate processes), "
+     "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts"),
+    ("websocket", _websocket_arguments, _run_websocket,
+     "the gateway's WebSocket fan-out: publish -> client latency for 1 and "
+     "10 clients at 60 Hz, and latest-wins under a flat-out publisher"),
+    ("view", _view_arguments, _run_view,
+     "softtwin view --save of a recording vs real time and vs rerun mcap "
+     "convert; pipeline latency with and without a live viewer logging the 100 k mesh at 30 Hz"),
+    ("router", _router_arguments, _run_router,
+     "the hop through softtwin router: latency at a fixed rate and "
+     "throughput flat out (BLOCK), direct peer to peer vs two clients of a router"),
+    ("security", _security_arguments, _run_security,
+     "through softtwin router: tcp vs tls vs tls + user/password + access "
+     "control, latency at a fixed rate and throughput flat out (BLOCK)"),
+    ("soak", _soak_arguments, _run_soak,
+     "robots x 100 Hz through source -> ffnn -> shape -> skin, recorded with splits, "
+     "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
+     "one timeline"),
+)
+_BENCH_RUNS = {name: run for name, _args, run, _help in BENCHES}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="bench", metavar="BENCH")
     sub.required = True
-    rec = sub.add_parser("record", help="recorder throughput vs bare mcap, replay lateness, seek time, codec")
-    rec.add_argument("--count", type=int, default=300_000, help="64 B messages per run")
-    rec.add_argument("--big-count", type=int, default=400, help="1 MiB messages per run")
-    rec.add_argument("--seek-gb", type=float, default=1.0, help="size of the recording sought into")
-    rec.add_argument("--json", action="store_true")
-    rep = sub.add_parser("replay", help="replay lateness at a paced rate beside a bare Zenoh publisher's "
-                         "sleep-until loop on the same samples, in the same run")
-    rep.add_argument("--rate", type=float, default=1000.0, help="samples per second (default 1000)")
-    rep.add_argument("--seconds", type=float, default=5.0, help="length of the recording (default 5)")
-    rep.add_argument("--rounds", type=int, default=3, help="alternating bare/player runs (default 3)")
-    rep.add_argument("--json", action="store_true")
-    codec = sub.add_parser("codec", help="CDR encode/decode against mcap_ros2")
-    codec.add_argument("--json", action="store_true")
-    net = sub.add_parser("network", help="the 16-10-12 network: numpy, ONNX Runtime single sample and batch")
-    net.add_argument("--json", action="store_true")
-    foot = sub.add_parser("footage", help="marker extraction frames/s at 640x480 and 1280x720 on one core")
-    foot.add_argument("--seconds", type=float, default=2.0)
-    foot.add_argument("--json", action="store_true")
-    rad = sub.add_parser("radius", help="radius of curvature from camera frames: frames/s on 1280x720 on one core, "
-                         "per-step breakdown")
-    rad.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
-    rad.add_argument("--json", action="store_true")
-    ses = sub.add_parser("session", help="the softtwin session loop against the emulated station, recorded: "
-                         "10 Hz sampling and host-stamp jitter (p99 target < 2 ms), without and with the camera")
-    ses.add_argument("--seconds", type=float, default=20.0, help="duration of each case (default 20)")
-    ses.add_argument("--cases", default="none,sim", help="camera cases: none, sim or both (default)")
-    ses.add_argument("--realtime", type=int, default=None, metavar="PRIO",
-                     help="run the sampling thread with SCHED_FIFO at this priority (as softtwin session --realtime)")
-    ses.add_argument("--json", action="store_true")
-    skin = sub.add_parser("skinning", help="skinning cost against vertex count and influences (table and plot)")
-    skin.add_argument("--plot", type=Path, default=Path("skinning.png"), help="where to write the plot")
-    skin.add_argument("--max-vertices", type=int, default=1_000_000)
-    skin.add_argument("--json", action="store_true")
-    pipe = sub.add_parser("pipeline", help="stage steps, sensor -> armature in one process and over Zenoh "
-                          "(process per stage, 1 kHz), many robots; beside the paper's figures")
-    pipe.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
-    pipe.add_argument("--e2e-model", type=Path, default=None,
-                      help="end-to-end ONNX model (calibrate --end-to-end) for the holistic row "
-                      "(default: train one into a temp folder)")
-    pipe.add_argument("--parts", default="steps,in_process,zenoh,robots", metavar="A,B,...",
-                      help="which measurements: steps, in_process, zenoh, robots (default all)")
-    pipe.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
-    pipe.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
-    pipe.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
-    pipe.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ", help="rate per robot in (d)")
-    pipe.add_argument("--skin-vertices", type=int, default=100_000)
-    pipe.add_argument("--json", action="store_true")
-    add_cpu_latency_argument(pipe)
-    gw = sub.add_parser("gateway", help="sensor stamp -> MQTT subscriber latency (stages in separate processes), "
-                        "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts")
-    gw.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
-    gw.add_argument("--seconds", type=float, default=5.0, help="duration of the latency run (default 5)")
-    gw.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="sensor rate of the latency run")
-    gw.add_argument("--robots", type=int, default=10)
-    gw.add_argument("--robot-rate", type=float, default=100.0, metavar="HZ")
-    gw.add_argument("--minutes", type=float, default=1.0, help="duration of the throughput run (default 1)")
-    gw.add_argument("--rss-period", type=float, default=5.0, metavar="S", help="RSS sampling period (default 5 s)")
-    gw.add_argument("--json", action="store_true")
-    add_cpu_latency_argument(gw)
-    wsb = sub.add_parser("websocket", help="the gateway's WebSocket fan-out: publish -> client latency for 1 and "
-                         "10 clients at 60 Hz, and latest-wins under a flat-out publisher")
-    wsb.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
-    wsb.add_argument("--clients", type=int, default=10, help="clients of the second run (default 10)")
-    wsb.add_argument("--json", action="store_true")
-    view = sub.add_parser("view", help="softtwin view --save of a recording vs real time and vs rerun mcap "
-                          "convert; pipeline latency with and without a live viewer logging the 100 k mesh at 30 Hz")
-    view.add_argument("--minutes", type=float, default=10.0, help="length of the generated recording (default 10)")
-    view.add_argument("--recording", type=Path, default=None,
-                      help="convert this recording (generated here first when the file does not exist)")
-    view.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
-    view.add_argument("--parts", default="convert,live", help="convert, live or both (default)")
-    view.add_argument("--phase-seconds", type=float, default=10.0, help="each live phase (default 10)")
-    view.add_argument("--rounds", type=int, default=3, help="live phases without/with the viewer (default 3 each)")
-    view.add_argument("--rate", type=float, default=120.0, metavar="HZ",
-                      help="sensor rate of the live part (default 120: the skin stage then emits every 4th, 30 Hz)")
-    view.add_argument("--viewer-sink", choices=("save", "serve"), default="save",
-                      help="live part: the viewer writes an .rrd (default) or feeds a served web viewer")
-    view.add_argument("--json", action="store_true")
-    rtr = sub.add_parser("router", help="the hop through softtwin router: latency at a fixed rate and "
-                         "throughput flat out (BLOCK), direct peer to peer vs two clients of a router")
-    rtr.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
-    rtr.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
-    rtr.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
-    rtr.add_argument("--json", action="store_true")
-    sec = sub.add_parser("security", help="through softtwin router: tcp vs tls vs tls + user/password + access "
-                         "control, latency at a fixed rate and throughput flat out (BLOCK)")
-    sec.add_argument("--seconds", type=float, default=3.0, help="duration of each run (default 3)")
-    sec.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="latency run rate (default 1000)")
-    sec.add_argument("--payload", type=int, default=256, metavar="BYTES", help="latency run payload (default 256)")
-    sec.add_argument("--json", action="store_true")
-    soak = sub.add_parser("soak", help="robots x 100 Hz through source -> ffnn -> shape -> skin, recorded with splits, "
-                          "gateway to MQTT, for minutes: drops, RSS growth of every process, splits readable, "
-                          "one timeline")
-    soak.add_argument("--minutes", type=float, default=30.0, help="duration of the soak (default 30)")
-    soak.add_argument("--robots", type=int, default=10, help="robots (default 10)")
-    soak.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="sensor rate per robot (default 100)")
-    soak.add_argument("--split-minutes", type=float, default=5.0, help="recorder split duration (default 5)")
-    soak.add_argument("--rss-period", type=float, default=10.0, metavar="S", help="RSS sampling period (default 10)")
-    soak.add_argument("--warmup", type=float, default=None, metavar="S",
-                      help="start of the first memory window (default: when the first split has closed, plus 60 s; "
-                      "at most a third of the run)")
-    soak.add_argument("--layout", choices=("robot", "stage"), default="robot",
-                      help="robot: one `softtwin run` process per robot (default); stage: one `softtwin stage` "
-                      "process per stage (source, ffnn, shape, skin) per robot")
-    soak.add_argument("--robots-per-process", type=int, default=1, metavar="N",
-                      help="layout robot: N robots per `softtwin run` process (one pipeline each, default 1)")
-    add_cpu_latency_argument(soak)
-    soak.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
-    soak.add_argument("--keep", type=Path, default=None, metavar="DIR",
-                      help="work folder to keep (recording, logs); default a temporary one, removed")
-    soak.add_argument("--json", action="store_true")
+    for name, add_bench_arguments, _run, help_text in BENCHES:
+        add_bench_arguments(sub.add_parser(name, help=help_text))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -137,173 +386,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"softtwin: error: {exc}", file=sys.stderr)
         return 2
     if request is None:
-        return _run_bench(args)
+        return _BENCH_RUNS[args.bench](args)
     with request:
         print(f"(/dev/cpu_dma_latency held at {request.limit_us} us during this benchmark: idle CPUs stay warm)",
               file=sys.stderr if getattr(args, "json", False) else sys.stdout)
-        return _run_bench(args)
-
-
-def _run_bench(args: argparse.Namespace) -> int:
-    if args.bench == "codec":
-        from softtwin_bench.codec import run_codec_bench
-        results = {"codec": run_codec_bench()}
-    elif args.bench == "network":
-        from softtwin_bench.network import format_network_bench, run_network_bench
-        results = run_network_bench()
-        print(json.dumps(results, indent=2) if args.json else format_network_bench(results))
-        return 0
-    elif args.bench == "footage":
-        from softtwin_bench.footage import run_footage_bench
-        results = run_footage_bench(args.seconds)
-        if args.json:
-            print(json.dumps(results, indent=2))
-        else:
-            for size in ("640x480", "1280x720"):
-                r = results[size]
-                print(f"footage markers {size}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms, "
-                      f"target {r['target_fps']:.0f}) on one thread")
-            mm = results["mm"]
-            print(f"footage markers in mm (640x480): conversion {mm['conversion_fps']:.0f} frames/s "
-                  f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
-                  f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
-                  f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, "
-                  f"max {mm['max_error_mm']:.4f}")
-        return 0
-    elif args.bench == "radius":
-        from softtwin_bench.curvature import format_radius_bench, run_radius_bench
-        if not args.seconds > 0:
-            print("softtwin: error: --seconds must be positive", file=sys.stderr)
-            return 2
-        results = run_radius_bench(args.seconds)
-        print(json.dumps(results, indent=2) if args.json else format_radius_bench(results))
-        return 0
-    elif args.bench == "session":
-        from softtwin_bench.station import format_session_bench, run_session_bench
-        cases = tuple(x.strip() for x in args.cases.split(",") if x.strip())
-        if not args.seconds > 0 or not cases or any(c not in ("none", "sim") for c in cases):
-            print("softtwin: error: --seconds must be positive and --cases a list of none, sim", file=sys.stderr)
-            return 2
-        results = run_session_bench(args.seconds, cases=cases, realtime_priority=args.realtime,
-                                    say=lambda m: print(m, file=sys.stderr))
-        print(json.dumps(results, indent=2) if args.json else format_session_bench(results))
-        return 0
-    elif args.bench == "skinning":
-        from softtwin_bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
-        counts = tuple(n for n in (10_000, 100_000, 1_000_000) if n <= args.max_vertices)
-        results = run_skinning_bench(vertex_counts=counts)
-        shape = run_shape_bench()
-        plot_skinning(results, args.plot)
-        if args.json:
-            print(json.dumps({"skinning": results, "shape": shape}, indent=2, default=str))
-        else:
-            print(skinning_table(results))
-            print(f"shape (spline + bones): {json.dumps(shape)}")
-            print(f"plot: {args.plot}")
-        return 0
-    elif args.bench == "websocket":
-        from softtwin_bench.websocket import format_websocket_bench, run_websocket_bench
-        results = run_websocket_bench(seconds=args.seconds, many=args.clients)
-        print(json.dumps(results, indent=2) if args.json else format_websocket_bench(results))
-        return 0
-    elif args.bench == "view":
-        from softtwin_bench.view import format_view_bench, run_view_bench
-        results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
-                                 parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
-                                 phase_s=args.phase_seconds, rounds=args.rounds, rate_hz=args.rate,
-                                 sink=args.viewer_sink,
-                                 say=lambda m: print(m, file=sys.stderr))
-        print(json.dumps(results, indent=2) if args.json else format_view_bench(results))
-        return 0
-    elif args.bench == "router":
-        from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
-        try:
-            cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
-        except ValueError as exc:
-            print(f"softtwin: error: {exc}", file=sys.stderr)
-            return 2
-        results = run_router_bench(cfg)
-        print(json.dumps(results, indent=2) if args.json else format_router_bench(results))
-        return 0
-    elif args.bench == "security":
-        from softtwin_bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
-        try:
-            cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
-        except ValueError as exc:
-            print(f"softtwin: error: {exc}", file=sys.stderr)
-            return 2
-        try:
-            results = run_security_bench(cfg)
-        except RuntimeError as exc:
-            print(f"softtwin: error: {exc}", file=sys.stderr)
-            return 1
-        print(json.dumps(results, indent=2) if args.json else format_security_bench(results))
-        return 0
-    elif args.bench == "soak":
-        from softtwin_bench.gateway import BenchError
-        from softtwin_bench.soak import SoakConfig, format_soak, run_soak
-        try:
-            cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
-                             split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
-                             layout=args.layout, robots_per_process=args.robots_per_process)
-            results = run_soak(cfg, model=args.model, keep=args.keep, say=lambda m: print(m, file=sys.stderr))
-        except (ValueError, BenchError, RuntimeError) as exc:
-            print(f"softtwin: error: {exc}", file=sys.stderr)
-            return 2
-        print(json.dumps(results, indent=2) if args.json else format_soak(results))
-        return 0
-    elif args.bench == "pipeline":
-        from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench
-        if args.e2e_model is not None:
-            from softtwin.model.outputs import model_outputs_of_file
-
-            outputs = model_outputs_of_file(args.e2e_model) if args.e2e_model.is_file() else None
-            if outputs is None or outputs.kind != "pose":
-                print(f"softtwin: error: --e2e-model {args.e2e_model}: "
-                      + ("not found" if not args.e2e_model.is_file() else
-                         "not an end-to-end model (train one with `softtwin calibrate --end-to-end`)"),
-                      file=sys.stderr)
-                return 2
-        parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
-        unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
-        if unknown or not parts:
-            print(f"softtwin: error: --parts takes steps, in_process, zenoh, robots; got {args.parts!r}",
-                  file=sys.stderr)
-            return 2
-        results = run_pipeline_bench(args.model, e2e_model=args.e2e_model, seconds=args.seconds, rate_hz=args.rate,
-                                     parts=parts, robots=args.robots,
-                                     robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
-                                     skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
-        print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
-        return 0
-    elif args.bench == "gateway":
-        from softtwin_bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
-        try:
-            results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
-                                        robot_rate_hz=args.robot_rate, minutes=args.minutes,
-                                        rss_period_s=args.rss_period, say=lambda m: print(m, file=sys.stderr))
-        except BenchError as exc:
-            print(f"softtwin: error: {exc}", file=sys.stderr)
-            return 2
-        print(json.dumps(results, indent=2) if args.json else format_gateway_bench(results))
-        return 0
-    elif args.bench == "replay":
-        import tempfile
-
-        from softtwin_bench.record import replay_lateness
-        with tempfile.TemporaryDirectory() as tmp:
-            results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
-    else:
-        from softtwin_bench.codec import run_codec_bench
-        from softtwin_bench.record import run_record_bench
-        results = run_record_bench(args.count, args.big_count, args.seek_gb,
-                                   progress=lambda m: print(m, file=sys.stderr))
-        results["codec"] = run_codec_bench()
-    if args.json:
-        print(json.dumps(results, indent=2))
-    else:
-        print(format_results(results))
-    return 0
+        return _BENCH_RUNS[args.bench](args)
 
 
 def format_results(results: dict) -> str:
