@@ -10,3 +10,11 @@ from __future__ import annotations
 
 class SofttwinError(Exception):
     """An error meant for a person: its message says what is wrong and, where it can, what to do."""
+
+
+class ConfigError(SofttwinError, ValueError):
+    """A typed config refused a value (out of range, unknown name, inconsistent with another field).
+
+    The value came from a person (a flag, a profile, a config file); a ``ValueError`` mixin keeps
+    ``except ValueError`` callers working.
+    """

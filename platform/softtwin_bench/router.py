@@ -22,6 +22,7 @@ import zenoh
 
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.errors import ConfigError
 
 _KEY = "softtwin/@bench/router"
 
@@ -34,9 +35,9 @@ class RouterBenchConfig:
 
     def __post_init__(self) -> None:
         if self.seconds <= 0 or self.rate_hz <= 0:
-            raise ValueError("--seconds and --rate must be > 0")
+            raise ConfigError("--seconds and --rate must be > 0")
         if self.payload_bytes < 9:
-            raise ValueError("payloads carry a tag and an 8-byte send time: --payload must be >= 9")
+            raise ConfigError("payloads carry a tag and an 8-byte send time: --payload must be >= 9")
 
 
 def _start_router(port: int) -> subprocess.Popen:

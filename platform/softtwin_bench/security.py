@@ -34,6 +34,7 @@ from softtwin.bus.security import (
     write_dictionary,
 )
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.errors import ConfigError
 from softtwin.pipeline.policy import softtwin_policy
 
 CASES = ("tcp", "tls", "tls+auth+acl")
@@ -47,9 +48,9 @@ class SecurityBenchConfig:
 
     def __post_init__(self) -> None:
         if self.seconds <= 0 or self.rate_hz <= 0:
-            raise ValueError("--seconds and --rate must be > 0")
+            raise ConfigError("--seconds and --rate must be > 0")
         if self.payload_bytes < 9:
-            raise ValueError("payloads carry a tag and an 8-byte send time: --payload must be >= 9")
+            raise ConfigError("payloads carry a tag and an 8-byte send time: --payload must be >= 9")
 
 
 def _files(folder: Path, case: str) -> tuple[Path, Path, Path]:

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from softtwin.errors import ConfigError
 from softtwin_bench.pipeline import profile_arg
 from softtwin_bench.procs import (
     BenchError,
@@ -86,20 +87,20 @@ class SoakConfig:
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
-            raise ValueError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
+            raise ConfigError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
         if self.robots_per_process < 1 or (self.robots_per_process > 1 and self.layout != "robot"):
-            raise ValueError(f"robots_per_process must be >= 1, and above 1 only with layout robot, got "
+            raise ConfigError(f"robots_per_process must be >= 1, and above 1 only with layout robot, got "
                              f"{self.robots_per_process} with {self.layout}")
         for name in ("minutes", "rate_hz", "split_minutes", "rss_period_s", "window_s", "mesh_rate_hz",
                      "startup_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not 1 <= self.robots <= 50:
-            raise ValueError(f"robots must be 1..50, got {self.robots}")
+            raise ConfigError(f"robots must be 1..50, got {self.robots}")
         if self.min_available_mib < 0:
-            raise ValueError(f"min_available_mib must not be negative, got {self.min_available_mib}")
+            raise ConfigError(f"min_available_mib must not be negative, got {self.min_available_mib}")
         if self.warmup_s is not None and self.warmup_s < 0:
-            raise ValueError(f"warmup_s must not be negative, got {self.warmup_s}")
+            raise ConfigError(f"warmup_s must not be negative, got {self.warmup_s}")
 
     @property
     def effective_warmup_s(self) -> float:

@@ -20,6 +20,7 @@ import numpy as np
 
 from softtwin.analysis.load import CurvatureSeries, SessionData
 from softtwin.analysis.outliers import DEFAULTS, HampelConfig, HampelResult, hampel
+from softtwin.errors import ConfigError
 
 OK, NO_FIT, STRAIGHT, DEGENERATE = 0, 1, 2, 3
 UNITS = {"pressure": "bar", "strain": "V", "curvature": "1/mm"}
@@ -41,11 +42,11 @@ class AnalysisConfig:
             if not isinstance(self.filters.get(name), HampelConfig):
                 raise ValueError(f"filters[{name!r}] must be a HampelConfig")
         if not (math.isfinite(self.max_pair_gap_ms) and self.max_pair_gap_ms > 0):
-            raise ValueError("max_pair_gap_ms must be positive")
+            raise ConfigError("max_pair_gap_ms must be positive")
         if not (self.direction_deadband_bar >= 0 and self.direction_lag >= 1):
-            raise ValueError("direction_deadband_bar must be >= 0 and direction_lag >= 1")
+            raise ConfigError("direction_deadband_bar must be >= 0 and direction_lag >= 1")
         if self.hysteresis_bins < 2 or self.min_bin_samples < 1:
-            raise ValueError("hysteresis_bins must be >= 2 and min_bin_samples >= 1")
+            raise ConfigError("hysteresis_bins must be >= 2 and min_bin_samples >= 1")
 
     @classmethod
     def with_overrides(cls, window: int | None = None, k: float | None = None, **kw) -> "AnalysisConfig":

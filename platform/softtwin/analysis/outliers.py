@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from softtwin.errors import ConfigError
+
 MAD_SCALE = 1.4826
 
 
@@ -37,11 +39,11 @@ class HampelConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.window, int) and self.window >= 3 and self.window % 2 == 1):
-            raise ValueError(f"the Hampel window must be an odd number of samples >= 3, got {self.window!r}")
+            raise ConfigError(f"the Hampel window must be an odd number of samples >= 3, got {self.window!r}")
         if not (math.isfinite(self.k) and self.k > 0):
-            raise ValueError(f"the Hampel threshold k must be positive, got {self.k!r}")
+            raise ConfigError(f"the Hampel threshold k must be positive, got {self.k!r}")
         if not (math.isfinite(self.min_sigma) and self.min_sigma >= 0):
-            raise ValueError(f"min_sigma must be >= 0, got {self.min_sigma!r}")
+            raise ConfigError(f"min_sigma must be >= 0, got {self.min_sigma!r}")
 
 
 DEFAULTS = {

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from softtwin.errors import ConfigError
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap",
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = AnalysisConfig.with_overrides(window=args.window, k=args.sigmas, max_pair_gap_ms=args.max_gap_ms)
-    except ValueError as exc:
+    except ConfigError as exc:
         return _fail(str(exc))
     if args.output.exists() and not args.output.is_dir():
         return _fail(f"{args.output}: exists and is not a folder")

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from softtwin.cli.bus_args import add_cpu_latency_argument
+from softtwin.errors import ConfigError
 
 
 def _record_arguments(p: argparse.ArgumentParser) -> None:
@@ -286,7 +287,7 @@ def _run_router(args: argparse.Namespace) -> int:
     from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
     try:
         cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
-    except ValueError as exc:
+    except ConfigError as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
         return 2
     return _print(args, run_router_bench(cfg), format_router_bench)
@@ -296,7 +297,7 @@ def _run_security(args: argparse.Namespace) -> int:
     from softtwin_bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
     try:
         cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
-    except ValueError as exc:
+    except ConfigError as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -315,7 +316,7 @@ def _run_soak(args: argparse.Namespace) -> int:
                          split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
                          layout=args.layout, robots_per_process=args.robots_per_process)
         results = run_soak(cfg, model=args.model, keep=args.keep, say=_say)
-    except (ValueError, BenchError, RuntimeError) as exc:
+    except (ConfigError, BenchError, RuntimeError) as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
         return 2
     return _print(args, results, format_soak)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.model.calibrate import (
     CARD_FORMAT,
     CalibrationConfig,
@@ -173,9 +174,9 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--image-size must be WIDTHxHEIGHT in pixels, got {text!r}") from None
+        raise ConfigError(f"--image-size must be WIDTHxHEIGHT in pixels, got {text!r}") from None
     if w < 1 or h < 1:
-        raise ValueError(f"--image-size must be positive, got {text!r}")
+        raise ConfigError(f"--image-size must be positive, got {text!r}")
     return w, h
 
 
@@ -192,7 +193,7 @@ def run_import(args: argparse.Namespace) -> int:
                                  image_y=args.image_y, pixels_from=args.pixels_from,
                                  image_size_px=_image_size(args.image_size))
         net = net.with_names(output_units=outputs.units)
-    except (MatlabImportError, ValueError) as exc:
+    except (MatlabImportError, ConfigError) as exc:
         return _fail(str(exc))
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'ref.onnx'}")

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from softtwin.compare.run import TRUTH_CHOICES, CompareOptions
 from softtwin.compare.tracks import PREDICTION_STREAMS, CompareError
+from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError
 
 
 def _seconds(text: str) -> float:
@@ -111,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
                                  max_offset_s=args.max_offset, camera_model=args.camera_model,
                                  control=args.shuffled_control, model=args.model, profile=args.profile,
                                  max_gap_ms=args.max_gap_ms)
-    except ValueError as exc:
+    except (ConfigError, InvalidRobotIdError) as exc:
         return _fail(str(exc))
     for f in args.files:
         if not f.exists():

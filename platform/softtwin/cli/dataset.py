@@ -11,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from softtwin.cli.common import fail
+from softtwin.errors import ConfigError
 from softtwin.profiles import ProfileError, load_profile
 
 
@@ -77,7 +78,7 @@ def run_from_recordings(args: argparse.Namespace) -> int:
                                max_speed_mm_s=args.max_speed)
         ds, report = dataset_from_recordings(args.sources, profile, labels=args.labels, robot=args.robot,
                                              config=config)
-    except (ProfileError, DatasetError, ValueError) as exc:
+    except (ProfileError, DatasetError, ConfigError) as exc:
         return fail(str(exc))
     try:
         save_dataset(args.output, ds)

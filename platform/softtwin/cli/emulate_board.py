@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from softtwin.acquisition.emulator import RANDOM_FAULTS, BoardEmulator, Fault
+from softtwin.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,16 +24,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also answer the actuator board's A<angle> and P<pressure> commands")
 
 
+def _fault(name: str) -> Fault:
+    try:
+        return Fault(name)
+    except ValueError:
+        raise ConfigError(f"--faults: unknown fault {name!r}; faults: {', '.join(f.value for f in Fault)}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from softtwin.cli.common import fail, serve_until_signal
     from softtwin.profiles import ProfileError, load_profile
 
     try:
         profile = load_profile(args.profile).require_bellows("softtwin emulate-board (the 2018 board)")
-        faults = [Fault(name.strip()) for name in args.faults.split(",") if name.strip()]
+        faults = [_fault(name.strip()) for name in args.faults.split(",") if name.strip()]
         emu = BoardEmulator.from_profile(profile, link=args.link, fault_rate=args.fault_rate, faults=faults,
                                          seed=args.seed, baud_timing=args.baud_timing, actuator=args.actuator)
-    except (ProfileError, ValueError) as exc:
+    except (ProfileError, ConfigError) as exc:
         return fail(str(exc))
     try:
         emu.start()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from softtwin.errors import ConfigError
 from softtwin.station import protocol as proto
 from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, StationFirmware
 from softtwin.station.plant import PlantConfig
@@ -25,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
         emu = StationEmulator(StationFirmware(FirmwareConfig(plant=PlantConfig(seed=args.seed))), link=args.link,
                               fault_rate=args.fault_rate, seed=args.seed)
         emu.start()
-    except (ValueError, OSError) as exc:
+    except (ConfigError, OSError) as exc:
         return fail(str(exc))
     serve_until_signal(emu, f"emulating the pressure station on {emu.path} -> {emu.device} "
                             f"({proto.DEFAULT_BAUD} baud); Ctrl-C stops.")

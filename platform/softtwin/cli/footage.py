@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
-    from softtwin.footage.markers import MarkerConfig, extract_markers
+    from softtwin.footage.markers import MarkerConfig, MarkerImageError, extract_markers
 
     cfg = MarkerConfig(start_hint_px=tuple(args.start_near) if args.start_near else None,
                        max_markers=args.max_markers)
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         try:
             det = extract_markers(img, cfg)
-        except ValueError as e:
+        except MarkerImageError as e:
             print(f"softtwin footage markers: {path}: {e}", file=sys.stderr)
             status = 2
             continue

@@ -19,6 +19,7 @@ from softtwin.cli.bus_args import (
     cpu_latency_request_from_args,
 )
 from softtwin.cli.common import fail, stop_event_on_signals
+from softtwin.errors import ConfigError, SofttwinError
 from softtwin.gateway.mqtt_link import (
     MQTT_VERSIONS,
     MqttConfig,
@@ -71,18 +72,16 @@ def _mqtt_config(args: argparse.Namespace) -> MqttConfig:
 
 
 def _start_fanout(args: argparse.Namespace):
-    """The WebSocket endpoint if asked for (None otherwise), started; ValueError if it cannot listen."""
+    """The WebSocket endpoint if asked for (None otherwise), started; ConfigError for a bad --webxr-dir,
+    FanoutError if it cannot listen."""
     if args.websocket is None:
         return None
-    from softtwin.gateway.websocket import FanoutError, WebSocketFanout
+    from softtwin.gateway.websocket import WebSocketFanout
 
     if args.webxr_dir is not None and not (args.webxr_dir / "index.html").is_file():
-        raise ValueError(f"--webxr-dir {args.webxr_dir} has no index.html")
-    try:
-        fanout = WebSocketFanout(args.websocket_host, args.websocket, args.webxr_dir, {})
-        fanout.start()
-    except FanoutError as exc:
-        raise ValueError(str(exc)) from None
+        raise ConfigError(f"--webxr-dir {args.webxr_dir} has no index.html")
+    fanout = WebSocketFanout(args.websocket_host, args.websocket, args.webxr_dir, {})
+    fanout.start()
     return fanout
 
 
@@ -112,10 +111,10 @@ def _serve(args: argparse.Namespace) -> int:
                                gateway_id=gateway_id)
         profile = load_profile(args.profile)
         if args.rig_vertices is not None and args.rig_vertices < 100:
-            raise ValueError("--rig-vertices must be at least 100")
+            raise ConfigError("--rig-vertices must be at least 100")
         rig = rig_assets(profile, args.rig_vertices)
         session = open_session(bus_config_from_args(args))
-    except (MqttConfigError, InvalidRobotIdError, ProfileError, BusConfigError, ValueError, OSError) as exc:
+    except (MqttConfigError, InvalidRobotIdError, ProfileError, BusConfigError, ConfigError, OSError) as exc:
         return fail(str(exc))
 
     def link_factory(robot, will, on_connect):
@@ -123,7 +122,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     try:
         fanout = _start_fanout(args)
-    except ValueError as exc:
+    except SofttwinError as exc:   # ConfigError, FanoutError (cannot listen)
         session.close()
         return fail(str(exc))
     # Poses step in Zenoh's receive threads (two), beside the diagnostics and MQTT network threads; a

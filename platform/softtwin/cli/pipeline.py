@@ -14,6 +14,7 @@ from pathlib import Path
 from softtwin import keys
 from softtwin.bus.cpu_latency import CpuLatencyError
 from softtwin.bus.session import BusConfigError, open_session
+from softtwin.camera.model import CameraModelError
 from softtwin.cli.bus_args import (
     add_bus_arguments,
     add_cpu_latency_argument,
@@ -21,6 +22,7 @@ from softtwin.cli.bus_args import (
     cpu_latency_request_from_args,
 )
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+from softtwin.errors import ConfigError, SofttwinError
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages
@@ -105,10 +107,10 @@ def _robots(args, profile) -> list[str]:
     given = args.robot if isinstance(args.robot, list) else ([args.robot] if args.robot else [])
     robots = [validate_robot_id(r) for r in given] or [validate_robot_id(profile.robot_id)]
     if len(set(robots)) != len(robots):
-        raise ValueError(f"--robot given twice: {', '.join(sorted({r for r in robots if robots.count(r) > 1}))}")
+        raise ConfigError(f"--robot given twice: {', '.join(sorted({r for r in robots if robots.count(r) > 1}))}")
     if len(robots) > 1 and (str(getattr(args, "source", "sim")).startswith(("serial:", "replay:"))
                             or getattr(args, "camera", None)):
-        raise ValueError("several --robot need the sim source (a serial port, a replay or a camera belongs to "
+        raise ConfigError("several --robot need the sim source (a serial port, a replay or a camera belongs to "
                          "one robot: run one process per robot)")
     return robots
 
@@ -152,7 +154,7 @@ def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None
     from softtwin.pipeline.model_setup import ensure_model, how_to_make
 
     if not can_train or args.model is not None:
-        raise ValueError(f"model file {config.model_path} not found; {how_to_make(profile, config.model_path)}")
+        raise ConfigError(f"model file {config.model_path} not found; {how_to_make(profile, config.model_path)}")
     print(f"no model at {config.model_path}: training one on the virtual actuator as `softtwin demo` does "
           "(once, about half a minute) ...", file=sys.stderr)
     ensure_model(profile, config.model_path, seed=config.seed, say=lambda m: print(f"  {m}", file=sys.stderr))
@@ -232,11 +234,11 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
     try:
         profile, robot, config = _setup(args, stages, source, args.camera_fps)
         cpu_latency = cpu_latency_request_from_args(args)   # a bad flag is refused before any model is made
-    except (ProfileError, InvalidRobotIdError, CpuLatencyError, ValueError, OSError) as exc:
+    except (ProfileError, InvalidRobotIdError, CpuLatencyError, ConfigError, CameraModelError, OSError) as exc:
         return fail(str(exc))
     try:
         _model_ready(args, profile, config, can_train=what == "the pipeline" and source == "sim")
-    except (ValueError, OSError) as exc:
+    except (SofttwinError, OSError) as exc:   # ConfigError (no model), or training's own (CalibrationError, ...)
         if cpu_latency is not None:
             cpu_latency.close()
         return fail(str(exc))
@@ -252,7 +254,7 @@ def _run_pipeline(args, stages: tuple[str, ...] | None, source: str, replay: boo
 def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banner) -> int:
     try:
         session = open_session(bus_config_from_args(args))
-    except (BusConfigError, ValueError, OSError) as exc:
+    except (BusConfigError, OSError) as exc:
         return fail(str(exc))
     robots = _robots(args, profile)
     registry = SchemaRegistry.default()

@@ -14,6 +14,7 @@ from softtwin import keys
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+from softtwin.errors import ConfigError
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.files import OutputError
 from softtwin.record.leftovers import recover_leftovers
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = build_config(args)
         attachments = _attachments(args.attach)
-    except (ValueError, OSError) as exc:
+    except (ConfigError, OSError) as exc:
         return fail(str(exc))
     for line in recover_leftovers(config.writer.output.parent):
         print(line, file=sys.stderr)
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         service = RecorderService(session, config, make, start=not args.idle,
                                   on_status=_status_printer(args.quiet))
-    except (OutputError, ValueError, OSError) as exc:
+    except (OutputError, ConfigError, OSError) as exc:
         session.close()
         return fail(str(exc))
     resumed = service.recorder.resumed if service.recorder is not None else None

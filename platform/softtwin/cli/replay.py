@@ -11,6 +11,7 @@ from pathlib import Path
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, stop_event_on_signals
+from softtwin.errors import ConfigError
 from softtwin.mcapio.records import RecordingError
 from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.service import ReplayService
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         config = ReplayConfig(rate=args.rate, as_fast_as_possible=args.as_fast_as_possible, start_s=args.start,
                               end_s=args.end, loop=args.loop, prefix=args.prefix)
         timeline = Timeline(args.files, include=tuple(args.include), exclude=tuple(args.exclude))
-    except (ValueError, RecordingError, OSError) as exc:
+    except (ConfigError, RecordingError, OSError) as exc:
         return fail(str(exc))
     try:
         session = open_session(bus_config_from_args(args))

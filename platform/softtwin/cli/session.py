@@ -8,6 +8,7 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from softtwin.errors import ConfigError
 from softtwin.station.references import KINDS, ReferenceConfig
 
 
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     from softtwin.bus.session import BusConfigError
     from softtwin.cli.bus_args import bus_config_from_args
     from softtwin.cli.common import fail
-    from softtwin.ids import validate_robot_id
+    from softtwin.ids import InvalidRobotIdError, validate_robot_id
     from softtwin.msgs import SchemaRegistry
     from softtwin.profiles import ProfileError, load_profile
     from softtwin.rigs import rig_for
@@ -133,11 +134,11 @@ def run(args: argparse.Namespace) -> int:
                     "try --profile flex-finger")
     camera_model_json = None
     if args.camera_model is not None:
-        from softtwin.camera.model import CameraModel
+        from softtwin.camera.model import CameraModel, CameraModelError
 
         try:
             camera_model_json = CameraModel.load(args.camera_model).to_json()
-        except (OSError, ValueError) as exc:
+        except CameraModelError as exc:
             return fail(f"cannot read the camera model {args.camera_model}: {exc}")
     output = args.output or Path("recordings") / f"session-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
     try:
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                                emulator_hang_after_s=args.emulator_hang_after, realtime_priority=args.realtime)
         bus = bus_config_from_args(args)
         robot = validate_robot_id(args.robot or profile.robot_id)
-    except (ValueError, BusConfigError) as exc:
+    except (ConfigError, InvalidRobotIdError, BusConfigError) as exc:
         return fail(str(exc))
     done = _record_session(
         bus, output, args.json, _progress,
@@ -221,17 +222,17 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
 
         try:
             camera_model_json = CameraModel.load(args.camera_model).to_json()
-        except (CameraModelError, OSError, ValueError) as exc:
+        except CameraModelError as exc:
             return fail(f"cannot read the camera model {args.camera_model}: {exc}")
     output = args.output or Path("recordings") / f"calibration-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
     try:
         lo, sep, hi = args.pressures.partition("-")
         if not sep:
-            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}")
+            raise ConfigError(f"--pressures must be LO-HI in board units, got {args.pressures!r}")
         try:
             pressures = (int(lo), int(hi))
         except ValueError:
-            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}") from None
+            raise ConfigError(f"--pressures must be LO-HI in board units, got {args.pressures!r}") from None
         rate = args.rate or (10.0 if args.port else 20.0)
         plan = PlanConfig(kind=args.inputs, count=args.configurations, pressure_range=pressures,
                           angle_bands=parse_bands(args.angles), seed=args.seed)

@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from softtwin.errors import ConfigError
     from softtwin.ids import InvalidRobotIdError, validate_robot_id
     from softtwin.statemodel.dataset import DatasetError
     from softtwin.statemodel.split import SplitConfig
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
         config = TrainConfig(epochs=args.epochs, hidden=args.hidden, window=args.window, seed=args.seed)
         if args.robot is not None:
             validate_robot_id(args.robot)
-    except (ValueError, InvalidRobotIdError) as exc:
+    except (ConfigError, InvalidRobotIdError) as exc:
         return fail(str(exc))
     if args.output.suffix != ".onnx":
         return fail(f"-o must name an .onnx file, got {args.output}")

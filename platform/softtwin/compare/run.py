@@ -27,6 +27,7 @@ from softtwin.compare.tracks import (
     RecordingTracks,
     SplineTrack,
 )
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 
 TRUTH_CHOICES = ("auto", "sim", "footage", "video")
@@ -53,19 +54,19 @@ class CompareOptions:
         if self.robot is not None:
             validate_robot_id(self.robot)
         if self.prediction not in ("auto",) + PREDICTION_STREAMS:
-            raise ValueError(f"--prediction must be one of auto, {', '.join(PREDICTION_STREAMS)}")
+            raise ConfigError(f"--prediction must be one of auto, {', '.join(PREDICTION_STREAMS)}")
         if self.truth not in TRUTH_CHOICES:
-            raise ValueError(f"--truth must be one of {', '.join(TRUTH_CHOICES)}")
+            raise ConfigError(f"--truth must be one of {', '.join(TRUTH_CHOICES)}")
         if self.video is None and (self.video_offset_s is not None or self.auto_offset):
-            raise ValueError("--video-offset and --auto-offset need --video")
+            raise ConfigError("--video-offset and --auto-offset need --video")
         if self.video is not None and self.video_offset_s is not None and self.auto_offset:
-            raise ValueError("give either --video-offset or --auto-offset, not both")
+            raise ConfigError("give either --video-offset or --auto-offset, not both")
         if self.truth == "video" and self.video is None:
-            raise ValueError("--truth video needs --video")
+            raise ConfigError("--truth video needs --video")
         if not self.max_gap_ms > 0 or not self.max_offset_s > 0:
-            raise ValueError("--max-gap-ms and --max-offset must be positive")
+            raise ConfigError("--max-gap-ms and --max-offset must be positive")
         if self.video_offset_s is not None and not np.isfinite(self.video_offset_s):
-            raise ValueError("--video-offset must be a finite number of seconds")
+            raise ConfigError("--video-offset must be a finite number of seconds")
 
 
 @dataclass

@@ -47,6 +47,7 @@ from skimage.morphology import skeletonize
 from softtwin.camera.calibration import CameraCalibration
 from softtwin.camera.model import CameraModel
 from softtwin.curvature.fit import DEGENERATE, NO_FIT, OK, STATUS_NAMES, CircleFit, FitConfig, fit_circle
+from softtwin.errors import ConfigError
 
 STEPS = ("decode", "grey", "undistort", "blur", "threshold", "contour", "erode", "thin", "to_mm", "fit")
 """Names of the timed steps (`extract_radius(..., timings=...)`), for the benchmark's breakdown."""
@@ -81,28 +82,28 @@ class ExtractConfig:
 
     def __post_init__(self) -> None:
         if self.undistort not in ("points", "image"):
-            raise ValueError('undistort must be "points" or "image"')
+            raise ConfigError('undistort must be "points" or "image"')
         if self.finger not in ("dark", "light"):
-            raise ValueError('finger must be "dark" or "light"')
+            raise ConfigError('finger must be "dark" or "light"')
         if self.blur_px < 1 or self.blur_px % 2 == 0:
-            raise ValueError("blur_px must be a positive odd number")
+            raise ConfigError("blur_px must be a positive odd number")
         if self.threshold is not None and not 0 <= int(self.threshold) <= 255:
-            raise ValueError("threshold must be 0..255 or None (Otsu)")
+            raise ConfigError("threshold must be 0..255 or None (Otsu)")
         if self.erode_px is not None and not 1 <= int(self.erode_px) <= 255:
-            raise ValueError("erode_px must be 1..255 or None (sized to the finger)")
+            raise ConfigError("erode_px must be 1..255 or None (sized to the finger)")
         if not 0.0 <= self.erode_fraction < 1.0:
-            raise ValueError("erode_fraction must be in [0, 1)")
+            raise ConfigError("erode_fraction must be in [0, 1)")
         if self.roi_px is not None:
             roi = tuple(self.roi_px)
             if len(roi) != 4 or not all(isinstance(v, int) for v in roi) or roi[0] < 0 or roi[1] < 0 \
                     or roi[2] < 8 or roi[3] < 8:
-                raise ValueError("roi_px must be (x >= 0, y >= 0, width >= 8, height >= 8) in whole pixels")
+                raise ConfigError("roi_px must be (x >= 0, y >= 0, width >= 8, height >= 8) in whole pixels")
         if not 0.0 < self.min_area_fraction < self.max_area_fraction <= 1.0:
-            raise ValueError("need 0 < min_area_fraction < max_area_fraction <= 1")
+            raise ConfigError("need 0 < min_area_fraction < max_area_fraction <= 1")
         if not (math.isfinite(self.layer_offset_mm) and self.layer_offset_mm >= 0):
-            raise ValueError("layer_offset_mm must be >= 0")
+            raise ConfigError("layer_offset_mm must be >= 0")
         if not (self.min_contrast >= 0 and self.min_elongation > 0):
-            raise ValueError("min_contrast must be >= 0 and min_elongation > 0")
+            raise ConfigError("min_contrast must be >= 0 and min_elongation > 0")
         if not isinstance(self.fit, FitConfig):
             raise TypeError("fit must be a FitConfig")
 

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from softtwin.errors import ConfigError
+
 OK, NO_FIT, STRAIGHT, DEGENERATE = 0, 1, 2, 3
 """The `softtwin_msgs/msg/Curvature` status codes."""
 STATUS_NAMES = {OK: "ok", NO_FIT: "no fit", STRAIGHT: "straight", DEGENERATE: "degenerate"}
@@ -47,11 +49,11 @@ class FitConfig:
         for name in ("straight_sagitta_mm", "max_residual_mm", "trim_sigmas", "min_trim_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be positive")
+                raise ConfigError(f"{name} must be positive")
         if self.min_points < 5 or self.max_points < self.min_points:
-            raise ValueError("need 5 <= min_points <= max_points")
+            raise ConfigError("need 5 <= min_points <= max_points")
         if self.refits < 0 or self.max_evaluations < 10:
-            raise ValueError("refits must be >= 0 and max_evaluations >= 10")
+            raise ConfigError("refits must be >= 0 and max_evaluations >= 10")
 
 
 @dataclass(frozen=True)

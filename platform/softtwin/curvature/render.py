@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from softtwin.camera.model import CameraModel
+from softtwin.errors import ConfigError
 from softtwin.sim.camera import CameraConfig
 
 HD_CAMERA = CameraConfig(width=1280, height=720, fx=1459.2, fy=1456.6, cx=634.4, cy=364.4,
@@ -69,23 +70,23 @@ class FlexCameraConfig:
         if not isinstance(self.camera, CameraConfig):
             raise TypeError("camera must be a softtwin.sim.camera.CameraConfig")
         if not (math.isfinite(self.thickness_mm) and self.thickness_mm > 0):
-            raise ValueError("thickness_mm must be positive")
+            raise ConfigError("thickness_mm must be positive")
         if not (math.isfinite(self.arc_start_mm) and self.arc_start_mm >= 0):
-            raise ValueError("arc_start_mm must be >= 0")
+            raise ConfigError("arc_start_mm must be >= 0")
         for name in ("background_bgr", "finger_bgr", "clamp_bgr"):
             _bgr(getattr(self, name), name)
         if not all(math.isfinite(v) and v >= 0 for v in self.clamp_mm):
-            raise ValueError("clamp_mm must be two non-negative sizes")
+            raise ConfigError("clamp_mm must be two non-negative sizes")
         if not 0.0 <= self.shadow_strength < 1.0:
-            raise ValueError("shadow_strength must be in [0, 1)")
+            raise ConfigError("shadow_strength must be in [0, 1)")
         if self.shadow_blur_px < 1 or self.shadow_blur_px % 2 == 0:
-            raise ValueError("shadow_blur_px must be a positive odd number")
+            raise ConfigError("shadow_blur_px must be a positive odd number")
         if not (0.0 <= self.light_gradient < 1.0 and 0.0 <= self.vignette < 1.0):
-            raise ValueError("light_gradient and vignette must be in [0, 1)")
+            raise ConfigError("light_gradient and vignette must be in [0, 1)")
         if not self.noise_sigma >= 0:
-            raise ValueError("noise_sigma must be >= 0")
+            raise ConfigError("noise_sigma must be >= 0")
         if self.arc_samples < 16:
-            raise ValueError("arc_samples must be at least 16")
+            raise ConfigError("arc_samples must be at least 16")
 
 
 def camera_config_for_profile(profile, **kw) -> FlexCameraConfig:

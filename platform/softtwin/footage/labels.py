@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import ConfigError
+
 REASONS = ("missing", "occluded", "mis_ordered", "too_fast", "sensor_outlier")
 RANGE_MARGIN = 0.25
 """As `softtwin.model.ffnn_stage.FfnnConfig.range_margin`: the rows the live stage would drop."""
@@ -46,9 +48,9 @@ class PairingConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in ("interpolate", "nearest"):
-            raise ValueError(f"pairing mode must be interpolate or nearest, got {self.mode!r}")
+            raise ConfigError(f"pairing mode must be interpolate or nearest, got {self.mode!r}")
         if not (self.tolerance_ns > 0 and self.max_speed_mm_s > 0 and self.speed_window_ns > 0):
-            raise ValueError("the tolerance, the speed limit and the speed window must be positive")
+            raise ConfigError("the tolerance, the speed limit and the speed window must be positive")
 
 
 @dataclass(frozen=True)

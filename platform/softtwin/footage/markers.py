@@ -39,6 +39,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from softtwin.errors import SofttwinError
+
+
+class MarkerImageError(SofttwinError, ValueError):
+    """An image the marker extraction cannot read as colour (grey, wrong channel count)."""
+
 
 @dataclass(frozen=True)
 class MarkerConfig:
@@ -98,7 +104,7 @@ def _empty(rejected: int = 0) -> MarkerDetection:
 def _as_bgr(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2 or img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise ValueError(f"expected a BGR colour image (H, W, 3), got shape {img.shape}")
+        raise MarkerImageError(f"expected a BGR colour image (H, W, 3), got shape {img.shape}")
     if img.shape[2] == 4:
         img = img[..., :3]
     if img.dtype != np.uint8:
@@ -109,7 +115,7 @@ def _as_bgr(image: np.ndarray) -> np.ndarray:
 
 
 def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -> MarkerDetection:
-    """Ordered red marker centres in `image_bgr` (uint8 BGR). Raises ValueError for non-colour input."""
+    """Ordered red marker centres in `image_bgr` (uint8 BGR). Raises MarkerImageError for non-colour input."""
     cfg = config or MarkerConfig()
     if not cfg.red_levels:
         raise ValueError("MarkerConfig.red_levels must hold at least one level")

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.footage.markers import MarkerConfig, MarkerTracker, extract_markers, order_along_strip
 
 OUTPUTS = ("footage/markers", "footage/markers_mm")
@@ -51,9 +52,9 @@ class MmConfig:
 
     def __post_init__(self) -> None:
         if self.marker_count < 1:
-            raise ValueError("marker_count must be at least 1")
+            raise ConfigError("marker_count must be at least 1")
         if not self.gate_mm > 0:
-            raise ValueError("gate_mm must be positive")
+            raise ConfigError("gate_mm must be positive")
 
     @classmethod
     def from_profile(cls, profile) -> "MmConfig":

@@ -28,6 +28,7 @@ import zenoh
 from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
+from softtwin.errors import ConfigError
 from softtwin.gateway.coords import PoseError, unity_local_flat, unity_local_values
 from softtwin.gateway.formats import armature_binary, armature_json_values, status_json, topic
 from softtwin.gateway.layout import ArmatureLayout, learn_layout
@@ -71,10 +72,10 @@ class GatewayConfig:
         for r in self.robots:
             validate_robot_id(r)
         if self.fmt not in FORMATS:
-            raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
+            raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, got {self.fmt!r}")
         RateLimitConfig(self.max_rate_hz)
         if self.max_robots < 1 or self.diag_period_s <= 0:
-            raise ValueError("max_robots must be >= 1 and diag_period_s > 0")
+            raise ConfigError("max_robots must be >= 1 and diag_period_s > 0")
 
 
 @dataclass

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Generic, Hashable, TypeVar
 
+from softtwin.errors import ConfigError
+
 T = TypeVar("T")
 
 
@@ -20,7 +22,7 @@ class RateLimitConfig:
 
     def __post_init__(self) -> None:
         if not (self.max_rate_hz >= 0.0) or self.max_rate_hz == float("inf"):
-            raise ValueError(f"--max-rate must be a finite number >= 0 (0: no limit), got {self.max_rate_hz}")
+            raise ConfigError(f"--max-rate must be a finite number >= 0 (0: no limit), got {self.max_rate_hz}")
 
     @property
     def interval_s(self) -> float:

@@ -32,6 +32,7 @@ import zenoh
 
 from softtwin import keys
 from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
+from softtwin.errors import ConfigError
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.heap import release_free_heap
 from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
@@ -66,14 +67,14 @@ class RecorderConfig:
 
     def __post_init__(self) -> None:
         if not self.keyexprs:
-            raise ValueError("give at least one key expression to record")
+            raise ConfigError("give at least one key expression to record")
         for expr in (*self.keyexprs, *self.exclude, *self.latched_keyexprs):
             try:
                 zenoh.KeyExpr(expr)
             except Exception:
-                raise ValueError(f"invalid key expression {expr!r}") from None
+                raise ConfigError(f"invalid key expression {expr!r}") from None
         if self.queue_max_messages < 1 or self.queue_max_bytes < 1:
-            raise ValueError("queue bounds must be positive")
+            raise ConfigError("queue bounds must be positive")
 
 
 @dataclass

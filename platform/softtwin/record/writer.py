@@ -24,7 +24,7 @@ from typing import NamedTuple
 from mcap.writer import CompressionType, Writer
 
 from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
-from softtwin.errors import SofttwinError
+from softtwin.errors import ConfigError, SofttwinError
 from softtwin.record import layout
 from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
 from softtwin.record.resume import Resume, find_unfinished
@@ -55,17 +55,17 @@ class WriterConfig:
 
     def __post_init__(self) -> None:
         if self.compression not in COMPRESSIONS:
-            raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}")
+            raise ConfigError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}")
         if self.split_size_bytes is not None and self.split_size_bytes < 64 * 1024:
-            raise ValueError("split size must be at least 64 KiB")
+            raise ConfigError("split size must be at least 64 KiB")
         if self.split_duration_s is not None and self.split_duration_s <= 0:
-            raise ValueError("split duration must be positive")
+            raise ConfigError("split duration must be positive")
         if not 1024 <= self.chunk_size_bytes <= 64 * 1024 * 1024:
-            raise ValueError("chunk size must be between 1 KiB and 64 MiB")
+            raise ConfigError("chunk size must be between 1 KiB and 64 MiB")
         if not 0 < self.flush_interval_s <= 60:
-            raise ValueError("flush interval must be in (0, 60] s")
+            raise ConfigError("flush interval must be in (0, 60] s")
         if self.disk_reserve_bytes < 0:
-            raise ValueError("disk reserve must not be negative")
+            raise ConfigError("disk reserve must not be negative")
 
     @property
     def splits(self) -> bool:

@@ -27,6 +27,7 @@ import numpy as np
 import zenoh
 
 from softtwin.bus.attachment import wrap_replayed
+from softtwin.errors import ConfigError
 from softtwin.replay.timeline import ReplaySample, Timeline
 
 log = logging.getLogger(__name__)
@@ -49,13 +50,13 @@ class ReplayConfig:
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.rate <= 100:
-            raise ValueError(f"rate must be between 0.01 and 100, got {self.rate}")
+            raise ConfigError(f"rate must be between 0.01 and 100, got {self.rate}")
         if self.start_s < 0:
-            raise ValueError("--start must be >= 0 (seconds from the recording's start)")
+            raise ConfigError("--start must be >= 0 (seconds from the recording's start)")
         if self.end_s is not None and self.end_s <= self.start_s:
-            raise ValueError("--end must be after --start")
+            raise ConfigError("--end must be after --start")
         if self.prefix is not None and not _PREFIX.fullmatch(self.prefix):
-            raise ValueError(f"invalid prefix {self.prefix!r}: key chunks of [A-Za-z0-9_-], no wildcards")
+            raise ConfigError(f"invalid prefix {self.prefix!r}: key chunks of [A-Za-z0-9_-], no wildcards")
 
 
 class Player:

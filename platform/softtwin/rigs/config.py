@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from softtwin.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class PipelineConfig:
@@ -36,21 +38,21 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
-            raise ValueError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
+            raise ConfigError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
         from softtwin.rigs import ALL_STAGE_NAMES
         from softtwin.rigs.flex import CURVATURE_INPUTS
 
         unknown = set(self.stages) - set(ALL_STAGE_NAMES)
         if unknown:
-            raise ValueError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(ALL_STAGE_NAMES)}")
+            raise ConfigError(f"unknown stage(s) {', '.join(sorted(unknown))}; stages: {', '.join(ALL_STAGE_NAMES)}")
         if self.curvature_input not in (None, *CURVATURE_INPUTS):
-            raise ValueError(f"the arc stage reads {' or '.join(CURVATURE_INPUTS)}, got {self.curvature_input!r}")
+            raise ConfigError(f"the arc stage reads {' or '.join(CURVATURE_INPUTS)}, got {self.curvature_input!r}")
         if self.rate_hz is not None and self.rate_hz <= 0:
-            raise ValueError("rate must be positive")
+            raise ConfigError("rate must be positive")
         if self.camera is not None and not self.camera.startswith(("device:", "video:")):
-            raise ValueError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
+            raise ConfigError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
         if not self.viz_rate_hz > 0:
-            raise ValueError("the viz rate must be positive")
+            raise ConfigError("the viz rate must be positive")
 
 
 def camera_model_of(config: PipelineConfig):

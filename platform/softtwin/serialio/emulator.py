@@ -33,6 +33,8 @@ from typing import Callable, Generic, Self, Sequence, TypeVar
 
 import numpy as np
 
+from softtwin.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 F = TypeVar("F", bound=enum.Enum)
@@ -58,7 +60,7 @@ class PtyLink:
         self.slave: int | None = None
         self.device: str | None = None
         if os.path.lexists(self.link) and not os.path.islink(self.link):
-            raise ValueError(f"{self.link} exists and is not a symlink; refusing to replace it")
+            raise ConfigError(f"{self.link} exists and is not a symlink; refusing to replace it")
 
     @property
     def path(self) -> str:
@@ -118,9 +120,9 @@ class PtyEmulator(Generic[F]):
     def __init__(self, *, link: str | os.PathLike | None, prefix: str, name: str, fault_rate: float = 0.0,
                  faults: Sequence[F] = (), seed: int = 0, poll_s: float = 0.5, unplug_s: float = 1.0) -> None:
         if not 0.0 <= fault_rate <= 1.0:
-            raise ValueError("fault_rate must be in [0, 1]")
+            raise ConfigError("fault_rate must be in [0, 1]")
         if fault_rate > 0 and not faults:
-            raise ValueError("a fault rate needs at least one fault kind")
+            raise ConfigError("a fault rate needs at least one fault kind")
         self.fault_rate = fault_rate
         self.faults = tuple(faults)
         self.unplug_s = unplug_s

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.profiles import RobotProfile
 from softtwin.skin.lbs import LinearBlendSkinning
 from softtwin.skin.rig import Rig
@@ -22,9 +23,9 @@ class SkinConfig:
 
     def __post_init__(self) -> None:
         if self.vertices < 100:
-            raise ValueError("mesh needs at least 100 vertices")
+            raise ConfigError("mesh needs at least 100 vertices")
         if self.max_rate_hz <= 0:
-            raise ValueError("mesh rate must be positive")
+            raise ConfigError("mesh rate must be positive")
 
 
 class SkinCore:

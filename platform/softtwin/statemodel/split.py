@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.statemodel.dataset import DatasetError, Series
 
 
@@ -63,9 +64,9 @@ class SplitConfig:
     def __post_init__(self) -> None:
         if not (0 < self.train_fraction < 1 and 0 < self.validation_fraction < 1
                 and self.train_fraction + self.validation_fraction < 1):
-            raise ValueError("train and validation fractions must be in (0, 1) and leave room for a test block")
+            raise ConfigError("train and validation fractions must be in (0, 1) and leave room for a test block")
         if self.gap_samples < 0:
-            raise ValueError("gap_samples must be >= 0")
+            raise ConfigError("gap_samples must be >= 0")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.statemodel.dataset import STATUS_OK, STATUS_STRAIGHT, is_gap
 from softtwin.statemodel.runtime import StateModelRuntime
 
@@ -34,7 +35,7 @@ class StateConfig:
 
     def __post_init__(self) -> None:
         if not self.straight_below_per_mm >= 0:
-            raise ValueError("straight_below_per_mm must be >= 0")
+            raise ConfigError("straight_below_per_mm must be >= 0")
 
 
 @dataclass

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from softtwin.errors import SofttwinError
+from softtwin.errors import ConfigError, SofttwinError
 from softtwin.statemodel.split import Block, Normaliser, Split
 
 TORCH_HINT = "pip install 'softtwin[train]' (or: pip install torch==2.13.0)"
@@ -57,19 +57,19 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if not 1 <= self.epochs <= 100_000:
-            raise ValueError("--epochs must be in [1, 100000]")
+            raise ConfigError("--epochs must be in [1, 100000]")
         if not 1 <= self.hidden <= 1024:
-            raise ValueError("--hidden must be in [1, 1024]")
+            raise ConfigError("--hidden must be in [1, 1024]")
         if not 2 <= self.window <= 10_000:
-            raise ValueError("--window must be in [2, 10000]")
+            raise ConfigError("--window must be in [2, 10000]")
         if not 1 <= self.lanes <= 1024:
-            raise ValueError("lanes must be in [1, 1024]")
+            raise ConfigError("lanes must be in [1, 1024]")
         if not (self.learning_rate > 0 and self.huber_delta > 0 and self.grad_clip > 0):
-            raise ValueError("learning rate, Huber delta and gradient clip must be positive")
+            raise ConfigError("learning rate, Huber delta and gradient clip must be positive")
         if not 0 <= self.warmup <= 1000:
-            raise ValueError("warmup must be in [0, 1000]")
+            raise ConfigError("warmup must be in [0, 1000]")
         if not 1 <= self.ffnn_hidden <= 1024 or self.threads < 1:
-            raise ValueError("ffnn_hidden must be in [1, 1024] and threads >= 1")
+            raise ConfigError("ffnn_hidden must be in [1, 1024] and threads >= 1")
 
 
 @dataclass

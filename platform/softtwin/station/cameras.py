@@ -12,6 +12,8 @@ import threading
 
 import numpy as np
 
+from softtwin.errors import ConfigError
+
 
 class DeviceCamera:
     def __init__(self, index: int, quality: int = 85) -> None:
@@ -50,24 +52,19 @@ class DeviceCamera:
 
 
 def parse_camera(spec: str) -> tuple[str, int | None]:
-    """``sim`` | ``device:N`` | ``none`` -> (kind, device index); ValueError with a clear message otherwise."""
+    """``sim`` | ``device:N`` | ``none`` -> (kind, device index); a ConfigError with a clear message otherwise."""
     if spec in ("sim", "none"):
         return spec, None
     if spec.startswith("device:"):
         try:
             index = int(spec.split(":", 1)[1])
         except ValueError:
-            raise ValueError(f"--camera device:N needs a device number, got {spec!r}") from None
+            raise ConfigError(f"--camera device:N needs a device number, got {spec!r}") from None
         if index < 0:
-            raise ValueError(f"--camera device:N needs a device number >= 0, got {spec!r}")
+            raise ConfigError(f"--camera device:N needs a device number >= 0, got {spec!r}")
         return "device", index
-    raise ValueError(f"--camera must be sim, device:N or none, got {spec!r}")
+    raise ConfigError(f"--camera must be sim, device:N or none, got {spec!r}")
 
 
 def open_device_camera(index: int) -> DeviceCamera:
-    from softtwin.camera.capture import CaptureError
-
-    try:
-        return DeviceCamera(index)
-    except CaptureError as exc:
-        raise ValueError(str(exc)) from None
+    return DeviceCamera(index)   # CaptureError (a SofttwinError and ValueError) when it cannot open

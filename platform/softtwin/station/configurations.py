@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.acquisition.actuator_board import ANGLE_RANGE, PRESSURE_RANGE
+from softtwin.errors import ConfigError
 
 KINDS = ("pseudo-random", "steps")
 
@@ -33,12 +34,12 @@ def parse_bands(text: str) -> tuple[tuple[int, int], ...]:
         try:
             band = (int(lo), int(hi)) if sep else (int(lo), int(lo))
         except ValueError:
-            raise ValueError(f"angle band {part!r} is not LO-HI in whole degrees") from None
+            raise ConfigError(f"angle band {part!r} is not LO-HI in whole degrees") from None
         if not ANGLE_RANGE[0] <= band[0] <= band[1] <= ANGLE_RANGE[1]:
-            raise ValueError(f"angle band {part!r} must lie within {ANGLE_RANGE[0]}-{ANGLE_RANGE[1]} degrees")
+            raise ConfigError(f"angle band {part!r} must lie within {ANGLE_RANGE[0]}-{ANGLE_RANGE[1]} degrees")
         bands.append(band)
     if not bands:
-        raise ValueError("no angle band given")
+        raise ConfigError("no angle band given")
     return tuple(bands)
 
 
@@ -61,15 +62,15 @@ class PlanConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
-            raise ValueError(f"inputs must be one of {', '.join(KINDS)}, got {self.kind!r}")
+            raise ConfigError(f"inputs must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if not 1 <= self.count <= 1_000_000:
-            raise ValueError(f"--configurations must be 1..1000000, got {self.count}")
+            raise ConfigError(f"--configurations must be 1..1000000, got {self.count}")
         lo, hi = self.pressure_range
         if not PRESSURE_RANGE[0] <= lo < hi <= PRESSURE_RANGE[1]:
-            raise ValueError(f"the pressure range must lie within {PRESSURE_RANGE[0]}-{PRESSURE_RANGE[1]}, "
+            raise ConfigError(f"the pressure range must lie within {PRESSURE_RANGE[0]}-{PRESSURE_RANGE[1]}, "
                              f"got {lo}-{hi}")
         if self.steps < 1:
-            raise ValueError("steps must be at least 1")
+            raise ConfigError("steps must be at least 1")
 
 
 def plan(config: PlanConfig) -> list[Configuration]:
@@ -101,9 +102,9 @@ class SettleConfig:
 
     def __post_init__(self) -> None:
         if self.window < 2 or self.window % 2:
-            raise ValueError("the settle window must be an even number of frames >= 2")
+            raise ConfigError("the settle window must be an even number of frames >= 2")
         if not (self.tolerance > 0 and 0 <= self.min_s <= self.max_s and self.hold_s >= 0):
-            raise ValueError("need tolerance > 0, 0 <= min_s <= max_s and hold_s >= 0")
+            raise ConfigError("need tolerance > 0, 0 <= min_s <= max_s and hold_s >= 0")
 
 
 class SettleDetector:

@@ -21,6 +21,7 @@ import threading
 from collections import OrderedDict
 from pathlib import Path
 
+from softtwin.errors import ConfigError
 from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, StationFirmware
 from softtwin.station.plant import PlantState
 
@@ -80,7 +81,7 @@ class EmulatorProcess:
     def __init__(self, config: FirmwareConfig | None = None, *, link: str | os.PathLike | None = None,
                  fault_rate: float = 0.0, seed: int = 0, realtime_priority: int | None = None) -> None:
         if not 0.0 <= fault_rate <= 1.0:
-            raise ValueError("fault_rate must be in [0, 1]")
+            raise ConfigError("fault_rate must be in [0, 1]")
         self.config = config or FirmwareConfig()
         self.link = None if link is None else str(Path(link))
         self.fault_rate, self.seed, self.realtime_priority = fault_rate, seed, realtime_priority

@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from softtwin.errors import ConfigError
+
 
 def tustin_lowpass_coefficients(cutoff_hz: float, period_s: float) -> tuple[float, float]:
     """``(a, b)`` of the first-order Tustin low-pass (see the module docstring)."""
@@ -43,7 +45,7 @@ class LowPassConfig:
     def __post_init__(self) -> None:
         tustin_lowpass_coefficients(self.cutoff_hz, self.period_s)
         if self.cutoff_hz >= 0.5 / self.period_s:
-            raise ValueError(f"cutoff {self.cutoff_hz} Hz is not below the Nyquist frequency {0.5 / self.period_s} Hz")
+            raise ConfigError(f"cutoff {self.cutoff_hz} Hz is not below the Nyquist frequency {0.5 / self.period_s} Hz")
 
 
 class LowPass:
@@ -80,11 +82,11 @@ class PIConfig:
         for name in ("kp_per_bar", "ki_per_bar_s"):
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+                raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise ValueError(f"rate_hz must be positive, got {self.rate_hz!r}")
+            raise ConfigError(f"rate_hz must be positive, got {self.rate_hz!r}")
         if not (0.0 <= self.duty_min < self.duty_max <= 1.0):
-            raise ValueError(f"need 0 <= duty_min < duty_max <= 1, got {self.duty_min}, {self.duty_max}")
+            raise ConfigError(f"need 0 <= duty_min < duty_max <= 1, got {self.duty_min}, {self.duty_max}")
 
     @property
     def period_s(self) -> float:

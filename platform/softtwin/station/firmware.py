@@ -42,6 +42,7 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin.errors import ConfigError
 from softtwin.serialio.emulator import PtyEmulator
 from softtwin.station import protocol as proto
 from softtwin.station.filters import LowPass, LowPassConfig, PIConfig, PIController
@@ -59,12 +60,12 @@ class FirmwareConfig:
 
     def __post_init__(self) -> None:
         if not (self.loop_hz > 0 and math.isfinite(self.loop_hz)):
-            raise ValueError(f"loop_hz must be positive, got {self.loop_hz!r}")
+            raise ConfigError(f"loop_hz must be positive, got {self.loop_hz!r}")
         ratio = self.loop_hz / self.pi.rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"the controller rate {self.pi.rate_hz} Hz must divide the loop rate {self.loop_hz} Hz")
+            raise ConfigError(f"the controller rate {self.pi.rate_hz} Hz must divide the loop rate {self.loop_hz} Hz")
         if abs(self.lowpass.period_s * self.loop_hz - 1.0) > 1e-9:
-            raise ValueError("the low-pass period must be the loop period")
+            raise ConfigError("the low-pass period must be the loop period")
 
 
 class StationFirmware:

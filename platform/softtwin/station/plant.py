@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class PlantConfig:
@@ -70,20 +72,20 @@ class PlantConfig:
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"PlantConfig.{name} must be a positive number, got {v!r}")
+                raise ConfigError(f"PlantConfig.{name} must be a positive number, got {v!r}")
         non_negative = ("bending_damping", "volume_coupling", "ripple_bar", "bending_hysteresis",
                         "strain_hysteresis", "pressure_noise_bar", "strain_noise_v", "pressure_glitch_per_s",
                         "strain_glitch_per_s")
         for name in non_negative:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"PlantConfig.{name} must be a number >= 0, got {v!r}")
+                raise ConfigError(f"PlantConfig.{name} must be a number >= 0, got {v!r}")
         if self.bending_hysteresis >= 1 or self.strain_hysteresis >= 1:
-            raise ValueError("hysteresis band widths are relative and must be below 1")
+            raise ConfigError("hysteresis band widths are relative and must be below 1")
         for name in ("pressure_glitch_bar", "strain_glitch_v"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
-                raise ValueError(f"PlantConfig.{name} must be (lo, hi) with 0 <= lo <= hi")
+                raise ConfigError(f"PlantConfig.{name} must be (lo, hi) with 0 <= lo <= hi")
 
 
 @dataclass(frozen=True)

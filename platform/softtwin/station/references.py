@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtwin.errors import ConfigError
+
 KINDS = ("pseudo-random", "steps")
 
 
@@ -30,14 +32,14 @@ class ReferenceConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
-            raise ValueError(f"inputs must be one of {', '.join(KINDS)}, got {self.kind!r}")
+            raise ConfigError(f"inputs must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if not (math.isfinite(self.low_bar) and math.isfinite(self.high_bar) and 0 <= self.low_bar < self.high_bar):
-            raise ValueError(f"need 0 <= low_bar < high_bar, got {self.low_bar}, {self.high_bar}")
+            raise ConfigError(f"need 0 <= low_bar < high_bar, got {self.low_bar}, {self.high_bar}")
         lo, hi = self.hold_s
         if not 0 < lo <= hi:
-            raise ValueError(f"hold_s must be (min, max) with 0 < min <= max, got {self.hold_s}")
+            raise ConfigError(f"hold_s must be (min, max) with 0 < min <= max, got {self.hold_s}")
         if not self.step_hold_s > 0 or self.steps < 1:
-            raise ValueError("step_hold_s must be positive and steps at least 1")
+            raise ConfigError("step_hold_s must be positive and steps at least 1")
 
 
 class ReferenceSequence:

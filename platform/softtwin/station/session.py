@@ -42,6 +42,7 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.bus.publisher import close_publishers
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
 from softtwin.station.cameras import open_device_camera, parse_camera
@@ -74,22 +75,22 @@ class SessionConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.duration_s <= 7 * 24 * 3600:
-            raise ValueError(f"--duration must be in (0, 604800] s, got {self.duration_s}")
+            raise ConfigError(f"--duration must be in (0, 604800] s, got {self.duration_s}")
         if not 0 < self.rate_hz <= 100:
-            raise ValueError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
+            raise ConfigError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
         if not 0 < self.timeout_s < 1.0 / self.rate_hz:
-            raise ValueError(f"the station timeout {self.timeout_s} s must be shorter than a period")
+            raise ConfigError(f"the station timeout {self.timeout_s} s must be shorter than a period")
         if self.realtime_priority is not None and not 1 <= self.realtime_priority <= 99:
-            raise ValueError("the real-time priority must be 1..99")
+            raise ConfigError("the real-time priority must be 1..99")
         if self.max_failures < 1:
-            raise ValueError("max_failures must be at least 1")
+            raise ConfigError("max_failures must be at least 1")
         if not 0 <= self.emulator_fault_rate <= 1:
-            raise ValueError("the emulator fault rate must be in [0, 1]")
+            raise ConfigError("the emulator fault rate must be in [0, 1]")
         if self.port is not None and (self.emulator_fault_rate or self.emulator_hang_after_s is not None):
-            raise ValueError("emulator faults need the emulated station (no --port)")
+            raise ConfigError("emulator faults need the emulated station (no --port)")
         kind, _ = parse_camera(self.camera)
         if kind == "sim" and self.port is not None:
-            raise ValueError("--camera sim renders the emulated finger; with --port use --camera device:N or none")
+            raise ConfigError("--camera sim renders the emulated finger; with --port use --camera device:N or none")
 
     @property
     def period_s(self) -> float:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.acquisition.actuator_board import PRESSURE_RANGE
+from softtwin.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ class VirtualRigConfig:
 
     def __post_init__(self) -> None:
         if not (self.arm_mm > 0 and self.rod_radius_mm > 0):
-            raise ValueError("arm_mm and rod_radius_mm must be positive")
+            raise ConfigError("arm_mm and rod_radius_mm must be positive")
 
 
 def pressure_kpa_for(setpoint: int, max_pressure_kpa: float) -> float:

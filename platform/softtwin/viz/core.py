@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin import msgs
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import SchemaRegistry, stamp_to_ns
 from softtwin.viz.decimate import Decimation, decimate
@@ -81,16 +82,16 @@ class VizConfig:
     def __post_init__(self) -> None:
         validate_robot_id(self.robot)
         if not self.rate_hz > 0:
-            raise ValueError(f"viz rate must be positive, got {self.rate_hz}")
+            raise ConfigError(f"viz rate must be positive, got {self.rate_hz}")
         if self.mesh_max_triangles < 1:
-            raise ValueError("the decimated mesh needs at least one triangle")
+            raise ConfigError("the decimated mesh needs at least one triangle")
         if not self.max_age_s > 0:
-            raise ValueError("max_age_s must be positive")
+            raise ConfigError("max_age_s must be positive")
         for name in ("marker_diameter_mm", "line_width_mm", "bone_width_mm"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive")
+                raise ConfigError(f"{name} must be positive")
         if not 0 < self.mesh_alpha <= 1:
-            raise ValueError("mesh_alpha must be in (0, 1]")
+            raise ConfigError("mesh_alpha must be in (0, 1]")
 
     @property
     def base_frame(self) -> str:
