@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.acquisition import BoardProtocol, Frame, SensorBoard
+from softtwin.acquisition.actuator_board import Ack, ActuatorBoard
 from softtwin.acquisition.emulator import BoardEmulator, smooth_counts
 from softtwin.profiles import load_profile
 from softtwin.serialio import LinkCounters, ReconnectingPort
@@ -116,6 +117,43 @@ def test_station_emulator_unplugs_and_the_client_reconnects(tmp_path):
 def test_both_clients_count_the_link_alike():
     assert isinstance(SensorBoard("loop://").counters, LinkCounters)
     assert isinstance(StationClient("loop://").counters, LinkCounters)
+    assert isinstance(ActuatorBoard("loop://").counters, LinkCounters)
+
+
+def test_actuator_close_during_a_command_lets_the_ack_finish(tmp_path, caplog):
+    gate = Gate()
+    with BoardEmulator(BoardProtocol(), link=tmp_path / "a", actuator=True,
+                       on_setpoint=lambda kind, value: gate.hold()) as emu:
+        board = ActuatorBoard(emu.path, timeout_s=WAIT_S)
+        assert board.open()
+        with caplog.at_level(logging.WARNING):
+            result = close_while_in_flight(board, gate, lambda: board.command("P", 70))
+        assert isinstance(result, Ack) and result.ok, result
+        assert not board.connected
+        c = board.counters
+        assert (c.sent, c.acknowledged, c.failed, c.disconnects) == (1, 1, 0, 0), c
+        assert board.command("A", 10).detail == "the actuator board is closed"
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
+
+
+def test_actuator_emulator_unplugs_and_the_board_reconnects(tmp_path):
+    with BoardEmulator(BoardProtocol(), link=tmp_path / "a", actuator=True) as emu:
+        board = ActuatorBoard(emu.path, timeout_s=0.2, reconnect_min_s=0.01, reconnect_max_s=0.05)
+        try:
+            assert board.command("A", 30).ok
+            emu.unplug(0.3)
+            assert not board.command("A", 31).ok
+            for _ in range(200):
+                if board.command("A", 32).ok:
+                    break
+                time.sleep(0.02)
+            else:
+                raise AssertionError(board.counters)
+        finally:
+            board.close()
+        c = board.counters
+        assert (c.disconnects, c.reconnects, c.connects) == (1, 1, 2), c
+        assert emu.angle_deg == 32
 
 
 def test_the_station_firmware_has_no_cli():

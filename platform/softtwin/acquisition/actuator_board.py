@@ -8,19 +8,23 @@ answers ``?<command>`` to a refused one, and :func:`parse_ack` reads exactly tha
 ``require_ack=False`` (a board that answers nothing) a command counts as sent once written.
 
 Nothing here raises for what the line does: :meth:`ActuatorBoard.command` returns an
-:class:`Ack` whose ``ok`` says whether the board took the set point.
+:class:`Ack` whose ``ok`` says whether the board took the set point. The port is a
+:class:`~softtwin.serialio.client.ReconnectingPort` (shared with the sensor board and the pressure
+station): a device that goes away is reopened by URL with backoff, the outage counted in the
+:class:`ActuatorCounters`, and :meth:`ActuatorBoard.close` from another thread lets the command in
+flight finish before it closes the port.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
-import serial
+from softtwin.serialio.client import DEVICE_ERRORS, LinkCounters, ReconnectingPort
 
 PRESSURE_RANGE = (55, 90)
 ANGLE_RANGE = (0, 120)
-_DEVICE_ERRORS = (serial.SerialException, OSError)
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,7 @@ def parse_ack(command: str, lines: list[str]) -> Ack:
 
 
 @dataclass
-class ActuatorCounters:
+class ActuatorCounters(LinkCounters):
     sent: int = 0
     acknowledged: int = 0
     failed: int = 0
@@ -65,42 +69,47 @@ class ActuatorCounters:
     errors: dict = field(default_factory=dict)
 
 
-class ActuatorBoard:
-    """The actuator board on a serial URL (a device, a pty, a pyserial URL); use from one thread."""
+class ActuatorBoard(ReconnectingPort):
+    """The actuator board on a serial URL (a device, a pty, a pyserial URL).
+
+    Opened by :meth:`open` or lazily by the first :meth:`command`. Use from one thread;
+    :attr:`counters` may be read and :meth:`close` called from any thread.
+    """
 
     def __init__(self, url: str, *, baud: int = 9600, line_ending: str = "\r\n", timeout_s: float = 0.5,
-                 require_ack: bool = True) -> None:
-        self.url, self.baud, self.timeout_s, self.require_ack = url, baud, timeout_s, require_ack
+                 require_ack: bool = True, reconnect_min_s: float = 0.05, reconnect_max_s: float = 2.0,
+                 opener: Callable[..., Any] | None = None) -> None:
+        super().__init__(url, label=f"actuator board {url}", baud=baud, timeout_s=timeout_s,
+                         counters=ActuatorCounters(), reconnect_min_s=reconnect_min_s,
+                         reconnect_max_s=reconnect_max_s, opener=opener)
+        self.counters: ActuatorCounters
+        self.require_ack = require_ack
         self.line_ending = line_ending.encode()
-        self.counters = ActuatorCounters()
-        self._ser = None
-        self.open_error: str | None = None
 
-    def open(self) -> bool:
-        try:
-            self._ser = serial.serial_for_url(self.url, baudrate=self.baud, timeout=self.timeout_s,
-                                              write_timeout=self.timeout_s)
-        except (*_DEVICE_ERRORS, ValueError) as exc:
-            self.open_error = f"cannot open the actuator board at {self.url}: {exc}"
-            return False
-        return True
+    def _open_failed(self, exc: BaseException, quiet: bool) -> None:
+        super()._open_failed(exc, quiet)
+        self._open_error = f"cannot open the actuator board at {self.url}: {exc}"
 
     def command(self, kind: str, value: int) -> Ack:
         cmd = format_command(kind, value)
         c = self.counters
         c.sent += 1
-        if self._ser is None:
-            return self._failed(Ack(cmd, False, "the actuator board is not open"))
-        try:
-            self._ser.reset_input_buffer()
-            self._ser.write(cmd.encode() + self.line_ending)
-            if not self.require_ack:
-                c.acknowledged += 1
-                c.consecutive_failures = 0
-                return Ack(cmd, True)
-            lines = self._read_lines(time.monotonic() + self.timeout_s, cmd)
-        except _DEVICE_ERRORS as exc:
-            return self._failed(Ack(cmd, False, f"{type(exc).__name__}: {exc}"))
+        with self._port(wait=True) as ser:
+            if ser is None:
+                detail = ("the actuator board is closed" if self.closed
+                          else f"{self.url} is not available (reconnecting)")
+                return self._failed(Ack(cmd, False, detail))
+            try:
+                ser.reset_input_buffer()
+                ser.write(cmd.encode() + self.line_ending)
+                if not self.require_ack:
+                    c.acknowledged += 1
+                    c.consecutive_failures = 0
+                    return Ack(cmd, True)
+                lines = self._read_lines(ser, time.monotonic() + self.timeout_s, cmd)
+            except DEVICE_ERRORS as exc:
+                self._lost(exc)
+                return self._failed(Ack(cmd, False, f"{type(exc).__name__}: {exc}"))
         ack = parse_ack(cmd, lines)
         c.leaks += ack.leak
         if not ack.ok:
@@ -109,12 +118,12 @@ class ActuatorBoard:
         c.consecutive_failures = 0
         return ack
 
-    def _read_lines(self, deadline: float, cmd: str) -> list[str]:
+    def _read_lines(self, ser: Any, deadline: float, cmd: str) -> list[str]:
         buf = bytearray()
         lines: list[str] = []
         while time.monotonic() < deadline:
-            self._ser.timeout = max(0.001, deadline - time.monotonic())
-            chunk = self._ser.read(max(1, self._ser.in_waiting))
+            self._set_timeout(max(0.001, deadline - time.monotonic()))
+            chunk = ser.read(max(1, ser.in_waiting))
             if not chunk:
                 break
             buf += chunk
@@ -132,11 +141,3 @@ class ActuatorBoard:
         c.last_error = f"{ack.command}: {ack.detail}"
         c.errors[ack.detail] = c.errors.get(ack.detail, 0) + 1
         return ack
-
-    def close(self) -> None:
-        ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:  # noqa: BLE001 - closing a dead port may fail in any way
-                pass
