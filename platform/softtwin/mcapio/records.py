@@ -14,25 +14,10 @@ import zlib
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from mcap import records as mcap_records
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Message,
-    MessageIndex,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Schema
 
 from softtwin.errors import SofttwinError
 
@@ -95,17 +80,17 @@ def _read_attachment(body: bytes) -> Attachment:
 
 _READERS = {
     Opcode.HEADER: Header.read,
-    Opcode.FOOTER: Footer.read,
-    Opcode.SCHEMA: Schema.read,
-    Opcode.CHANNEL: Channel.read,
-    Opcode.MESSAGE_INDEX: MessageIndex.read,
-    Opcode.CHUNK_INDEX: ChunkIndex.read,
-    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
-    Opcode.STATISTICS: Statistics.read,
-    Opcode.METADATA: Metadata.read,
-    Opcode.METADATA_INDEX: MetadataIndex.read,
-    Opcode.SUMMARY_OFFSET: SummaryOffset.read,
-    Opcode.DATA_END: DataEnd.read,
+    Opcode.FOOTER: mcap_records.Footer.read,
+    Opcode.SCHEMA: mcap_records.Schema.read,
+    Opcode.CHANNEL: mcap_records.Channel.read,
+    Opcode.MESSAGE_INDEX: mcap_records.MessageIndex.read,
+    Opcode.CHUNK_INDEX: mcap_records.ChunkIndex.read,
+    Opcode.ATTACHMENT_INDEX: mcap_records.AttachmentIndex.read,
+    Opcode.STATISTICS: mcap_records.Statistics.read,
+    Opcode.METADATA: mcap_records.Metadata.read,
+    Opcode.METADATA_INDEX: mcap_records.MetadataIndex.read,
+    Opcode.SUMMARY_OFFSET: mcap_records.SummaryOffset.read,
+    Opcode.DATA_END: mcap_records.DataEnd.read,
 }
 
 
