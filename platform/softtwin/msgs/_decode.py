@@ -13,6 +13,7 @@ from typing import Callable
 import numpy as np
 
 from ._encode import run_structs
+from ._plan import field_ops, is_scalar
 from ._prims import PRIMS, read_len, truncated
 from ._strings import decode_string_array_op, decode_string_op
 from .errors import DecodeError, MessageError
@@ -296,36 +297,14 @@ def build_decoder(
 ) -> DecodePlan:
     """The decoder plan of ``mdef``; ``sub_plans`` holds the plans of its nested types."""
     u32 = struct.Struct(endian + "I")
-    ops: list = []
-    pending: list[Field] = []
-
-    def flush():
-        if pending:
-            ops.append(_scalar_run(list(pending), endian))
-            pending.clear()
-
-    for f in mdef.fields:
-        t = f.type
-        if t.is_primitive and not t.is_string and not t.is_array:
-            pending.append(f)
-            continue
-        flush()
-        if t.base == "wstring":
-            raise MessageError("wstring is not supported "
-                               "(no interoperable CDR mapping across ROS 2 middlewares)", f.name)
-        if not t.is_primitive:
-            sub = sub_plans[t.base]
-            ops.append(_nested_array_op(f, sub, u32) if t.is_array else _nested_op(f, sub))
-        elif t.is_string:
-            ops.append(decode_string_array_op(f, u32) if t.is_array else decode_string_op(f, u32))
-        else:
-            ops.append(_prim_array_op(f, u32, endian, copy_unaligned))
-    flush()
-    if not mdef.fields:
-        ops.append(_empty_struct_op)
-    ops_t = tuple(ops)
+    ops_t = field_ops(
+        mdef, scalar_run=lambda fields: _scalar_run(fields, endian),
+        nested=lambda f: _nested_op(f, sub_plans[f.type.base]),
+        nested_array=lambda f: _nested_array_op(f, sub_plans[f.type.base], u32),
+        string=lambda f: decode_string_op(f, u32), string_array=lambda f: decode_string_array_op(f, u32),
+        prim_array=lambda f: _prim_array_op(f, u32, endian, copy_unaligned), empty=_empty_struct_op)
     fused = None
-    if mdef.fields and all(f.type.is_primitive and not f.type.is_string and not f.type.is_array for f in mdef.fields):
+    if mdef.fields and all(is_scalar(f) for f in mdef.fields):
         fused = _scalar_unpacker(list(mdef.fields), endian)
 
     def run(data, off, out):

@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from ._plan import field_ops, is_scalar
 from ._prims import (
     LEN,
     PACK_ERRORS,
@@ -331,37 +332,14 @@ class EncodePlan:
 
 def build_encoder(mdef: MessageDef, sub_plans: dict[str, EncodePlan]) -> EncodePlan:
     """The encoder plan of ``mdef``; ``sub_plans`` holds the plans of its nested types."""
-    ops: list = []
-    pending: list[Field] = []
-
-    def flush():
-        if pending:
-            ops.append(_scalar_run(list(pending)))
-            pending.clear()
-
-    for f in mdef.fields:
-        t = f.type
-        if t.is_primitive and not t.is_string and not t.is_array:
-            pending.append(f)
-            continue
-        flush()
-        if t.base == "wstring":
-            raise MessageError("wstring is not supported "
-                               "(no interoperable CDR mapping across ROS 2 middlewares)", f.name)
-        if not t.is_primitive:
-            sub = sub_plans[t.base]
-            ops.append(_nested_array_op(f, sub) if t.is_array else _nested_op(f, sub))
-        elif t.is_string:
-            ops.append(encode_string_array_op(f) if t.is_array else encode_string_op(f))
-        else:
-            ops.append(_prim_array_op(f))
-    flush()
-    if not mdef.fields:
-        ops.append(_empty_struct_op)
-    ops_t = tuple(ops)
+    ops_t = field_ops(
+        mdef, scalar_run=_scalar_run, nested=lambda f: _nested_op(f, sub_plans[f.type.base]),
+        nested_array=lambda f: _nested_array_op(f, sub_plans[f.type.base]),
+        string=encode_string_op, string_array=encode_string_array_op, prim_array=_prim_array_op,
+        empty=_empty_struct_op)
     known = frozenset(f.name for f in mdef.fields)
     fused = uniform = None
-    scalars = [f for f in mdef.fields if f.type.is_primitive and not f.type.is_string and not f.type.is_array]
+    scalars = [f for f in mdef.fields if is_scalar(f)]
     if mdef.fields and len(scalars) == len(mdef.fields):
         structs, names, defaults, fail, bools = _scalar_packer(scalars)
         if not bools:
