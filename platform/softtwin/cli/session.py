@@ -156,20 +156,14 @@ def run(args: argparse.Namespace) -> int:
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ConfigError, InvalidRobotIdError, BusConfigError) as exc:
         return fail(str(exc))
-    done = _record_session(
+    return _record_session(
         bus, output, args.json, _progress,
         lambda session, meta: StationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
         lambda station: f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references "
-                        f"from {station.source}, camera {args.camera}, recording to {output}")
-    if isinstance(done, int):
-        return done
-    summary, files = done
-    print(json.dumps(summary, indent=2) if args.json else format_summary(summary, files))
-    if summary["ended"] == "station stopped answering":
-        print(f"softtwin: error: the station stopped answering ({config.max_failures} requests in a row); "
-              f"the recording was finalized", file=sys.stderr)
-        return 1
-    return 0
+                        f"from {station.source}, camera {args.camera}, recording to {output}",
+        format_summary,
+        lambda summary: (f"the station stopped answering ({config.max_failures} requests in a row)"
+                         if summary["ended"] == "station stopped answering" else None))
 
 
 def _progress_calibration(info: dict) -> None:
@@ -246,24 +240,19 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ValueError, BusConfigError) as exc:
         return fail(str(exc))
-    done = _record_session(
+    return _record_session(
         bus, output, args.json, _progress_calibration,
         lambda session, meta: CalibrationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
         lambda cal: f"session: {profile.name} as {robot}, {plan.count} {plan.kind} configurations from {cal.source}, "
-                    f"camera {args.camera}, recording to {output}")
-    if isinstance(done, int):
-        return done
-    summary, files = done
-    print(json.dumps(summary, indent=2) if args.json else format_calibration_summary(summary, files))
-    if summary["ended"].endswith("stopped answering"):
-        print(f"softtwin: error: the {summary['ended']}; the recording was finalized", file=sys.stderr)
-        return 1
-    return 0
+                    f"camera {args.camera}, recording to {output}",
+        format_calibration_summary,
+        lambda summary: f"the {summary['ended']}" if summary["ended"].endswith("stopped answering") else None)
 
 
-def _record_session(bus, output: Path, as_json: bool, progress, make, describe) -> tuple[dict, list[str]] | int:
+def _record_session(bus, output: Path, as_json: bool, progress, make, describe, format_summary, failure) -> int:
     """What both kinds of session share: refuse an existing output, open the bus, run until the plan ends or a
-    signal, always finalize the recording. Returns (summary, files), or the exit code of a failure before the run."""
+    signal, always finalize the recording, print the summary (`format_summary(summary, files)`, or JSON).
+    The exit code: 1 when `failure(summary)` names why the run ended early, 2 for a failure before the run."""
     from softtwin.bus.session import BusConfigError, open_session
     from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
     from softtwin.ids import InvalidRobotIdError
@@ -293,4 +282,9 @@ def _record_session(bus, output: Path, as_json: bool, progress, make, describe) 
     files = [str(f) for f in result.get("files", [])]
     summary["recording"] = {"files": files, "error": result.get("error"),
                             "written": int(result.get("stats", {}).get("written_total", 0))}
-    return summary, files
+    print(json.dumps(summary, indent=2) if as_json else format_summary(summary, files))
+    why = failure(summary)
+    if why:
+        print(f"softtwin: error: {why}; the recording was finalized", file=sys.stderr)
+        return 1
+    return 0
