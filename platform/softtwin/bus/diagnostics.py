@@ -44,6 +44,19 @@ class StepHistogram:
 
 
 @dataclass
+class CoreCounters:
+    """What a stage core counts beside its node: frames in, messages out, the core's own reasons for a
+    frame that gave nothing (a subclass's fields), and ``extra`` for counts a core only knows at run time."""
+
+    frames: int = 0
+    out: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "extra"} | self.extra
+
+
+@dataclass
 class StageCounters:
     """Counters of one stage; thread-safe, cheap on the hot path (a lock and list appends)."""
 

@@ -15,11 +15,12 @@ a camera model is refused: publishing pixels as mm would look plausible and be w
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from softtwin.bus.diagnostics import CoreCounters
 from softtwin.model.calibrate import marker_groups
 from softtwin.model.outputs import ModelOutputs, PixelMarkers
 from softtwin.model.runtime import ModelLoadError, NetworkRuntime
@@ -55,9 +56,7 @@ class FfnnConfig:
 
 
 @dataclass
-class FfnnCounters:
-    frames: int = 0
-    out: int = 0
+class FfnnCounters(CoreCounters):
     wrong_size: int = 0
     missing_channels: int = 0
     non_finite: int = 0
@@ -65,10 +64,6 @@ class FfnnCounters:
     off_plane: int = 0
     """Pixel models: a predicted marker whose camera ray misses the bending plane."""
     reordered: int = 0
-    extra: dict = field(default_factory=dict)
-
-    def as_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "extra"} | self.extra
 
 
 class SensorNetworkCore:

@@ -12,11 +12,12 @@ STRAIGHT (no finite radius), as the camera stage does, never as a huge radius.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from softtwin.bus.diagnostics import CoreCounters
 from softtwin.errors import ConfigError
 from softtwin.statemodel.dataset import STATUS_OK, STATUS_STRAIGHT, is_gap
 from softtwin.statemodel.runtime import StateModelRuntime
@@ -39,17 +40,11 @@ class StateConfig:
 
 
 @dataclass
-class StateCounters:
-    frames: int = 0
-    out: int = 0
+class StateCounters(CoreCounters):
     missing_channels: int = 0
     wrong_size: int = 0
     non_finite: int = 0
     resets: int = 0
-    extra: dict = field(default_factory=dict)
-
-    def as_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "extra"} | self.extra
 
 
 class StateCore:
