@@ -12,6 +12,8 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin import msgs
+
 
 def _median_us(fn: Callable[[], object], repeat: int, batch: int) -> float:
     """Median over ``repeat`` samples of the mean time of ``batch`` calls, in us."""
@@ -34,9 +36,8 @@ def run_codec_bench(repeat: int = 50, large_n: int = 300_000, reference_repeat: 
     values. ``*_mcap_ros2_*``: the same with mcap_ros2 (lists in, lists out), sampled
     ``reference_repeat`` times for the large arrays (about 0.1 s per call).
     """
+    # lazy: pulls in mcap_ros2
     from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
-
-    from softtwin import msgs
 
     reg = msgs.SchemaRegistry.default()
     rng = np.random.default_rng(0)

@@ -20,6 +20,10 @@ import time
 import cv2
 import numpy as np
 
+from softtwin.curvature.render import FlexCamera
+from softtwin.msgs import header
+from softtwin.sim.camera import encode_jpeg
+
 TARGET_FPS = 100.0
 ORIGINAL_CPP_FPS = (11.0, 18.0)
 RADII_MM = (33.0, 45.0, 60.0, 80.0, 110.0, 150.0, 200.0, 250.0, 0.0)
@@ -27,9 +31,8 @@ LENGTH_MM = 100.0
 
 
 def _frames(seed: int = 0):
+    # lazy: pulls in scipy, skimage
     from softtwin.curvature.extract import decode_jpeg
-    from softtwin.curvature.render import FlexCamera
-    from softtwin.sim.camera import encode_jpeg
 
     cam = FlexCamera(seed=seed)
     jpegs = [encode_jpeg(cam.render(1.0 / r if r else 0.0, LENGTH_MM), 90) for r in RADII_MM]
@@ -46,8 +49,8 @@ def _pin_one_core():
 
 
 def _run_variant(extractor, core, jpegs, images, seconds: float) -> dict:
+    # lazy: pulls in scipy, skimage
     from softtwin.curvature.extract import STEPS
-    from softtwin.msgs import header
 
     for img in images:
         extractor.extract(img)                     # warm-up
@@ -92,6 +95,7 @@ def _run_variant(extractor, core, jpegs, images, seconds: float) -> dict:
 
 
 def run_radius_bench(seconds: float = 2.0) -> dict:
+    # lazy: pulls in scipy, skimage
     from softtwin.curvature.extract import ExtractConfig, RadiusExtractor
     from softtwin.curvature.stage import CurvatureCore
 

@@ -7,14 +7,18 @@ import time
 import cv2
 import numpy as np
 
+from softtwin.camera.model import CameraModel
+from softtwin.footage.markers import extract_markers
+from softtwin.footage.stage import FootageCore, MmConfig
+from softtwin.msgs import header
+from softtwin.profiles.profile import load_profile
+from softtwin.sim.actuator import VirtualActuator
+from softtwin.sim.camera import CameraRenderer, encode_jpeg
+
 TARGETS_FPS = {"640x480": 200.0, "1280x720": 60.0}
 
 
 def _frames(n: int = 8) -> list[np.ndarray]:
-    from softtwin.profiles.profile import load_profile
-    from softtwin.sim.actuator import VirtualActuator
-    from softtwin.sim.camera import CameraRenderer
-
     actuator = VirtualActuator(load_profile("bellows-finger"), seed=0)
     cam = CameraRenderer(seed=0)
     frames = []
@@ -28,8 +32,6 @@ def _frames(n: int = 8) -> list[np.ndarray]:
 def run_footage_bench(seconds: float = 1.0) -> dict:
     """Frames per second of `extract_markers` at 640x480 and 1280x720, with `cv2.setNumThreads(1)`
     (restored afterwards). Frames are virtual-camera renders (resized for 1280x720)."""
-    from softtwin.footage.markers import extract_markers
-
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
@@ -65,13 +67,6 @@ def run_mm_bench(seconds: float = 1.0, n_frames: int = 300) -> dict:
     """The footage stage in mm on virtual-camera JPEG frames (640x480): frames/s of the pixel -> mm
     conversion with id assignment alone and of the whole step with and without it, and the mean
     error of the markers in mm against the actuator's exact truth over `n_frames` frames."""
-    from softtwin.camera.model import CameraModel
-    from softtwin.footage.stage import FootageCore, MmConfig
-    from softtwin.msgs import header
-    from softtwin.profiles.profile import load_profile
-    from softtwin.sim.actuator import VirtualActuator
-    from softtwin.sim.camera import CameraRenderer, encode_jpeg
-
     profile = load_profile("bellows-finger")
     actuator = VirtualActuator(profile, seed=1)
     cam = CameraRenderer(seed=1)

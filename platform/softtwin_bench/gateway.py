@@ -18,6 +18,7 @@ c. **reconnect**: the broker killed and restarted on the same port: time from it
 from __future__ import annotations
 
 import os
+import platform as _platform
 import shutil
 import tempfile
 import threading
@@ -27,6 +28,13 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin import keys
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import ARMATURE_POSE, SENSOR_FRAME, SchemaRegistry, header
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
+from softtwin_bench.pipeline import _Inputs, profile_arg, stamp_ns_of
 from softtwin_bench.procs import MOSQUITTO, BenchError, Broker, Gateway, StageProcs, Subscriber, endpoint, listen_ports
 
 PAPER = {"sensor_to_unity_ms": 5.18, "structure_and_send_mqtt_ms": 1.19}
@@ -52,18 +60,12 @@ class _Sensors:
     """SensorFrame publisher of one robot: stamps unique and increasing, taken before encoding."""
 
     def __init__(self, session, robot: str, profile, registry) -> None:
-        from softtwin import keys
-        from softtwin.bus.publisher import StreamPublisher
-        from softtwin.msgs import SENSOR_FRAME
-
         self.pub = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), SENSOR_FRAME, registry)
         self.codec = registry.codec(SENSOR_FRAME)
         self.names = profile.sensors.channel_names
         self._last = 0
 
     def send(self, index: int, counts: np.ndarray) -> int:
-        from softtwin.msgs import header
-
         t = max(time.time_ns(), self._last + 1)
         self._last = t
         self.pub.put_encoded(self.codec.encode({
@@ -74,11 +76,6 @@ class _Sensors:
 
 def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, rate_hz: float, seconds: float,
                  startup_timeout_s: float) -> dict:
-    from softtwin import keys
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.msgs import SchemaRegistry
-    from softtwin_bench.pipeline import profile_arg, stamp_ns_of
-
     robot = f"gwbench{os.getpid() % 100_000}"
     ep = [endpoint(p) for p in listen_ports(4)]
     session = open_session(BusConfig(listen=(ep[0],), multicast=False))
@@ -157,11 +154,6 @@ def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, ra
 
 def _throughput_run(prof, armatures: list[dict], broker: Broker, robots: int, rate_hz: float, minutes: float,
                     rss_period_s: float, reconnects: int, say: Callable[[str], None]) -> dict:
-    from softtwin import keys
-    from softtwin.bus.publisher import StreamPublisher
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.msgs import ARMATURE_POSE, SchemaRegistry, header
-
     names = [f"gwtp{os.getpid() % 100_000}-r{k:02d}" for k in range(robots)]
     ep = [endpoint(p) for p in listen_ports(2)]
     session = open_session(BusConfig(listen=(ep[0],), multicast=False))
@@ -266,12 +258,6 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
                       startup_timeout_s: float = 90.0, parts: tuple[str, ...] = ("latency", "throughput"),
                       mosquitto: str = MOSQUITTO, say: Callable[[str], None] = lambda _m: None) -> dict:
     """The measurements of the module docstring (reconnect runs at the end of the throughput run)."""
-    import platform as _platform
-
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-    from softtwin_bench.pipeline import _Inputs
-
     unknown = set(parts) - {"latency", "throughput"}
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")

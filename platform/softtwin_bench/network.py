@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.model.matlab_import import MatlabImportError, load_matlab_json
+from softtwin.model.network import MinMaxScaling, MlpNetwork
+
 SHARED_JSON = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "softgripper-2018" / "ffnn-16-10-12.json"
 
 
 def _network():
-    from softtwin.model.matlab_import import MatlabImportError, load_matlab_json
-    from softtwin.model.network import MinMaxScaling, MlpNetwork
-
     if SHARED_JSON.is_file():
         try:
             return load_matlab_json(SHARED_JSON), "softgripper-2018 ffnn-16-10-12"
@@ -50,6 +50,7 @@ def _median_us(fn, xs: np.ndarray, calls: int, rounds: int) -> float:
 def run_network_bench(calls: int = 2000, rounds: int = 15, batch: int = 100_000, batch_rounds: int = 7,
                       dtype: str = "float64") -> dict:
     """Medians in us per sample for single samples; samples/s for the batch path."""
+    # lazy: pulls in onnx
     from softtwin.model.onnx_export import export_onnx
     from softtwin.model.runtime import NetworkRuntime
 

@@ -31,6 +31,7 @@ HoloLens render rate, which has no counterpart here (the skin step bounds the me
 from __future__ import annotations
 
 import os
+import platform as _platform
 import struct
 import tempfile
 import threading
@@ -40,6 +41,14 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin import keys
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import ARMATURE_POSE, MARKER_SET, SENSOR_FRAME, SPLINE, SchemaRegistry, header
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
+from softtwin.sim.actuator import VirtualActuator
+from softtwin.sim.dataset import make_calibration_dataset
 from softtwin_bench.procs import StageProcs, endpoint, listen_ports
 
 PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
@@ -67,10 +76,9 @@ class _Inputs:
     """Realistic messages for every stage, and the model, prepared once."""
 
     def __init__(self, profile, model: Path, n: int, seed: int = 0) -> None:
+        # lazy: pulls in onnxruntime, scipy
         from softtwin.model.ffnn_stage import FfnnCore
-        from softtwin.msgs import SENSOR_FRAME, SchemaRegistry
         from softtwin.shape.stage import ShapeCore
-        from softtwin.sim.actuator import VirtualActuator
         from softtwin.sources.live import sensor_frame
 
         self.registry = reg = SchemaRegistry.default()
@@ -134,8 +142,8 @@ def _per_call_after_idle(fn, items: list, calls: int, idle_s: float = 0.005) -> 
 
 def train_e2e_model(profile, path: Path, n: int, seed: int = 0) -> Path:
     """An end-to-end model (sensors -> bellow bends) trained on `n` virtual-actuator configurations."""
+    # lazy: pulls in scipy
     from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
-    from softtwin.sim.dataset import make_calibration_dataset
 
     result = calibrate(make_calibration_dataset(profile, n=n, seed=seed), CalibrationConfig(end_to_end=True, seed=seed,
                                                                                             restarts=1))
@@ -145,9 +153,9 @@ def train_e2e_model(profile, path: Path, n: int, seed: int = 0) -> Path:
 def _holistic(profile, inputs: _Inputs, calls: int, e2e_model: Path) -> dict:
     """The pose stage with the trained end-to-end model, its network call and its forward kinematics alone,
     and decode -> pose -> encode in one process."""
+    # lazy: pulls in scipy
     from softtwin.model.calibrate import load_card
     from softtwin.model.pose_stage import PoseCore
-    from softtwin.msgs import ARMATURE_POSE, SENSOR_FRAME
 
     core = PoseCore(profile, model_path=e2e_model)
     counts = [core.accept(f) for f in inputs.frames]
@@ -168,6 +176,7 @@ def _holistic(profile, inputs: _Inputs, calls: int, e2e_model: Path) -> dict:
 
 
 def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls: int, e2e_model: Path) -> dict:
+    # lazy: pulls in scipy
     from softtwin.rigs import mesh_rig
     from softtwin.skin.stage import SkinConfig, SkinCore
 
@@ -188,8 +197,6 @@ def _steps(profile, inputs: _Inputs, calls: int, skin_vertices: int, skin_calls:
 
 
 def _in_process(inputs: _Inputs, calls: int) -> dict:
-    from softtwin.msgs import ARMATURE_POSE, MARKER_SET, SENSOR_FRAME, SPLINE
-
     reg, ffnn, shape = inputs.registry, inputs.ffnn, inputs.shape
     decode_frame = reg.codec(SENSOR_FRAME).decode
     enc_arm, enc_mk, enc_sp = reg.codec(ARMATURE_POSE).encode, reg.codec(MARKER_SET).encode, reg.codec(SPLINE).encode
@@ -215,10 +222,6 @@ class _Feeder:
     """This process's side: publishers of sensor frames, one subscriber of every robot's armature."""
 
     def __init__(self, session, robots: list[str], profile, registry) -> None:
-        from softtwin import keys
-        from softtwin.bus.publisher import StreamPublisher
-        from softtwin.msgs import SENSOR_FRAME
-
         self.registry = registry
         self.profile = profile
         self.pubs = {r: StreamPublisher(session, keys.data_key(r, "sensors/raw"), SENSOR_FRAME, registry)
@@ -242,8 +245,6 @@ class _Feeder:
 
     def send(self, robot: str, index: int, counts: np.ndarray) -> int:
         """Stamp (now, unique), encode, put: as a source does. Returns the stamp."""
-        from softtwin.msgs import header
-
         t = time.time_ns()
         if t <= self._last_stamp:
             t = self._last_stamp + 1
@@ -344,9 +345,6 @@ def _paced_run(feeder: _Feeder, robots: list[str], counts: list[np.ndarray], rat
 
 def _zenoh_run(profile, model: Path, counts: list[np.ndarray], robots: list[str], rate_hz: float,
                seconds: float, startup_timeout_s: float) -> dict:
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.msgs import SchemaRegistry
-
     ports = listen_ports(1 + 2 * len(robots))
     p0 = ports[0]
     session = open_session(BusConfig(listen=(endpoint(p0),), multicast=False))
@@ -398,11 +396,6 @@ def run_pipeline_bench(model: Path | None = None, *, e2e_model: Path | None = No
                        parts: tuple[str, ...] = ("steps", "in_process", "zenoh", "robots"),
                        say: Callable[[str], None] = lambda _m: None) -> dict:
     """All four measurements (or `parts` of them) in one run; see the module docstring."""
-    import platform as _platform
-
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
     prof = load_profile(profile)
     unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
     if unknown:

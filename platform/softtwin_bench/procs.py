@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import signal
 import socket
@@ -17,6 +18,9 @@ import threading
 import time
 from pathlib import Path
 
+import paho.mqtt.client as mqtt
+
+from softtwin.bus.ports import free_port
 from softtwin.errors import SofttwinError
 
 MOSQUITTO = "/usr/sbin/mosquitto"
@@ -37,7 +41,6 @@ class Broker:
     def __init__(self, folder: Path, mosquitto: str = MOSQUITTO) -> None:
         if not Path(mosquitto).exists():
             raise BenchError(f"no mosquitto at {mosquitto} (Debian: apt-get install mosquitto)")
-        from softtwin.bus.ports import free_port
 
         self.mosquitto = mosquitto
         self.port = free_port()
@@ -123,7 +126,6 @@ class Subscriber:
         self._lock = threading.Lock()
         self._closing = False
         self.disconnects = 0
-        import paho.mqtt.client as mqtt
 
         subscribed = threading.Event()
         self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
@@ -309,9 +311,6 @@ def endpoint(port: int) -> str:
 def listen_ports(n: int) -> list[int]:
     """`n` free loopback ports below the kernel's ephemeral range, so that no outgoing connection (of the
     stage processes' own sessions) can take one between the check here and the process binding it."""
-    import random
-    import socket
-
     try:
         low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
     except (OSError, ValueError, IndexError):

@@ -17,15 +17,18 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from mcap.writer import CompressionType, Writer
 
 from softtwin import keys
-from softtwin.bus.attachment import seq_attachment
+from softtwin.bus.attachment import seq_attachment, wrap_replayed
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.record.recorder import Recorder, RecorderConfig
 from softtwin.record.writer import DEFAULT_CHUNK_SIZE_BYTES, WriterConfig
+from softtwin.replay.player import Player, ReplayConfig
+from softtwin.replay.timeline import Timeline
 
 
 def bare_mcap(path: Path, count: int, size: int, compression: str) -> dict:
@@ -118,10 +121,6 @@ def _percentiles_us(lateness_us) -> dict:
 def bare_publisher_lateness(session, samples: list, key: str) -> dict:
     """The floor: one Zenoh publisher in a plain sleep-until loop over samples already in memory, lateness
     taken the player's way (after the put, against the sample's due time)."""
-    import zenoh
-
-    from softtwin.bus.attachment import wrap_replayed
-
     pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     deadline = time.monotonic() + 2.0
     while not pub.matching_status.matching and time.monotonic() < deadline:
@@ -144,9 +143,6 @@ def bare_publisher_lateness(session, samples: list, key: str) -> dict:
 def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0, rounds: int = 1) -> dict:
     """The player replaying a 1 kHz recording into a live session, beside the bare publisher loop on the same
     samples in the same run (alternating, `rounds` times each); ratios of the player's p50/p99 to the bare."""
-    from softtwin.replay.player import Player, ReplayConfig
-    from softtwin.replay.timeline import Timeline
-
     path = folder / "lateness.mcap"
     _lateness_file(path, rate_hz, seconds)
     port = free_port()
@@ -189,8 +185,6 @@ def replay_lateness(folder: Path, rate_hz: float = 1000.0, seconds: float = 5.0,
 
 def seek_time(folder: Path, size_gb: float) -> dict:
     """Time to the first message after a seek into the middle of a large recording."""
-    from softtwin.replay.timeline import Timeline
-
     path = folder / "big.mcap"
     payload_size = 4096
     n = int(size_gb * 1e9 / payload_size)
@@ -230,8 +224,6 @@ MIXED_STREAMS = (("sensors/raw", 420, 1), ("truth/markers", 300, 1), ("truth/arm
 def mixed_publisher(connect: str, robots: int, rate_hz: float, seconds: float) -> dict:
     """The recorded streams of `robots` robots at `rate_hz` (mesh at a tenth; 0: as fast as BLOCK allows).
     Run in its own process: `python -m softtwin_bench.record CONNECT ROBOTS RATE_HZ SECONDS`."""
-    import zenoh
-
     session = open_session(BusConfig(connect=(connect,), listen=(), multicast=False))
     rng = np.random.default_rng(7)
     pubs = []
@@ -313,8 +305,6 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
     """RSS of a Recorder whose writer is blocked, fed the mixed load (by `publishers` processes of `robots`
     robots each, at `rate_hz` or full rate) until its queue is full: what the queue costs beyond its payload.
     Many slow links are the soak's case: few samples per Zenoh receive batch."""
-    from softtwin.record.recorder import Recorder, RecorderConfig
-
     port = free_port()
     session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
     cfg = RecorderConfig(writer=WriterConfig(output=folder / "blocked.mcap", fsync=False),

@@ -8,6 +8,7 @@ and influences per vertex) and the cost of the spline plus bone placement.
 from __future__ import annotations
 
 import functools
+import os
 import platform as _platform
 import statistics
 import time
@@ -15,12 +16,13 @@ import timeit
 
 import numpy as np
 
+from softtwin.profiles import load_profile
+
 TARGETS_MS = {100_000: 1.0, 1_000_000: 15.0}     # 4 influences, per frame
 SHAPE_TARGET_US = 50.0
 
 
 def _machine() -> dict:
-    import os
     return {"python": _platform.python_version(), "numpy": np.__version__, "cpus": os.cpu_count(),
             "machine": _platform.machine()}
 
@@ -49,7 +51,7 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
     ramp wide enough that most vertices have ``k`` influences (the weights are limited to ``k``).
     ``progress(str)`` is called before each measurement if given.
     """
-    from softtwin.profiles import load_profile
+    # lazy: pulls in scipy
     from softtwin.shape import ArmatureSolver, pose_matrices
     from softtwin.skin import LinearBlendSkinning, bellows_rig
 
@@ -116,8 +118,10 @@ def plot_skinning(results: dict, path_png) -> str:
     """Cost per frame against vertex count, one line per method and influence count, log-log,
     with the targets; written to ``path_png``. Needs matplotlib."""
     try:
+        # lazy: pulls in matplotlib
         import matplotlib
         matplotlib.use("Agg")
+        # lazy: pulls in matplotlib
         import matplotlib.pyplot as plt
     except ImportError as exc:                               # pragma: no cover - depends on the install
         raise RuntimeError("plot_skinning needs matplotlib (pip install matplotlib)") from exc
@@ -154,9 +158,10 @@ def run_shape_bench(profile=None, number: int = 1000, repeat: int = 15, seed: in
     """Spline + bone placement cost in us per call (median over ``repeat`` batches of ``number``
     calls of ``ArmatureSolver.solve``), for markers on an arc of ``radius_mm`` with 0.05 mm noise, next
     to scipy's CubicSpline construction and evaluation for the same markers."""
+    # lazy: pulls in scipy
     from scipy.interpolate import CubicSpline
 
-    from softtwin.profiles import load_profile
+    # lazy: pulls in scipy
     from softtwin.shape import ArmatureSolver, fit_spline
 
     prof = profile or load_profile("bellows-finger")

@@ -18,6 +18,8 @@ per-key sequence gaps).
 from __future__ import annotations
 
 import os
+import platform as _platform
+import socket
 import subprocess
 import sys
 import tempfile
@@ -26,7 +28,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from softtwin import keys
 from softtwin.errors import ConfigError
+from softtwin.ids import validate_robot_id
+from softtwin.mcapio.records import RecordingError
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
 from softtwin_bench.pipeline import profile_arg
 from softtwin_bench.procs import (
     BenchError,
@@ -44,6 +51,7 @@ from softtwin_bench.procs import (
 from softtwin_bench.soak_checks import (
     TARGETS,
     cpu_by_kind,
+    drop_report,
     format_soak,
     per_robot_run_summaries,
     read_split_file,
@@ -191,8 +199,6 @@ def _cpu_s(pid: int) -> float:
 
 
 def _robot_names(n: int) -> list[str]:
-    from softtwin.ids import validate_robot_id
-
     return [validate_robot_id(f"soak{os.getpid() % 100_000}-r{k:02d}") for k in range(n)]
 
 
@@ -210,8 +216,6 @@ def _wait_banners(layers: list[_Layer], alive: Callable[[], None], timeout_s: fl
 
 
 def _wait_port(endpoint: str, alive: Callable[[], None], timeout_s: float) -> None:
-    import socket
-
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout_s
     while True:
@@ -368,11 +372,6 @@ def _stop_all(layers: dict[str, _Layer], gw: Gateway | None, rec: _Recorder | No
 def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = None,
              say: Callable[[str], None] = lambda _m: None) -> dict:
     """The run of the module docstring; returns every figure (see `format_soak`)."""
-    import platform as _platform
-
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
     prof = load_profile(cfg.profile)
     robots = _robot_names(cfg.robots)
     with tempfile.TemporaryDirectory(prefix="softtwin-bench-soak-") as tmp:
@@ -467,10 +466,6 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
 
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
               sources_s: float, mqtt_unparsed: int) -> dict:
-    from softtwin import keys
-    from softtwin.mcapio.records import RecordingError
-    from softtwin_bench.soak_checks import drop_report
-
     manifest = output.with_name(output.stem + ".session.json")
     splits = sorted(output.parent.glob(f"{output.stem}-[0-9][0-9][0-9][0-9].mcap"))
     files = []

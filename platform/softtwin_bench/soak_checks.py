@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
+from softtwin.replay.timeline import Timeline
 from softtwin_bench.procs import LATENCY_BIN_NS, LATENCY_BINS
 
 TARGETS = {"rss_growth_pct": 5.0, "drops": 0}
@@ -84,8 +86,6 @@ def read_split_file(path: Path) -> dict:
     """Every message of one file through the reference `mcap` reader, against its summary's statistics.
 
     A file that cannot be read gives `readable: False` and the reader's complaint, never an exception."""
-    from mcap.reader import make_reader
-
     n, stated, error = 0, None, None
     try:
         with open(path, "rb") as f:
@@ -124,8 +124,6 @@ def replay_as_one(manifest: Path) -> dict:
     The files' counts include the latched samples repeated at the head of each split, which the
     timeline emits once: replayed = stated - repeats. Also the per-key sequence tally (drops inside
     the recording) from the same pass."""
-    from softtwin.replay.timeline import Timeline
-
     tl = Timeline([manifest])
     tally = SequenceTally()
     n = backwards = 0

@@ -13,17 +13,17 @@ import os
 import tempfile
 from pathlib import Path
 
+from softtwin.bus.ports import free_port
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import SchemaRegistry
+from softtwin.profiles import load_profile
+from softtwin.station.session import SessionConfig, StationSession
+
 TARGET_P99_MS = 2.0
 
 
 def run_session_bench(seconds: float = 20.0, rate_hz: float = 10.0, cases: tuple[str, ...] = ("none", "sim"),
                       realtime_priority: int | None = None, say=lambda m: None) -> dict:
-    from softtwin.bus.ports import free_port
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.msgs import SchemaRegistry
-    from softtwin.profiles import load_profile
-    from softtwin.station.session import SessionConfig, StationSession
-
     if not seconds > 0:
         raise ValueError("--seconds must be positive")
     profile = load_profile("flex-finger")

@@ -24,15 +24,32 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
+import tempfile as _tf
 import time
 import uuid
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from tqdm import tqdm
+
+from softtwin import keys
+from softtwin.bus.attachment import seq_attachment
+from softtwin.bus.diagnostics import StageCounters
+from softtwin.bus.session import BusConfig, open_session
+from softtwin.msgs import SchemaRegistry, header
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
+from softtwin.record.writer import Received, SessionWriter, WriterConfig
+from softtwin.replay.timeline import Timeline
+from softtwin.sim.actuator import VirtualActuator
+from softtwin.view.serve import rerun_executable
+from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
+from softtwin_bench.procs import StageProcs, collect_summary, endpoint, interrupt, listen_ports
 
 
 # ---------------------------------------------------------------------------------------------- (a)
@@ -40,18 +57,10 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
                             robot: str = "f1", mesh_vertices: int = 10_000, camera_fps: float = 30.0,
                             seed: int = 0, progress: bool = True) -> dict:
     """A demo-like recording of `minutes` of sample time, as fast as the cores run (see module doc)."""
-    from tqdm import tqdm
-
-    from softtwin import keys
-    from softtwin.bus.attachment import seq_attachment
-    from softtwin.bus.diagnostics import StageCounters
-    from softtwin.msgs import SchemaRegistry, header
+    # lazy: pulls in scipy
     from softtwin.pipeline.runner import make_core
-    from softtwin.profiles import load_profile
-    from softtwin.record.writer import Received, SessionWriter, WriterConfig
     from softtwin.rigs.bellows import BELLOWS_STAGES
     from softtwin.rigs.config import PipelineConfig
-    from softtwin.sim.actuator import VirtualActuator
     from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
     from softtwin.sources.live import sensor_frame, truth_messages
 
@@ -144,8 +153,6 @@ def generate_demo_recording(path: Path, minutes: float, model: Path, *, profile_
 
 def _run_measured(cmd: list[str]) -> dict:
     """Run `cmd` to completion: wall time, CPU time (user + system, every thread) and peak RSS of the child."""
-    import tempfile as _tf
-
     with _tf.TemporaryFile() as out, _tf.TemporaryFile() as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
@@ -166,11 +173,6 @@ def time_conversion(recording: Path, out: Path) -> dict:
     file in the same run: wall and CPU time, peak memory, output size. The conversion's own time (from its
     summary line: reading, decoding, logging and flushing, without interpreter start-up and imports) gives the
     ratio to real time; process wall times give the comparison with Rerun's converter."""
-    import re
-
-    from softtwin.replay.timeline import Timeline
-    from softtwin.view.serve import rerun_executable
-
     tl = Timeline([recording])
     try:
         duration_s, messages = tl.duration_s, tl.message_count
@@ -210,9 +212,6 @@ def _cpu_s(pid: int) -> float:
 
 
 def _viewer_phase(feeder, robots, counts, rate_hz, seconds, viewer_cmd: list[str], rrd: Path, sink: str) -> dict:
-    from softtwin_bench.pipeline import _paced_run
-    from softtwin_bench.procs import collect_summary, interrupt
-
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     sink_args = ["--save", str(rrd)] if sink == "save" else ["--serve", "--web-port", "0", "--grpc-port", "0"]
     view = subprocess.Popen([*viewer_cmd, *sink_args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -248,11 +247,6 @@ def run_live_bench(model: Path, *, profile_name: str = "bellows-finger", rate_hz
                    rounds: int = 3, startup_timeout_s: float = 90.0, workdir: Path, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
     """Alternating phases without / with a live viewer on one pipeline (see module doc)."""
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.profiles import load_profile
-    from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
-    from softtwin_bench.procs import StageProcs, endpoint, listen_ports
-
     profile = load_profile(profile_name)
     inputs = _Inputs(profile, model, n=500)
     robot = f"benchview{os.getpid() % 100000}"
@@ -326,9 +320,6 @@ def run_view_bench(*, minutes: float = 10.0, recording: Path | None = None, mode
                    parts: tuple[str, ...] = ("convert", "live"), phase_s: float = 10.0, rounds: int = 3,
                    rate_hz: float = 120.0, sink: str = "save",
                    say: Callable[[str], None] = lambda _m: None) -> dict:
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
     if sink not in ("save", "serve"):
         raise ValueError(f"the live viewer's sink is save or serve, not {sink!r}")
     unknown = set(parts) - {"convert", "live"}

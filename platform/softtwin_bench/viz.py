@@ -15,6 +15,10 @@ import time
 
 import numpy as np
 
+from softtwin import msgs
+from softtwin.msgs import SchemaRegistry
+from softtwin.profiles import load_profile
+
 
 def _times_us(fn, runs: int) -> list[float]:
     fn()
@@ -37,10 +41,8 @@ def _bent(profile, radius_mm: float) -> np.ndarray:
 
 
 def run_viz_bench(vertex_counts=(10_000, 100_000), runs: int = 200) -> list[dict]:
-    from softtwin import msgs
-    from softtwin.msgs import SchemaRegistry
+    # lazy: pulls in scipy
     from softtwin.pipeline.runner import PipelineConfig, make_core
-    from softtwin.profiles import load_profile
     reg = SchemaRegistry.default()
     profile = load_profile("bellows-finger")
     rows = []

@@ -21,19 +21,20 @@ import time
 
 import numpy as np
 
+from softtwin.gateway.coords import unity_local_poses
+from softtwin.gateway.formats import armature_json
+from softtwin.profiles import load_profile
+
 STOP_TOPIC = "softtwin/bench/stop"
 TOPIC = "softtwin/bench/armature"
 
 
 def _payload(seq: int, stamp_ns: int, names, p, q) -> bytes:
-    from softtwin.gateway.formats import armature_json
-
     return armature_json(seq, stamp_ns, "bench/base", names, p, q)
 
 
 def _finger_pose():
-    from softtwin.gateway.coords import unity_local_poses
-    from softtwin.profiles import load_profile
+    # lazy: pulls in scipy
     from softtwin.shape import ArmatureSolver
 
     profile = load_profile("bellows-finger")
@@ -74,6 +75,7 @@ def _run_case(fanout, url: str, clients: int, rate_hz: float, seconds: float, na
 
 
 def run_websocket_bench(seconds: float = 3.0, rate_hz: float = 60.0, many: int = 10) -> dict:
+    # lazy: pulls in websockets
     from softtwin.gateway.websocket import WebSocketFanout
 
     names, p, q = _finger_pose()
@@ -109,6 +111,7 @@ def format_websocket_bench(r: dict) -> str:
 
 # -- the client process ----------------------------------------------------------------------------
 async def _clients(url: str, n: int) -> dict:
+    # lazy: pulls in websockets
     from websockets.asyncio.client import connect
 
     latencies: list[int] = []

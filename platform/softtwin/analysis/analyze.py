@@ -14,7 +14,7 @@ unloading - loading is the loop's width at that pressure.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -51,8 +51,6 @@ class AnalysisConfig:
     @classmethod
     def with_overrides(cls, window: int | None = None, k: float | None = None, **kw) -> "AnalysisConfig":
         """The defaults with one window and/or threshold for every modality."""
-        from dataclasses import replace
-
         filters = {m: replace(c, **{a: v for a, v in (("window", window), ("k", k)) if v is not None})
                    for m, c in DEFAULTS.items()}
         return cls(filters=filters, **kw)

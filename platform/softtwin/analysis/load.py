@@ -18,7 +18,9 @@ import numpy as np
 from softtwin import keys
 from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
+from softtwin.mcapio.records import RecordingError
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.replay.timeline import Timeline
 
 SENSOR_CHANNELS = ("pressure", "strain")
 """Channels a station session must have; valve_duty and reference are read when present."""
@@ -67,9 +69,6 @@ class SessionData:
 
 
 def _open(sources: list[Path]):
-    from softtwin.mcapio.records import RecordingError
-    from softtwin.replay.timeline import Timeline
-
     for src in sources:
         if not Path(src).exists():
             raise AnalysisError(f"{src}: no such file")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtwin.analysis.analyze import AnalysisResult, summary_dict
+from softtwin.analysis.analyze import AnalysisResult, camera_curvature, summary_dict
 
 PLOTS = ("modalities.png", "pressure_strain.png", "pressure_radius.png", "outliers.png")
 STATUS_NAMES = {0: "ok", 1: "no_fit", 2: "straight", 3: "degenerate"}
@@ -87,9 +87,11 @@ def write_csv(result: AnalysisResult, folder: Path) -> None:
 
 
 def _plt():
+    # lazy: pulls in matplotlib
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: pulls in matplotlib
     import matplotlib.pyplot as plt
 
     return plt
@@ -113,8 +115,6 @@ def _plot_modalities(result: AnalysisResult, folder: Path) -> None:
         if name == "curvature":
             truth = d.curvature.get("truth")
             if truth is not None and len(truth):
-                from softtwin.analysis.analyze import camera_curvature
-
                 ax.plot((truth.t_ns - t0) / 1e9, camera_curvature(truth), color="C2", lw=0.9, label="truth (sim)")
             failed = ~np.isfinite(m.raw)
             if failed.any():

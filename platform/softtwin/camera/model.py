@@ -27,9 +27,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from mcap.reader import make_reader
 
 from softtwin.camera.calibration import BoardSpec, CalibrationError, CameraCalibration, find_corners, load_image
 from softtwin.camera.plane import undistort_points
+from softtwin.record.layout import SESSION_METADATA
+from softtwin.sim.camera import CameraConfig
 
 FORMAT = "softtwin.camera-model"
 VERSION = 1
@@ -76,8 +79,6 @@ class CameraModel:
     @classmethod
     def for_sim(cls, config=None) -> "CameraModel":
         """The exact model of the virtual camera (`softtwin.sim.camera.CameraConfig`)."""
-        from softtwin.sim.camera import CameraConfig
-
         cfg = config or CameraConfig()
         cal = CameraCalibration(camera_matrix=cfg.camera_matrix(), dist_coeffs=cfg.dist_coeffs(),
                                 image_size=(cfg.width, cfg.height), rms_px=0.0)
@@ -247,10 +248,6 @@ def model_from_session(attachments, metadata) -> CameraModel | None:
 def model_from_recording(path: str | Path) -> CameraModel | None:
     """`model_from_session` of an MCAP recording (its attachments and `softtwin.session` metadata);
     None if the file holds no camera model or cannot be read as MCAP."""
-    from mcap.reader import make_reader
-
-    from softtwin.record.layout import SESSION_METADATA
-
     try:
         with open(path, "rb") as f:
             reader = make_reader(f)

@@ -56,6 +56,7 @@ def format_summary(summary: dict, folder: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.analysis.analyze import AnalysisConfig, analyze
     from softtwin.analysis.load import AnalysisError, load_session
     from softtwin.analysis.report import write_report

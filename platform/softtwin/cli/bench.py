@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from softtwin.cli.bus_args import add_cpu_latency_argument
+from softtwin.bus.cpu_latency import CpuLatencyError
+from softtwin.cli.bus_args import add_cpu_latency_argument, cpu_latency_request_from_args
 from softtwin.errors import ConfigError
 
 
@@ -142,6 +144,7 @@ def _soak_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
 
+# The handlers import softtwin_bench (and the heavy stages it drives) inside: it loads only for `softtwin bench`.
 def _say(message: str) -> None:
     print(message, file=sys.stderr)
 
@@ -161,8 +164,6 @@ def _run_record(args: argparse.Namespace) -> int:
 
 
 def _run_replay(args: argparse.Namespace) -> int:
-    import tempfile
-
     from softtwin_bench.record import replay_lateness
     with tempfile.TemporaryDirectory() as tmp:
         results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
@@ -235,6 +236,7 @@ def _run_skinning(args: argparse.Namespace) -> int:
 def _run_pipeline(args: argparse.Namespace) -> int:
     from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench
     if args.e2e_model is not None:
+        # lazy: pulls in onnxruntime
         from softtwin.model.outputs import model_outputs_of_file
 
         outputs = model_outputs_of_file(args.e2e_model) if args.e2e_model.is_file() else None
@@ -378,9 +380,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The benchmark, with the PM QoS request of --cpu-dma-latency held around it (it acts machine-wide)."""
-    from softtwin.bus.cpu_latency import CpuLatencyError
-    from softtwin.cli.bus_args import cpu_latency_request_from_args
-
     try:
         request = cpu_latency_request_from_args(args)
     except CpuLatencyError as exc:

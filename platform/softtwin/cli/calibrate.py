@@ -9,6 +9,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from softtwin.errors import ConfigError
 from softtwin.model.calibrate import (
@@ -17,11 +18,13 @@ from softtwin.model.calibrate import (
     CalibrationError,
     CalibrationResult,
     calibrate,
+    calibrate_ridge,
     card_path_for,
     json_default,
     software_versions,
     write_json,
     write_model,
+    write_ridge,
 )
 from softtwin.model.dataset import DatasetError, load_dataset
 from softtwin.model.network import MlpNetwork, NetworkError
@@ -55,8 +58,6 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_ridge(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
-    from softtwin.model.calibrate import calibrate_ridge, write_ridge
-
     out = Path(args.output)
     try:
         model, card = calibrate_ridge(ds, config, dataset_path=args.dataset)
@@ -95,7 +96,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
         return run_ridge(ds, config, args)
     bar = None
     if not args.quiet:
-        from tqdm import tqdm
         bar = tqdm(total=config.epochs * config.restarts, unit="epoch", desc="calibrate", file=sys.stderr,
                    dynamic_ncols=True)
 
@@ -181,6 +181,7 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.model.matlab_import import MatlabImportError, load_matlab_json, matlab_outputs
     from softtwin.model.onnx_export import export_onnx
 
@@ -228,6 +229,7 @@ def run_import(args: argparse.Namespace) -> int:
 
 def verify_onnx_against_network(path: Path, net: MlpNetwork, samples: int = 1000, seed: int = 0) -> dict:
     """ORT outputs against the numpy formula on inputs uniform in each channel's mapminmax range."""
+    # lazy: pulls in onnxruntime
     from softtwin.model.runtime import NetworkRuntime
 
     rt = NetworkRuntime(path, n_inputs=net.n_in)

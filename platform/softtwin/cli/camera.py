@@ -6,9 +6,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
-from softtwin.camera.calibration import BoardSpec, CalibrationError, calibrate_images
+from softtwin import keys
+from softtwin.bus.publisher import StreamPublisher
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.camera import capture
+from softtwin.camera.calibration import BoardSpec, CalibrationError, CameraCalibration, calibrate_images
+from softtwin.camera.model import CameraModel
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
+from softtwin.cli.common import stop_event_on_signals
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
+from softtwin.msgs import SchemaRegistry, header
 
 
 def _positive_float(text: str) -> float:
@@ -61,8 +71,6 @@ def _add_model_parser(sub) -> None:
 
 
 def _add_stream_parser(sub) -> None:
-    from softtwin.cli.bus_args import add_bus_arguments
-
     st = sub.add_parser(
         "stream", help="frames of a camera device or a video file on camera/image (JPEG, capture times)",
         description="Publish camera frames as sensor_msgs/CompressedImage JPEG on softtwin/<robot>/camera/image, "
@@ -118,6 +126,7 @@ def _fail(message: str) -> int:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
+    # lazy: pulls in cv2
     import cv2
 
     try:
@@ -160,9 +169,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
 
 def run_model(args: argparse.Namespace) -> int:
-    from softtwin.camera.calibration import CameraCalibration
-    from softtwin.camera.model import CameraModel
-
     try:
         if args.sim:
             model = CameraModel.for_sim()
@@ -189,17 +195,6 @@ def run_model(args: argparse.Namespace) -> int:
 
 
 def run_stream(args: argparse.Namespace) -> int:
-    import time
-
-    from softtwin import keys
-    from softtwin.bus.publisher import StreamPublisher
-    from softtwin.bus.session import BusConfigError, open_session
-    from softtwin.camera import capture
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import stop_event_on_signals
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
-    from softtwin.msgs import SchemaRegistry, header
-
     if not 1 <= args.quality <= 100:
         return _fail(f"--quality must be 1..100, got {args.quality}")
     if args.max_frames is not None and args.max_frames < 1:

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from softtwin.compare.run import TRUTH_CHOICES, CompareOptions
+from softtwin.compare.run import TRUTH_CHOICES, CompareOptions, run_compare
 from softtwin.compare.tracks import PREDICTION_STREAMS, CompareError
 from softtwin.errors import ConfigError
 from softtwin.ids import InvalidRobotIdError
@@ -104,8 +104,8 @@ def format_variants(variants: list[dict]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.compare.report import write_report
-    from softtwin.compare.run import run_compare
 
     try:
         options = CompareOptions(robot=args.robot, prediction=args.prediction, truth=args.truth, video=args.video,
@@ -128,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = write_report(result, list(args.files), args.output)
         if not args.no_rrd and result.comparisons:
+            # lazy: loads only when the command runs (keeps the CLI's start light)
             from softtwin.compare.rerun_log import log_errors
 
             session_id = result.tracks.session.get("session_id") if result.tracks else None

@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from softtwin.cli.common import fail
 from softtwin.errors import ConfigError
+from softtwin.model.dataset import DatasetError, save_dataset
 from softtwin.profiles import ProfileError, load_profile
 
 
@@ -39,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.model.dataset import save_dataset
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.sim.dataset import make_calibration_dataset
 
     if args.output.suffix != ".npz":
@@ -68,9 +69,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_from_recordings(args: argparse.Namespace) -> int:
+    # lazy: pulls in cv2
     from softtwin.footage.dataset import dataset_from_recordings
     from softtwin.footage.labels import REASONS, PairingConfig
-    from softtwin.model.dataset import DatasetError, save_dataset
 
     try:
         profile = load_profile(args.profile).require_bellows("softtwin dataset --from")

@@ -6,7 +6,9 @@ import argparse
 import sys
 
 from softtwin.acquisition.emulator import RANDOM_FAULTS, BoardEmulator, Fault
+from softtwin.cli.common import fail, serve_until_signal
 from softtwin.errors import ConfigError
+from softtwin.profiles import ProfileError, load_profile
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,9 +34,6 @@ def _fault(name: str) -> Fault:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.cli.common import fail, serve_until_signal
-    from softtwin.profiles import ProfileError, load_profile
-
     try:
         profile = load_profile(args.profile).require_bellows("softtwin emulate-board (the 2018 board)")
         faults = [_fault(name.strip()) for name in args.faults.split(",") if name.strip()]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from softtwin.cli.common import fail, serve_until_signal
 from softtwin.errors import ConfigError
 from softtwin.station import protocol as proto
 from softtwin.station.firmware import Fault, FirmwareConfig, StationEmulator, StationFirmware
@@ -20,8 +21,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.cli.common import fail, serve_until_signal
-
     try:
         emu = StationEmulator(StationFirmware(FirmwareConfig(plant=PlantConfig(seed=args.seed))), link=args.link,
                               fault_rate=args.fault_rate, seed=args.seed)

@@ -21,8 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: pulls in cv2
     import cv2
 
+    # lazy: pulls in cv2
     from softtwin.footage.markers import MarkerConfig, MarkerImageError, extract_markers
 
     cfg = MarkerConfig(start_hint_px=tuple(args.start_near) if args.start_near else None,

@@ -29,7 +29,9 @@ from softtwin.gateway.mqtt_link import (
     read_password_file,
 )
 from softtwin.gateway.node import FORMATS, GatewayConfig, GatewayNode
+from softtwin.gateway.rig_assets import rig_assets
 from softtwin.ids import InvalidRobotIdError
+from softtwin.msgs import SchemaRegistry
 from softtwin.profiles import ProfileError, load_profile
 
 SWITCH_INTERVAL_S = 0.0005
@@ -76,6 +78,7 @@ def _start_fanout(args: argparse.Namespace):
     FanoutError if it cannot listen."""
     if args.websocket is None:
         return None
+    # lazy: pulls in websockets
     from softtwin.gateway.websocket import WebSocketFanout
 
     if args.webxr_dir is not None and not (args.webxr_dir / "index.html").is_file():
@@ -101,9 +104,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from softtwin.gateway.rig_assets import rig_assets
-    from softtwin.msgs import SchemaRegistry
-
     gateway_id = f"{socket.gethostname()}-{os.getpid()}"
     try:
         mqtt_config = _mqtt_config(args)

@@ -10,6 +10,7 @@ from softtwin.errors import SofttwinError
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # lazy: pulls in cv2, scipy
     from softtwin.cli import (
         analyze,
         bench,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import sys
 import threading
 import time
@@ -14,7 +15,7 @@ from pathlib import Path
 from softtwin import keys
 from softtwin.bus.cpu_latency import CpuLatencyError
 from softtwin.bus.session import BusConfigError, open_session
-from softtwin.camera.model import CameraModelError
+from softtwin.camera.model import CameraModelError, model_from_recording
 from softtwin.cli.bus_args import (
     add_bus_arguments,
     add_cpu_latency_argument,
@@ -22,12 +23,18 @@ from softtwin.cli.bus_args import (
     cpu_latency_request_from_args,
 )
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+from softtwin.compare.run import score_recording
 from softtwin.errors import ConfigError, SofttwinError
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
+from softtwin.model.calibrate import card_path_for
+from softtwin.model.dataset import DatasetError
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, stages_for_model
 from softtwin.profiles import ProfileError, load_profile
+from softtwin.replay.player import Player, ReplayConfig
+from softtwin.replay.timeline import Timeline
 from softtwin.rigs import ALL_STAGE_NAMES, rig_for
+from softtwin.rigs.config import camera_model_of, given_camera_model
 
 
 def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: bool = False) -> None:
@@ -129,16 +136,14 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     if stages is None:
         config = dataclasses.replace(config, stages=default_stages(profile, config))
     if model is not None and "ffnn" in config.stages:
+        # lazy: pulls in onnxruntime
         from softtwin.model.outputs import model_outputs_of_file
-        from softtwin.pipeline.runner import stages_for_model
 
         outputs = model_outputs_of_file(model) if model.is_file() else None
         config = dataclasses.replace(config, stages=stages_for_model(config.stages, outputs and outputs.kind))
     if "ffnn" in config.stages and config.camera_model is not None:
-        from softtwin.rigs.config import given_camera_model
         given_camera_model(config)   # a bad --camera-model file fails here, with its reason
     if "footage" in config.stages or "curvature" in config.stages:
-        from softtwin.rigs.config import camera_model_of
         camera_model_of(config)   # a bad --camera-model file fails here, with its reason
         if config.camera_model is None and str(getattr(args, "source", "")).startswith("replay:"):
             config = _recorded_camera_model(config, Path(args.source[len("replay:"):]))
@@ -151,6 +156,7 @@ def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None
     if not {"ffnn", "pose"} & set(config.stages) or config.model_path is None \
             or config.model_path.exists():
         return
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.pipeline.model_setup import ensure_model, how_to_make
 
     if not can_train or args.model is not None:
@@ -162,10 +168,6 @@ def _model_ready(args, profile, config: PipelineConfig, can_train: bool) -> None
 
 def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineConfig:
     """With a replay source, the footage stage maps pixels to mm with the recording's camera model."""
-    import dataclasses
-
-    from softtwin.camera.model import model_from_recording
-
     model = model_from_recording(recording)
     return config if model is None else dataclasses.replace(config, camera_model=model)
 
@@ -201,9 +203,6 @@ def _drain(pipelines: list[Pipeline], quiet_s: float = 0.3, limit_s: float = 3.0
 
 
 def _replay_source(session, source: str, robot: str):
-    from softtwin.replay.player import Player, ReplayConfig
-    from softtwin.replay.timeline import Timeline
-
     timeline = Timeline([Path(source[len("replay:"):])],
                         include=(keys.data_key(robot, "sensors/raw"), keys.data_key(robot, "camera/image")))
     return Player(session, timeline, ReplayConfig())
@@ -299,10 +298,6 @@ def _summary(pipeline: Pipeline, source, camera) -> dict:
 def _adopt_model(model: Path, profile_model: Path | None, say) -> None:
     """The loop's footage-trained model becomes the profile's model when it has none yet, so
     `softtwin run` finds it; an existing model is never replaced."""
-    import shutil
-
-    from softtwin.model.calibrate import card_path_for
-
     if profile_model is None or profile_model.exists():
         return
     profile_model.parent.mkdir(parents=True, exist_ok=True)
@@ -312,6 +307,7 @@ def _adopt_model(model: Path, profile_model: Path | None, say) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.pipeline.demo import DemoConfig, format_summary, run_demo_session
 
     try:
@@ -331,8 +327,7 @@ def run_demo(args: argparse.Namespace) -> int:
     stop = stop_event_on_signals()
     loop = None
     if args.model is None:
-        from softtwin.compare.run import score_recording
-        from softtwin.model.dataset import DatasetError
+        # lazy: loads only when the command runs (keeps the CLI's start light)
         from softtwin.pipeline.demo_loop import LoopConfig, run_loop
         from softtwin.pipeline.reprocess import ReprocessError
 

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from softtwin.cli.common import fail, host_metadata
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", type=Path, metavar="IN",
@@ -33,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.cli.common import fail, host_metadata
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.pipeline.reprocess import ReprocessError, reprocess
 
     if args.mesh_vertices is not None and args.mesh_vertices < 100:

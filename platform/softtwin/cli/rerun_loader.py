@@ -20,6 +20,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.view.loader import LoaderArgs, load
 
     # Rerun passes more settings (--opened-recording-id, --entity-path-prefix, --static, --time_sequence ...);

@@ -8,13 +8,17 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
+from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
+from softtwin.msgs import SchemaRegistry
+from softtwin.profiles import ProfileError, load_profile
 from softtwin.station.references import KINDS, ReferenceConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from softtwin.cli.bus_args import add_bus_arguments
-
     parser.add_argument("--profile", default="flex-finger", help="robot profile, built-in name or TOML path "
                         "(a station profile: sensors.kind = station; default flex-finger; bellows-finger runs a "
                         "calibration session of the colour-sensor actuator)")
@@ -114,12 +118,7 @@ def format_summary(s: dict, files: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.bus.session import BusConfigError
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
-    from softtwin.msgs import SchemaRegistry
-    from softtwin.profiles import ProfileError, load_profile
+    # lazy: pulls in scipy
     from softtwin.rigs import rig_for
     from softtwin.station.session import SessionConfig, StationSession
 
@@ -134,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
                     "try --profile flex-finger")
     camera_model_json = None
     if args.camera_model is not None:
+        # lazy: pulls in cv2
         from softtwin.camera.model import CameraModel, CameraModelError
 
         try:
@@ -202,16 +202,13 @@ def format_calibration_summary(s: dict, files: list[str]) -> str:
 
 def run_calibration(args: argparse.Namespace, profile) -> int:
     """The bellows-finger calibration session (see softtwin.pipeline.calibration_session)."""
-    from softtwin.bus.session import BusConfigError
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail
-    from softtwin.ids import validate_robot_id
-    from softtwin.msgs import SchemaRegistry
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
     from softtwin.station.configurations import PlanConfig, SettleConfig, parse_bands
 
     camera_model_json = None
     if args.camera_model is not None:
+        # lazy: pulls in cv2
         from softtwin.camera.model import CameraModel, CameraModelError
 
         try:
@@ -253,10 +250,6 @@ def _record_session(bus, output: Path, as_json: bool, progress, make, describe, 
     """What both kinds of session share: refuse an existing output, open the bus, run until the plan ends or a
     signal, always finalize the recording, print the summary (`format_summary(summary, files)`, or JSON).
     The exit code: 1 when `failure(summary)` names why the run ended early, 2 for a failure before the run."""
-    from softtwin.bus.session import BusConfigError, open_session
-    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-    from softtwin.ids import InvalidRobotIdError
-
     if output.exists() or Path(f"{output}.active").exists():
         return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
     stop = stop_event_on_signals()

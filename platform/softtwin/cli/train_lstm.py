@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 from softtwin.cli.common import fail
+from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,8 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.errors import ConfigError
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.statemodel.dataset import DatasetError
     from softtwin.statemodel.split import SplitConfig
     from softtwin.statemodel.train import TrainConfig, TrainError
@@ -39,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"-o must name an .onnx file, got {args.output}")
     if args.output.exists() and args.output.is_dir():
         return fail(f"-o {args.output} is a folder; give a file name such as {args.output / 'state.onnx'}")
+    # lazy: pulls in onnxruntime
     from softtwin.statemodel.fit import fit, output_paths
 
     def log(msg: str) -> None:

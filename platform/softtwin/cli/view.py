@@ -18,8 +18,16 @@ import threading
 import time
 from pathlib import Path
 
-from softtwin.cli.bus_args import add_bus_arguments
+from softtwin import keys
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
+from softtwin.cli.common import stop_event_on_signals
 from softtwin.ids import validate_robot_id
+from softtwin.keys import parse_data_key
+from softtwin.mcapio.records import MAGIC, RecordingError
+from softtwin.mcapio.sessions import MANIFEST_SUFFIX
+from softtwin.msgs import SchemaRegistry
+from softtwin.replay.timeline import Timeline
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,6 +68,7 @@ def _say(msg: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.view.serve import ServeConfig, ViewerSinkError, WebViewerServer
 
     if args.robot is not None:
@@ -113,9 +122,7 @@ def _wait(stop, duration_s: float | None, server, tick=None) -> None:
 
 
 def _run_live(args: argparse.Namespace, server) -> int:
-    from softtwin.bus.session import BusConfigError, open_session
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import stop_event_on_signals
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.convert import ConvertConfig, Converter
     from softtwin.view.live import LiveConfig, LiveViewer, yield_cpu
     from softtwin.view.serve import ViewerSinkError, open_stream
@@ -187,10 +194,7 @@ def _run_live(args: argparse.Namespace, server) -> int:
 
 
 def _run_foxglove(args: argparse.Namespace) -> int:
-    from softtwin.bus.session import BusConfigError, open_session
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import stop_event_on_signals
-    from softtwin.msgs import SchemaRegistry
+    # lazy: pulls in foxglove
     from softtwin.view.foxglove_live import FoxgloveBridge, FoxgloveConfig
 
     try:
@@ -224,17 +228,11 @@ def _run_foxglove(args: argparse.Namespace) -> int:
 
 
 def _robots(topics) -> tuple[str, ...]:
-    from softtwin.keys import parse_data_key
-
     return tuple(sorted({p[0] for p in map(parse_data_key, topics) if p is not None}))
 
 
 def _run_files(args: argparse.Namespace, server) -> int:
-    from softtwin import keys
-    from softtwin.cli.common import stop_event_on_signals
-    from softtwin.mcapio.records import MAGIC, RecordingError
-    from softtwin.mcapio.sessions import MANIFEST_SUFFIX
-    from softtwin.replay.timeline import Timeline
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.convert import camera_projector, convert, softtwin_topics
     from softtwin.view.serve import ViewerSinkError, open_stream
 

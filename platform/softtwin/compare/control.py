@@ -66,6 +66,7 @@ def recording_model(tracks: RecordingTracks, model: Path | None, folder: Path) -
 def shuffled_control(tracks: RecordingTracks, profile: RobotProfile, model: Path | None = None,
                      seed: int = 0, camera_model=None) -> Control:
     """`camera_model`: what a pixel model's markers are mapped to mm with (`--camera-model`)."""
+    # lazy: pulls in onnxruntime, scipy
     from softtwin.model.ffnn_stage import FfnnConfig, FfnnCore
     from softtwin.shape.stage import ShapeCore
 

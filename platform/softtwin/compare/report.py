@@ -106,9 +106,11 @@ def verdict(result: CompareResult) -> str:
 
 
 def write_plots(result: CompareResult, folder: Path) -> list[str]:
+    # lazy: pulls in matplotlib
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: pulls in matplotlib
     import matplotlib.pyplot as plt
 
     t0 = _t0(result)

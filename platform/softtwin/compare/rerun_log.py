@@ -19,8 +19,10 @@ def _slug(label: str) -> str:
 
 def log_errors(result: CompareResult, path: Path, recording_id: str | None = None) -> int:
     """Write the errors of every comparison; returns the number of rows logged."""
+    # lazy: pulls in rerun
     import rerun as rr
 
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.blueprint import APP_ID, build_blueprint
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id) if recording_id else rr.RecordingStream(APP_ID)

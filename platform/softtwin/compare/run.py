@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.compare.align import OffsetEstimate, interpolate_at
+from softtwin.compare.control import recording_profile, shuffled_control
 from softtwin.compare.metrics import Comparison, compare_markers
 from softtwin.compare.tracks import (
     PREDICTION_STREAMS,
@@ -26,7 +27,17 @@ from softtwin.compare.tracks import (
     MarkerTrack,
     RecordingTracks,
     SplineTrack,
+    load_tracks,
 )
+from softtwin.compare.variants import (
+    VARIANT_STREAMS,
+    VariantScore,
+    armature_marker_track,
+    bone_errors,
+    moving_bones,
+    variant_label,
+)
+from softtwin.compare.video import video_truth
 from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 
@@ -149,8 +160,6 @@ def pick_truth(tracks: RecordingTracks, choice: str, notes: list[str]) -> Marker
 
 def run_compare(sources: list[Path], options: CompareOptions, progress: bool = False,
                 say=lambda _m: None) -> CompareResult:
-    from softtwin.compare.tracks import load_tracks
-
     tracks = load_tracks(sources, options.robot, keep_sensors=options.control, progress=progress)
     try:
         pred = pick_prediction(tracks, options.prediction)
@@ -167,8 +176,6 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
     max_gap_ns = int(options.max_gap_ms * 1e6)
     truth: MarkerTrack | None = None
     if options.video is not None:
-        from softtwin.compare.video import video_truth
-
         truth = video_truth(options, tracks, pred, result, say=say)
     else:
         truth = pick_truth(tracks, options.truth, result.notes)
@@ -183,12 +190,11 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
                             "check the offset or the robot")
     result.comparisons.append(main)
     if options.control:
-        from softtwin.compare.control import recording_profile, shuffled_control
-
         try:
             profile = recording_profile(tracks, options.profile)
             camera = None
             if options.camera_model is not None:
+                # lazy: pulls in cv2
                 from softtwin.camera.model import CameraModel, CameraModelError
                 try:
                     camera = CameraModel.load(options.camera_model)
@@ -208,9 +214,6 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
 def armature_prediction(tracks: RecordingTracks, options: CompareOptions) -> MarkerTrack | None:
     """A recording of the holistic variant has no markers: its armature's markers (forward kinematics) are the
     reconstruction then; None when there is no armature either, or another stream was asked for."""
-    from softtwin.compare.control import recording_profile
-    from softtwin.compare.variants import VARIANT_STREAMS, armature_marker_track
-
     if options.prediction != "auto":
         return None
     for stream in VARIANT_STREAMS:
@@ -227,16 +230,6 @@ def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: Mark
                    notes: list[str]) -> list:
     """Every armature stream scored the same way: markers by forward kinematics against `truth`, bones
     against truth/armature (see `softtwin.compare.variants`)."""
-    from softtwin.compare.control import recording_profile
-    from softtwin.compare.variants import (
-        VARIANT_STREAMS,
-        VariantScore,
-        armature_marker_track,
-        bone_errors,
-        moving_bones,
-        variant_label,
-    )
-
     streams = [s for s in VARIANT_STREAMS if s in tracks.armatures and len(tracks.armatures[s])]
     if not streams:
         return []

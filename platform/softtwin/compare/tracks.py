@@ -13,11 +13,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from softtwin import keys
 from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
+from softtwin.mcapio.records import RecordingError
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.replay.timeline import Timeline
 
 PREDICTION_STREAMS = ("markers", "reprocessed/markers")
 TRUTH_STREAMS = ("truth/markers", "footage/markers_mm")
@@ -128,11 +131,6 @@ def marker_track(stream: str, stamps: list[int], id_lists: list[np.ndarray], poi
 def load_tracks(sources: list[Path], robot: str | None = None, keep_sensors: bool = False,
                 progress: bool = False) -> RecordingTracks:
     """Read the comparison streams of one robot; malformed messages are counted, not fatal."""
-    from tqdm import tqdm
-
-    from softtwin.mcapio.records import RecordingError
-    from softtwin.replay.timeline import Timeline
-
     try:
         timeline = Timeline(list(sources), include=("softtwin/**",))
     except RecordingError as exc:

@@ -20,6 +20,8 @@ import numpy as np
 
 from softtwin.compare.metrics import Comparison, error_stats
 from softtwin.compare.tracks import ArmatureTrack, MarkerTrack, RecordingTracks
+from softtwin.shape import ArmatureSolver
+from softtwin.shape.forward import ArmatureMarkers
 
 VARIANT_STREAMS = ("armature", "reprocessed/armature")
 MARKERS_VARIANT = "markers + spline (ffnn, shape)"
@@ -66,8 +68,6 @@ def variant_label(tracks: RecordingTracks, stream: str) -> str:
 
 def armature_marker_track(track: ArmatureTrack, profile) -> MarkerTrack:
     """The markers of every armature in the track, by forward kinematics, with the profile's ids."""
-    from softtwin.shape.forward import ArmatureMarkers
-
     if list(track.bone_names) != list(profile.bone_names):
         raise ValueError(f"{track.stream} has bones {track.bone_names}, the profile {profile.bone_names}")
     fk = ArmatureMarkers(profile)
@@ -108,7 +108,5 @@ def bone_errors(pred: ArmatureTrack, truth: ArmatureTrack, bones: list[str],
 
 def moving_bones(profile) -> list[str]:
     """The bones the shape stage does not hold fixed (the rigid base never moves, so it scores nothing)."""
-    from softtwin.shape import ArmatureSolver
-
     layout = ArmatureSolver(profile).layout
     return [layout.bone_names[b] for b in layout.free_bones]

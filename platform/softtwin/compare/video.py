@@ -10,14 +10,18 @@ offset to the recording is given (`--video-offset`) or estimated from the motion
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
 from softtwin.compare.align import estimate_offset, motion_signal
+from softtwin.compare.control import recording_profile
 from softtwin.compare.tracks import CompareError, MarkerTrack, RecordingTracks, marker_track
+from softtwin.msgs import header
 
 VIDEO_STREAM = "video/markers_mm"
 
 
 def _camera_model(options, tracks: RecordingTracks):
+    # lazy: pulls in cv2
     from softtwin.camera.model import CameraModel, model_from_session
 
     try:
@@ -32,11 +36,9 @@ def _camera_model(options, tracks: RecordingTracks):
 
 def read_video_markers(path, camera_model, profile, progress: bool = False):
     """(frame times s, markers px per frame, markers mm per frame (or None), capture stats)."""
-    from tqdm import tqdm
-
+    # lazy: pulls in cv2
     from softtwin.camera.capture import CaptureError, CaptureStats, open_video, quiet_video_logs, video_frames
     from softtwin.footage.stage import FootageCore, MmConfig
-    from softtwin.msgs import header
 
     quiet_video_logs()
     try:
@@ -76,8 +78,6 @@ def read_video_markers(path, camera_model, profile, progress: bool = False):
 def video_truth(options, tracks: RecordingTracks, pred: MarkerTrack, result, say=lambda _m: None,
                 progress: bool = False) -> MarkerTrack | None:
     """The video's markers in mm on the recording's time base, or None (with notes) if impossible."""
-    from softtwin.compare.control import recording_profile
-
     profile = recording_profile(tracks, options.profile)
     model, model_from = _camera_model(options, tracks)
     if model is None:

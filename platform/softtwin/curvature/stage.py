@@ -15,6 +15,7 @@ import numpy as np
 from softtwin.camera.model import CameraModel
 from softtwin.curvature.extract import ExtractConfig, RadiusExtractor, RadiusResult, decode_jpeg
 from softtwin.curvature.fit import DEGENERATE, NO_FIT, OK, STRAIGHT
+from softtwin.curvature.render import HD_CAMERA
 
 OUTPUTS = ("camera/radius",)
 SOURCE = "camera"
@@ -54,8 +55,6 @@ class CurvatureCore:
 
     def __init__(self, config: ExtractConfig | None = None, camera_model: CameraModel | None = None) -> None:
         if camera_model is None:
-            from softtwin.curvature.render import HD_CAMERA
-
             camera_model = CameraModel.for_sim(HD_CAMERA)
         self.extractor = RadiusExtractor(camera_model, config)
         self.counters = RadiusCounters()

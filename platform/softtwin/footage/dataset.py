@@ -17,8 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from softtwin import keys
+from softtwin.camera.model import model_from_session
 from softtwin.footage.labels import REASONS, PairingConfig, Strip, configuration_of, pair_labels, sensor_outliers
+from softtwin.mcapio.records import RecordingError
 from softtwin.model.dataset import Dataset, DatasetError
+from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.replay.timeline import Timeline
 
 LABEL_STREAMS = {"footage": "footage/markers_mm", "truth": "truth/markers"}
 
@@ -33,10 +37,6 @@ def _sha256(path: Path) -> str:
 
 def _read(path: Path, robot: str | None, label_stream: str):
     """(robot, session metadata, attachments, sensors (t, values, names), labels (t, ids, points), set points)."""
-    from softtwin.mcapio.records import RecordingError
-    from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
-    from softtwin.replay.timeline import Timeline
-
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     try:
@@ -110,8 +110,6 @@ def _track(t: np.ndarray, ids: list, pts: list, n_markers: int) -> tuple[np.ndar
 
 
 def _camera_model_sha(attachments, session: dict) -> str | None:
-    from softtwin.camera.model import model_from_session
-
     try:
         model = model_from_session(attachments, session)
     except ValueError:

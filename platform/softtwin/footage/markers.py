@@ -314,6 +314,7 @@ class MarkerTracker:
     _next_id: int = 0
 
     def update(self, detection: MarkerDetection) -> MarkerDetection:
+        # lazy: pulls in scipy
         from scipy.optimize import linear_sum_assignment
 
         pts = np.asarray(detection.markers_px, dtype=np.float64).reshape(-1, 2)

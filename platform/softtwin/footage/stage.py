@@ -15,7 +15,7 @@ is left out. Before the first complete frame nothing is published in mm.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -75,7 +75,6 @@ class FootageCore:
             # order in pixels base to tip too: start at the end nearest the projected base marker
             hint = camera_model.base_mm_to_pixels(np.array([[*mm.base_hint_mm, 0.0]]))[0]
             if np.all(np.isfinite(hint)):
-                from dataclasses import replace
                 config = replace(config, start_hint_px=(float(hint[0]), float(hint[1])))
         self.config = config
         self.tracker = MarkerTracker(gate_px=gate_px)
@@ -134,6 +133,7 @@ class FootageCore:
             return np.arange(n), pts
         if self._last_mm is None or len(pts) == 0:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+        # lazy: pulls in scipy
         from scipy.optimize import linear_sum_assignment
 
         known = np.flatnonzero(np.all(np.isfinite(self._last_mm), axis=1))

@@ -13,7 +13,10 @@ import numpy as np
 
 from softtwin.gateway.coords import unity_local_poses
 from softtwin.gateway.formats import rig_json
+from softtwin.profiles.framing import bending_range, envelope_mm
+from softtwin.rigs import mesh_rig
 from softtwin.shape.armature import matrix_quaternions
+from softtwin.skin.gltf import MM_TO_M, SOFTTWIN_TO_GLTF, rig_to_glb_bytes
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,10 +48,6 @@ class RigAssets:
 
 def rig_assets(profile, vertices: int | None = None) -> RigAssets:
     """The assets of a profile's procedural rig (bind pose = rest pose of the armature)."""
-    from softtwin.profiles.framing import bending_range, envelope_mm
-    from softtwin.rigs import mesh_rig
-    from softtwin.skin.gltf import MM_TO_M, SOFTTWIN_TO_GLTF, rig_to_glb_bytes
-
     rig = mesh_rig(profile, vertices=vertices)
     bind = rig.bind_matrices
     p, q = unity_local_poses(bind[:, :3, 3], matrix_quaternions(bind[:, :3, :3]), rig.parents,

@@ -163,6 +163,7 @@ _STRICT_ALLOC_LIMIT = 256 << 20
 
 def _zstd_decompress(chunk: Chunk) -> tuple[bytes, bool]:
     try:
+        # lazy: only the codec a chunk uses is imported
         import zstandard
     except ImportError:
         raise CorruptRecordError("zstd chunk but the zstandard package is not installed") from None
@@ -202,6 +203,7 @@ def _decompress(chunk: Chunk) -> tuple[bytes, bool]:
         return _zstd_decompress(chunk)
     if chunk.compression == "lz4":
         try:
+            # lazy: only the codec a chunk uses is imported
             import lz4.frame
         except ImportError:
             raise CorruptRecordError("lz4 chunk but the lz4 package is not installed") from None
@@ -214,10 +216,12 @@ def compress(data: bytes, compression: str) -> bytes:
     if compression == "":
         return data
     if compression == "zstd":
+        # lazy: only the codec a chunk uses is imported
         import zstandard
 
         return zstandard.ZstdCompressor().compress(data)
     if compression == "lz4":
+        # lazy: only the codec a chunk uses is imported
         import lz4.frame
 
         return lz4.frame.compress(data)

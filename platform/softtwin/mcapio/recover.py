@@ -15,6 +15,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from importlib.metadata import version
 from pathlib import Path
 
 from mcap.opcode import Opcode
@@ -42,8 +43,6 @@ RECOVERY_METADATA = "softtwin.recovery"
 
 def _softtwin_version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("softtwin")
     except Exception:
         return "unknown"

@@ -32,6 +32,8 @@ import numpy as np
 from softtwin.errors import SofttwinError
 from softtwin.model.dataset import Dataset
 from softtwin.model.network import MlpNetwork
+from softtwin.model.ridge import ALPHAS, export_ridge_onnx, fit_ridge
+from softtwin.model.split import DESCRIPTIONS, METHODS, SplitError, make_split, random_split
 from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainResult, trainbr
 
 CARD_FORMAT = "softtwin.model-card/1"
@@ -59,8 +61,6 @@ class CalibrationConfig:
     split: str = "auto"
 
     def __post_init__(self) -> None:
-        from softtwin.model.split import METHODS
-
         if self.split not in METHODS:
             raise CalibrationError(f"split must be one of {', '.join(METHODS)}")
         if self.restarts < 1:
@@ -97,8 +97,6 @@ def restart_seed(seed: int, restart: int) -> int:
 def split_indices(n: int, seed: int = 0, fractions: tuple[float, float, float] = (0.70, 0.15, 0.15)
                   ) -> dict[str, np.ndarray]:
     """Seeded random train/validation/test indices (sorted within each part)."""
-    from softtwin.model.split import SplitError, random_split
-
     try:
         return random_split(n, seed, fractions)
     except SplitError as exc:
@@ -247,7 +245,6 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
               bone_error: BoneErrorFn | None = None, dataset_path: str | Path | None = None) -> CalibrationResult:
     """Split, train `restarts` networks, keep the best on validation, evaluate every split, build the card."""
     t_start = time.perf_counter()
-    from softtwin.model.split import DESCRIPTIONS
 
     targets, names, kind = _targets(ds, config.end_to_end)
     method, split, split_info = _split_or_fail(ds, config)
@@ -337,8 +334,6 @@ def calibrate(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
 
 
 def _split_or_fail(ds: Dataset, config: CalibrationConfig):
-    from softtwin.model.split import SplitError, make_split
-
     try:
         return make_split(config.split, len(ds), ds.configuration, ds.session, config.fractions, config.seed)
     except SplitError as exc:
@@ -348,9 +343,6 @@ def _split_or_fail(ds: Dataset, config: CalibrationConfig):
 def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig(), *,
                     dataset_path: str | Path | None = None):
     """The linear baseline (`softtwin.model.ridge`) on the same labels and split as the network; (model, card)."""
-    from softtwin.model.ridge import ALPHAS, fit_ridge
-    from softtwin.model.split import DESCRIPTIONS
-
     t_start = time.perf_counter()
     targets, names, _kind = _targets(ds, False)
     method, split, split_info = _split_or_fail(ds, config)
@@ -378,8 +370,6 @@ def calibrate_ridge(ds: Dataset, config: CalibrationConfig = CalibrationConfig()
 
 
 def write_ridge(model, card: dict, path: str | Path) -> tuple[Path, Path]:
-    from softtwin.model.ridge import export_ridge_onnx
-
     path = Path(path)
     sha = export_ridge_onnx(model, path, input_names=card["input_names"], output_names=card["output_names"],
                             metadata={"dataset_sha256": card["dataset"]["sha256"], "card": card_path_for(path).name,
@@ -399,6 +389,7 @@ def card_path_for(model_path: str | Path) -> Path:
 
 def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "float64") -> tuple[Path, Path]:
     """Write the ONNX model and its card; returns (model path, card path)."""
+    # lazy: pulls in onnx
     from softtwin.model.onnx_export import export_onnx
 
     path = Path(path)
@@ -418,6 +409,7 @@ def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "fl
 def model_outputs_of(result: CalibrationResult):
     """What a trained model outputs: markers in base-frame mm, or (end-to-end) the dataset's pose parameters,
     in the convention its metadata names (the virtual actuator's: the bend of each bellow)."""
+    # lazy: pulls in onnxruntime
     from softtwin.model.outputs import ModelOutputs
 
     if result.kind == "markers":

@@ -178,6 +178,7 @@ def matlab_outputs(net: MlpNetwork, *, units: str | None = None, marker_order: s
                    image_size_px: tuple[int, int] | None = None):
     """What the imported network outputs (`softtwin.model.outputs.ModelOutputs`): the arguments, else the
     JSON's own keys, else the 2018 convention (pixels, y down, tip to base, the camera of its provenance)."""
+    # lazy: pulls in onnxruntime
     from softtwin.model.outputs import ModelOutputs, ModelOutputsError
 
     meta = net.meta

@@ -10,7 +10,7 @@ The forward pass is the published formula of the 2018 network, term for term:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -199,7 +199,6 @@ class MlpNetwork:
         bad = set(changes) - allowed
         if bad:
             raise TypeError(f"with_names() cannot change {', '.join(sorted(bad))}")
-        from dataclasses import replace
         return replace(self, **changes)
 
     def to_dict(self) -> dict:

@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from softtwin.model.network import MlpNetwork
+from softtwin.model.network import MinMaxScaling, MlpNetwork
 
 OPSET = 17
 INPUT_NAME = "sensors"
@@ -112,8 +113,6 @@ def model_metadata(model: onnx.ModelProto) -> dict[str, str]:
 
 def network_from_onnx_model(model: onnx.ModelProto) -> MlpNetwork:
     """Read back a model written by `build_onnx_model` as an `MlpNetwork` (for numpy fallbacks and tests)."""
-    from softtwin.model.network import MinMaxScaling
-
     meta = model_metadata(model)
     if meta.get("softtwin.format") != "mlp-mapminmax/1":
         raise ValueError("not a softtwin MLP model (metadata softtwin.format missing)")
@@ -132,7 +131,6 @@ def network_from_onnx_model(model: onnx.ModelProto) -> MlpNetwork:
 
 
 def _softtwin_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
     try:
         return version("softtwin")
     except PackageNotFoundError:

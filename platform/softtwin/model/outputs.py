@@ -174,6 +174,7 @@ class PixelMarkers:
 def model_outputs_of_file(path: str | Path) -> ModelOutputs | None:
     """What the ONNX model at `path` outputs, read from its metadata alone; None if it cannot be read
     (the stage that loads it reports why)."""
+    # lazy: pulls in onnx
     import onnx
 
     try:

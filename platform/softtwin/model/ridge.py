@@ -61,9 +61,11 @@ def fit_ridge(x: np.ndarray, y: np.ndarray, train: np.ndarray, validation: np.nd
 def export_ridge_onnx(model: RidgeModel, path: str | Path, *, input_names, output_names,
                       metadata: dict | None = None) -> str:
     """Write the ONNX graph (float64); returns the file's sha256."""
+    # lazy: pulls in onnx
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
+    # lazy: pulls in onnx
     from softtwin.model.onnx_export import INPUT_NAME, OPSET, OUTPUT_NAME
 
     n_in, n_out = model.coef.shape[1], model.coef.shape[0]

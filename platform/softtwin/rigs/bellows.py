@@ -11,7 +11,11 @@ from pathlib import Path
 from softtwin.bus.node import StageSpec
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of, given_camera_model
+from softtwin.shape.stage import ShapeCore
+from softtwin.skin.mesh import bellows_rig
 from softtwin.skin.rig import Rig as MeshRig
+from softtwin.skin.stage import SkinConfig, SkinCore
+from softtwin.sources.live import SerialSource, SimSource
 
 BELLOWS_STAGES: dict[str, StageSpec] = {
     "ffnn": StageSpec("ffnn", "sensors/raw", ("markers",)),
@@ -41,19 +45,20 @@ class BellowsRig:
 
     def make_core(self, name: str, profile: RobotProfile, config: PipelineConfig):
         if name == "ffnn":
+            # lazy: pulls in onnxruntime
             from softtwin.model.ffnn_stage import FfnnCore
             return FfnnCore(profile, model_path=config.model_path, camera_model=given_camera_model(config))
         if name == "pose":
+            # lazy: pulls in onnxruntime
             from softtwin.model.pose_stage import PoseCore
             return PoseCore(profile, model_path=config.model_path)
         if name == "shape":
-            from softtwin.shape.stage import ShapeCore
             return ShapeCore(profile)
         if name == "skin":
-            from softtwin.skin.stage import SkinConfig, SkinCore
             return SkinCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz),
                             self.mesh_rig(profile, config.mesh_vertices))
         if name == "footage":
+            # lazy: pulls in cv2
             from softtwin.footage.stage import FootageCore, MmConfig
             model = camera_model_of(config)
             return FootageCore(camera_model=model, mm=MmConfig.from_profile(profile) if model is not None else None)
@@ -62,15 +67,12 @@ class BellowsRig:
     def make_source(self, session, profile: RobotProfile, robot: str, registry, config: PipelineConfig,
                     on_sim_sample=None):
         if config.source == "sim":
-            from softtwin.sources.live import SimSource
             return SimSource(session, profile, robot, registry, seed=config.seed, rate_hz=config.rate_hz,
                              camera_fps=0.0 if config.camera else config.camera_fps, on_sample=on_sim_sample)
         if config.source.startswith("serial:"):
-            from softtwin.sources.live import SerialSource
             return SerialSource(session, profile, robot, registry, config.source[len("serial:"):],
                                 rate_hz=config.rate_hz)
         return None
 
     def mesh_rig(self, profile: RobotProfile, vertices: int | None = None) -> MeshRig:
-        from softtwin.skin.mesh import bellows_rig
         return bellows_rig(profile, vertices)

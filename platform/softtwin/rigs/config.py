@@ -39,6 +39,7 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
             raise ConfigError(f"--source must be sim, serial:PORT or replay:FILE, got {self.source!r}")
+        # lazy: softtwin.rigs imports this module
         from softtwin.rigs import ALL_STAGE_NAMES
         from softtwin.rigs.flex import CURVATURE_INPUTS
 
@@ -57,6 +58,7 @@ class PipelineConfig:
 
 def camera_model_of(config: PipelineConfig):
     """The camera model the footage stage maps pixels to mm with (None: pixels only)."""
+    # lazy: pulls in cv2
     from softtwin.camera.model import CameraModel
 
     if isinstance(config.camera_model, CameraModel):
@@ -72,6 +74,7 @@ def camera_model_of(config: PipelineConfig):
 def given_camera_model(config: PipelineConfig):
     """The camera model given explicitly (a file, "sim" or a CameraModel), None if none was given: a pixel
     model's pixels come from the camera it was trained with, never from a default."""
+    # lazy: pulls in cv2
     from softtwin.camera.model import CameraModel
 
     if config.camera_model is None or isinstance(config.camera_model, CameraModel):

@@ -16,7 +16,11 @@ from pathlib import Path
 from softtwin.bus.node import StageSpec
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of
+from softtwin.shape.constant_curvature import ArcCore
+from softtwin.skin.flex_mesh import flex_rig
 from softtwin.skin.rig import Rig as MeshRig
+from softtwin.skin.stage import SkinConfig, SkinCore
+from softtwin.sources.station import StationSource
 
 FLEX_STAGE_NAMES = ("curvature", "state", "arc", "skin")
 CURVATURE_INPUTS = ("radius", "camera/radius")
@@ -54,19 +58,19 @@ def _camera_model(config):
 def make_flex_core(name: str, profile, config):
     """The pure core of one flex stage, configured from the profile."""
     if name == "arc":
-        from softtwin.shape.constant_curvature import ArcCore
         return ArcCore.from_profile(profile)
     if name == "skin":
-        from softtwin.skin.stage import SkinConfig, SkinCore
         return SkinCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz),
                         flex_mesh_rig(profile, config.mesh_vertices))
     if name == "state":
         if config.model_path is None:
             raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
                              "profile's [models] state file")
+        # lazy: pulls in onnxruntime
         from softtwin.statemodel.stage import StateConfig, StateCore
         return StateCore(StateConfig(model_path=config.model_path))
     if name == "curvature":
+        # lazy: pulls in cv2, skimage
         from softtwin.curvature.stage import CurvatureCore
         return CurvatureCore(camera_model=_camera_model(config))
     raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
@@ -79,7 +83,6 @@ def make_flex_source(session, profile, robot: str, registry, config):
     replays."""
     if config.source == "none" or config.source.startswith("replay:"):
         return None
-    from softtwin.sources.station import StationSource
 
     if config.source == "sim":
         return StationSource(session, profile, robot, registry, port=None, rate_hz=config.rate_hz,
@@ -92,7 +95,6 @@ def make_flex_source(session, profile, robot: str, registry, config):
 
 
 def flex_mesh_rig(profile: RobotProfile, vertices: int | None = None) -> MeshRig:
-    from softtwin.skin.flex_mesh import flex_rig
     return flex_rig(profile, vertices)
 
 

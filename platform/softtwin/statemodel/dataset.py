@@ -23,7 +23,9 @@ import numpy as np
 
 from softtwin import keys
 from softtwin.errors import SofttwinError
+from softtwin.mcapio.records import RecordingError
 from softtwin.msgs import CURVATURE, SchemaRegistry, stamp_to_ns, type_from_encoding
+from softtwin.replay.timeline import Timeline
 
 INPUT_CHANNELS = ("pressure", "strain")
 INPUT_UNITS = ("bar", "V")
@@ -157,9 +159,6 @@ def series_from_messages(name: str, sensors: list[dict], radii: list[dict], trut
 
 def load_series(path: Path, robot: str | None = None, tolerance_ns: int = 5_000_000) -> Series:
     """Read one recording (a file or a split session) into a Series; errors are DatasetError."""
-    from softtwin.mcapio.records import RecordingError
-    from softtwin.replay.timeline import Timeline
-
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"{path}: no such file")

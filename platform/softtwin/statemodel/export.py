@@ -64,6 +64,7 @@ def _metadata(kind: str, extra: dict) -> dict[str, str]:
 
 
 def _export(torch, module, args, input_names, output_names, metadata: dict[str, str]) -> bytes:
+    # lazy: pulls in onnx
     import onnx
 
     buf = io.BytesIO()
@@ -99,6 +100,7 @@ def export_ffnn(torch, net, norm: Normaliser, metadata: dict) -> bytes:
 def verify_lstm(torch, net, norm: Normaliser, model_bytes: bytes, block: Block, warmup: int,
                 max_samples: int = 2000) -> float:
     """Largest |ONNX Runtime step by step - PyTorch over the sequence| (1/mm) over a block's pieces."""
+    # lazy: runtime.py imports this module
     from softtwin.statemodel.runtime import StateModelRuntime
     from softtwin.statemodel.train import predict_lstm
 

@@ -17,6 +17,7 @@ import numpy as np
 from softtwin.statemodel.dataset import INPUT_CHANNELS, INPUT_UNITS, MAX_LOST_SAMPLES, Series, load_series, usual_step
 from softtwin.statemodel.export import export_ffnn, export_lstm, verify_lstm
 from softtwin.statemodel.metrics import block_errors
+from softtwin.statemodel.report import write_report
 from softtwin.statemodel.runtime import StateModelRuntime
 from softtwin.statemodel.split import Block, Split, SplitConfig, split_by_time
 from softtwin.statemodel.train import TrainConfig, TrainError, import_torch, train_models
@@ -112,7 +113,6 @@ def fit(recordings: list[Path], model_path: Path, config: TrainConfig = TrainCon
     paths = output_paths(Path(model_path))
     paths["lstm"].parent.mkdir(parents=True, exist_ok=True)
     card = _card(paths, series, split, split_config, result, usual, period_s, held_out, max_diff)
-    from softtwin.statemodel.report import write_report
     card["report"] = write_report(paths["stem"], card, split, lstm_pred, ffnn_pred).name
     paths["lstm"].write_bytes(lstm_bytes)
     paths["ffnn"].write_bytes(ffnn_bytes)

@@ -11,8 +11,10 @@ from softtwin.statemodel.split import Block, Split
 
 
 def _plot_heldout(path: Path, block: Block, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> None:
+    # lazy: pulls in matplotlib
     import matplotlib
     matplotlib.use("Agg")
+    # lazy: pulls in matplotlib
     import matplotlib.pyplot as plt
 
     t0 = int(block.pieces[0].t_ns[0])
@@ -38,8 +40,10 @@ def _plot_heldout(path: Path, block: Block, lstm: list[np.ndarray], ffnn: list[n
 
 def _plot_hysteresis(path: Path, split: Split, lstm: list[np.ndarray], ffnn: list[np.ndarray]) -> None:
     """The loops over the whole recording (measured) with the held-out block's predictions on top."""
+    # lazy: pulls in matplotlib
     import matplotlib
     matplotlib.use("Agg")
+    # lazy: pulls in matplotlib
     import matplotlib.pyplot as plt
 
     every = [p for b in split.blocks() for p in b.pieces]

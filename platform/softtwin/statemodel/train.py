@@ -18,6 +18,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from tqdm import tqdm
 
 from softtwin.errors import ConfigError, SofttwinError
 from softtwin.statemodel.split import Block, Normaliser, Split
@@ -32,6 +33,7 @@ class TrainError(SofttwinError, RuntimeError):
 def import_torch():
     """torch, or a TrainError that says how to install it."""
     try:
+        # lazy: pulls in torch
         import torch
     except ImportError:
         raise TrainError(f"training needs PyTorch, which is not installed: {TORCH_HINT}") from None
@@ -251,7 +253,6 @@ def train_ffnn(torch, split: Split, norm: Normaliser, config: TrainConfig, steps
 def train_models(split: Split, config: TrainConfig, progress: bool = False) -> TrainResult:
     """Fit both models on one split (normalisation from its training block)."""
     torch = import_torch()
-    from tqdm import tqdm
 
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)

@@ -17,6 +17,8 @@ import multiprocessing as mp
 import threading
 from dataclasses import dataclass
 
+from softtwin.msgs import header
+
 _READY_TIMEOUT_S = 60.0
 
 
@@ -31,21 +33,24 @@ class WorkerSpec:
 
 
 def _child_main(conn, spec: WorkerSpec) -> None:
-    from softtwin.msgs import header
+    # lazy: pulls in cv2
     from softtwin.sim.camera import encode_jpeg
 
     camera = model = core = None
     try:
         if spec.render:
+            # lazy: pulls in cv2
             from softtwin.curvature.render import FlexCamera
 
             camera = FlexCamera(seed=spec.seed)
             model = camera.camera_model
         elif spec.camera_model_json is not None:
+            # lazy: pulls in cv2
             from softtwin.camera.model import CameraModel
 
             model = CameraModel.from_json(spec.camera_model_json)
         if spec.radius and model is not None:
+            # lazy: pulls in cv2, scipy, skimage
             from softtwin.curvature.stage import CurvatureCore
 
             core = CurvatureCore(camera_model=model)

@@ -17,6 +17,7 @@ from softtwin.errors import ConfigError
 
 class DeviceCamera:
     def __init__(self, index: int, quality: int = 85) -> None:
+        # lazy: pulls in cv2
         from softtwin.camera.capture import CaptureStats, device_frames, open_device
 
         self._cap = open_device(index)   # raises CaptureError with a clear message

@@ -41,12 +41,17 @@ from typing import Callable
 import numpy as np
 
 from softtwin import keys
-from softtwin.bus.publisher import close_publishers
+from softtwin.bus.publisher import StreamPublisher, close_publishers
 from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
+from softtwin.record.recorder import Recorder, RecorderConfig
+from softtwin.record.writer import WriterConfig
+from softtwin.station.camera_worker import CameraWorker, WorkerSpec
 from softtwin.station.cameras import open_device_camera, parse_camera
 from softtwin.station.client import ClientError, StationClient
+from softtwin.station.emulated import EmulatorProcess
+from softtwin.station.firmware import FirmwareConfig
 from softtwin.station.plant import PlantConfig
 from softtwin.station.references import ReferenceConfig, ReferenceSequence
 
@@ -137,10 +142,6 @@ class StationSession:
 
     def __init__(self, session, profile, robot: str, config: SessionConfig, registry,
                  metadata: dict[str, str] | None = None) -> None:
-        from softtwin.record.recorder import Recorder, RecorderConfig
-        from softtwin.record.writer import WriterConfig
-        from softtwin.station.camera_worker import CameraWorker, WorkerSpec
-
         validate_robot_id(robot)
         self.profile, self.robot, self.config, self.registry = profile, robot, config, registry
         self.emulator = None
@@ -151,9 +152,6 @@ class StationSession:
         self._pubs: dict = {}
         try:
             if config.port is None:
-                from softtwin.station.emulated import EmulatorProcess
-                from softtwin.station.firmware import FirmwareConfig
-
                 self.plant_config = plant_config_for(profile, config.seed)
                 self.emulator = EmulatorProcess(FirmwareConfig(plant=self.plant_config),
                                                 fault_rate=config.emulator_fault_rate, seed=config.seed,
@@ -187,8 +185,6 @@ class StationSession:
         self.truth_missing = 0
 
     def _publishers(self, session) -> dict:
-        from softtwin.bus.publisher import StreamPublisher
-
         names = ["sensors/raw"]
         if self.worker is not None:
             names.append("camera/image")
@@ -217,6 +213,7 @@ class StationSession:
         if src is not None and Path(src).exists():
             out.append((f"{self.profile.name}.toml", "application/toml", Path(src).read_bytes()))
         if self.camera_model_json is not None:
+            # lazy: pulls in cv2
             from softtwin.camera.model import ATTACHMENT_NAME, MEDIA_TYPE
 
             out.append((ATTACHMENT_NAME, MEDIA_TYPE, self.camera_model_json.encode()))

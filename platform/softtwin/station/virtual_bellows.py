@@ -26,7 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.acquisition.actuator_board import PRESSURE_RANGE
+from softtwin.acquisition.board_protocol import BoardProtocol
+from softtwin.acquisition.emulator import BoardEmulator
 from softtwin.errors import ConfigError
+from softtwin.sim.actuator import VirtualActuator
+from softtwin.sim.kinematics import Obstacle
 
 
 @dataclass(frozen=True)
@@ -56,10 +60,6 @@ class VirtualBellowsRig:
     """Two emulated boards on ptys (:attr:`sensor_port`, :attr:`actuator_port`) over one virtual actuator."""
 
     def __init__(self, profile, seed: int = 0, config: VirtualRigConfig | None = None) -> None:
-        from softtwin.acquisition.board_protocol import BoardProtocol
-        from softtwin.acquisition.emulator import BoardEmulator
-        from softtwin.sim.actuator import VirtualActuator
-
         self.profile = profile
         self.config = config or VirtualRigConfig()
         self.actuator = VirtualActuator(profile, seed=seed)
@@ -84,8 +84,6 @@ class VirtualBellowsRig:
         return self.actuator_board.path
 
     def _on_setpoint(self, kind: str, value: int) -> None:
-        from softtwin.sim.kinematics import Obstacle
-
         with self._lock:
             if kind == "P":
                 self._pressure_kpa = pressure_kpa_for(value, self.profile.actuator.max_pressure_kpa)
