@@ -120,13 +120,13 @@ class Player:
     def seek(self, offset_s: float) -> None:
         """Jump to `offset_s` from the recording's start; the latest value of each key is re-emitted first."""
         if not 0 <= offset_s <= self.timeline.duration_s + 1e-9:
-            raise ValueError(f"seek offset must be within 0..{self.timeline.duration_s:.3f} s")
+            raise ConfigError(f"seek offset must be within 0..{self.timeline.duration_s:.3f} s")
         with self._lock:
             self._seek_to_ns = self.timeline.start_ns + int(offset_s * 1e9)
 
     def set_rate(self, rate: float) -> None:
         if not 0.01 <= rate <= 100:
-            raise ValueError(f"rate must be between 0.01 and 100, got {rate}")
+            raise ConfigError(f"rate must be between 0.01 and 100, got {rate}")
         with self._lock:
             self.rate = rate
             self._seek_to_ns = self.position_ns

@@ -13,11 +13,19 @@ import threading
 import zenoh
 
 from softtwin import keys
+from softtwin.errors import ConfigError
 from softtwin.replay.player import Player
 
 log = logging.getLogger(__name__)
 SERVICE = "replay"
 VERBS = ("pause", "resume", "seek", "rate", "stop", "status")
+
+
+def _number(params: dict[str, str], name: str) -> float:
+    try:
+        return float(params[name])
+    except ValueError:
+        raise ConfigError(f"{name} must be a number, got {params[name]!r}") from None
 
 
 class ReplayService:
@@ -40,16 +48,16 @@ class ReplayService:
             elif verb == "resume":
                 p.resume()
             elif verb == "seek":
-                p.seek(float(params["t"]))
+                p.seek(_number(params, "t"))
             elif verb == "rate":
-                p.set_rate(float(params["r"]))
+                p.set_rate(_number(params, "r"))
             elif verb == "stop":
                 p.stop()
             elif verb != "status":
                 return {"ok": False, "error": f"unknown verb {verb!r}"}
         except KeyError as exc:
             return {"ok": False, "error": f"missing parameter {exc.args[0]!r}"}
-        except ValueError as exc:
+        except ConfigError as exc:   # a bad value of the request (seek, rate); a bug keeps its traceback
             return {"ok": False, "error": str(exc)}
         return {"ok": True, **p.status()}
 
