@@ -47,3 +47,29 @@ def test_an_os_error_names_the_path(monkeypatch, capsys):
 def test_a_bug_keeps_its_traceback(monkeypatch):
     with pytest.raises(ValueError, match="a bug"):
         _run_with(monkeypatch, ValueError("a bug"))
+
+
+def test_a_refused_config_value_is_a_softtwin_error_and_a_value_error():
+    from softtwin.errors import ConfigError
+    from softtwin.replay.player import ReplayConfig
+
+    assert issubclass(ConfigError, SofttwinError) and issubclass(ConfigError, ValueError)
+    with pytest.raises(ConfigError, match="rate must be between"):
+        ReplayConfig(rate=1000)
+
+
+def test_a_bad_flag_refused_by_its_config_is_one_line(capsys, tmp_path):
+    assert cli_main.main(["replay", "--rate", "1000", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "rate must be between 0.01 and 100" in err and len(err.splitlines()) == 1, err
+
+
+def test_a_value_error_below_a_command_is_a_bug_with_its_traceback(monkeypatch, tmp_path):
+    """The command catches the config's own error, not every ValueError: a bug there is not a one-line error."""
+    from softtwin.cli import replay as replay_cli
+
+    def broken(**_kw):
+        raise ValueError("a bug in the config")
+    monkeypatch.setattr(replay_cli, "ReplayConfig", broken)
+    with pytest.raises(ValueError, match="a bug in the config"):
+        cli_main.main(["replay", str(tmp_path / "x.mcap")])
