@@ -263,7 +263,7 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
             pipelines.append(Pipeline(session, profile, name, registry,
                                       dataclasses.replace(config, seed=config.seed + k)))
         player = _replay_source(session, args.source, robot) if replay else None
-    except Exception as exc:
+    except (SofttwinError, OSError) as exc:   # a bad stage, model, port or camera; a bug keeps its traceback
         for pipeline in pipelines:
             pipeline.close()
         session.close()

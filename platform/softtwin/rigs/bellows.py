@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from softtwin.bus.node import StageSpec
+from softtwin.errors import ConfigError
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of, given_camera_model
 from softtwin.shape.stage import ShapeCore
@@ -62,7 +63,7 @@ class BellowsRig:
             from softtwin.footage.stage import FootageCore, MmConfig
             model = camera_model_of(config)
             return FootageCore(camera_model=model, mm=MmConfig.from_profile(profile) if model is not None else None)
-        raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(BELLOWS_STAGES)}")
+        raise ConfigError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(BELLOWS_STAGES)}")
 
     def make_source(self, session, profile: RobotProfile, robot: str, registry, config: PipelineConfig,
                     on_sim_sample=None):

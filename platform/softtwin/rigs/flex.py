@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from softtwin.bus.node import StageSpec
+from softtwin.errors import ConfigError
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of
 from softtwin.shape.constant_curvature import ArcCore
@@ -64,7 +65,7 @@ def make_flex_core(name: str, profile, config):
                         flex_mesh_rig(profile, config.mesh_vertices))
     if name == "state":
         if config.model_path is None:
-            raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
+            raise ConfigError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
                              "profile's [models] state file")
         # lazy: pulls in onnxruntime
         from softtwin.statemodel.stage import StateConfig, StateCore
@@ -73,7 +74,7 @@ def make_flex_core(name: str, profile, config):
         # lazy: pulls in cv2, skimage
         from softtwin.curvature.stage import CurvatureCore
         return CurvatureCore(camera_model=_camera_model(config))
-    raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
+    raise ConfigError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
 
 
 def make_flex_source(session, profile, robot: str, registry, config):
@@ -90,7 +91,7 @@ def make_flex_source(session, profile, robot: str, registry, config):
     if config.source.startswith("serial:") and len(config.source) > len("serial:"):
         return StationSource(session, profile, robot, registry, port=config.source[len("serial:"):],
                              rate_hz=config.rate_hz, camera=False, seed=config.seed)
-    raise ValueError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
+    raise ConfigError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
                      f"replay:FILE or none, got {config.source!r}")
 
 
