@@ -18,6 +18,8 @@ per-key sequence gaps).
 from __future__ import annotations
 
 import os
+import platform as _platform
+import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +28,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from softtwin import keys
+from softtwin.errors import ConfigError
+from softtwin.ids import validate_robot_id
+from softtwin.mcapio.records import RecordingError
+from softtwin.pipeline.model_setup import ensure_model
+from softtwin.profiles import load_profile
 from softtwin_bench.pipeline import profile_arg
 from softtwin_bench.procs import (
     BenchError,
@@ -43,6 +51,7 @@ from softtwin_bench.procs import (
 from softtwin_bench.soak_checks import (
     TARGETS,
     cpu_by_kind,
+    drop_report,
     format_soak,
     per_robot_run_summaries,
     read_split_file,
@@ -86,20 +95,20 @@ class SoakConfig:
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
-            raise ValueError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
+            raise ConfigError(f"layout must be {' or '.join(LAYOUTS)}, got {self.layout!r}")
         if self.robots_per_process < 1 or (self.robots_per_process > 1 and self.layout != "robot"):
-            raise ValueError(f"robots_per_process must be >= 1, and above 1 only with layout robot, got "
+            raise ConfigError(f"robots_per_process must be >= 1, and above 1 only with layout robot, got "
                              f"{self.robots_per_process} with {self.layout}")
         for name in ("minutes", "rate_hz", "split_minutes", "rss_period_s", "window_s", "mesh_rate_hz",
                      "startup_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not 1 <= self.robots <= 50:
-            raise ValueError(f"robots must be 1..50, got {self.robots}")
+            raise ConfigError(f"robots must be 1..50, got {self.robots}")
         if self.min_available_mib < 0:
-            raise ValueError(f"min_available_mib must not be negative, got {self.min_available_mib}")
+            raise ConfigError(f"min_available_mib must not be negative, got {self.min_available_mib}")
         if self.warmup_s is not None and self.warmup_s < 0:
-            raise ValueError(f"warmup_s must not be negative, got {self.warmup_s}")
+            raise ConfigError(f"warmup_s must not be negative, got {self.warmup_s}")
 
     @property
     def effective_warmup_s(self) -> float:
@@ -190,8 +199,6 @@ def _cpu_s(pid: int) -> float:
 
 
 def _robot_names(n: int) -> list[str]:
-    from softtwin.ids import validate_robot_id
-
     return [validate_robot_id(f"soak{os.getpid() % 100_000}-r{k:02d}") for k in range(n)]
 
 
@@ -209,8 +216,6 @@ def _wait_banners(layers: list[_Layer], alive: Callable[[], None], timeout_s: fl
 
 
 def _wait_port(endpoint: str, alive: Callable[[], None], timeout_s: float) -> None:
-    import socket
-
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout_s
     while True:
@@ -367,11 +372,6 @@ def _stop_all(layers: dict[str, _Layer], gw: Gateway | None, rec: _Recorder | No
 def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = None,
              say: Callable[[str], None] = lambda _m: None) -> dict:
     """The run of the module docstring; returns every figure (see `format_soak`)."""
-    import platform as _platform
-
-    from softtwin.pipeline.model_setup import ensure_model
-    from softtwin.profiles import load_profile
-
     prof = load_profile(cfg.profile)
     robots = _robot_names(cfg.robots)
     with tempfile.TemporaryDirectory(prefix="softtwin-bench-soak-") as tmp:
@@ -466,10 +466,6 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
 
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,
               sources_s: float, mqtt_unparsed: int) -> dict:
-    from softtwin import keys
-    from softtwin.mcapio.records import RecordingError
-    from softtwin_bench.soak_checks import drop_report
-
     manifest = output.with_name(output.stem + ".session.json")
     splits = sorted(output.parent.glob(f"{output.stem}-[0-9][0-9][0-9][0-9].mcap"))
     files = []

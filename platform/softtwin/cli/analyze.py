@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from softtwin.errors import ConfigError
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap",
@@ -54,13 +56,14 @@ def format_summary(summary: dict, folder: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.analysis.analyze import AnalysisConfig, analyze
     from softtwin.analysis.load import AnalysisError, load_session
     from softtwin.analysis.report import write_report
 
     try:
         config = AnalysisConfig.with_overrides(window=args.window, k=args.sigmas, max_pair_gap_ms=args.max_gap_ms)
-    except ValueError as exc:
+    except ConfigError as exc:
         return _fail(str(exc))
     if args.output.exists() and not args.output.is_dir():
         return _fail(f"{args.output}: exists and is not a folder")

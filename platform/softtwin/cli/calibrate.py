@@ -9,16 +9,20 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from softtwin.errors import ConfigError
 from softtwin.model.calibrate import (
     CARD_FORMAT,
     CalibrationConfig,
     CalibrationError,
     CalibrationResult,
     calibrate,
+    calibrate_baseline,
     card_path_for,
     json_default,
     software_versions,
+    write_baseline,
     write_json,
     write_model,
 )
@@ -56,8 +60,6 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_baseline(ds, config: CalibrationConfig, args: argparse.Namespace) -> int:
-    from softtwin.model.calibrate import calibrate_baseline, write_baseline
-
     out = Path(args.output)
     try:
         model, card = calibrate_baseline(ds, args.baseline, config, dataset_path=args.dataset)
@@ -97,7 +99,6 @@ def run_calibrate(args: argparse.Namespace) -> int:
         return run_baseline(ds, config, args)
     bar = None
     if not args.quiet:
-        from tqdm import tqdm
         bar = tqdm(total=config.epochs * config.restarts, unit="epoch", desc="calibrate", file=sys.stderr,
                    dynamic_ncols=True)
 
@@ -184,13 +185,14 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--image-size must be WIDTHxHEIGHT in pixels, got {text!r}") from None
+        raise ConfigError(f"--image-size must be WIDTHxHEIGHT in pixels, got {text!r}") from None
     if w < 1 or h < 1:
-        raise ValueError(f"--image-size must be positive, got {text!r}")
+        raise ConfigError(f"--image-size must be positive, got {text!r}")
     return w, h
 
 
 def run_import(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.model.matlab_import import MatlabImportError, load_matlab_json, matlab_outputs
     from softtwin.model.onnx_export import export_onnx
 
@@ -203,7 +205,7 @@ def run_import(args: argparse.Namespace) -> int:
                                  image_y=args.image_y, pixels_from=args.pixels_from,
                                  image_size_px=_image_size(args.image_size))
         net = net.with_names(output_units=outputs.units)
-    except (MatlabImportError, ValueError) as exc:
+    except (MatlabImportError, ConfigError) as exc:
         return _fail(str(exc))
     if out.exists() and out.is_dir():
         return _fail(f"{out} is a directory; give a model file name such as {out / 'ref.onnx'}")
@@ -238,6 +240,7 @@ def run_import(args: argparse.Namespace) -> int:
 
 def verify_onnx_against_network(path: Path, net: MlpNetwork, samples: int = 1000, seed: int = 0) -> dict:
     """ORT outputs against the numpy formula on inputs uniform in each channel's mapminmax range."""
+    # lazy: pulls in onnxruntime
     from softtwin.model.runtime import NetworkRuntime
 
     rt = NetworkRuntime(path, n_inputs=net.n_in)

@@ -7,8 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from softtwin.compare.run import TRUTH_CHOICES, CompareOptions
+from softtwin.compare.run import TRUTH_CHOICES, CompareOptions, run_compare
 from softtwin.compare.tracks import PREDICTION_STREAMS, CompareError
+from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError
 
 
 def _seconds(text: str) -> float:
@@ -105,8 +107,8 @@ def format_variants(variants: list[dict]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.compare.report import write_report
-    from softtwin.compare.run import run_compare
 
     try:
         options = CompareOptions(robot=args.robot, prediction=args.prediction, truth=args.truth, video=args.video,
@@ -114,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
                                  max_offset_s=args.max_offset, camera_model=args.camera_model,
                                  control=args.shuffled_control, model=args.model, profile=args.profile,
                                  max_gap_ms=args.max_gap_ms)
-    except ValueError as exc:
+    except (ConfigError, InvalidRobotIdError) as exc:
         return _fail(str(exc))
     for f in args.files:
         if not f.exists():
@@ -129,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = write_report(result, list(args.files), args.output)
         if not args.no_rrd and result.comparisons:
+            # lazy: loads only when the command runs (keeps the CLI's start light)
             from softtwin.compare.rerun_log import log_errors
 
             session_id = result.tracks.session.get("session_id") if result.tracks else None

@@ -8,12 +8,17 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from softtwin.bus.session import BusConfigError, open_session
+from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
+from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
+from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
+from softtwin.msgs import SchemaRegistry
+from softtwin.profiles import ProfileError, load_profile
 from softtwin.station.references import KINDS, ReferenceConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from softtwin.cli.bus_args import add_bus_arguments
-
     parser.add_argument("--profile", default="flex-finger", help="robot profile, built-in name or TOML path "
                         "(a station profile: sensors.kind = station; default flex-finger; bellows-finger runs a "
                         "calibration session of the colour-sensor actuator)")
@@ -113,12 +118,7 @@ def format_summary(s: dict, files: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.bus.session import BusConfigError
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail
-    from softtwin.ids import validate_robot_id
-    from softtwin.msgs import SchemaRegistry
-    from softtwin.profiles import ProfileError, load_profile
+    # lazy: pulls in scipy
     from softtwin.rigs import rig_for
     from softtwin.station.session import SessionConfig, StationSession
 
@@ -133,11 +133,12 @@ def run(args: argparse.Namespace) -> int:
                     "try --profile flex-finger")
     camera_model_json = None
     if args.camera_model is not None:
-        from softtwin.camera.model import CameraModel
+        # lazy: pulls in cv2
+        from softtwin.camera.model import CameraModel, CameraModelError
 
         try:
             camera_model_json = CameraModel.load(args.camera_model).to_json()
-        except (OSError, ValueError) as exc:
+        except CameraModelError as exc:
             return fail(f"cannot read the camera model {args.camera_model}: {exc}")
     output = args.output or Path("recordings") / f"session-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
     try:
@@ -153,22 +154,16 @@ def run(args: argparse.Namespace) -> int:
                                emulator_hang_after_s=args.emulator_hang_after, realtime_priority=args.realtime)
         bus = bus_config_from_args(args)
         robot = validate_robot_id(args.robot or profile.robot_id)
-    except (ValueError, BusConfigError) as exc:
+    except (ConfigError, InvalidRobotIdError, BusConfigError) as exc:
         return fail(str(exc))
-    done = _record_session(
+    return _record_session(
         bus, output, args.json, _progress,
         lambda session, meta: StationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
         lambda station: f"session: {profile.name} as {robot}, {config.duration_s:g} s of {args.inputs} references "
-                        f"from {station.source}, camera {args.camera}, recording to {output}")
-    if isinstance(done, int):
-        return done
-    summary, files = done
-    print(json.dumps(summary, indent=2) if args.json else format_summary(summary, files))
-    if summary["ended"] == "station stopped answering":
-        print(f"softtwin: error: the station stopped answering ({config.max_failures} requests in a row); "
-              f"the recording was finalized", file=sys.stderr)
-        return 1
-    return 0
+                        f"from {station.source}, camera {args.camera}, recording to {output}",
+        format_summary,
+        lambda summary: (f"the station stopped answering ({config.max_failures} requests in a row)"
+                         if summary["ended"] == "station stopped answering" else None))
 
 
 def _progress_calibration(info: dict) -> None:
@@ -207,31 +202,28 @@ def format_calibration_summary(s: dict, files: list[str]) -> str:
 
 def run_calibration(args: argparse.Namespace, profile) -> int:
     """The bellows-finger calibration session (see softtwin.pipeline.calibration_session)."""
-    from softtwin.bus.session import BusConfigError
-    from softtwin.cli.bus_args import bus_config_from_args
-    from softtwin.cli.common import fail
-    from softtwin.ids import validate_robot_id
-    from softtwin.msgs import SchemaRegistry
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
     from softtwin.station.configurations import PlanConfig, SettleConfig, parse_bands
 
     camera_model_json = None
     if args.camera_model is not None:
+        # lazy: pulls in cv2
         from softtwin.camera.model import CameraModel, CameraModelError
 
         try:
             camera_model_json = CameraModel.load(args.camera_model).to_json()
-        except (CameraModelError, OSError, ValueError) as exc:
+        except CameraModelError as exc:
             return fail(f"cannot read the camera model {args.camera_model}: {exc}")
     output = args.output or Path("recordings") / f"calibration-{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}.mcap"
     try:
         lo, sep, hi = args.pressures.partition("-")
         if not sep:
-            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}")
+            raise ConfigError(f"--pressures must be LO-HI in board units, got {args.pressures!r}")
         try:
             pressures = (int(lo), int(hi))
         except ValueError:
-            raise ValueError(f"--pressures must be LO-HI in board units, got {args.pressures!r}") from None
+            raise ConfigError(f"--pressures must be LO-HI in board units, got {args.pressures!r}") from None
         rate = args.rate or (10.0 if args.port else 20.0)
         plan = PlanConfig(kind=args.inputs, count=args.configurations, pressure_range=pressures,
                           angle_bands=parse_bands(args.angles), seed=args.seed)
@@ -245,28 +237,19 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
         robot = validate_robot_id(args.robot or profile.robot_id)
     except (ValueError, BusConfigError) as exc:
         return fail(str(exc))
-    done = _record_session(
+    return _record_session(
         bus, output, args.json, _progress_calibration,
         lambda session, meta: CalibrationSession(session, profile, robot, config, SchemaRegistry.default(), meta),
         lambda cal: f"session: {profile.name} as {robot}, {plan.count} {plan.kind} configurations from {cal.source}, "
-                    f"camera {args.camera}, recording to {output}")
-    if isinstance(done, int):
-        return done
-    summary, files = done
-    print(json.dumps(summary, indent=2) if args.json else format_calibration_summary(summary, files))
-    if summary["ended"].endswith("stopped answering"):
-        print(f"softtwin: error: the {summary['ended']}; the recording was finalized", file=sys.stderr)
-        return 1
-    return 0
+                    f"camera {args.camera}, recording to {output}",
+        format_calibration_summary,
+        lambda summary: f"the {summary['ended']}" if summary["ended"].endswith("stopped answering") else None)
 
 
-def _record_session(bus, output: Path, as_json: bool, progress, make, describe) -> tuple[dict, list[str]] | int:
+def _record_session(bus, output: Path, as_json: bool, progress, make, describe, format_summary, failure) -> int:
     """What both kinds of session share: refuse an existing output, open the bus, run until the plan ends or a
-    signal, always finalize the recording. Returns (summary, files), or the exit code of a failure before the run."""
-    from softtwin.bus.session import BusConfigError, open_session
-    from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-    from softtwin.ids import InvalidRobotIdError
-
+    signal, always finalize the recording, print the summary (`format_summary(summary, files)`, or JSON).
+    The exit code: 1 when `failure(summary)` names why the run ended early, 2 for a failure before the run."""
     if output.exists() or Path(f"{output}.active").exists():
         return fail(f"{output} already exists; choose another -o name (nothing was overwritten)")
     stop = stop_event_on_signals()
@@ -292,4 +275,9 @@ def _record_session(bus, output: Path, as_json: bool, progress, make, describe) 
     files = [str(f) for f in result.get("files", [])]
     summary["recording"] = {"files": files, "error": result.get("error"),
                             "written": int(result.get("stats", {}).get("written_total", 0))}
-    return summary, files
+    print(json.dumps(summary, indent=2) if as_json else format_summary(summary, files))
+    why = failure(summary)
+    if why:
+        print(f"softtwin: error: {why}; the recording was finalized", file=sys.stderr)
+        return 1
+    return 0

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 from softtwin.cli.common import fail
+from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
+    # lazy: loads only when the command runs (keeps the CLI's start light)
     from softtwin.statemodel.dataset import DatasetError
     from softtwin.statemodel.split import SplitConfig
     from softtwin.statemodel.train import TrainConfig, TrainError
@@ -32,12 +34,13 @@ def run(args: argparse.Namespace) -> int:
         config = TrainConfig(epochs=args.epochs, hidden=args.hidden, window=args.window, seed=args.seed)
         if args.robot is not None:
             validate_robot_id(args.robot)
-    except (ValueError, InvalidRobotIdError) as exc:
+    except (ConfigError, InvalidRobotIdError) as exc:
         return fail(str(exc))
     if args.output.suffix != ".onnx":
         return fail(f"-o must name an .onnx file, got {args.output}")
     if args.output.exists() and args.output.is_dir():
         return fail(f"-o {args.output} is a folder; give a file name such as {args.output / 'state.onnx'}")
+    # lazy: pulls in onnxruntime
     from softtwin.statemodel.fit import fit, output_paths
 
     def log(msg: str) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 
 from softtwin.compare.align import OffsetEstimate, interpolate_at
 from softtwin.compare.bins import bin_scores, difficulty_masks
+from softtwin.compare.control import recording_profile, shuffled_control
 from softtwin.compare.metrics import Comparison, compare_markers
 from softtwin.compare.tracks import (
     PREDICTION_STREAMS,
@@ -27,7 +28,18 @@ from softtwin.compare.tracks import (
     MarkerTrack,
     RecordingTracks,
     SplineTrack,
+    load_tracks,
 )
+from softtwin.compare.variants import (
+    VARIANT_STREAMS,
+    VariantScore,
+    armature_marker_track,
+    bone_errors,
+    moving_bones,
+    variant_label,
+)
+from softtwin.compare.video import video_truth
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 
 TRUTH_CHOICES = ("auto", "sim", "footage", "video")
@@ -54,19 +66,19 @@ class CompareOptions:
         if self.robot is not None:
             validate_robot_id(self.robot)
         if self.prediction not in ("auto",) + PREDICTION_STREAMS:
-            raise ValueError(f"--prediction must be one of auto, {', '.join(PREDICTION_STREAMS)}")
+            raise ConfigError(f"--prediction must be one of auto, {', '.join(PREDICTION_STREAMS)}")
         if self.truth not in TRUTH_CHOICES:
-            raise ValueError(f"--truth must be one of {', '.join(TRUTH_CHOICES)}")
+            raise ConfigError(f"--truth must be one of {', '.join(TRUTH_CHOICES)}")
         if self.video is None and (self.video_offset_s is not None or self.auto_offset):
-            raise ValueError("--video-offset and --auto-offset need --video")
+            raise ConfigError("--video-offset and --auto-offset need --video")
         if self.video is not None and self.video_offset_s is not None and self.auto_offset:
-            raise ValueError("give either --video-offset or --auto-offset, not both")
+            raise ConfigError("give either --video-offset or --auto-offset, not both")
         if self.truth == "video" and self.video is None:
-            raise ValueError("--truth video needs --video")
+            raise ConfigError("--truth video needs --video")
         if not self.max_gap_ms > 0 or not self.max_offset_s > 0:
-            raise ValueError("--max-gap-ms and --max-offset must be positive")
+            raise ConfigError("--max-gap-ms and --max-offset must be positive")
         if self.video_offset_s is not None and not np.isfinite(self.video_offset_s):
-            raise ValueError("--video-offset must be a finite number of seconds")
+            raise ConfigError("--video-offset must be a finite number of seconds")
 
 
 @dataclass
@@ -152,8 +164,6 @@ def pick_truth(tracks: RecordingTracks, choice: str, notes: list[str]) -> Marker
 
 def run_compare(sources: list[Path], options: CompareOptions, progress: bool = False,
                 say=lambda _m: None) -> CompareResult:
-    from softtwin.compare.tracks import load_tracks
-
     tracks = load_tracks(sources, options.robot, keep_sensors=options.control, progress=progress)
     try:
         pred = pick_prediction(tracks, options.prediction)
@@ -170,8 +180,6 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
     max_gap_ns = int(options.max_gap_ms * 1e6)
     truth: MarkerTrack | None = None
     if options.video is not None:
-        from softtwin.compare.video import video_truth
-
         truth = video_truth(options, tracks, pred, result, say=say)
     else:
         truth = pick_truth(tracks, options.truth, result.notes)
@@ -188,12 +196,11 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
     if tracks.state is not None and len(main.t_ns):
         result.bins = bin_scores(main.marker_error_mm, difficulty_masks(tracks.state, main.t_ns, max_gap_ns))
     if options.control:
-        from softtwin.compare.control import recording_profile, shuffled_control
-
         try:
             profile = recording_profile(tracks, options.profile)
             camera = None
             if options.camera_model is not None:
+                # lazy: pulls in cv2
                 from softtwin.camera.model import CameraModel, CameraModelError
                 try:
                     camera = CameraModel.load(options.camera_model)
@@ -213,9 +220,6 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
 def armature_prediction(tracks: RecordingTracks, options: CompareOptions) -> MarkerTrack | None:
     """A recording of the holistic variant has no markers: its armature's markers (forward kinematics) are the
     reconstruction then; None when there is no armature either, or another stream was asked for."""
-    from softtwin.compare.control import recording_profile
-    from softtwin.compare.variants import VARIANT_STREAMS, armature_marker_track
-
     if options.prediction != "auto":
         return None
     for stream in VARIANT_STREAMS:
@@ -232,16 +236,6 @@ def score_variants(tracks: RecordingTracks, options: CompareOptions, truth: Mark
                    notes: list[str]) -> list:
     """Every armature stream scored the same way: markers by forward kinematics against `truth`, bones
     against truth/armature (see `softtwin.compare.variants`)."""
-    from softtwin.compare.control import recording_profile
-    from softtwin.compare.variants import (
-        VARIANT_STREAMS,
-        VariantScore,
-        armature_marker_track,
-        bone_errors,
-        moving_bones,
-        variant_label,
-    )
-
     streams = [s for s in VARIANT_STREAMS if s in tracks.armatures and len(tracks.armatures[s])]
     if not streams:
         return []

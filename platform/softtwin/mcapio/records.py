@@ -14,25 +14,10 @@ import zlib
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from mcap import records as mcap_records
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Message,
-    MessageIndex,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Schema
 
 from softtwin.errors import SofttwinError
 
@@ -95,17 +80,17 @@ def _read_attachment(body: bytes) -> Attachment:
 
 _READERS = {
     Opcode.HEADER: Header.read,
-    Opcode.FOOTER: Footer.read,
-    Opcode.SCHEMA: Schema.read,
-    Opcode.CHANNEL: Channel.read,
-    Opcode.MESSAGE_INDEX: MessageIndex.read,
-    Opcode.CHUNK_INDEX: ChunkIndex.read,
-    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
-    Opcode.STATISTICS: Statistics.read,
-    Opcode.METADATA: Metadata.read,
-    Opcode.METADATA_INDEX: MetadataIndex.read,
-    Opcode.SUMMARY_OFFSET: SummaryOffset.read,
-    Opcode.DATA_END: DataEnd.read,
+    Opcode.FOOTER: mcap_records.Footer.read,
+    Opcode.SCHEMA: mcap_records.Schema.read,
+    Opcode.CHANNEL: mcap_records.Channel.read,
+    Opcode.MESSAGE_INDEX: mcap_records.MessageIndex.read,
+    Opcode.CHUNK_INDEX: mcap_records.ChunkIndex.read,
+    Opcode.ATTACHMENT_INDEX: mcap_records.AttachmentIndex.read,
+    Opcode.STATISTICS: mcap_records.Statistics.read,
+    Opcode.METADATA: mcap_records.Metadata.read,
+    Opcode.METADATA_INDEX: mcap_records.MetadataIndex.read,
+    Opcode.SUMMARY_OFFSET: mcap_records.SummaryOffset.read,
+    Opcode.DATA_END: mcap_records.DataEnd.read,
 }
 
 
@@ -178,6 +163,7 @@ _STRICT_ALLOC_LIMIT = 256 << 20
 
 def _zstd_decompress(chunk: Chunk) -> tuple[bytes, bool]:
     try:
+        # lazy: only the codec a chunk uses is imported
         import zstandard
     except ImportError:
         raise CorruptRecordError("zstd chunk but the zstandard package is not installed") from None
@@ -217,6 +203,7 @@ def _decompress(chunk: Chunk) -> tuple[bytes, bool]:
         return _zstd_decompress(chunk)
     if chunk.compression == "lz4":
         try:
+            # lazy: only the codec a chunk uses is imported
             import lz4.frame
         except ImportError:
             raise CorruptRecordError("lz4 chunk but the lz4 package is not installed") from None
@@ -229,10 +216,12 @@ def compress(data: bytes, compression: str) -> bytes:
     if compression == "":
         return data
     if compression == "zstd":
+        # lazy: only the codec a chunk uses is imported
         import zstandard
 
         return zstandard.ZstdCompressor().compress(data)
     if compression == "lz4":
+        # lazy: only the codec a chunk uses is imported
         import lz4.frame
 
         return lz4.frame.compress(data)

@@ -27,6 +27,7 @@ import numpy as np
 import zenoh
 
 from softtwin.bus.attachment import wrap_replayed
+from softtwin.errors import ConfigError
 from softtwin.replay.timeline import ReplaySample, Timeline
 
 log = logging.getLogger(__name__)
@@ -49,13 +50,13 @@ class ReplayConfig:
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.rate <= 100:
-            raise ValueError(f"rate must be between 0.01 and 100, got {self.rate}")
+            raise ConfigError(f"rate must be between 0.01 and 100, got {self.rate}")
         if self.start_s < 0:
-            raise ValueError("--start must be >= 0 (seconds from the recording's start)")
+            raise ConfigError("--start must be >= 0 (seconds from the recording's start)")
         if self.end_s is not None and self.end_s <= self.start_s:
-            raise ValueError("--end must be after --start")
+            raise ConfigError("--end must be after --start")
         if self.prefix is not None and not _PREFIX.fullmatch(self.prefix):
-            raise ValueError(f"invalid prefix {self.prefix!r}: key chunks of [A-Za-z0-9_-], no wildcards")
+            raise ConfigError(f"invalid prefix {self.prefix!r}: key chunks of [A-Za-z0-9_-], no wildcards")
 
 
 class Player:
@@ -119,13 +120,13 @@ class Player:
     def seek(self, offset_s: float) -> None:
         """Jump to `offset_s` from the recording's start; the latest value of each key is re-emitted first."""
         if not 0 <= offset_s <= self.timeline.duration_s + 1e-9:
-            raise ValueError(f"seek offset must be within 0..{self.timeline.duration_s:.3f} s")
+            raise ConfigError(f"seek offset must be within 0..{self.timeline.duration_s:.3f} s")
         with self._lock:
             self._seek_to_ns = self.timeline.start_ns + int(offset_s * 1e9)
 
     def set_rate(self, rate: float) -> None:
         if not 0.01 <= rate <= 100:
-            raise ValueError(f"rate must be between 0.01 and 100, got {rate}")
+            raise ConfigError(f"rate must be between 0.01 and 100, got {rate}")
         with self._lock:
             self.rate = rate
             self._seek_to_ns = self.position_ns

@@ -14,9 +14,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from softtwin.bus.node import StageSpec
+from softtwin.errors import ConfigError
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of
+from softtwin.shape.constant_curvature import ArcCore
+from softtwin.skin.flex_mesh import flex_rig
 from softtwin.skin.rig import Rig as MeshRig
+from softtwin.skin.stage import SkinConfig, SkinCore
+from softtwin.sources.station import StationSource
 
 FLEX_STAGE_NAMES = ("curvature", "state", "arc", "skin")
 CURVATURE_INPUTS = ("radius", "camera/radius")
@@ -54,22 +59,22 @@ def _camera_model(config):
 def make_flex_core(name: str, profile, config):
     """The pure core of one flex stage, configured from the profile."""
     if name == "arc":
-        from softtwin.shape.constant_curvature import ArcCore
         return ArcCore.from_profile(profile)
     if name == "skin":
-        from softtwin.skin.stage import SkinConfig, SkinCore
         return SkinCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz),
                         flex_mesh_rig(profile, config.mesh_vertices))
     if name == "state":
         if config.model_path is None:
-            raise ValueError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
+            raise ConfigError("the state stage needs a model: --model state.onnx (softtwin train-lstm) or the "
                              "profile's [models] state file")
+        # lazy: pulls in onnxruntime
         from softtwin.statemodel.stage import StateConfig, StateCore
         return StateCore(StateConfig(model_path=config.model_path))
     if name == "curvature":
+        # lazy: pulls in cv2, skimage
         from softtwin.curvature.stage import CurvatureCore
         return CurvatureCore(camera_model=_camera_model(config))
-    raise ValueError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
+    raise ConfigError(f"stage {name!r} does not exist for {profile.name}; its stages: {', '.join(FLEX_STAGE_NAMES)}")
 
 
 def make_flex_source(session, profile, robot: str, registry, config):
@@ -79,7 +84,6 @@ def make_flex_source(session, profile, robot: str, registry, config):
     replays."""
     if config.source == "none" or config.source.startswith("replay:"):
         return None
-    from softtwin.sources.station import StationSource
 
     if config.source == "sim":
         return StationSource(session, profile, robot, registry, port=None, rate_hz=config.rate_hz,
@@ -87,12 +91,11 @@ def make_flex_source(session, profile, robot: str, registry, config):
     if config.source.startswith("serial:") and len(config.source) > len("serial:"):
         return StationSource(session, profile, robot, registry, port=config.source[len("serial:"):],
                              rate_hz=config.rate_hz, camera=False, seed=config.seed)
-    raise ValueError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
+    raise ConfigError(f"{profile.name}: the source must be sim (the emulated station), serial:PORT, "
                      f"replay:FILE or none, got {config.source!r}")
 
 
 def flex_mesh_rig(profile: RobotProfile, vertices: int | None = None) -> MeshRig:
-    from softtwin.skin.flex_mesh import flex_rig
     return flex_rig(profile, vertices)
 
 

@@ -41,11 +41,17 @@ from typing import Callable
 import numpy as np
 
 from softtwin import keys
-from softtwin.bus.publisher import close_publishers
+from softtwin.bus.publisher import StreamPublisher, close_publishers
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
+from softtwin.record.recorder import Recorder, RecorderConfig
+from softtwin.record.writer import WriterConfig
+from softtwin.station.camera_worker import CameraWorker, WorkerSpec
 from softtwin.station.cameras import open_device_camera, parse_camera
 from softtwin.station.client import ClientError, StationClient
+from softtwin.station.emulated import EmulatorProcess
+from softtwin.station.firmware import FirmwareConfig
 from softtwin.station.plant import PlantConfig
 from softtwin.station.references import ReferenceConfig, ReferenceSequence
 
@@ -74,22 +80,22 @@ class SessionConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.duration_s <= 7 * 24 * 3600:
-            raise ValueError(f"--duration must be in (0, 604800] s, got {self.duration_s}")
+            raise ConfigError(f"--duration must be in (0, 604800] s, got {self.duration_s}")
         if not 0 < self.rate_hz <= 100:
-            raise ValueError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
+            raise ConfigError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
         if not 0 < self.timeout_s < 1.0 / self.rate_hz:
-            raise ValueError(f"the station timeout {self.timeout_s} s must be shorter than a period")
+            raise ConfigError(f"the station timeout {self.timeout_s} s must be shorter than a period")
         if self.realtime_priority is not None and not 1 <= self.realtime_priority <= 99:
-            raise ValueError("the real-time priority must be 1..99")
+            raise ConfigError("the real-time priority must be 1..99")
         if self.max_failures < 1:
-            raise ValueError("max_failures must be at least 1")
+            raise ConfigError("max_failures must be at least 1")
         if not 0 <= self.emulator_fault_rate <= 1:
-            raise ValueError("the emulator fault rate must be in [0, 1]")
+            raise ConfigError("the emulator fault rate must be in [0, 1]")
         if self.port is not None and (self.emulator_fault_rate or self.emulator_hang_after_s is not None):
-            raise ValueError("emulator faults need the emulated station (no --port)")
+            raise ConfigError("emulator faults need the emulated station (no --port)")
         kind, _ = parse_camera(self.camera)
         if kind == "sim" and self.port is not None:
-            raise ValueError("--camera sim renders the emulated finger; with --port use --camera device:N or none")
+            raise ConfigError("--camera sim renders the emulated finger; with --port use --camera device:N or none")
 
     @property
     def period_s(self) -> float:
@@ -136,10 +142,6 @@ class StationSession:
 
     def __init__(self, session, profile, robot: str, config: SessionConfig, registry,
                  metadata: dict[str, str] | None = None) -> None:
-        from softtwin.record.recorder import Recorder, RecorderConfig
-        from softtwin.record.writer import WriterConfig
-        from softtwin.station.camera_worker import CameraWorker, WorkerSpec
-
         validate_robot_id(robot)
         self.profile, self.robot, self.config, self.registry = profile, robot, config, registry
         self.emulator = None
@@ -150,9 +152,6 @@ class StationSession:
         self._pubs: dict = {}
         try:
             if config.port is None:
-                from softtwin.station.emulated import EmulatorProcess
-                from softtwin.station.firmware import FirmwareConfig
-
                 self.plant_config = plant_config_for(profile, config.seed)
                 self.emulator = EmulatorProcess(FirmwareConfig(plant=self.plant_config),
                                                 fault_rate=config.emulator_fault_rate, seed=config.seed,
@@ -186,8 +185,6 @@ class StationSession:
         self.truth_missing = 0
 
     def _publishers(self, session) -> dict:
-        from softtwin.bus.publisher import StreamPublisher
-
         names = ["sensors/raw"]
         if self.worker is not None:
             names.append("camera/image")
@@ -216,6 +213,7 @@ class StationSession:
         if src is not None and Path(src).exists():
             out.append((f"{self.profile.name}.toml", "application/toml", Path(src).read_bytes()))
         if self.camera_model_json is not None:
+            # lazy: pulls in cv2
             from softtwin.camera.model import ATTACHMENT_NAME, MEDIA_TYPE
 
             out.append((ATTACHMENT_NAME, MEDIA_TYPE, self.camera_model_json.encode()))
