@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.model.baseline_fit import best_on, standardisation
+
 KS = (1, 3, 5, 10)
 EPS_WEIGHT = 1e-6
 """Added to each distance before inverting it, so an exact match does not divide by zero."""
@@ -44,25 +46,18 @@ class NeighboursModel:
 def fit_neighbours(x: np.ndarray, y: np.ndarray, train: np.ndarray, validation: np.ndarray,
                    ks=KS) -> NeighboursModel:
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    xt = x[train]
-    mean = xt.mean(axis=0)
-    scale = xt.std(axis=0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
-    zt = (xt - mean) / scale
-    best = None
-    for k in ks:
-        model = NeighboursModel(mean, scale, zt, y[train], int(min(k, len(zt))))
-        if not len(validation):
-            return NeighboursModel(mean, scale, zt, y[train], int(min(5, len(zt))))
-        err = float(np.mean((model.predict(x[validation]) - y[validation]) ** 2))
-        if best is None or err < best[0]:
-            best = (err, model)
-    return best[1]
+    mean, scale = standardisation(x[train])
+    zt = (x[train] - mean) / scale
+    models = [NeighboursModel(mean, scale, zt, y[train], int(min(k, len(zt)))) for k in ks]
+    if not len(validation):
+        return NeighboursModel(mean, scale, zt, y[train], int(min(5, len(zt))))
+    return best_on(models, x, y, validation)
 
 
 def export_neighbours_onnx(model: NeighboursModel, path: str | Path, *, input_names, output_names,
                            metadata: dict | None = None) -> str:
     """Write the ONNX graph (float64); returns the file's sha256."""
+    # lazy: pulls in onnx
     from onnx import TensorProto, helper, numpy_helper
 
     from softtwin.model.onnx_export import INPUT_NAME, OUTPUT_NAME, save_baseline_onnx

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from softtwin.model.baseline_fit import best_on, standardisation
+
 ALPHAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
 
@@ -40,20 +42,13 @@ def _solve(z: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.n
 def fit_ridge(x: np.ndarray, y: np.ndarray, train: np.ndarray, validation: np.ndarray,
               alphas=ALPHAS) -> RidgeModel:
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    xt = x[train]
-    mean = xt.mean(axis=0)
-    scale = xt.std(axis=0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
-    zt = (xt - mean) / scale
-    best = None
-    for alpha in alphas:
+    mean, scale = standardisation(x[train])
+    zt = (x[train] - mean) / scale
+
+    def model(alpha: float) -> RidgeModel:
         coef, icpt = _solve(zt, y[train], alpha)
-        model = RidgeModel(mean, scale, coef, icpt, float(alpha))
-        held = validation if len(validation) else train
-        err = float(np.mean((model.predict(x[held]) - y[held]) ** 2))
-        if best is None or err < best[0]:
-            best = (err, model)
-    return best[1]
+        return RidgeModel(mean, scale, coef, icpt, float(alpha))
+    return best_on((model(a) for a in alphas), x, y, validation if len(validation) else train)
 
 
 def export_ridge_onnx(model: RidgeModel, path: str | Path, *, input_names, output_names,
