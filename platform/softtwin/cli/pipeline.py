@@ -23,7 +23,7 @@ from softtwin.cli.bus_args import (
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, stage_summary
 from softtwin.profiles import ProfileError, load_profile
 from softtwin.rigs import ALL_STAGE_NAMES, rig_for
 
@@ -185,13 +185,14 @@ def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None
 
 
 def _drain(pipelines: list[Pipeline], quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
-    """Let the stages finish what is in flight (a frame queued for the footage stage, the last
-    sample of a replay): wait until no node has received anything for `quiet_s`, at most `limit_s`."""
+    """Let the stages finish what is in flight (a frame queued for the footage stage, a pose for the skin
+    thread, the last sample of a replay): wait until no stage has received anything for `quiet_s` and no
+    chain thread has work pending, at most `limit_s`."""
     end = time.monotonic() + limit_s
     last, since = None, time.monotonic()
     while time.monotonic() < end:
-        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.nodes)
-        if now_in != last:
+        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.stages)
+        if now_in != last or not all(p.idle() for p in pipelines):
             last, since = now_in, time.monotonic()
         elif time.monotonic() - since >= quiet_s:
             return
@@ -260,7 +261,8 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
     try:
         for k, name in enumerate(robots):
             pipelines.append(Pipeline(session, profile, name, registry,
-                                      dataclasses.replace(config, seed=config.seed + k)))
+                                      dataclasses.replace(config, seed=config.seed + k),
+                                      fused=what == "the pipeline"))   # `stage NAME`: one node
         player = _replay_source(session, args.source, robot) if replay else None
     except Exception as exc:
         for pipeline in pipelines:
@@ -283,10 +285,11 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
 
 
 def _summary(pipeline: Pipeline, source, camera) -> dict:
-    """Per stage: the node's counters and a core's own outcome counts (the arc stage: ok, straight,
-    no_fit, degenerate, rejected); then the source's and the camera's."""
-    summary = {n.spec.name: {**n.counters.run_summary(),
-                             **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
+    """Per stage: its counters (a chain stage's with its stamp -> published latency) and a core's own
+    outcome counts (the arc stage: ok, straight, no_fit, degenerate, rejected); then the source's and the
+    camera's."""
+    summary = {n.spec.name: {**stage_summary(n),
+                             **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.stages}
     if source is not None:
         summary["source"] = getattr(source, "summary", source.counters.run_summary)()
     if camera is not None:

@@ -2,7 +2,9 @@
 then virtual actuator -> all stages -> recorded -> summary.
 
 Everything runs in one process on one Zenoh session (an embedded peer, so
-other softtwin commands on this machine see the same keys while it runs).
+other softtwin commands on this machine see the same keys while it runs); the robot's
+source -> ffnn -> shape chain is fused (``softtwin.pipeline.fused``) and the summary gives its
+sensor -> armature latency as published, beside what a subscriber in this process receives.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.evaluation import TruthComparison
 from softtwin.pipeline.model_setup import ensure_model
-from softtwin.pipeline.runner import Pipeline, PipelineConfig
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, stage_summary
 from softtwin.profiles import RobotProfile
 from softtwin.record.recorder import Recorder, RecorderConfig
 from softtwin.record.writer import WriterConfig
@@ -95,7 +97,10 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
         source_summary = pipeline.source.counters.run_summary() if pipeline.source else {}
         pipeline.stop_source()
         time.sleep(0.5)
-        stages = [{"stage": "source", **source_summary}] + [n.counters.run_summary() for n in pipeline.nodes]
+        stages = [{"stage": "source", **source_summary}] + [stage_summary(n) for n in pipeline.stages]
+        fused = pipeline.chain.latency_summary() if pipeline.chain is not None else {}
+        if fused:
+            fused["stages"] = list(pipeline.chain.names)
         ffnn = pipeline.cores.get("ffnn")
         quality = evaluation.summary()
         evaluation.close()
@@ -109,7 +114,7 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
     return {
         "profile": profile.name, "robot": robot, "duration_s": elapsed, "stages": stages,
         "ffnn_rejected": ffnn.counters.as_dict() if ffnn is not None else {},
-        "quality": quality, "model": str(model),
+        "quality": quality, "fused": fused, "model": str(model),
         "model_card_test": card.get("errors", {}).get("test", {}) if card else {},
         "model_card_holdout": card.get("holdout", {}) if card else {},
         "recording": {"files": result.get("files", []), "written": int(rec_stats["written_total"]),
@@ -126,8 +131,12 @@ def format_summary(s: dict) -> str:
                      f"{st.get('step_p99_us', 0):>8.1f}us")
     q = s["quality"]
     lines.append("")
+    f = s.get("fused") or {}
+    if f.get("n"):
+        lines.append(f"sensor -> armature published (fused chain {' -> '.join(f['stages'])}, one thread): "
+                     f"p50 {f['p50_us']:.0f} us, p99 {f['p99_us']:.0f} us")
     if "latency_p50_us" in q:
-        lines.append(f"sensor -> armature latency (one process): p50 {q['latency_p50_us']:.0f} us, "
+        lines.append(f"sensor -> armature received by a subscriber in this process: p50 {q['latency_p50_us']:.0f} us, "
                      f"p99 {q['latency_p99_us']:.0f} us")
     if "marker_rmse_mm" in q:
         lines.append(f"marker error vs virtual truth ({q['pairs_markers']} frames): RMSE {q['marker_rmse_mm']:.3f} mm, "

@@ -1,8 +1,11 @@
-"""Wiring: a source and the stage nodes for one robot, in one process or one stage per process.
+"""Wiring: a source and the stages for one robot, in one process or one stage per process.
 
 The same keys either way, so `softtwin run` (all in one) and several `softtwin stage NAME` processes
-are interchangeable on the bus. Which stages a robot has and how its cores and source are built is
-its rig plug-in's (``softtwin.rigs``).
+are interchangeable on the bus. In one process (`fused=True`, `softtwin run` and `softtwin demo`) the
+fast stages run as the robot's fused chain (``softtwin.pipeline.fused``: direct calls of the cores on
+the source's thread, every output still published), the others as stage nodes; `softtwin stage NAME`
+runs its one stage as a node (`fused=False`). Which stages a robot has and how its cores and source
+are built is its rig plug-in's (``softtwin.rigs``).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from softtwin import keys
 from softtwin.bus.node import StageNode, StageSpec
 from softtwin.bus.publisher import LatchedPublisher
 from softtwin.msgs import header
+from softtwin.pipeline.fused import SOURCE_STREAM, FusedChain, fusable
 from softtwin.profiles import RobotProfile
 from softtwin.rigs import VIZ_SPEC, rig_for
 from softtwin.rigs.config import PipelineConfig
@@ -45,15 +49,28 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: s
     return rig_for(profile).make_core(name, profile, config)
 
 
+def stage_summary(stage) -> dict:
+    """The run summary of a stage node or a chain stage (the chain's adds its stamp -> published latency)."""
+    summary = getattr(stage, "run_summary", None)
+    return summary() if summary is not None else stage.counters.run_summary()
+
+
 class Pipeline:
-    """A source (optional) and stage nodes for one robot on one session."""
+    """A source (optional) and the stages of one robot on one session: the fused chain and stage nodes
+    (`fused=True`), or stage nodes only."""
 
     def __init__(self, session, profile: RobotProfile, robot: str, registry, config: PipelineConfig,
-                 on_sim_sample=None) -> None:
+                 on_sim_sample=None, fused: bool = True) -> None:
         self.profile = profile
         self.robot = robot
         self.config = config
+        self.fused = fused
         self.nodes: list[StageNode] = []
+        """The stages that run as nodes on their own subscriptions."""
+        self.chain: FusedChain | None = None
+        """The fused stages (None: none)."""
+        self.stages: list = []
+        """Every stage (a node or a chain stage, each with `spec` and `counters`), in the config's order."""
         self.cores: dict[str, object] = {}
         self._latched: list[LatchedPublisher] = []
         self.source = None
@@ -68,10 +85,12 @@ class Pipeline:
     def _build(self, session, registry, on_sim_sample) -> None:
         profile, robot, config = self.profile, self.robot, self.config
         specs = stage_specs(profile, config)
+        chained = [name for name in config.stages if self.fused and fusable(specs[name])]
         for name in config.stages:
             core = make_core(name, profile, config, robot)
             self.cores[name] = core
-            self.nodes.append(StageNode(session, specs[name], core, robot, registry))
+            if name not in chained:
+                self.nodes.append(StageNode(session, specs[name], core, robot, registry))
             if name == "skin":
                 topo = LatchedPublisher(session, keys.data_key(robot, "mesh/topology"),
                                         keys.stream("mesh/topology").type_name,
@@ -85,6 +104,22 @@ class Pipeline:
             from softtwin.sources.live import CameraSource
             self.camera_source = CameraSource(session, robot, registry, config.camera)
         self.source = rig_for(profile).make_source(session, profile, robot, registry, config, on_sim_sample)
+        if chained:
+            fuse = getattr(self.source, "fuse", None)
+            self.chain = FusedChain(session, robot, registry, {n: specs[n] for n in chained},
+                                    {n: self.cores[n] for n in chained},
+                                    fed_streams=(SOURCE_STREAM,) if fuse is not None else ())
+            feeder = self.chain.feeder(SOURCE_STREAM)
+            if fuse is not None and feeder is not None:
+                fuse(feeder)
+        hosts = {node.spec.name: node for node in self.nodes}
+        if self.chain is not None:
+            hosts.update({st.spec.name: st for st in self.chain.stages})
+        self.stages = [hosts[name] for name in config.stages]
+
+    def idle(self) -> bool:
+        """No chain stage thread has work pending."""
+        return self.chain is None or self.chain.idle()
 
     def start(self) -> None:
         if self.source is not None:
@@ -101,6 +136,8 @@ class Pipeline:
 
     def close(self) -> None:
         self.stop_source()
+        if self.chain is not None:
+            self.chain.close()
         for node in self.nodes:
             node.close()
         for pub in self._latched:

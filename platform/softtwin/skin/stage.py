@@ -51,6 +51,12 @@ class SkinCore:
                 "rest_positions_mm": rest.astype(np.float32).ravel()}
 
     def step(self, message: dict) -> dict | None:
+        admitted = self.admit(message)
+        return None if admitted is None else self.deform(admitted)
+
+    def admit(self, message: dict):
+        """The cheap half of `step`: checks and the rate limit; what `deform` needs, or None (skipped or
+        rejected, counted). The fused chain admits on its own thread and deforms on the skin's."""
         n_bones = len(self.profile.bones)
         pos = np.asarray(message["positions_mm"], dtype=np.float64)
         quat = np.asarray(message["orientations_xyzw"], dtype=np.float64)
@@ -58,13 +64,17 @@ class SkinCore:
                                                                        and np.isfinite(quat).all()):
             self.rejected += 1  # wrong bone count or NaN: counted, never raised
             return None
-        pos, quat = pos.reshape(n_bones, 3), quat.reshape(n_bones, 4)
         stamp = message["header"]["stamp"]
         t_ns = int(stamp["sec"]) * 1_000_000_000 + int(stamp["nanosec"])
         if self._last_ns is not None and 0 <= t_ns - self._last_ns < self._period_ns:
             self.skipped += 1
             return None
         self._last_ns = t_ns
+        return pos.reshape(n_bones, 3), quat.reshape(n_bones, 4), message["header"]
+
+    def deform(self, admitted) -> dict:
+        """The heavy half of `step`: skin the admitted pose (into a buffer reused by the next call)."""
+        pos, quat, header = admitted
         verts = self.skinning.deform_pose(pos, quat, out=self._out)
-        return {"header": message["header"], "mesh_id": self.mesh_id, "vertex_count": verts.shape[0],
+        return {"header": header, "mesh_id": self.mesh_id, "vertex_count": verts.shape[0],
                 "positions_mm": verts.ravel()}

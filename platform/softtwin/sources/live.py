@@ -1,7 +1,9 @@
 """Sources: the virtual actuator and the serial sensor board, publishing on the robot's keys.
 
 Each source stamps a sample with its acquisition time (CLOCK_REALTIME when
-the sample is taken) and every later stage keeps that stamp.
+the sample is taken) and every later stage keeps that stamp. In one process the robot's
+fused chain is handed each `sensors/raw` frame right after it is published (`fuse`), on the
+source's thread; the source's own step time leaves the chain's out.
 """
 
 from __future__ import annotations
@@ -109,6 +111,7 @@ class SimSource:
         self.actuator = VirtualActuator(profile, seed=seed)
         self.counters = StageCounters("source", robot)
         self._on_sample = on_sample
+        self._downstream: Callable[[dict], None] | None = None
         self._truth = TruthMessages(profile)
         self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "sim")  # names, units: once
         self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
@@ -130,17 +133,30 @@ class SimSource:
         self.counters.record_in()
         t0 = time.perf_counter_ns()
         hdr = header(t_ns, "base")
-        self._pubs["sensors/raw"].put({**self._frame, "header": hdr, "sample_index": i,
-                                       "values": sample.counts.astype(np.float64)})
+        sensors = {**self._frame, "header": hdr, "sample_index": i, "values": sample.counts.astype(np.float64)}
+        self._pubs["sensors/raw"].put(sensors)
+        chain_ns = self._run_chain(sensors)
         for name, msg in self._truth(sample, hdr).items():
             self._pubs[name].put(msg)
         if self._camera is not None and self._clock.due(t_ns):
             frame = self._camera.render_sample(sample)
             self._pubs["camera/image"].put({"header": header(t_ns, "camera"), "format": "jpeg",
                                             "data": self._encode_jpeg(frame.image, 90)})
-        self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+        self.counters.record_out((time.perf_counter_ns() - t0 - chain_ns) / 1e3, None)
         if self._on_sample is not None:
             self._on_sample(sample)
+
+    def fuse(self, downstream: Callable[[dict], None]) -> None:
+        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+        self._downstream = downstream
+
+    def _run_chain(self, frame: dict) -> int:
+        """The fused chain on `frame`; the ns it took (not the source's own step time)."""
+        if self._downstream is None:
+            return 0
+        t0 = time.perf_counter_ns()
+        self._downstream(frame)
+        return time.perf_counter_ns() - t0
 
     def start(self) -> None:
         self._loop.start()
@@ -167,6 +183,7 @@ class SerialSource:
         self._pub = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), keys.stream("sensors/raw").type_name,
                                     registry)
         self._index = 0
+        self._downstream: Callable[[dict], None] | None = None
         self._stop = threading.Event()
         self._period = 1.0 / rate_hz if rate_hz else 0.0
         self._thread = threading.Thread(target=self._run, name="serial-source", daemon=True)
@@ -179,9 +196,15 @@ class SerialSource:
             self.counters.record_in()
             if isinstance(result, self._frame_type):
                 t0 = time.perf_counter_ns()
-                self._pub.put(sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}"))
+                frame = sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}")
+                self._pub.put(frame)
                 self._index += 1
                 self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+                if self._downstream is not None:
+                    try:
+                        self._downstream(frame)
+                    except Exception:
+                        log.exception("fused chain failed")
             else:
                 self.counters.record_drop()
             if self._period:
@@ -191,6 +214,10 @@ class SerialSource:
                     self._stop.wait(delay)
                 else:
                     next_t = time.perf_counter()
+
+    def fuse(self, downstream: Callable[[dict], None]) -> None:
+        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+        self._downstream = downstream
 
     def start(self) -> None:
         self._thread.start()

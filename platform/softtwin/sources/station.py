@@ -14,12 +14,16 @@ At each tick of a fixed grid (the profile's 10 Hz unless `--rate`), as `softtwin
 
 A request that fails (timeout, garbage, a board that stopped answering) is counted and the loop
 goes on at the next tick; the client reconnects by itself.
+
+In one process the robot's fused chain is handed each `sensors/raw` frame right after it is
+published (`fuse`), on this thread.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -57,6 +61,7 @@ class StationSource:
         self.camera = None
         self.references = ReferenceSequence(ReferenceConfig(high_bar=profile.actuator.max_pressure_bar, seed=seed))
         self._sent_reference: float | None = None
+        self._downstream: Callable[[dict], None] | None = None
         self._pubs: dict[str, StreamPublisher] = {}
         try:
             if port is None:
@@ -104,7 +109,13 @@ class StationSource:
             self.counters.record_in()
             t0 = time.perf_counter_ns()
             stamp_ns, sample = result.stamp_ns, result.sample
-            self._pubs["sensors/raw"].put(station_frame(self.profile, stamp_ns, sample, self.source))
+            frame = station_frame(self.profile, stamp_ns, sample, self.source)
+            self._pubs["sensors/raw"].put(frame)
+            chain_ns = 0
+            if self._downstream is not None:
+                t1 = time.perf_counter_ns()
+                self._downstream(frame)
+                chain_ns = time.perf_counter_ns() - t1
             truth = self.emulator.truth_for(sample.counter) if self.emulator is not None else None
             if truth is not None:
                 self._pubs["truth/radius"].put(truth_curvature_message(stamp_ns, truth.curvature_per_mm))
@@ -112,10 +123,14 @@ class StationSource:
                     frame = self.camera.render(truth.curvature_per_mm, self.profile.actuator.chamber_length_mm)
                     self._pubs["camera/image"].put({"header": header(stamp_ns, "camera"), "format": "jpeg",
                                                     "data": encode_jpeg(frame, 85)})
-            self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+            self.counters.record_out((time.perf_counter_ns() - t0 - chain_ns) / 1e3, None)
         reference = self.references.at((i + 1) / self.rate_hz)
         if reference != self._sent_reference and not isinstance(self.client.set_reference(reference), ClientError):
             self._sent_reference = reference
+
+    def fuse(self, downstream: Callable[[dict], None]) -> None:
+        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+        self._downstream = downstream
 
     def summary(self) -> dict:
         return {**self.counters.run_summary(), "request_errors": self.errors,
