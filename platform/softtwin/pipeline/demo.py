@@ -94,8 +94,9 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
         if tty:
             print(file=sys.stderr)
         elapsed = time.monotonic() - t0
-        source_summary = pipeline.source.counters.run_summary() if pipeline.source else {}
-        pipeline.stop_source()
+        source = pipeline.source
+        pipeline.stop_source()   # its thread has ended (and the fused chain on it): its counts are final
+        source_summary = source.counters.run_summary() if source else {}
         time.sleep(0.5)
         stages = [{"stage": "source", **source_summary}] + [stage_summary(n) for n in pipeline.stages]
         fused = pipeline.chain.latency_summary() if pipeline.chain is not None else {}
