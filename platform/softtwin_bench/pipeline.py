@@ -21,6 +21,12 @@ c. **zenoh**: one process per stage over Zenoh on loopback: `softtwin stage ffnn
 d. **robots**: `robots` robots at `robots_rate_hz` each, one `softtwin stage ffnn` and one
    `softtwin stage shape` process per robot (a stage process serves one robot), sends staggered
    so the aggregate is an even `robots * robots_rate_hz`; drops and latency over all robots.
+e. **fused**: the fused chain of `softtwin run` and `softtwin demo` (``softtwin.pipeline.fused``) on a
+   Zenoh session, every output recorded by a `softtwin record` process: at `fused_rate_hz` a frame is
+   stamped and handed to the chain with its `sensors/raw` put, as a source does; sensor stamp ->
+   armature published (put returned), p50/p99. Beside it, in the same run and at the same pace (the
+   ticks alternate), the bare core steps on the same frames: ffnn.step + shape.step of separate cores,
+   nothing else; and the ratio fused / bare (also against the back-to-back steps of (a) when run).
 
 The frames fed in (c) and (d) are ones the ffnn stage accepts (the virtual actuator's rare
 spikes, which ffnn refuses by design, are left out), so every missing armature is a real drop.
@@ -45,6 +51,7 @@ from softtwin_bench.procs import StageProcs, endpoint, listen_ports
 PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
 TARGETS = {"network_us": 20.0, "spline_bones_us": 50.0, "in_process_p50_us": 100.0, "zenoh_p50_us": 1000.0,
            "zenoh_p99_us": 3000.0, "skin_100k_us": 1000.0}
+PARTS = ("steps", "in_process", "zenoh", "robots", "fused")
 _STAMP = struct.Struct("<iI")  # CDR: 4-byte encapsulation header, then Header.stamp (int32 sec, uint32 nanosec)
 
 
@@ -376,6 +383,127 @@ def _zenoh_run(profile, model: Path, counts: list[np.ndarray], robots: list[str]
     return result
 
 
+def _fused_run(profile, model: Path, inputs: _Inputs, rate_hz: float, seconds: float, startup_timeout_s: float,
+               work: Path) -> dict:
+    """(e): see the module docstring."""
+    import signal
+    import subprocess
+    import sys
+
+    from softtwin import keys
+    from softtwin.bus.publisher import StreamPublisher
+    from softtwin.bus.session import BusConfig, open_session
+    from softtwin.msgs import SENSOR_FRAME, header
+    from softtwin.pipeline.fused import FusedChain
+    from softtwin.rigs import rig_for
+    from softtwin.rigs.config import PipelineConfig
+    from softtwin_bench.procs import child_env
+
+    reg = inputs.registry
+    robot = f"bench{os.getpid() % 100_000}-fused"
+    port = listen_ports(1)[0]
+    rig = rig_for(profile)
+    config = PipelineConfig(source="none", model_path=model, stages=("ffnn", "shape"))
+    specs = rig.stage_specs(config)
+    names = ("ffnn", "shape")
+    bare = {n: rig.make_core(n, profile, config) for n in names}
+    recording = work / "fused.mcap"
+    session = open_session(BusConfig(listen=(endpoint(port),), multicast=False))
+    chain = sensors = rec = None
+    try:
+        chain = FusedChain(session, robot, reg, {n: specs[n] for n in names},
+                           {n: rig.make_core(n, profile, config) for n in names}, fed_streams=("sensors/raw",))
+        sensors = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), SENSOR_FRAME, reg)
+        rec = subprocess.Popen([sys.executable, "-m", "softtwin", "record", "-o", str(recording), "--quiet",
+                                "--no-multicast", "--connect", endpoint(port), keys.robot_keys(robot)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+        deadline = time.monotonic() + startup_timeout_s
+        while not sensors.matched:
+            if rec.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the recorder did not subscribe within {startup_timeout_s:.0f} s: "
+                                   f"{(rec.stderr.read() if rec.poll() is not None else '')[-400:]}")
+            time.sleep(0.05)
+        time.sleep(0.5)
+        template = dict(inputs.frames[0])
+        frames = inputs.frames
+
+        def fused(k: int) -> None:
+            frame = {**template, "header": header(time.time_ns(), "base"), "sample_index": k,
+                     "values": frames[k % len(frames)]["values"]}
+            chain.feed("sensors/raw", frame, lambda: sensors.put(frame))   # as a source does
+
+        ffnn, shape = bare["ffnn"].step, bare["shape"].step
+        clock = time.perf_counter_ns
+        bare_ns: list[int] = []
+
+        def bare_steps(k: int) -> None:
+            frame = frames[k % len(frames)]
+            t0 = clock()
+            shape(ffnn(frame))
+            bare_ns.append(clock() - t0)
+
+        for k in range(200):  # warm-up, not counted
+            fused(k)
+            bare_steps(k)
+            time.sleep(0.001)
+        bare_ns.clear()
+        chain.latency = type(chain.latency)()
+        warm_sent = 200
+        ticks = max(2, int(round(rate_hz * seconds)) * 2)  # fused and bare ticks alternate, each at rate_hz
+        period = 1.0 / (2 * rate_hz)
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            delay = t0 + k * period - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            if k % 2 == 0:
+                fused(warm_sent + k // 2)
+            else:
+                bare_steps(k // 2)
+        sent = warm_sent + (ticks + 1) // 2
+        lat = chain.latency
+        steps = {st.spec.name: st.counters.run_summary() for st in chain.stages}
+        time.sleep(1.0)
+    finally:
+        if chain is not None:
+            chain.close()
+        if sensors is not None:
+            sensors.close()
+        session.close()
+        if rec is not None and rec.poll() is None:
+            rec.send_signal(signal.SIGINT)
+            try:
+                rec.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                rec.kill()
+                rec.wait()
+    counts = _recorded_counts(recording)
+    b = _pcts(bare_ns)
+    fused_p50, fused_p99 = lat.percentile(50), lat.percentile(99)
+    return {"rate_hz": rate_hz, "seconds": seconds, "frames": (ticks + 1) // 2,
+            "sensor_to_armature": {"n": lat.n, "p50_us": fused_p50, "p99_us": fused_p99},
+            "bare_steps_same_pace": b,
+            "ratio_p50": fused_p50 / b["p50_us"] if b["n"] else float("nan"),
+            "p99_over_p50": fused_p99 / fused_p50 if fused_p50 else float("nan"),
+            "chain_steps": {n: {"p50_us": v["step_p50_us"], "p99_us": v["step_p99_us"], "out": v["out"]}
+                            for n, v in steps.items()},
+            "published": sent, "recorded": counts}
+
+
+def _recorded_counts(path: Path) -> dict[str, int]:
+    """Messages per stream (the key after the robot) in a recording, {} if there is none."""
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    if not path.exists():
+        return counts
+    with open(path, "rb") as f:
+        for _schema, channel, _message in make_reader(f).iter_messages():
+            stream = channel.topic.split("/", 2)[-1]
+            counts[stream] = counts.get(stream, 0) + 1
+    return counts
+
+
 def profile_arg(profile) -> str:
     return str(profile.source_path) if profile.source_path and not getattr(profile, "builtin", False) else profile.name
 
@@ -395,16 +523,17 @@ def run_pipeline_bench(model: Path | None = None, *, e2e_model: Path | None = No
                        skin_vertices: int = 100_000, skin_calls: int = 200, rate_hz: float = 1000.0,
                        seconds: float = 3.0, robots: int = 10, robots_rate_hz: float = 100.0,
                        robots_seconds: float = 3.0, train_samples: int = 300, startup_timeout_s: float = 90.0,
-                       parts: tuple[str, ...] = ("steps", "in_process", "zenoh", "robots"),
+                       fused_rate_hz: float = 100.0, fused_seconds: float | None = None,
+                       parts: tuple[str, ...] = PARTS,
                        say: Callable[[str], None] = lambda _m: None) -> dict:
-    """All four measurements (or `parts` of them) in one run; see the module docstring."""
+    """All five measurements (or `parts` of them) in one run; see the module docstring."""
     import platform as _platform
 
     from softtwin.pipeline.model_setup import ensure_model
     from softtwin.profiles import load_profile
 
     prof = load_profile(profile)
-    unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+    unknown = set(parts) - set(PARTS)
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
     with tempfile.TemporaryDirectory(prefix="softtwin-bench-") as tmp:
@@ -438,6 +567,18 @@ def run_pipeline_bench(model: Path | None = None, *, e2e_model: Path | None = No
             names = [f"bench{pid}-r{k:02d}" for k in range(robots)]
             result["robots"] = _guarded(lambda: _zenoh_run(prof, model, inputs.counts, names, robots_rate_hz,
                                                            robots_seconds, startup_timeout_s), say)
+        if "fused" in parts:
+            fs = seconds if fused_seconds is None else fused_seconds
+            say(f"(e) the fused chain (softtwin run's), recorded by another process: {fused_rate_hz:g} Hz for "
+                f"{fs:g} s, alternating with the bare core steps at the same pace ...")
+            result["fused"] = _guarded(lambda: _fused_run(prof, model, inputs, fused_rate_hz, fs, startup_timeout_s,
+                                                          work), say)
+            st = result.get("steps")
+            f = result["fused"]
+            if st and "error" not in f:
+                b2b = st["ffnn"]["p50_us"] + st["shape"]["p50_us"]
+                f["bare_steps_back_to_back_p50_us"] = b2b
+                f["ratio_p50_back_to_back"] = f["sensor_to_armature"]["p50_us"] / b2b
         result["model"] = str(model) if Path(model).parent != work else "trained for the run (temporary)"
         if e2e_model is not None:
             result["e2e_model"] = (str(e2e_model) if Path(e2e_model).parent != work
@@ -485,7 +626,8 @@ def format_pipeline_bench(r: dict) -> str:
         rows.append(("  of which decode SensorFrame / encode ArmaturePose", "-",
                      f"{_us(d['p50_us'])} / {_us(e['p50_us'])} (p50)", ""))
     z = r.get("zenoh")
-    failed = [(label, part["error"]) for label, part in (("zenoh", z), ("robots", r.get("robots")))
+    failed = [(label, part["error"]) for label, part in (("zenoh", z), ("robots", r.get("robots")),
+                                                         ("fused", r.get("fused")))
               if part and "error" in part]
     if z and "error" in z:
         z = None
@@ -502,6 +644,25 @@ def format_pipeline_bench(r: dict) -> str:
         rows.append((f"{m['robots']} robots x {m['rate_hz_per_robot']:g} Hz, {m['processes']} stage processes", "-",
                      f"{_us(lat['p50_us'])} / {_us(lat['p99_us'])}, {m['dropped']} dropped of {m['sent']}",
                      "0 drops"))
+    f = r.get("fused")
+    if f and "error" not in f:
+        lat, b = f["sensor_to_armature"], f["bare_steps_same_pace"]
+        rows.append((f"sensor -> armature published, fused chain (softtwin run), {f['rate_hz']:g} Hz, recorded", "-",
+                     f"{_us(lat['p50_us'])} / {_us(lat['p99_us'])} (p99/p50 {f['p99_over_p50']:.1f})",
+                     "p50 <= 1.5x bare, p99 <= 3x p50"))
+        rows.append(("  bare ffnn + shape steps, same run, same pace", "-",
+                     f"{_us(b['p50_us'])} / {_us(b['p99_us'])}; fused/bare p50 {f['ratio_p50']:.2f}x", ""))
+        if "bare_steps_back_to_back_p50_us" in f:
+            rows.append(("  bare ffnn + shape steps back to back (a)", "-",
+                         f"{_us(f['bare_steps_back_to_back_p50_us'])} (p50); fused/bare "
+                         f"{f['ratio_p50_back_to_back']:.2f}x", ""))
+        cs = f["chain_steps"]
+        rows.append(("  ffnn / shape step inside the chain", "-",
+                     " / ".join(_us(cs[n]["p50_us"]) for n in ("ffnn", "shape")) + " (p50)", ""))
+        rec = f["recorded"]
+        rows.append(("  recorded by another process: sensors/raw, markers, spline, armature", "-",
+                     ", ".join(str(rec.get(k, 0)) for k in ("sensors/raw", "markers", "spline", "armature"))
+                     + f" of {f['published']} published", ""))
     if s:
         rows.append(("frame rate", f"{paper['fps']:.0f} FPS (HoloLens render)",
                      f"skin step bound {1e6 / s['skin']['p50_us']:.0f} FPS at {s['skin']['vertices'] // 1000} k"

@@ -47,13 +47,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     skin.add_argument("--max-vertices", type=int, default=1_000_000)
     skin.add_argument("--json", action="store_true")
     pipe = sub.add_parser("pipeline", help="stage steps, sensor -> armature in one process and over Zenoh "
-                          "(process per stage, 1 kHz), many robots; beside the paper's figures")
+                          "(process per stage, 1 kHz), many robots, the fused chain beside the bare core steps; "
+                          "beside the paper's figures")
     pipe.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into a temp folder)")
     pipe.add_argument("--e2e-model", type=Path, default=None,
                       help="end-to-end ONNX model (calibrate --end-to-end) for the holistic row "
                       "(default: train one into a temp folder)")
-    pipe.add_argument("--parts", default="steps,in_process,zenoh,robots", metavar="A,B,...",
-                      help="which measurements: steps, in_process, zenoh, robots (default all)")
+    pipe.add_argument("--parts", default="steps,in_process,zenoh,robots,fused", metavar="A,B,...",
+                      help="which measurements: steps, in_process, zenoh, robots, fused (default all)")
+    pipe.add_argument("--fused-rate", type=float, default=100.0, metavar="HZ",
+                      help="sensor rate of the fused chain run (e), the sources' rate (default 100)")
     pipe.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
     pipe.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
     pipe.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
@@ -265,15 +268,16 @@ def _run_bench(args: argparse.Namespace) -> int:
                       file=sys.stderr)
                 return 2
         parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
-        unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+        from softtwin_bench.pipeline import PARTS
+        unknown = set(parts) - set(PARTS)
         if unknown or not parts:
-            print(f"softtwin: error: --parts takes steps, in_process, zenoh, robots; got {args.parts!r}",
-                  file=sys.stderr)
+            print(f"softtwin: error: --parts takes {', '.join(PARTS)}; got {args.parts!r}", file=sys.stderr)
             return 2
         results = run_pipeline_bench(args.model, e2e_model=args.e2e_model, seconds=args.seconds, rate_hz=args.rate,
                                      parts=parts, robots=args.robots,
                                      robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
-                                     skin_vertices=args.skin_vertices, say=lambda m: print(m, file=sys.stderr))
+                                     skin_vertices=args.skin_vertices, fused_rate_hz=args.fused_rate,
+                                     say=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results, indent=2) if args.json else format_pipeline_bench(results))
         return 0
     elif args.bench == "gateway":

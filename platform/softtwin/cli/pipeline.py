@@ -23,7 +23,7 @@ from softtwin.cli.bus_args import (
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, stage_summary
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, drain, stage_summary
 from softtwin.profiles import ProfileError, load_profile
 from softtwin.rigs import ALL_STAGE_NAMES, rig_for
 
@@ -184,21 +184,6 @@ def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None
         replay_player.stop()
 
 
-def _drain(pipelines: list[Pipeline], quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
-    """Let the stages finish what is in flight (a frame queued for the footage stage, a pose for the skin
-    thread, the last sample of a replay): wait until no stage has received anything for `quiet_s` and no
-    chain thread has work pending, at most `limit_s`."""
-    end = time.monotonic() + limit_s
-    last, since = None, time.monotonic()
-    while time.monotonic() < end:
-        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.stages)
-        if now_in != last or not all(p.idle() for p in pipelines):
-            last, since = now_in, time.monotonic()
-        elif time.monotonic() - since >= quiet_s:
-            return
-        time.sleep(0.05)
-
-
 def _replay_source(session, source: str, robot: str):
     from softtwin.replay.player import Player, ReplayConfig
     from softtwin.replay.timeline import Timeline
@@ -275,7 +260,7 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
     sources = [(p.source, p.camera_source) for p in pipelines]
     for pipeline in pipelines:
         pipeline.stop_source()  # its thread has ended: its counts are final
-    _drain(pipelines)
+    drain(pipelines)
     summaries = {p.robot: _summary(p, source, camera) for p, (source, camera) in zip(pipelines, sources)}
     for pipeline in pipelines:
         pipeline.close()

@@ -21,7 +21,7 @@ from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.evaluation import TruthComparison
 from softtwin.pipeline.model_setup import ensure_model
-from softtwin.pipeline.runner import Pipeline, PipelineConfig, stage_summary
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, drain, stage_summary
 from softtwin.profiles import RobotProfile
 from softtwin.record.recorder import Recorder, RecorderConfig
 from softtwin.record.writer import WriterConfig
@@ -97,7 +97,7 @@ def run_demo_session(profile: RobotProfile, robot: str, config: PipelineConfig, 
         source = pipeline.source
         pipeline.stop_source()   # its thread has ended (and the fused chain on it): its counts are final
         source_summary = source.counters.run_summary() if source else {}
-        time.sleep(0.5)
+        drain([pipeline], quiet_s=0.5)
         stages = [{"stage": "source", **source_summary}] + [stage_summary(n) for n in pipeline.stages]
         fused = pipeline.chain.latency_summary() if pipeline.chain is not None else {}
         if fused:

@@ -1,12 +1,14 @@
 """The fused chain: a robot's fast stages as direct calls of their pure cores, on the source's thread.
 
-In one process (`softtwin run`, `softtwin demo`) the source hands each `sensors/raw` frame, once it
-has published it, to the chain (`FusedChain.feed`), which steps the cores one after the other on the
-message the source built (ffnn -> shape, pose, or state -> arc): no encode, no Zenoh and no decode
-between them. Every output is still published on its key exactly as a stage node does it
-(`softtwin.bus.node.StageNode`): the same message and header stamp, the encoding naming the type, a
-sequence number per key in the attachment, congestion control BLOCK, the same counters and
-diagnostics on `diag/<stage>` about once a second. So the recorder and every other process see the
+In one process (`softtwin run`, `softtwin demo`) the source hands each `sensors/raw` frame to the
+chain (`FusedChain.feed`), which steps the cores one after the other on the message the source built
+(ffnn -> shape, pose, or state -> arc): no encode, no Zenoh and no decode between them. The armature
+is put first, then the source's frame and the chain's other outputs (markers, spline), so nothing but
+the cores' steps stands between the sensor stamp and the armature on the bus. Every output is
+still published on its key exactly as a stage node does it (`softtwin.bus.node.StageNode`): the
+same message and header stamp, the encoding naming the type, a sequence number per key in the
+attachment, congestion control BLOCK, the same counters and diagnostics on `diag/<stage>` about
+once a second. So the recorder and every other process see the
 same streams, while this process never subscribes to the keys its chain produces.
 
 A stage whose input nobody in the chain produces (no source here: `--source none`, a replay, or
@@ -300,28 +302,31 @@ class FusedChain:
     def names(self) -> tuple[str, ...]:
         return tuple(st.spec.name for st in self.stages)
 
-    def feed(self, stream: str, message: dict) -> None:
-        """Step the chain on `message` (already published on `stream` by the caller), on this thread."""
+    def feed(self, stream: str, message: dict, publish: Callable[[], object] | None = None) -> None:
+        """Step the chain on `message` of `stream`, on this thread. `publish`: the caller's put of `message`
+        itself (a source's `sensors/raw`), run right after the armature is put and before the chain's other
+        outputs; None: the caller has published it already."""
         consumers = self.heads.get(stream)
-        if not consumers:
-            return
         with self._lock:  # one message at a time, outputs in order; close() waits for one in flight
-            if self._closed:
-                return
-            after: list[Callable[[], None]] = []
-            for st in consumers:
-                if isinstance(st, ChainStage):
-                    st.handle(message, after)
-                else:
-                    after.append(lambda st=st: st.handle(message))
-            for fn in after:
-                fn()
+            after: list[Callable[[], object]] = []
+            try:
+                if consumers and not self._closed:
+                    for st in consumers:
+                        if isinstance(st, ChainStage):
+                            st.handle(message, after)
+                        else:
+                            after.append(lambda st=st: st.handle(message))
+            finally:
+                if publish is not None:
+                    publish()
+                for fn in after:
+                    fn()
 
-    def feeder(self, stream: str = SOURCE_STREAM) -> Callable[[dict], None] | None:
+    def feeder(self, stream: str = SOURCE_STREAM) -> Callable[[dict, Callable[[], object]], None] | None:
         """`feed` bound to `stream`, None if no chain stage takes it (for a source's `fuse`)."""
         if stream not in self.heads:
             return None
-        return lambda message: self.feed(stream, message)
+        return lambda message, publish=None: self.feed(stream, message, publish)
 
     def _on_sample(self, stream: str, sample: zenoh.Sample) -> None:
         type_name = keys.stream(stream).type_name

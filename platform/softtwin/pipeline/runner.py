@@ -49,6 +49,21 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: s
     return rig_for(profile).make_core(name, profile, config)
 
 
+def drain(pipelines: list["Pipeline"], quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
+    """Let the stages finish what is in flight (a frame queued for the footage stage, a pose for the skin
+    thread, the last sample of a replay): wait until no stage has received anything for `quiet_s` and no
+    chain thread has work pending, at most `limit_s`."""
+    end = time.monotonic() + limit_s
+    last, since = None, time.monotonic()
+    while time.monotonic() < end:
+        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.stages)
+        if now_in != last or not all(p.idle() for p in pipelines):
+            last, since = now_in, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.05)
+
+
 def stage_summary(stage) -> dict:
     """The run summary of a stage node or a chain stage (the chain's adds its stamp -> published latency)."""
     summary = getattr(stage, "run_summary", None)

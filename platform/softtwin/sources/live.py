@@ -2,8 +2,9 @@
 
 Each source stamps a sample with its acquisition time (CLOCK_REALTIME when
 the sample is taken) and every later stage keeps that stamp. In one process the robot's
-fused chain is handed each `sensors/raw` frame right after it is published (`fuse`), on the
-source's thread; the source's own step time leaves the chain's out.
+fused chain is handed each `sensors/raw` frame (`fuse`), on the source's thread, with the put of
+the frame, which the chain runs right after the armature is out; the source's own step time
+leaves the chain's out.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ class SimSource:
         self.actuator = VirtualActuator(profile, seed=seed)
         self.counters = StageCounters("source", robot)
         self._on_sample = on_sample
-        self._downstream: Callable[[dict], None] | None = None
+        self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
         self._truth = TruthMessages(profile)
         self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "sim")  # names, units: once
         self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
@@ -134,7 +135,6 @@ class SimSource:
         t0 = time.perf_counter_ns()
         hdr = header(t_ns, "base")
         sensors = {**self._frame, "header": hdr, "sample_index": i, "values": sample.counts.astype(np.float64)}
-        self._pubs["sensors/raw"].put(sensors)
         chain_ns = self._run_chain(sensors)
         for name, msg in self._truth(sample, hdr).items():
             self._pubs[name].put(msg)
@@ -146,17 +146,28 @@ class SimSource:
         if self._on_sample is not None:
             self._on_sample(sample)
 
-    def fuse(self, downstream: Callable[[dict], None]) -> None:
-        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+    def fuse(self, downstream: Callable[[dict, Callable[[], object]], None]) -> None:
+        """Hand each `sensors/raw` frame to `downstream(frame, publish)` (the fused chain) on this thread;
+        it calls `publish` (the frame's put) once the armature is out."""
         self._downstream = downstream
 
     def _run_chain(self, frame: dict) -> int:
-        """The fused chain on `frame`; the ns it took (not the source's own step time)."""
+        """Publish `frame` through the fused chain (or alone); the ns the chain's part took (its steps and
+        outputs, not the source's own put)."""
+        pub = self._pubs["sensors/raw"]
         if self._downstream is None:
+            pub.put(frame)
             return 0
+        own = [0]
+
+        def publish() -> None:
+            t = time.perf_counter_ns()
+            pub.put(frame)
+            own[0] = time.perf_counter_ns() - t
+
         t0 = time.perf_counter_ns()
-        self._downstream(frame)
-        return time.perf_counter_ns() - t0
+        self._downstream(frame, publish)
+        return time.perf_counter_ns() - t0 - own[0]
 
     def start(self) -> None:
         self._loop.start()
@@ -183,7 +194,7 @@ class SerialSource:
         self._pub = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), keys.stream("sensors/raw").type_name,
                                     registry)
         self._index = 0
-        self._downstream: Callable[[dict], None] | None = None
+        self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
         self._stop = threading.Event()
         self._period = 1.0 / rate_hz if rate_hz else 0.0
         self._thread = threading.Thread(target=self._run, name="serial-source", daemon=True)
@@ -197,14 +208,16 @@ class SerialSource:
             if isinstance(result, self._frame_type):
                 t0 = time.perf_counter_ns()
                 frame = sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}")
-                self._pub.put(frame)
                 self._index += 1
-                self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
-                if self._downstream is not None:
+                if self._downstream is None:
+                    self._pub.put(frame)
+                    self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+                else:
                     try:
-                        self._downstream(frame)
+                        self._downstream(frame, lambda frame=frame: self._pub.put(frame))
                     except Exception:
                         log.exception("fused chain failed")
+                    self.counters.record_out(0.0, None)
             else:
                 self.counters.record_drop()
             if self._period:
@@ -215,8 +228,9 @@ class SerialSource:
                 else:
                     next_t = time.perf_counter()
 
-    def fuse(self, downstream: Callable[[dict], None]) -> None:
-        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+    def fuse(self, downstream: Callable[[dict, Callable[[], object]], None]) -> None:
+        """Hand each `sensors/raw` frame to `downstream(frame, publish)` (the fused chain) on this thread;
+        it calls `publish` (the frame's put) once the armature is out."""
         self._downstream = downstream
 
     def start(self) -> None:

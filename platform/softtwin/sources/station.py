@@ -15,8 +15,8 @@ At each tick of a fixed grid (the profile's 10 Hz unless `--rate`), as `softtwin
 A request that fails (timeout, garbage, a board that stopped answering) is counted and the loop
 goes on at the next tick; the client reconnects by itself.
 
-In one process the robot's fused chain is handed each `sensors/raw` frame right after it is
-published (`fuse`), on this thread.
+In one process the robot's fused chain is handed each `sensors/raw` frame (`fuse`), on this
+thread, with its put, which the chain runs once the armature is out.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class StationSource:
         self.camera = None
         self.references = ReferenceSequence(ReferenceConfig(high_bar=profile.actuator.max_pressure_bar, seed=seed))
         self._sent_reference: float | None = None
-        self._downstream: Callable[[dict], None] | None = None
+        self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
         self._pubs: dict[str, StreamPublisher] = {}
         try:
             if port is None:
@@ -110,11 +110,12 @@ class StationSource:
             t0 = time.perf_counter_ns()
             stamp_ns, sample = result.stamp_ns, result.sample
             frame = station_frame(self.profile, stamp_ns, sample, self.source)
-            self._pubs["sensors/raw"].put(frame)
             chain_ns = 0
-            if self._downstream is not None:
+            if self._downstream is None:
+                self._pubs["sensors/raw"].put(frame)
+            else:   # the fused chain puts the frame once the armature is out
                 t1 = time.perf_counter_ns()
-                self._downstream(frame)
+                self._downstream(frame, lambda: self._pubs["sensors/raw"].put(frame))
                 chain_ns = time.perf_counter_ns() - t1
             truth = self.emulator.truth_for(sample.counter) if self.emulator is not None else None
             if truth is not None:
@@ -128,8 +129,9 @@ class StationSource:
         if reference != self._sent_reference and not isinstance(self.client.set_reference(reference), ClientError):
             self._sent_reference = reference
 
-    def fuse(self, downstream: Callable[[dict], None]) -> None:
-        """Hand each `sensors/raw` frame, once published, to `downstream` (the fused chain) on this thread."""
+    def fuse(self, downstream: Callable[[dict, Callable[[], object]], None]) -> None:
+        """Hand each `sensors/raw` frame to `downstream(frame, publish)` (the fused chain) on this thread;
+        it calls `publish` (the frame's put) once the armature is out."""
         self._downstream = downstream
 
     def summary(self) -> dict:
