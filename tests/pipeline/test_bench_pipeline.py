@@ -58,9 +58,19 @@ def test_tiny_pipeline_bench_has_every_figure(quick_model):
     assert "error" not in m, m.get("error")
     assert m["robots"] == 2 and m["processes"] == 4 and len(m["per_robot"]) == 2
     assert m["sent"] == 100 and m["sent"] == m["received"] + m["dropped"]
+    f = r["fused"]
+    assert "error" not in f, f.get("error")
+    assert f["frames"] == 100 and f["sensor_to_armature"]["n"] == 100 and f["bare_steps_same_pace"]["n"] == 100
+    assert f["sensor_to_armature"]["p99_us"] >= f["sensor_to_armature"]["p50_us"] > 0
+    assert math.isfinite(f["ratio_p50"]) and math.isfinite(f["ratio_p50_back_to_back"])
+    assert f["chain_steps"]["ffnn"]["out"] == f["chain_steps"]["shape"]["out"] == f["published"]
+    # another process recorded every stream of the chain, every frame (warm-up included)
+    assert {k: f["recorded"].get(k) for k in ("sensors/raw", "markers", "spline", "armature")} == \
+        dict.fromkeys(("sensors/raw", "markers", "spline", "armature"), f["published"])
     text = format_pipeline_bench(r)
     for label in ("paper", "network (ffnn step)", "spline + bones", "holistic (pose step: trained 16-10-5",
-                  "network / forward kinematics", "sensor -> armature", "2 robots", "end-to-end model"):
+                  "network / forward kinematics", "sensor -> armature", "2 robots", "end-to-end model",
+                  "fused chain", "bare ffnn + shape steps, same run, same pace", "fused/bare"):
         assert label in text, label
 
 
