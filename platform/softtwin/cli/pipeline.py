@@ -171,8 +171,8 @@ def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineC
 def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None) -> None:
     stop = stop_event_on_signals()
     deadline = None if duration is None else time.monotonic() + duration
-    for pipeline in pipelines:
-        pipeline.start()
+    for k, pipeline in enumerate(pipelines):
+        pipeline.start(phase=k / len(pipelines))   # robots' ticks spread over the period
     if replay_player is not None:
         threading.Thread(target=replay_player.run, daemon=True).start()
     while not stop.wait(0.1):

@@ -136,8 +136,12 @@ class Pipeline:
         """No chain stage thread has work pending."""
         return self.chain is None or self.chain.idle()
 
-    def start(self) -> None:
+    def start(self, phase: float = 0.0) -> None:
+        """Start the sources; `phase` (0-1): the source's ticks that fraction of a period later, so the
+        chains of several robots in one process take turns instead of queueing for the interpreter lock."""
         if self.source is not None:
+            if phase and hasattr(self.source, "stagger"):
+                self.source.stagger(phase)
             self.source.start()
         if self.camera_source is not None:
             self.camera_source.start()

@@ -73,6 +73,8 @@ class _Paced:
     def __init__(self, rate_hz: float, tick: Callable[[int], None], name: str) -> None:
         self._period = 1.0 / rate_hz
         self._tick = tick
+        self.phase = 0.0
+        """The first tick `phase` periods after the start (0-1): robots in one process tick staggered."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -80,7 +82,9 @@ class _Paced:
         self._thread.start()
 
     def _run(self) -> None:
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() + self.phase * self._period
+        if self.phase > 0:
+            self._stop.wait(self.phase * self._period)
         i = 0
         while not self._stop.is_set():
             try:
@@ -168,6 +172,11 @@ class SimSource:
         t0 = time.perf_counter_ns()
         self._downstream(frame, publish)
         return time.perf_counter_ns() - t0 - own[0]
+
+    def stagger(self, phase: float) -> None:
+        """Tick `phase` (0-1) of a period after the start: the robots of one process do not all wake
+        at once and queue for the one interpreter lock."""
+        self._loop.phase = phase % 1.0
 
     def start(self) -> None:
         self._loop.start()

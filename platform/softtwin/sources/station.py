@@ -138,6 +138,10 @@ class StationSource:
         return {**self.counters.run_summary(), "request_errors": self.errors,
                 "client": self.client.counters.snapshot()}
 
+    def stagger(self, phase: float) -> None:
+        """Tick `phase` (0-1) of a period after the start (robots of one process staggered)."""
+        self._loop.phase = phase % 1.0
+
     def start(self) -> None:
         self._loop.start()
         self._started = True
