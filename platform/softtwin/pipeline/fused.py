@@ -97,11 +97,14 @@ class _Publishing:
         outputs = {self._single: out} if self._single is not None else out
         published: list[tuple[str, dict]] = []
         later: list[tuple[str, dict]] = []
+        failed: set[str] = set()
         for name, message in outputs.items():
             if after is not None and name != PRIORITY_STREAM:
                 later.append((name, message))
             elif self._put(name, message):
                 published.append((name, message))
+            else:
+                failed.add(name)  # as a node: what was not published feeds nobody
 
         def finish() -> None:
             published.extend((name, message) for name, message in later if self._put(name, message))
@@ -118,7 +121,7 @@ class _Publishing:
         else:
             after.append(finish)
         for name, message in outputs.items():
-            for consumer in self.consumers.get(name, ()):
+            for consumer in () if name in failed else self.consumers.get(name, ()):
                 if after is not None and isinstance(consumer, ChainStage):
                     consumer.handle(message, after)
                 elif after is not None:
