@@ -69,17 +69,23 @@ def stamps(rows, registry, stream) -> list[int]:
     return [msgs.header_ns(registry.decode(keys.stream(stream).type_name, data)) for _seq, data in rows]
 
 
-def test_one_process_run_records_every_stream_and_never_subscribes_to_itself(zenoh_pair, registry, model, tmp_path):
+@pytest.mark.parametrize("vertices", [1000, 40_000], ids=["skin on the chain's thread", "skin on its own thread"])
+def test_one_process_run_records_every_stream_and_never_subscribes_to_itself(zenoh_pair, registry, model, tmp_path,
+                                                                              vertices):
+    from softtwin.pipeline.fused import ChainStage, OwnThreadStage
+
     a, b, _ = zenoh_pair
     counting = CountingSession(a)
     out = tmp_path / "fused.mcap"
     recorder = Recorder(b, RecorderConfig(writer=WriterConfig(output=out), keyexprs=(keys.robot_keys(ROBOT),)),
                         registry)
-    config = PipelineConfig(source="sim", model_path=model, mesh_vertices=1000, mesh_rate_hz=30.0, camera_fps=0.0,
+    config = PipelineConfig(source="sim", model_path=model, mesh_vertices=vertices, mesh_rate_hz=30.0, camera_fps=0.0,
                             rate_hz=50.0, stages=("ffnn", "shape", "skin"), seed=2)
     pipeline = Pipeline(counting, PROFILE, ROBOT, registry, config)
     try:
         assert pipeline.nodes == [] and pipeline.chain.names == ("ffnn", "shape", "skin")
+        assert pipeline.cores["skin"].heavy == (vertices > 20_000)
+        assert isinstance(pipeline.stages[2], OwnThreadStage if vertices > 20_000 else ChainStage)
         assert counting.subscribed == [], "the process subscribed to its own keys"
         assert pipeline.chain.subscribed == ()
         sensor_pub = pipeline.source._pubs["sensors/raw"]
@@ -143,7 +149,7 @@ def test_one_process_run_records_every_stream_and_never_subscribes_to_itself(zen
         assert got == want[stream], stream
     got_mesh = dict(zip(by["mesh"], (data for _seq, data in rows[key + "mesh"])))
     assert all(got_mesh[s] == want["mesh"][s] for s in got_mesh)
-    # latest wins on the skin thread: every admitted pose was skinned or counted as dropped
+    # the skin thread's bounded queue: every admitted pose was skinned or counted as dropped
     assert len(got_mesh) + skin["dropped"] == len(want["mesh"])
 
 

@@ -15,11 +15,14 @@ A stage whose input nobody in the chain produces (no source here: `--source none
 `--stages shape,...` without ffnn) is fed by one subscription on that key, decoded once, and the rest
 of the chain runs fused behind it.
 
-Skinning (its cost grows with the mesh: 0.3-0.6 ms at 100 k vertices) steps on a thread of its own:
+What comes after the armature (skinning) runs once every output is out. A core that says it is
+heavy (`heavy`: a skin of 20 k vertices or more, 0.3-0.6 ms at 100 k) steps on a thread of its own:
 the chain admits the pose on its thread (the core's cheap checks and rate limit, `SkinCore.admit`),
-the skin thread deforms, encodes and publishes the latest admitted pose; one replaced before it was
-skinned is counted as dropped. The stages that are no part of the chain (footage, curvature, viz:
-`in_receive_thread=False` or side inputs) stay stage nodes on their own subscriptions, off this thread.
+the skin thread deforms, encodes and publishes the admitted poses in order from a bounded queue
+(`OWN_THREAD_QUEUE`); when it is full the oldest is dropped and counted. A light one (the demo's 10 k
+mesh, 0.1 ms) steps on the chain's thread after the puts: no thread to wait for, nothing dropped.
+The stages that are no part of the chain (footage, curvature, viz: `in_receive_thread=False` or side
+inputs) stay stage nodes on their own subscriptions, off this thread.
 
 Latency: each chain stage keeps, over the whole run, the time from the header stamp (the sensor
 sample's acquisition time) to its outputs published; for the stage that publishes `armature` that is
@@ -31,6 +34,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from typing import Callable
 
 import zenoh
@@ -43,8 +47,9 @@ from softtwin.msgs import header
 
 log = logging.getLogger(__name__)
 
-OWN_THREAD_STAGES = frozenset({"skin"})
-"""Chain stages that step on a thread of their own, fed the latest input (dense skinning)."""
+OWN_THREAD_QUEUE = 4
+"""Inputs a stage on its own thread may have waiting (at the 30 Hz mesh rate 130 ms): beyond, the oldest
+is dropped and counted (10 robots in one process at load 6 dropped 4 of 2170 meshes with one slot)."""
 PRIORITY_STREAM = "armature"
 """The chain's end product (every rig has an armature): put first, its latency is the chain's."""
 SOURCE_STREAM = "sensors/raw"
@@ -122,7 +127,7 @@ class _Publishing:
             after.append(finish)
         for name, message in outputs.items():
             for consumer in () if name in failed else self.consumers.get(name, ()):
-                if after is not None and isinstance(consumer, ChainStage):
+                if after is not None and isinstance(consumer, ChainStage) and name != PRIORITY_STREAM:
                     consumer.handle(message, after)
                 elif after is not None:
                     after.append(lambda consumer=consumer, message=message: consumer.handle(message))
@@ -178,15 +183,16 @@ class ChainStage(_Publishing):
 
 
 class OwnThreadStage(_Publishing):
-    """A chain stage on a thread of its own, fed the latest input: a core with `admit` (cheap checks and
-    rate limit, on the chain's thread) and `deform`-like heavy half (`heavy`), else its `step` there."""
+    """A chain stage on a thread of its own, fed through a bounded queue (the oldest dropped and counted
+    when it is full): a core with `admit` (cheap checks and rate limit, on the chain's thread) has its
+    `deform` run there, any other core its `step`."""
 
     def __init__(self, session, spec: StageSpec, core, robot: str, registry, clock_ns: Callable[[], int]) -> None:
         super().__init__(session, spec, core, robot, registry, clock_ns)
         self._admit = getattr(core, "admit", None)
         self._heavy = getattr(core, "deform", None) if self._admit is not None else core.step
         self._cond = threading.Condition()
-        self._pending: tuple[object, float] | None = None
+        self._pending: deque[tuple[object, float]] = deque()
         self._busy = False
         self._stop = False
         self._thread = threading.Thread(target=self._run, name=f"chain-{spec.name}", daemon=True)
@@ -205,19 +211,20 @@ class OwnThreadStage(_Publishing):
                 self.counters.record_no_output(admit_us)
                 return
         with self._cond:
-            if self._pending is not None:
-                self.counters.record_drop()  # latest wins: the one not skinned yet is replaced
-            self._pending = (job, admit_us)
+            if len(self._pending) >= OWN_THREAD_QUEUE:
+                self._pending.popleft()
+                self.counters.record_drop()  # the oldest not skinned yet gives way
+            self._pending.append((job, admit_us))
             self._cond.notify()
 
     def _run(self) -> None:
         while True:
             with self._cond:
-                while self._pending is None and not self._stop:
+                while not self._pending and not self._stop:
                     self._cond.wait()
-                if self._pending is None:
+                if not self._pending:
                     return
-                (job, admit_us), self._pending = self._pending, None
+                job, admit_us = self._pending.popleft()
                 self._busy = True
             try:
                 stepped = self._step(self._heavy, job)
@@ -237,7 +244,7 @@ class OwnThreadStage(_Publishing):
 
     def idle(self) -> bool:
         with self._cond:
-            return self._pending is None and not self._busy
+            return not self._pending and not self._busy
 
     def close(self) -> None:
         """Skin what is pending, stop the thread, then close the publishers."""
@@ -271,7 +278,7 @@ class FusedChain:
         self._diag_thread: threading.Thread | None = None
         try:
             for name, spec in specs.items():
-                kind = OwnThreadStage if name in OWN_THREAD_STAGES else ChainStage
+                kind = OwnThreadStage if getattr(cores[name], "heavy", False) else ChainStage
                 self.stages.append(kind(session, spec, cores[name], robot, registry, clock_ns))
                 self._diags.append(StreamPublisher(session, keys.diag_key(robot, name), keys.DIAG_TYPE, registry))
             self.latency = StepHistogram()

@@ -14,6 +14,9 @@ from softtwin.profiles import RobotProfile
 from softtwin.skin.lbs import LinearBlendSkinning
 from softtwin.skin.rig import Rig
 
+HEAVY_VERTICES = 20_000
+"""From this many vertices a skin step (0.3-0.6 ms at 100 k) runs off the fused chain's thread."""
+
 
 @dataclass(frozen=True)
 class SkinConfig:
@@ -43,6 +46,11 @@ class SkinCore:
         self._out = np.empty((self.rig.rest_positions_mm.shape[0], 3), dtype=np.float32)
         self.skipped = 0
         self.rejected = 0
+
+    @property
+    def heavy(self) -> bool:
+        """Dense enough (20 k vertices or more) that a fused chain skins on a thread of its own."""
+        return self.rig.rest_positions_mm.shape[0] >= HEAVY_VERTICES
 
     def topology_message(self, header: dict) -> dict:
         rest = self.rig.rest_positions_mm

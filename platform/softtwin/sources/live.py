@@ -100,7 +100,8 @@ class _Paced:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+        if self._thread.ident is not None:  # a source closed before it started has no thread to join
+            self._thread.join(timeout=5)
 
 
 class SimSource:
