@@ -65,8 +65,10 @@ def _pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--e2e-model", type=Path, default=None,
                    help="end-to-end ONNX model (calibrate --end-to-end) for the holistic row "
                    "(default: train one into a temp folder)")
-    p.add_argument("--parts", default="steps,in_process,zenoh,robots", metavar="A,B,...",
-                   help="which measurements: steps, in_process, zenoh, robots (default all)")
+    p.add_argument("--parts", default="steps,in_process,zenoh,robots,fused", metavar="A,B,...",
+                   help="which measurements: steps, in_process, zenoh, robots, fused (default all)")
+    p.add_argument("--fused-rate", type=float, default=100.0, metavar="HZ",
+                   help="sensor rate of the fused chain run (e), the sources' rate (default 100)")
     p.add_argument("--seconds", type=float, default=3.0, help="duration of each Zenoh run (default 3)")
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="sensor rate of run (c) (default 1000)")
     p.add_argument("--robots", type=int, default=10, help="robots of run (d) (default 10)")
@@ -234,7 +236,7 @@ def _run_skinning(args: argparse.Namespace) -> int:
 
 
 def _run_pipeline(args: argparse.Namespace) -> int:
-    from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench
+    from softtwin_bench.pipeline import PARTS, format_pipeline_bench, run_pipeline_bench
     if args.e2e_model is not None:
         # lazy: pulls in onnxruntime
         from softtwin.model.outputs import model_outputs_of_file
@@ -247,15 +249,14 @@ def _run_pipeline(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
     parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
-    unknown = set(parts) - {"steps", "in_process", "zenoh", "robots"}
+    unknown = set(parts) - set(PARTS)
     if unknown or not parts:
-        print(f"softtwin: error: --parts takes steps, in_process, zenoh, robots; got {args.parts!r}",
-              file=sys.stderr)
+        print(f"softtwin: error: --parts takes {', '.join(PARTS)}; got {args.parts!r}", file=sys.stderr)
         return 2
     results = run_pipeline_bench(args.model, e2e_model=args.e2e_model, seconds=args.seconds, rate_hz=args.rate,
                                  parts=parts, robots=args.robots,
                                  robots_rate_hz=args.robot_rate, robots_seconds=args.seconds,
-                                 skin_vertices=args.skin_vertices, say=_say)
+                                 skin_vertices=args.skin_vertices, fused_rate_hz=args.fused_rate, say=_say)
     return _print(args, results, format_pipeline_bench)
 
 
@@ -347,7 +348,8 @@ BENCHES = (
      "skinning cost against vertex count and influences (table and plot)"),
     ("pipeline", _pipeline_arguments, _run_pipeline,
      "stage steps, sensor -> armature in one process and over Zenoh "
-     "(process per stage, 1 kHz), many robots; beside the paper's figures"),
+     "(process per stage, 1 kHz), many robots, the fused chain beside the bare core steps; "
+     "beside the paper's figures"),
     ("gateway", _gateway_arguments, _run_gateway,
      "sensor stamp -> MQTT subscriber latency (stages in separate processes), "
      "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts"),

@@ -30,7 +30,7 @@ from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.model.calibrate import card_path_for
 from softtwin.model.dataset import DatasetError
 from softtwin.msgs import SchemaRegistry
-from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, stages_for_model
+from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, drain, stage_summary, stages_for_model
 from softtwin.profiles import ProfileError, load_profile
 from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.timeline import Timeline
@@ -176,8 +176,8 @@ def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineC
 def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None) -> None:
     stop = stop_event_on_signals()
     deadline = None if duration is None else time.monotonic() + duration
-    for pipeline in pipelines:
-        pipeline.start()
+    for k, pipeline in enumerate(pipelines):
+        pipeline.start(phase=k / len(pipelines))   # robots' ticks spread over the period
     if replay_player is not None:
         threading.Thread(target=replay_player.run, daemon=True).start()
     while not stop.wait(0.1):
@@ -187,20 +187,6 @@ def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None
             break
     if replay_player is not None:
         replay_player.stop()
-
-
-def _drain(pipelines: list[Pipeline], quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
-    """Let the stages finish what is in flight (a frame queued for the footage stage, the last
-    sample of a replay): wait until no node has received anything for `quiet_s`, at most `limit_s`."""
-    end = time.monotonic() + limit_s
-    last, since = None, time.monotonic()
-    while time.monotonic() < end:
-        now_in = tuple((n.counters.in_count, n.counters.out_count) for p in pipelines for n in p.nodes)
-        if now_in != last:
-            last, since = now_in, time.monotonic()
-        elif time.monotonic() - since >= quiet_s:
-            return
-        time.sleep(0.05)
 
 
 def _replay_source(session, source: str, robot: str):
@@ -262,7 +248,8 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
     try:
         for k, name in enumerate(robots):
             pipelines.append(Pipeline(session, profile, name, registry,
-                                      dataclasses.replace(config, seed=config.seed + k)))
+                                      dataclasses.replace(config, seed=config.seed + k),
+                                      fused=what == "the pipeline"))   # `stage NAME`: one node
         player = _replay_source(session, args.source, robot) if replay else None
     except (SofttwinError, OSError) as exc:   # a bad stage, model, port or camera; a bug keeps its traceback
         for pipeline in pipelines:
@@ -275,7 +262,7 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
     sources = [(p.source, p.camera_source) for p in pipelines]
     for pipeline in pipelines:
         pipeline.stop_source()  # its thread has ended: its counts are final
-    _drain(pipelines)
+    drain(pipelines)
     summaries = {p.robot: _summary(p, source, camera) for p, (source, camera) in zip(pipelines, sources)}
     for pipeline in pipelines:
         pipeline.close()
@@ -285,10 +272,11 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
 
 
 def _summary(pipeline: Pipeline, source, camera) -> dict:
-    """Per stage: the node's counters and a core's own outcome counts (the arc stage: ok, straight,
-    no_fit, degenerate, rejected); then the source's and the camera's."""
-    summary = {n.spec.name: {**n.counters.run_summary(),
-                             **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.nodes}
+    """Per stage: its counters (a chain stage's with its stamp -> published latency) and a core's own
+    outcome counts (the arc stage: ok, straight, no_fit, degenerate, rejected); then the source's and the
+    camera's."""
+    summary = {n.spec.name: {**stage_summary(n),
+                             **getattr(pipeline.cores[n.spec.name], "outcome_counts", {})} for n in pipeline.stages}
     if source is not None:
         summary["source"] = getattr(source, "summary", source.counters.run_summary)()
     if camera is not None:

@@ -1,7 +1,10 @@
 """Sources: the virtual actuator and the serial sensor board, publishing on the robot's keys.
 
 Each source stamps a sample with its acquisition time (CLOCK_REALTIME when
-the sample is taken) and every later stage keeps that stamp.
+the sample is taken) and every later stage keeps that stamp. In one process the robot's
+fused chain is handed each `sensors/raw` frame (`fuse`), on the source's thread, with the put of
+the frame, which the chain runs right after the armature is out; the source's own step time
+leaves the chain's out.
 """
 
 from __future__ import annotations
@@ -85,6 +88,8 @@ class _Paced:
     def __init__(self, rate_hz: float, tick: Callable[[int], None], name: str) -> None:
         self._period = 1.0 / rate_hz
         self._tick = tick
+        self.phase = 0.0
+        """The first tick `phase` periods after the start (0-1): robots in one process tick staggered."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -92,7 +97,9 @@ class _Paced:
         self._thread.start()
 
     def _run(self) -> None:
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() + self.phase * self._period
+        if self.phase > 0:
+            self._stop.wait(self.phase * self._period)
         i = 0
         while not self._stop.is_set():
             try:
@@ -108,7 +115,8 @@ class _Paced:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+        if self._thread.ident is not None:  # a source closed before it started has no thread to join
+            self._thread.join(timeout=5)
 
 
 class SimSource:
@@ -124,6 +132,7 @@ class SimSource:
         self.actuator = VirtualActuator(profile, seed=seed)
         self.counters = StageCounters("source", robot)
         self._on_sample = on_sample
+        self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
         self._truth = TruthMessages(profile)
         self._frame = sensor_frame(profile, 0, 0, np.zeros(profile.sensors.n_inputs), "sim")  # names, units: once
         self._pubs = {name: StreamPublisher(session, keys.data_key(robot, name), keys.stream(name).type_name, registry)
@@ -145,17 +154,45 @@ class SimSource:
         self.counters.record_in()
         t0 = time.perf_counter_ns()
         hdr = header(t_ns, "base")
-        self._pubs["sensors/raw"].put({**self._frame, "header": hdr, "sample_index": i,
-                                       "values": sample.counts.astype(np.float64)})
+        sensors = {**self._frame, "header": hdr, "sample_index": i, "values": sample.counts.astype(np.float64)}
+        chain_ns = self._run_chain(sensors)
         for name, msg in self._truth(sample, hdr).items():
             self._pubs[name].put(msg)
         if self._camera is not None and self._clock.due(t_ns):
             frame = self._camera.render_sample(sample)
             self._pubs["camera/image"].put({"header": header(t_ns, "camera"), "format": "jpeg",
                                             "data": self._encode_jpeg(frame.image, 90)})
-        self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+        self.counters.record_out((time.perf_counter_ns() - t0 - chain_ns) / 1e3, None)
         if self._on_sample is not None:
             self._on_sample(sample)
+
+    def fuse(self, downstream: Callable[[dict, Callable[[], object]], None]) -> None:
+        """Hand each `sensors/raw` frame to `downstream(frame, publish)` (the fused chain) on this thread;
+        it calls `publish` (the frame's put) once the armature is out."""
+        self._downstream = downstream
+
+    def _run_chain(self, frame: dict) -> int:
+        """Publish `frame` through the fused chain (or alone); the ns the chain's part took (its steps and
+        outputs, not the source's own put)."""
+        pub = self._pubs["sensors/raw"]
+        if self._downstream is None:
+            pub.put(frame)
+            return 0
+        own = [0]
+
+        def publish() -> None:
+            t = time.perf_counter_ns()
+            pub.put(frame)
+            own[0] = time.perf_counter_ns() - t
+
+        t0 = time.perf_counter_ns()
+        self._downstream(frame, publish)
+        return time.perf_counter_ns() - t0 - own[0]
+
+    def stagger(self, phase: float) -> None:
+        """Tick `phase` (0-1) of a period after the start: the robots of one process do not all wake
+        at once and queue for the one interpreter lock."""
+        self._loop.phase = phase % 1.0
 
     def start(self) -> None:
         self._loop.start()
@@ -182,6 +219,7 @@ class SerialSource:
         self._pub = StreamPublisher(session, keys.data_key(robot, "sensors/raw"), keys.stream("sensors/raw").type_name,
                                     registry)
         self._index = 0
+        self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
         self._stop = threading.Event()
         self._period = 1.0 / rate_hz if rate_hz else 0.0
         self._thread = threading.Thread(target=self._run, name="serial-source", daemon=True)
@@ -194,9 +232,17 @@ class SerialSource:
             self.counters.record_in()
             if isinstance(result, self._frame_type):
                 t0 = time.perf_counter_ns()
-                self._pub.put(sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}"))
+                frame = sensor_frame(self.profile, t_ns, self._index, result.counts, f"serial:{self.url}")
                 self._index += 1
-                self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+                if self._downstream is None:
+                    self._pub.put(frame)
+                    self.counters.record_out((time.perf_counter_ns() - t0) / 1e3, None)
+                else:
+                    try:
+                        self._downstream(frame, lambda frame=frame: self._pub.put(frame))
+                    except Exception:
+                        log.exception("fused chain failed")
+                    self.counters.record_out(0.0, None)
             else:
                 self.counters.record_drop()
             if self._period:
@@ -206,6 +252,11 @@ class SerialSource:
                     self._stop.wait(delay)
                 else:
                     next_t = time.perf_counter()
+
+    def fuse(self, downstream: Callable[[dict, Callable[[], object]], None]) -> None:
+        """Hand each `sensors/raw` frame to `downstream(frame, publish)` (the fused chain) on this thread;
+        it calls `publish` (the frame's put) once the armature is out."""
+        self._downstream = downstream
 
     def start(self) -> None:
         self._thread.start()
