@@ -87,8 +87,7 @@ def build_recording(path, profile, registry, model=None, frames=FRAMES, robots=(
             frame = sensor_frame(profile, t, i, sample.counts, "sim")
             put(t + 40_000, keys.data_key(robot, "sensors/raw"), SENSOR_FRAME, frame, t + 1_000)
             for name, msg in truth_messages(profile, sample).items():
-                put(t + 60_000, keys.data_key(robot, name), ARMATURE_POSE if name.endswith("armature") else MARKER_SET,
-                    msg, t + 2_000)
+                put(t + 60_000, keys.data_key(robot, name), keys.stream(name).type_name, msg, t + 2_000)
             truth[robot][t] = np.asarray(sample.markers_mm, dtype=np.float64).ravel()
             if sample.outlier:
                 outliers[robot].add(t)
