@@ -249,6 +249,9 @@ class FileConverter:
                 t, blob, media = blobs.take()
                 self._put(path, "image", t, blob, None, media)
         self._send_blocks()
+        # wait for Rerun's sink to take what was sent (the arrays are shared, not copied): a sink that fell
+        # behind (a loaded machine, a slow disk) would otherwise hold batch after batch
+        self.rec.flush()
         _trim()
 
     def _by_row(self, handler, robot, infix, stream, run: Run, t_all: _T) -> None:
