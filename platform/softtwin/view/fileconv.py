@@ -212,7 +212,7 @@ class FileConverter:
             self._held_rows += n
             self._held_bytes += len(rows.payload)
         if self._held_rows >= self.batch.max_rows or self._held_bytes >= self.batch.max_bytes:
-            self.flush()
+            self.flush(final=False)
 
     @staticmethod
     def _nth(rows: ChannelRows, k: int) -> bytes:
@@ -222,8 +222,9 @@ class FileConverter:
         at = sum(rows.sizes[:k])
         return rows.payload[at:at + rows.sizes[k]]
 
-    def flush(self) -> None:
-        """Decode every held row, send every entity's columns."""
+    def flush(self, final: bool = True) -> None:
+        """Decode every held row and send the entities' columns: all of them when `final`, else those that
+        hold a chunk's worth (`_send_blocks`)."""
         pending, self._pending = self._pending, {}
         self._held_rows = self._held_bytes = 0
         for topic, p in pending.items():
@@ -248,7 +249,7 @@ class FileConverter:
             if blobs.count:
                 t, blob, media = blobs.take()
                 self._put(path, "image", t, blob, None, media)
-        self._send_blocks()
+        self._send_blocks(final)
         # wait for Rerun's sink to take what was sent (the arrays are shared, not copied): a sink that fell
         # behind (a loaded machine, a slow disk) would otherwise hold batch after batch
         self.rec.flush()
@@ -275,9 +276,18 @@ class FileConverter:
             b.extra.append(extra)
         self.stats.logged[path] += len(t)
 
-    def _send_blocks(self) -> None:
+    def _send_blocks(self, final: bool = True) -> None:
+        """Each entity's rows as one chunk. Before the end, an entity that holds fewer than `max_rows` rows and a
+        quarter of `max_bytes` keeps them for the next batch: a slow stream (stage diagnostics at 1 Hz) sent with
+        every batch made tens of thousands of chunks an hour, and the .rrd's footer index, which Rerun's file
+        sink keeps until the end, grew with them (about 70 MiB an hour)."""
         blocks, self._blocks = self._blocks, {}
         for path, b in blocks.items():
+            if not final and sum(len(t) for t in b.times) < self.batch.max_rows and \
+                    sum(getattr(v, "nbytes", 0) if not isinstance(v, tuple) else v[0].nbytes
+                        for v in b.values) < self.batch.max_bytes // 4:
+                self._blocks[path] = b
+                continue
             ts = b.times
             index = np.concatenate([t.index for t in ts]) if len(ts) > 1 else ts[0].index
             log = np.concatenate([t.log for t in ts]) if len(ts) > 1 else ts[0].log
