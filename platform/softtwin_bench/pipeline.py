@@ -39,6 +39,7 @@ from __future__ import annotations
 import os
 import platform as _platform
 import struct
+import sys
 import tempfile
 import threading
 import time
@@ -46,16 +47,18 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from mcap.reader import make_reader
 
 from softtwin import keys
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import ARMATURE_POSE, MARKER_SET, SENSOR_FRAME, SPLINE, SchemaRegistry, header
+from softtwin.pipeline.fused import FusedChain
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
 from softtwin.sim.actuator import VirtualActuator
 from softtwin.sim.dataset import make_calibration_dataset
-from softtwin_bench.procs import StageProcs, endpoint, listen_ports
+from softtwin_bench.procs import StageProcs, child_env, endpoint, listen_ports
 
 PAPER = {"network_ms": 0.68, "spline_bones_ms": 3.30, "holistic_ms": 2.69, "sensor_to_unity_ms": 5.18, "fps": 66.0}
 TARGETS = {"network_us": 20.0, "spline_bones_us": 50.0, "in_process_p50_us": 100.0, "zenoh_p50_us": 1000.0,
@@ -384,18 +387,17 @@ def _zenoh_run(profile, model: Path, counts: list[np.ndarray], robots: list[str]
 def _fused_run(profile, model: Path, inputs: _Inputs, rate_hz: float, seconds: float, startup_timeout_s: float,
                work: Path) -> dict:
     """(e): see the module docstring."""
+    # lazy: loaded only when this runs
     import signal
-    import subprocess
-    import sys
 
-    from softtwin import keys
-    from softtwin.bus.publisher import StreamPublisher
-    from softtwin.bus.session import BusConfig, open_session
-    from softtwin.msgs import SENSOR_FRAME, header
-    from softtwin.pipeline.fused import FusedChain
+    # lazy: loaded only when this runs
+    import subprocess
+
+    # lazy: pulls in scipy
     from softtwin.rigs import rig_for
+
+    # lazy: pulls in scipy
     from softtwin.rigs.config import PipelineConfig
-    from softtwin_bench.procs import child_env
 
     reg = inputs.registry
     robot = f"bench{os.getpid() % 100_000}-fused"
@@ -490,8 +492,6 @@ def _fused_run(profile, model: Path, inputs: _Inputs, rate_hz: float, seconds: f
 
 def _recorded_counts(path: Path) -> dict[str, int]:
     """Messages per stream (the key after the robot) in a recording, {} if there is none."""
-    from mcap.reader import make_reader
-
     counts: dict[str, int] = {}
     if not path.exists():
         return counts

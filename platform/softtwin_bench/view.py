@@ -40,18 +40,32 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.reader import make_reader
+from mcap.records import (
+    AttachmentIndex,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MetadataIndex,
+    Statistics,
+)
 from tqdm import tqdm
 
 from softtwin import keys
 from softtwin.bus.attachment import seq_attachment
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.session import BusConfig, open_session
-from softtwin.msgs import SchemaRegistry, header
+from softtwin.mcapio.records import MAGIC
+from softtwin.msgs import SchemaRegistry, header, type_from_encoding
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
 from softtwin.record.writer import Received, SessionWriter, WriterConfig
-from softtwin.replay.timeline import Timeline
+from softtwin.replay.timeline import Timeline, _channel_of
 from softtwin.sim.actuator import VirtualActuator
+from softtwin.view.mcapscan import _HEAD, _MSG, _Buffers, _chunk
 from softtwin.view.serve import rerun_executable
 from softtwin_bench.pipeline import _Feeder, _Inputs, _paced_run, _wait_ready, profile_arg
 from softtwin_bench.procs import StageProcs, collect_summary, endpoint, interrupt, listen_ports
@@ -219,25 +233,8 @@ def stretch_recording(src: Path, dst: Path, minutes: float, *, level: int = 1) -
     seconds) each time; schemas, channels, session metadata and attachments copied once. The streams, their rates
     and their bytes are the source's, at any length, written as fast as zstd compresses (no pipeline to run).
     """
+    # lazy: loaded only when this runs
     import math
-
-    import zstandard
-    from mcap.data_stream import RecordBuilder
-    from mcap.reader import make_reader
-    from mcap.records import (
-        AttachmentIndex,
-        ChunkIndex,
-        DataEnd,
-        Footer,
-        Header,
-        MetadataIndex,
-        Statistics,
-    )
-
-    from softtwin.mcapio.records import MAGIC
-    from softtwin.msgs import SchemaRegistry, type_from_encoding
-    from softtwin.replay.timeline import _channel_of
-    from softtwin.view.mcapscan import _HEAD, _MSG, _Buffers, _chunk
 
     reg = SchemaRegistry.default()
     t0 = time.perf_counter()

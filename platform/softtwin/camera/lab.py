@@ -14,6 +14,9 @@ calibration; `footage_errors` scores how far markers read through that model lan
 
 from __future__ import annotations
 
+import json
+import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +25,9 @@ import numpy as np
 
 from softtwin.camera.calibration import BoardSpec, calibrate_images
 from softtwin.camera.model import CameraModel
+from softtwin.profiles.profile import load_profile
 from softtwin.sim.camera import CameraConfig, CameraRenderer
+from softtwin.sim.dataset import make_calibration_dataset
 
 
 @dataclass(frozen=True)
@@ -169,13 +174,6 @@ def footage_errors(model: CameraModel, markers_mm: np.ndarray, camera: CameraCon
 
 def main() -> int:
     """The lab's camera model against the truth, as JSON (python -m softtwin.camera.lab)."""
-    import json
-    import sys
-    import tempfile
-
-    from softtwin.profiles.profile import load_profile
-    from softtwin.sim.dataset import make_calibration_dataset
-
     profile = load_profile("bellows-finger")
     with tempfile.TemporaryDirectory() as d:
         model, res = lab_model(d)

@@ -158,7 +158,10 @@ def _print(args: argparse.Namespace, results: dict, formatted: Callable[[dict], 
 
 
 def _run_record(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.codec import run_codec_bench
+
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.record import run_record_bench
     results = run_record_bench(args.count, args.big_count, args.seek_gb, progress=_say)
     results["codec"] = run_codec_bench()
@@ -166,6 +169,7 @@ def _run_record(args: argparse.Namespace) -> int:
 
 
 def _run_replay(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.record import replay_lateness
     with tempfile.TemporaryDirectory() as tmp:
         results = {"replay_1khz": replay_lateness(Path(tmp), args.rate, args.seconds, args.rounds)}
@@ -173,11 +177,13 @@ def _run_replay(args: argparse.Namespace) -> int:
 
 
 def _run_codec(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.codec import run_codec_bench
     return _print(args, {"codec": run_codec_bench()})
 
 
 def _run_network(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.network import format_network_bench, run_network_bench
     return _print(args, run_network_bench(), format_network_bench)
 
@@ -198,11 +204,13 @@ def _format_footage(results: dict) -> str:
 
 
 def _run_footage(args: argparse.Namespace) -> int:
+    # lazy: pulls in cv2
     from softtwin_bench.footage import run_footage_bench
     return _print(args, run_footage_bench(args.seconds), _format_footage)
 
 
 def _run_radius(args: argparse.Namespace) -> int:
+    # lazy: pulls in cv2
     from softtwin_bench.curvature import format_radius_bench, run_radius_bench
     if not args.seconds > 0:
         print("softtwin: error: --seconds must be positive", file=sys.stderr)
@@ -211,6 +219,7 @@ def _run_radius(args: argparse.Namespace) -> int:
 
 
 def _run_session(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.station import format_session_bench, run_session_bench
     cases = tuple(x.strip() for x in args.cases.split(",") if x.strip())
     if not args.seconds > 0 or not cases or any(c not in ("none", "sim") for c in cases):
@@ -221,6 +230,7 @@ def _run_session(args: argparse.Namespace) -> int:
 
 
 def _run_skinning(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.skinning import plot_skinning, run_shape_bench, run_skinning_bench, skinning_table
     counts = tuple(n for n in (10_000, 100_000, 1_000_000) if n <= args.max_vertices)
     results = run_skinning_bench(vertex_counts=counts)
@@ -236,6 +246,7 @@ def _run_skinning(args: argparse.Namespace) -> int:
 
 
 def _run_pipeline(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.pipeline import PARTS, format_pipeline_bench, run_pipeline_bench
     if args.e2e_model is not None:
         # lazy: pulls in onnxruntime
@@ -261,6 +272,7 @@ def _run_pipeline(args: argparse.Namespace) -> int:
 
 
 def _run_gateway(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.gateway import BenchError, format_gateway_bench, run_gateway_bench
     try:
         results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
@@ -273,11 +285,13 @@ def _run_gateway(args: argparse.Namespace) -> int:
 
 
 def _run_websocket(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.websocket import format_websocket_bench, run_websocket_bench
     return _print(args, run_websocket_bench(seconds=args.seconds, many=args.clients), format_websocket_bench)
 
 
 def _run_view(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.view import format_view_bench, run_view_bench
     results = run_view_bench(minutes=args.minutes, recording=args.recording, model=args.model,
                              parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()),
@@ -287,6 +301,7 @@ def _run_view(args: argparse.Namespace) -> int:
 
 
 def _run_router(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.router import RouterBenchConfig, format_router_bench, run_router_bench
     try:
         cfg = RouterBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
@@ -297,6 +312,7 @@ def _run_router(args: argparse.Namespace) -> int:
 
 
 def _run_security(args: argparse.Namespace) -> int:
+    # lazy: pulls in scipy
     from softtwin_bench.security import SecurityBenchConfig, format_security_bench, run_security_bench
     try:
         cfg = SecurityBenchConfig(seconds=args.seconds, rate_hz=args.rate, payload_bytes=args.payload)
@@ -312,7 +328,10 @@ def _run_security(args: argparse.Namespace) -> int:
 
 
 def _run_soak(args: argparse.Namespace) -> int:
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.gateway import BenchError
+
+    # lazy: loaded only when this command runs (CLI start-up stays light)
     from softtwin_bench.soak import SoakConfig, format_soak, run_soak
     try:
         cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,

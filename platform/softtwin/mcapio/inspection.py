@@ -405,7 +405,6 @@ def inspect_file(path: Path) -> _FileData:
 # Moved with the renderers, still importable from here.
 
 
-
 def _as_paths(paths) -> list[Path]:
     if isinstance(paths, (str, Path)):
         return [Path(paths)]

@@ -230,7 +230,6 @@ class Recovery:
 # Constants that moved with their code, still importable from here.
 
 
-
 def default_destination(src: Path) -> Path:
     """``X.mcap.active`` -> ``X.mcap``; ``X.mcap`` -> ``X.recovered.mcap``; else ``NAME.recovered.mcap``."""
     name = src.name

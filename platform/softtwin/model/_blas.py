@@ -13,6 +13,8 @@ import ctypes
 import threading
 from contextlib import contextmanager
 
+import numpy  # noqa: F401  (load both BLAS libraries before looking)
+
 _SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
             "openblas_set_num_threads64_", "openblas_set_num_threads")
 _GETTERS = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
@@ -25,7 +27,7 @@ def _libraries() -> list[tuple]:
     global _cache
     if _cache is not None:
         return _cache
-    import numpy  # noqa: F401  (load both BLAS libraries before looking)
+    # lazy: pulls in scipy
     import scipy.linalg  # noqa: F401
     found = []
     try:

@@ -32,12 +32,19 @@ from typing import Callable
 import numpy as np
 
 from softtwin import keys
-from softtwin.bus.publisher import close_publishers
+from softtwin.acquisition.actuator_board import ActuatorBoard
+from softtwin.acquisition.board import SensorBoard
+from softtwin.acquisition.board_protocol import BoardProtocol, Frame
+from softtwin.bus.publisher import StreamPublisher, close_publishers
 from softtwin.bus.robot_claim import RobotClaim
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
+from softtwin.record.recorder import Recorder, RecorderConfig
+from softtwin.record.writer import WriterConfig
+from softtwin.station.cameras import open_device_camera, parse_camera
 from softtwin.station.configurations import PlanConfig, SettleConfig, SettleDetector, plan
 from softtwin.station.session import jitter_stats, sleep_until
+from softtwin.station.virtual_bellows import VirtualBellowsRig
 
 SETPOINT_CHANNELS = ("pressure_setpoint", "angle_deg", "phase")
 PHASE_COMMANDED, PHASE_SETTLED = 0, 1
@@ -91,11 +98,13 @@ class FootageThread:
 
     def __init__(self, pubs: dict, profile, camera_model, render: bool, seed: int, max_pending: int,
                  blur_px: float = 0.0) -> None:
+        # lazy: pulls in cv2
         from softtwin.footage.stage import FootageCore, MmConfig
 
         self.core = FootageCore(camera_model=camera_model, mm=MmConfig.from_profile(profile))
         self._renderer = None
         if render:
+            # lazy: pulls in cv2
             from softtwin.sim.camera import CameraConfig, CameraRenderer, encode_jpeg
 
             self._renderer = CameraRenderer(CameraConfig(blur_sigma_px=blur_px), seed=seed)
@@ -145,13 +154,10 @@ class CalibrationSession:
 
     def __init__(self, session, profile, robot: str, config: CalibrationSessionConfig, registry,
                  metadata: dict[str, str] | None = None) -> None:
-        from softtwin.acquisition.actuator_board import ActuatorBoard
-        from softtwin.acquisition.board import SensorBoard
-        from softtwin.acquisition.board_protocol import BoardProtocol
-        from softtwin.bus.publisher import StreamPublisher
+        # lazy: pulls in cv2
         from softtwin.camera.model import CameraModel
-        from softtwin.record.recorder import Recorder, RecorderConfig
-        from softtwin.record.writer import WriterConfig
+
+        # lazy: pulls in scipy
         from softtwin.sources.live import TruthMessages, sensor_frame
 
         profile.require_bellows("a calibration session")
@@ -165,7 +171,6 @@ class CalibrationSession:
         try:
             self._claim = RobotClaim(session, robot, "session")
             if config.port is None:
-                from softtwin.station.virtual_bellows import VirtualBellowsRig
 
                 self.rig = VirtualBellowsRig(profile, seed=config.seed)
                 sensor_port, actuator_port = self.rig.sensor_port, self.rig.actuator_port
@@ -187,7 +192,6 @@ class CalibrationSession:
                 camera_model = CameraModel.for_sim()
             self.camera_model_json = camera_model.to_json()
             if config.camera != "sim":
-                from softtwin.station.cameras import open_device_camera, parse_camera
 
                 self.camera = open_device_camera(parse_camera(config.camera)[1])
             names = ["sensors/raw", "actuator/setpoint", "camera/image", "footage/markers", "footage/markers_mm"]
@@ -220,6 +224,7 @@ class CalibrationSession:
                 "pipeline": json.dumps(pipeline), "camera_model": self.camera_model_json}
 
     def _attachments(self) -> list[tuple[str, str, bytes]]:
+        # lazy: pulls in cv2
         from softtwin.camera.model import ATTACHMENT_NAME, MEDIA_TYPE
 
         out = [(ATTACHMENT_NAME, MEDIA_TYPE, self.camera_model_json.encode())]
@@ -231,7 +236,6 @@ class CalibrationSession:
     # --- the loop ----------------------------------------------------------------------------------
     def run(self, should_stop: Callable[[], bool] = lambda: False,
             progress: Callable[[dict], None] | None = None) -> dict:
-        from softtwin.acquisition.board_protocol import Frame
 
         c, s = self.config, self.config.settle
         attempts: list[int] = []

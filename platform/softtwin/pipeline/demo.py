@@ -18,13 +18,16 @@ from pathlib import Path
 
 from softtwin import keys
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.model.calibrate import card_path_for
 from softtwin.msgs import SchemaRegistry
+from softtwin.pipeline.demo_loop import format_loop
 from softtwin.pipeline.evaluation import TruthComparison
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.pipeline.runner import Pipeline, PipelineConfig, drain, stage_summary
 from softtwin.profiles import RobotProfile
 from softtwin.record.recorder import Recorder, RecorderConfig
 from softtwin.record.writer import WriterConfig
+from softtwin.skin.gltf import rig_to_glb_bytes
 
 
 @dataclass(frozen=True)
@@ -38,8 +41,6 @@ class DemoConfig:
 
 
 def _attachments(profile: RobotProfile, model: Path, rig) -> list[tuple[str, str, bytes]]:
-    from softtwin.model.calibrate import card_path_for
-    from softtwin.skin.gltf import rig_to_glb_bytes
 
     out = [(model.name, "application/onnx", model.read_bytes()),
            (f"{profile.name}-rig.glb", "model/gltf-binary", rig_to_glb_bytes(rig))]
@@ -55,6 +56,7 @@ def _camera_attachment(camera_model) -> list[tuple[str, str, bytes]]:
     """The footage stage's camera model as `camera_model.json`, so a recording maps its pixels to mm."""
     if camera_model is None:
         return []
+    # lazy: pulls in cv2
     from softtwin.camera.model import ATTACHMENT_NAME, MEDIA_TYPE
     return [(ATTACHMENT_NAME, MEDIA_TYPE, camera_model.to_json().encode())]
 
@@ -159,7 +161,6 @@ def format_summary(s: dict) -> str:
                      f"{hold.get('bone_rmse_mm_overall', float('nan')):.3f} mm")
     lines.append(f"model: {s['model']}")
     if "loop" in s:
-        from softtwin.pipeline.demo_loop import format_loop
 
         lines += [""] + format_loop(s["loop"])
     return "\n".join(lines)

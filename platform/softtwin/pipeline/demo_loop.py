@@ -22,12 +22,20 @@ inspected by hand.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from softtwin.bus.session import open_session
+from softtwin.model.dataset import save_dataset
+from softtwin.msgs import SchemaRegistry
+from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
+from softtwin.pipeline.reprocess import reprocess
 from softtwin.profiles import RobotProfile
+from softtwin.sim.dataset import make_calibration_dataset
+from softtwin.station.configurations import PlanConfig
 
 MODELS = (("footage", "network, footage labels"), ("truth", "network, virtual-truth labels"),
           ("ridge", "ridge, footage labels"), ("neighbours", "nearest neighbours, footage labels"))
@@ -54,8 +62,6 @@ class LoopConfig:
 
 def _session(zsession, profile, robot: str, output: Path, count: int, angles, seed: int, registry, metadata,
              stop, camera_model_json: str, blur_px: float) -> dict:
-    from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
-    from softtwin.station.configurations import PlanConfig
 
     config = CalibrationSessionConfig(output=output, plan=PlanConfig(count=count, angle_bands=angles, seed=seed),
                                       seed=seed, camera_model_json=camera_model_json, render_blur_px=blur_px)
@@ -72,15 +78,14 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
              score: Callable[[Path, str], dict], say=print, stop=None) -> dict:
     """The loop; `score(recording, truth)` compares a reprocessed recording with "footage" or "sim" truth
     (`softtwin.compare.run.score_recording`, passed in: compare sits above the pipeline)."""
-    import threading
-
-    from softtwin.bus.session import open_session
+    # lazy: pulls in cv2
     from softtwin.camera.lab import LabConfig, lab_model
+
+    # lazy: pulls in cv2
     from softtwin.footage.dataset import dataset_from_recordings
+
+    # lazy: pulls in scipy
     from softtwin.model.calibrate import CalibrationConfig, calibrate, calibrate_baseline, write_baseline, write_model
-    from softtwin.model.dataset import save_dataset
-    from softtwin.msgs import SchemaRegistry
-    from softtwin.pipeline.reprocess import reprocess
 
     stop = stop or threading.Event()
     folder = Path(loop.folder)
@@ -169,10 +174,11 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
 
 def _camera_error(profile: RobotProfile, model) -> dict:
     """How far markers read through the lab's model land from where they are (exact pixels, 200 shapes)."""
+    # lazy: loaded only when this runs
     import numpy as np
 
+    # lazy: pulls in cv2
     from softtwin.camera.lab import footage_errors
-    from softtwin.sim.dataset import make_calibration_dataset
 
     ds = make_calibration_dataset(profile, n=200, seed=1)
     err = footage_errors(model, ds.targets.reshape(len(ds), -1, profile.markers.dims)[:, 1:])

@@ -8,7 +8,10 @@ from typing import Callable
 
 import numpy as np
 
+from softtwin.model.dataset import save_dataset
 from softtwin.profiles import RobotProfile
+from softtwin.sim.dataset import make_calibration_dataset
+from softtwin.sim.kinematics import Kinematics
 
 
 def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -17,8 +20,8 @@ def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], n
     Predicted bones come from the shape stage on the predicted markers; true
     bones from the virtual actuator's kinematics at the bones' rest arc lengths.
     """
+    # lazy: pulls in scipy
     from softtwin.shape import ArmatureSolver
-    from softtwin.sim.kinematics import Kinematics
 
     shape = ArmatureSolver(profile)
     kin = Kinematics(profile)
@@ -44,9 +47,8 @@ def how_to_make(profile: RobotProfile, model_path: Path) -> str:
 def ensure_model(profile: RobotProfile, model_path: Path, n: int = 1000, seed: int = 0,
                  say: Callable[[str], None] = print) -> tuple[Path, dict]:
     """The model at `model_path`; trained on a fresh virtual-actuator dataset first if missing."""
+    # lazy: pulls in scipy
     from softtwin.model.calibrate import CalibrationConfig, calibrate, card_path_for, load_card, write_model
-    from softtwin.model.dataset import save_dataset
-    from softtwin.sim.dataset import make_calibration_dataset
 
     model_path = Path(model_path)
     if model_path.exists():
@@ -73,8 +75,8 @@ HOLDOUT_N = 200
 
 def holdout_errors(profile: RobotProfile, network, seed: int, n: int = HOLDOUT_N) -> dict:
     """Marker and bone errors on configurations the network never saw, split by obstacle contact."""
+    # lazy: pulls in scipy
     from softtwin.model.calibrate import evaluate_dataset
-    from softtwin.sim.dataset import make_calibration_dataset
 
     ds = make_calibration_dataset(profile, n=n, seed=seed)
     res = evaluate_dataset(network, ds, bone_error=bone_error_fn(profile))

@@ -31,20 +31,26 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import platform
 import time
 import uuid
 from collections import Counter
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Iterable
 
 from softtwin import keys
 from softtwin.bus.attachment import seq_attachment
 from softtwin.errors import SofttwinError
+from softtwin.ids import InvalidRobotIdError, validate_robot_id
+from softtwin.mcapio.records import RecordingError
+from softtwin.msgs import SchemaRegistry
 from softtwin.profiles import ProfileError, RobotProfile, load_profile
 from softtwin.record import layout
 from softtwin.record.files import OutputError, SessionPaths
 from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
+from softtwin.replay.timeline import Timeline
 
 log = logging.getLogger(__name__)
 
@@ -141,8 +147,6 @@ def file_sha256(path: Path) -> str:
 
 
 def software_versions() -> dict[str, str]:
-    import platform
-    from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
     for dist in ("softtwin", "eclipse-zenoh", "mcap", "mcap-ros2-support", "numpy", "scipy", "onnxruntime"):
@@ -154,8 +158,6 @@ def software_versions() -> dict[str, str]:
 
 
 def _open_timeline(sources: list[Path]):
-    from softtwin.mcapio.records import RecordingError
-    from softtwin.replay.timeline import Timeline
 
     for src in sources:
         if not src.exists():
@@ -214,7 +216,6 @@ def _resolve_profile(profile, source_session: dict[str, str]) -> RobotProfile:
 
 
 def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
-    from softtwin.ids import InvalidRobotIdError, validate_robot_id
 
     topics = timeline.topics()
     have = sorted({parsed[0] for t in topics if (parsed := keys.parse_data_key(t)) and parsed[1] == input_stream})
@@ -237,7 +238,10 @@ def _resolve_robot(robot: str | None, timeline, input_stream: str) -> str:
 
 def _make_cores(stages, profile: RobotProfile, model: Path | None, mesh_vertices: int, mesh_rate_hz: float,
                 robot: str, camera_model=None):
+    # lazy: pulls in onnxruntime
     from softtwin.model.runtime import ModelLoadError
+
+    # lazy: pulls in scipy
     from softtwin.pipeline.runner import PipelineConfig, make_core
 
     config = PipelineConfig(source="none", model_path=model, mesh_vertices=mesh_vertices,
@@ -260,6 +264,7 @@ def _camera_model(given):
     """A CameraModel from a file path (or as given); a bad file is a ReprocessError with its reason."""
     if given is None or not isinstance(given, (str, Path)):
         return given
+    # lazy: pulls in cv2
     from softtwin.camera.model import CameraModel, CameraModelError
 
     try:
@@ -293,8 +298,10 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
     line). `progress` shows a tqdm bar over the messages on stderr. `camera_model` (a CameraModel or a
     camera model JSON file) maps a pixel model's markers to mm.
     """
-    from softtwin.msgs import SchemaRegistry
+    # lazy: pulls in scipy
     from softtwin.pipeline.runner import stage_specs
+
+    # lazy: pulls in scipy
     from softtwin.rigs.config import PipelineConfig
 
     t_start = time.perf_counter()
@@ -312,7 +319,10 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         model_path = Path(model)
         if not model_path.is_file():
             raise ReprocessError(f"model {model_path} not found")
+        # lazy: pulls in onnxruntime
         from softtwin.model.outputs import model_outputs_of_file
+
+        # lazy: pulls in scipy
         from softtwin.pipeline.runner import stages_for_model
 
         outputs = model_outputs_of_file(model_path)
@@ -380,6 +390,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
         }
         attachments = _source_attachments(timeline)
         if model_path is not None:
+            # lazy: pulls in scipy
             from softtwin.model.calibrate import card_path_for
             attachments.append((f"reprocessed/{model_path.name}", "application/onnx", model_path.read_bytes()))
             card = card_path_for(model_path)
@@ -389,6 +400,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
             attachments.append(("reprocessed/ffnn_camera_model.json", "application/json",
                                 pixel_camera.to_json().encode()))
         if "skin" in stages:
+            # lazy: pulls in scipy
             from softtwin.skin.gltf import rig_to_glb_bytes
             attachments.append((f"reprocessed/{prof.name}-rig.glb", "model/gltf-binary",
                                 rig_to_glb_bytes(cores["skin"].rig)))
@@ -501,6 +513,7 @@ def reprocess(sources: Path | str | Iterable[Path | str], model: Path | str | No
                     return
                 current = outputs[following]
 
+        # lazy: loaded only when this runs
         from tqdm import tqdm
 
         bar = tqdm(total=timeline.message_count, unit="msg", unit_scale=True, disable=not progress,

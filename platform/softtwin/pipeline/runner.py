@@ -21,6 +21,8 @@ from softtwin.pipeline.fused import SOURCE_STREAM, FusedChain, fusable
 from softtwin.profiles import RobotProfile
 from softtwin.rigs import VIZ_SPEC, rig_for
 from softtwin.rigs.config import PipelineConfig
+from softtwin.sources.live import CameraSource
+from softtwin.viz.core import VizConfig, VizCore
 
 
 def stage_specs(profile: RobotProfile, config: PipelineConfig) -> dict[str, StageSpec]:
@@ -45,7 +47,6 @@ def make_core(name: str, profile: RobotProfile, config: PipelineConfig, robot: s
     """The pure core of a stage, configured from the profile (`robot`, default the profile's id,
     names the viz stage's frames)."""
     if name == "viz":
-        from softtwin.viz.core import VizConfig, VizCore
         return VizCore.from_profile(profile, VizConfig(robot=robot or profile.robot_id, rate_hz=config.viz_rate_hz))
     return rig_for(profile).make_core(name, profile, config)
 
@@ -118,7 +119,6 @@ class Pipeline:
         self.camera_model = getattr(footage, "camera_model", None)
         """The footage stage's camera model (recorded with the session), None if unknown."""
         if config.camera is not None:
-            from softtwin.sources.live import CameraSource
             self.camera_source = CameraSource(session, robot, registry, config.camera)
         if config.source != "none":   # a source publishes the robot's data: one process per robot id
             self._claim = RobotClaim(session, robot, "run")

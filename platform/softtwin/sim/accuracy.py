@@ -19,6 +19,9 @@ import numpy as np
 
 from softtwin.model.dataset import Dataset
 from softtwin.profiles.profile import RobotProfile, load_profile
+from softtwin.sim.actuator import SimConfig
+from softtwin.sim.dataset import make_calibration_dataset
+from softtwin.sim.kinematics import Kinematics
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,7 @@ def fit_baselines(x: np.ndarray, y: np.ndarray, config: AccuracyConfig) -> dict:
 def _curve_distance(profile: RobotProfile, pred: np.ndarray, shapes, marker_s_mm: np.ndarray) -> np.ndarray:
     """Per sample: RMS distance of the dense truth between the first and last marker to the spline
     the shape stage fits through the predicted markers."""
+    # lazy: pulls in scipy
     from softtwin.shape import ArmatureSolver
 
     core = ArmatureSolver(profile)
@@ -148,9 +152,6 @@ def _bins(profile: RobotProfile, ds: Dataset, shapes) -> dict:
 
 
 def accuracy_report(profile: RobotProfile, config: AccuracyConfig = AccuracyConfig(), say=lambda m: None) -> dict:
-    from softtwin.sim.actuator import SimConfig
-    from softtwin.sim.dataset import make_calibration_dataset
-    from softtwin.sim.kinematics import Kinematics
 
     c = config
     base = SimConfig()
@@ -173,6 +174,7 @@ def accuracy_report(profile: RobotProfile, config: AccuracyConfig = AccuracyConf
     models = fit_baselines(train.inputs, train.targets, c)
     models_re = fit_baselines(x_re, y_re, c)
     if c.network:
+        # lazy: pulls in scipy
         from softtwin.model.calibrate import CalibrationConfig, calibrate
 
         say("training the network on unit A ...")

@@ -15,7 +15,7 @@ calibrated on one run's data fits another run of the same unit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -60,10 +60,8 @@ class SimConfig:
     t0_ns: int = 0
     """Start of the internal clock (used when `step` is not given a `t_ns`)."""
 
-
     def for_unit(self, unit_seed: int) -> "SimConfig":
         """The same design, another print: every per-unit property drawn from `unit_seed`."""
-        from dataclasses import replace
         return replace(self, bend=replace(self.bend, unit_seed=int(unit_seed)),
                        sensor=replace(self.sensor, unit_seed=int(unit_seed)))
 
@@ -188,6 +186,7 @@ class VirtualActuator:
         self.profile = profile
         self.seed = int(seed)
         if config is None:
+            # lazy: at module level it fails a fresh import of this module (a cycle)
             from softtwin.sim.profile_config import sim_config
             config = sim_config(profile)
         self.config = cfg = config

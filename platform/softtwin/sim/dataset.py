@@ -21,6 +21,7 @@ from softtwin.model.dataset import Dataset, save_dataset
 from softtwin.profiles.profile import RobotProfile
 from softtwin.sim.actuator import SimConfig, VirtualActuator
 from softtwin.sim.loads import sample_load
+from softtwin.sim.profile_config import sim_config
 
 
 def marker_target_names(profile: RobotProfile) -> list[str]:
@@ -47,7 +48,6 @@ def make_calibration_dataset(profile: RobotProfile, n: int = 1000, seed: int = 0
         raise ValueError("obstacle_fraction must be in [0, 1]")
     t0 = time.perf_counter()
     if config is None:
-        from softtwin.sim.profile_config import sim_config
         config = sim_config(profile)
     if unit is not None:
         config = config.for_unit(unit)

@@ -18,11 +18,14 @@ from typing import Callable
 import numpy as np
 
 from softtwin import keys
+from softtwin.acquisition.board import SensorBoard
+from softtwin.acquisition.board_protocol import Frame
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
 from softtwin.profiles import RobotProfile
 from softtwin.shape.stage import armature_message
+from softtwin.sim.actuator import VirtualActuator
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +128,6 @@ class SimSource:
     def __init__(self, session, profile: RobotProfile, robot: str, registry, seed: int = 0,
                  rate_hz: float | None = None, camera_fps: float = 0.0,
                  on_sample: Callable[[object], None] | None = None) -> None:
-        from softtwin.sim.actuator import VirtualActuator
 
         self.profile = profile
         self.rate_hz = rate_hz or profile.sensor_rate_hz
@@ -139,6 +141,7 @@ class SimSource:
                       for name in ("sensors/raw", "truth/markers", "truth/armature", "truth/state")}
         self._camera = None
         if camera_fps > 0:
+            # lazy: pulls in cv2
             from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
 
             self._camera = CameraRenderer(seed=seed)
@@ -208,8 +211,6 @@ class SerialSource:
 
     def __init__(self, session, profile: RobotProfile, robot: str, registry, url: str,
                  rate_hz: float | None = None) -> None:
-        from softtwin.acquisition.board import SensorBoard
-        from softtwin.acquisition.board_protocol import Frame
 
         self.profile = profile
         self.url = url
@@ -276,6 +277,7 @@ class CameraSource:
     The capture is opened here, so a missing device or a bad file fails before anything runs."""
 
     def __init__(self, session, robot: str, registry, spec: str, fps: float | None = None) -> None:
+        # lazy: pulls in cv2
         from softtwin.camera import capture
 
         self._capture = capture

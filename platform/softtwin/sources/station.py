@@ -32,6 +32,11 @@ from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
 from softtwin.sources.live import _Paced
+from softtwin.station.client import ClientError, StationClient
+from softtwin.station.emulated import EmulatorProcess
+from softtwin.station.firmware import FirmwareConfig
+from softtwin.station.references import ReferenceConfig, ReferenceSequence
+from softtwin.station.session import plant_config_for, truth_curvature_message
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +55,6 @@ class StationSource:
 
     def __init__(self, session, profile, robot: str, registry, port: str | None = None,
                  rate_hz: float | None = None, camera: bool = True, seed: int = 0) -> None:
-        from softtwin.station.client import StationClient
-        from softtwin.station.references import ReferenceConfig, ReferenceSequence
 
         self.profile = profile
         self.rate_hz = float(rate_hz or profile.sensor_rate_hz)
@@ -65,14 +68,12 @@ class StationSource:
         self._pubs: dict[str, StreamPublisher] = {}
         try:
             if port is None:
-                from softtwin.station.emulated import EmulatorProcess
-                from softtwin.station.firmware import FirmwareConfig
-                from softtwin.station.session import plant_config_for
 
                 self.emulator = EmulatorProcess(FirmwareConfig(plant=plant_config_for(profile, seed)),
                                                 seed=seed).start()
                 port = self.emulator.path
                 if camera:
+                    # lazy: pulls in cv2
                     from softtwin.curvature.render import FlexCamera
 
                     # the flex finger's virtual camera, the radius stage's default
@@ -98,9 +99,8 @@ class StationSource:
         return None if self.camera is None else self.camera.camera_model
 
     def _tick(self, i: int) -> None:
+        # lazy: pulls in cv2
         from softtwin.sim.camera import encode_jpeg
-        from softtwin.station.client import ClientError
-        from softtwin.station.session import truth_curvature_message
 
         result = self.client.request_sample()
         if isinstance(result, ClientError):

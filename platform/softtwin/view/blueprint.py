@@ -16,7 +16,9 @@ from pathlib import Path
 
 import rerun.blueprint as rrb
 
+from softtwin.profiles import load_profile
 from softtwin.profiles.framing import Framing, bending_range, frame
+from softtwin.profiles.profile import builtin_profiles
 
 APP_ID = "softtwin"
 DEFAULT_PROFILE = "bellows-finger"
@@ -27,9 +29,6 @@ def _profile(profile_or_name):
     """A profile object from itself, a built-in profile name or a built-in profile's robot id (live viewing
     knows only the robot); anything else (an old recording, an unknown robot) gets the default profile, so
     the view still opens framed."""
-    from softtwin.profiles import load_profile
-    from softtwin.profiles.profile import builtin_profiles
-
     if profile_or_name is not None and not isinstance(profile_or_name, str):
         return profile_or_name
     by_name = {}

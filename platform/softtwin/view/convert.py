@@ -36,6 +36,7 @@ publish time = the header stamp (acquisition time).
 
 from __future__ import annotations
 
+import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
@@ -460,6 +461,7 @@ class Converter:
 def camera_projector(timeline) -> Callable[[np.ndarray], np.ndarray] | None:
     """Base-frame mm -> camera pixels with the session's camera model (recorded as an attachment or
     metadata, or the virtual camera's for a `sim` session); None when the recording has none."""
+    # lazy: pulls in cv2
     from softtwin.camera.model import CameraModelError, model_from_session
 
     try:
@@ -482,6 +484,7 @@ def _numpy_projector(model) -> Callable[[np.ndarray], np.ndarray] | None:
     """`model.base_mm_to_pixels` (OpenCV's pinhole with radial and tangential distortion, up to 8 coefficients)
     in numpy: `cv2.projectPoints` computes its Jacobian on every call, which cost more than the conversion of
     the points themselves. None for a distortion model it does not cover (thin prism, tilted sensor)."""
+    # lazy: pulls in cv2
     import cv2
 
     dist = np.asarray(model.calibration.dist_coeffs, dtype=np.float64).ravel()
@@ -522,8 +525,6 @@ def convert(timeline, rec: rr.RecordingStream, *, progress: bool | None = None,
     The timeline is read as a stream (one MCAP chunk at a time) and each entity's rows go out once
     a batch is full, so memory stays bounded by the batch sizes whatever the recording's length.
     `project` maps base-frame mm to camera pixels for the 2D overlay (see `camera_projector`)."""
-    import time
-
     conv = Converter(rec, project=project, config=config)
     t0, c0 = time.perf_counter(), time.process_time()
     bar = tqdm(total=timeline.message_count, unit="msg", desc="view", disable=(progress is False) or None,

@@ -12,6 +12,8 @@ at most `pair_window` unmatched ones kept).
 
 from __future__ import annotations
 
+import ctypes
+import sys
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable
@@ -69,9 +71,6 @@ class _T:
 
 def _malloc_trim():
     """The C library's `malloc_trim` (glibc), or a no-op elsewhere."""
-    import ctypes
-    import sys
-
     if sys.platform.startswith("linux"):
         try:
             trim = ctypes.CDLL("libc.so.6").malloc_trim
@@ -337,6 +336,7 @@ class FileConverter:
         self._put(path, "scalars", t, values.reshape(-1), np.full(run.n, values.shape[1]))
 
     def _markers(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import MARKER_RADIUS_MM, PREDICTED_COLOR, TRUTH_COLOR
 
         truth = stream.startswith("truth/")
@@ -404,6 +404,7 @@ class FileConverter:
             self._put(path, "scalars", tt, err, np.array([len(err)]))
 
     def _footage(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import FOOTAGE_COLOR
 
         dims = run.scalar("dims")
@@ -416,6 +417,7 @@ class FileConverter:
         self._put(path, "points", t, pts, np.full(run.n, flat.shape[1] // 2), dims=2)
 
     def _footage_mm(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import FOOTAGE_COLOR, MARKER_RADIUS_MM
 
         pts, _d = self._xyz(run, "positions")
@@ -425,6 +427,7 @@ class FileConverter:
         self._put(path, "points", t, pts.reshape(-1, 3), np.full(run.n, pts.shape[1]))
 
     def _spline(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import SPLINE_COLOR
 
         pts, _d = self._xyz(run, "points_mm")
@@ -439,6 +442,7 @@ class FileConverter:
             self._put(cpath, "strips", t, self.project(flat), np.ones(n), np.full(n, m), dims=2)
 
     def _armature(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import BONE_COLOR, TRUTH_BONE_COLOR
 
         parents_all = run.array("parent_indices").astype(np.int64)
@@ -480,6 +484,7 @@ class FileConverter:
                   np.full(run.n * len(pairs), 2))
 
     def _curvature(self, robot, infix, stream, run: Run, t: _T) -> None:
+        # lazy: at module level it fails a fresh import of this module (a cycle)
         from softtwin.view.convert import CURVATURE_OK, CURVATURE_STRAIGHT
 
         status = run.scalar("status")

@@ -21,6 +21,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from softtwin.keys import parse_data_key
+from softtwin.mcapio.records import MAGIC, RecordingError
+from softtwin.mcapio.sessions import MANIFEST_SUFFIX
+from softtwin.replay.timeline import Timeline
+
 NOT_MINE = 66  # rerun: EXTERNAL_DATA_LOADER_INCOMPATIBLE_EXIT_CODE
 PROG = "rerun-loader-softtwin"
 
@@ -36,9 +41,7 @@ class Claim:
 def claim(path: Path) -> Claim:
     """A softtwin recording: a readable, finished MCAP (or a split session's manifest) with at least one
     softtwin data channel."""
-    from softtwin.mcapio.records import MAGIC, RecordingError
-    from softtwin.mcapio.sessions import MANIFEST_SUFFIX
-    from softtwin.replay.timeline import Timeline
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.convert import softtwin_topics
 
     if not path.is_file():
@@ -74,11 +77,13 @@ class LoaderArgs:
 
 def load(args: LoaderArgs, out=None) -> int:
     """Convert `args.path` to Rerun data on stdout (or `out`, a RecordingStream sink for tests); exit code."""
+    # lazy: pulls in rerun
     import rerun as rr
 
-    from softtwin.keys import parse_data_key
-    from softtwin.replay.timeline import Timeline
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.blueprint import APP_ID, blueprint_for
+
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.convert import camera_projector, convert
 
     verdict = claim(args.path)

@@ -16,7 +16,9 @@ import struct
 from dataclasses import dataclass, field
 from typing import Iterator
 
+import lz4.frame
 import numpy as np
+import zstandard
 
 from softtwin.mcapio.records import CorruptRecordError
 
@@ -71,7 +73,6 @@ class _Buffers:
         out = memoryview(self.data)[:usize]
         if compression == "zstd":
             if self._zstd is None:
-                import zstandard
 
                 self._zstd = zstandard.ZstdDecompressor()
             got = 0
@@ -83,7 +84,6 @@ class _Buffers:
                     got += n
                 extra = reader.read(1) if got == usize else b""
         elif compression == "lz4":
-            import lz4.frame
 
             data = lz4.frame.decompress(bytes(src))
             got, extra = len(data), b""

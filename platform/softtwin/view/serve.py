@@ -21,6 +21,7 @@ import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 
+from softtwin.bus.ports import free_port
 from softtwin.errors import SofttwinError
 
 LOOPBACK = "127.0.0.1"
@@ -34,6 +35,7 @@ def rerun_executable() -> str | None:
     """The `rerun` binary shipped with rerun-sdk (the Rust one, not the Python shim), else the venv's `rerun`
     beside this interpreter; never PATH, which the README's `.venv/bin/python -m pytest` does not extend."""
     try:
+        # lazy: pulls in rerun_cli
         import rerun_cli
 
         exe = Path(rerun_cli.__file__).parent / "rerun"
@@ -88,7 +90,6 @@ class WebViewerServer:
     """`rerun --serve-web --bind 127.0.0.1` in its own process group: gRPC proxy + web viewer on loopback."""
 
     def __init__(self, config: ServeConfig) -> None:
-        from softtwin.bus.ports import free_port
 
         self.config = config
         self.grpc_port = config.grpc_port or free_port()
@@ -195,8 +196,10 @@ def open_stream(*, save: Path | None, grpc_url: str | None, recording_id: str | 
     with neither, a spawned native viewer. `recording_id`: the session id of a recording, so that
     files made from the same session (`view --save`, `compare`'s errors) merge in one viewer.
     Raises ViewerSinkError with a message for a person."""
+    # lazy: pulls in rerun
     import rerun as rr
 
+    # lazy: pulls in PIL, pyarrow, rerun
     from softtwin.view.blueprint import APP_ID, blueprint_for
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id) if recording_id else rr.RecordingStream(APP_ID)
