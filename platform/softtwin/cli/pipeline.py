@@ -28,7 +28,6 @@ from softtwin.compare.run import score_recording
 from softtwin.errors import ConfigError, SofttwinError
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.model.calibrate import card_path_for
-from softtwin.model.dataset import DatasetError
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.runner import Pipeline, PipelineConfig, default_stages, drain, stage_summary, stages_for_model
 from softtwin.profiles import ProfileError, load_profile
@@ -316,7 +315,7 @@ def run_demo(args: argparse.Namespace) -> int:
         output = args.output or Path("recordings") / f"demo-{datetime.now(timezone.utc):%Y%m%d-%H%M%S}.mcap"
         demo = DemoConfig(duration_s=args.duration, output=output)
         bus = bus_config_from_args(args)
-    except (ProfileError, InvalidRobotIdError, BusConfigError, ValueError) as exc:
+    except SofttwinError as exc:
         return fail(str(exc))
     if not rig_for(profile).has_demo:
         return fail(f"softtwin demo runs the bellows finger's virtual actuator and network; for {profile.name} use "
@@ -336,21 +335,20 @@ def run_demo(args: argparse.Namespace) -> int:
     if args.model is None:
         # lazy: loads only when the command runs (keeps the CLI's start light)
         from softtwin.pipeline.demo_loop import LoopConfig, run_loop
-        from softtwin.pipeline.reprocess import ReprocessError
 
         try:
             loop_config = LoopConfig(folder=output.parent / f"{output.stem}-loop",
                                      calibration_configurations=args.calibration_configurations,
                                      evaluation_configurations=args.evaluation_configurations, seed=args.seed)
             loop = run_loop(profile, robot, loop_config, bus, meta, score=score_recording, say=say, stop=stop)
-        except (BusConfigError, ValueError, OSError, DatasetError, ReprocessError) as exc:
+        except (SofttwinError, OSError) as exc:
             return fail(str(exc))
         _adopt_model(Path(loop["model"]), config.model_path, say)
         config = dataclasses.replace(config, model_path=Path(loop["model"]))
         say(f"demo: live part with the footage-trained model {loop['model']}")
     try:
         summary = run_demo_session(profile, robot, config, demo, bus, meta, say=say, stop=stop)
-    except (BusConfigError, ValueError, OSError) as exc:
+    except (SofttwinError, OSError) as exc:
         return fail(str(exc))
     if loop is not None:
         summary["loop"] = loop

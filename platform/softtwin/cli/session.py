@@ -11,7 +11,7 @@ from pathlib import Path
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, host_metadata, software_versions, stop_event_on_signals
-from softtwin.errors import ConfigError
+from softtwin.errors import ConfigError, SofttwinError
 from softtwin.ids import InvalidRobotIdError, validate_robot_id
 from softtwin.msgs import SchemaRegistry
 from softtwin.profiles import ProfileError, load_profile
@@ -235,7 +235,7 @@ def run_calibration(args: argparse.Namespace, profile) -> int:
                                           timeout_s=timeout, max_failures=args.max_failures, seed=args.seed)
         bus = bus_config_from_args(args)
         robot = validate_robot_id(args.robot or profile.robot_id)
-    except (ValueError, BusConfigError) as exc:
+    except SofttwinError as exc:
         return fail(str(exc))
     return _record_session(
         bus, output, args.json, _progress_calibration,
@@ -261,7 +261,7 @@ def _record_session(bus, output: Path, as_json: bool, progress, make, describe, 
         try:
             meta = {**host_metadata(), "versions": json.dumps(software_versions()), "command": "softtwin session"}
             runner = make(session, meta)
-        except (ValueError, InvalidRobotIdError, OSError) as exc:
+        except (SofttwinError, OSError) as exc:
             return fail(str(exc))
         print(describe(runner), file=sys.stderr, flush=True)
         try:

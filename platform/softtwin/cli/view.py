@@ -22,6 +22,7 @@ from softtwin import keys
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import stop_event_on_signals
+from softtwin.errors import SofttwinError
 from softtwin.ids import validate_robot_id
 from softtwin.keys import parse_data_key
 from softtwin.mcapio.records import MAGIC, RecordingError
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
                 nice = min(max(args.nice, 0), 19) if args.live else 0
                 server = WebViewerServer(ServeConfig(grpc_port=args.grpc_port, web_port=args.web_port,
                                                      nice=nice)).start()
-            except (ValueError, ViewerSinkError) as exc:
+            except (SofttwinError, ViewerSinkError) as exc:
                 return _fail(str(exc))
             print(f"softtwin view: web viewer at {server.web_url}  (gRPC {server.grpc_url}; loopback only)",
                   file=sys.stderr, flush=True)
@@ -130,7 +131,7 @@ def _run_live(args: argparse.Namespace, server) -> int:
     try:
         config = LiveConfig(robot=args.robot, max_mesh_hz=args.max_mesh_hz)
         bus = bus_config_from_args(args)
-    except ValueError as exc:
+    except SofttwinError as exc:
         return _fail(str(exc))
     if not 0 <= args.nice <= 19:
         return _fail(f"--nice must be in 0..19, got {args.nice}")
@@ -200,7 +201,7 @@ def _run_foxglove(args: argparse.Namespace) -> int:
     try:
         config = FoxgloveConfig(robot=args.robot, host=args.bind, port=args.port)
         bus = bus_config_from_args(args)
-    except ValueError as exc:
+    except SofttwinError as exc:
         return _fail(str(exc))
     try:
         session = open_session(bus)

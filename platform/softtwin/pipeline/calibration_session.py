@@ -37,6 +37,7 @@ from softtwin.acquisition.board import SensorBoard
 from softtwin.acquisition.board_protocol import BoardProtocol, Frame
 from softtwin.bus.publisher import StreamPublisher, close_publishers
 from softtwin.bus.robot_claim import RobotClaim
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.msgs import header
 from softtwin.record.recorder import Recorder, RecorderConfig
@@ -69,20 +70,20 @@ class CalibrationSessionConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 100:
-            raise ValueError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
+            raise ConfigError(f"the sampling rate must be in (0, 100] Hz, got {self.rate_hz}")
         if not 0 < self.timeout_s < 1.0 / self.rate_hz:
-            raise ValueError(f"the board timeout {self.timeout_s} s must be shorter than a period "
+            raise ConfigError(f"the board timeout {self.timeout_s} s must be shorter than a period "
                              f"({1.0 / self.rate_hz:g} s)")
         if self.camera_every < 1 or self.max_failures < 1 or self.footage_queue < 1:
-            raise ValueError("camera_every, max_failures and footage_queue must be at least 1")
+            raise ConfigError("camera_every, max_failures and footage_queue must be at least 1")
         if (self.port is None) != (self.actuator_port is None):
-            raise ValueError("a real rig needs both --port (sensor board) and --actuator-port (actuator board)")
+            raise ConfigError("a real rig needs both --port (sensor board) and --actuator-port (actuator board)")
         if self.camera == "sim" and self.port is not None:
-            raise ValueError("--camera sim renders the virtual rig; with --port use --camera device:N")
+            raise ConfigError("--camera sim renders the virtual rig; with --port use --camera device:N")
         if self.camera != "sim" and not self.camera.startswith("device:"):
-            raise ValueError(f"a calibration session needs a camera: sim or device:N, got {self.camera!r}")
+            raise ConfigError(f"a calibration session needs a camera: sim or device:N, got {self.camera!r}")
         if self.camera != "sim" and self.camera_model_json is None:
-            raise ValueError("footage/markers_mm needs the camera's model: pass --camera-model CAM.json "
+            raise ConfigError("footage/markers_mm needs the camera's model: pass --camera-model CAM.json "
                              "(made by `softtwin camera model`)")
 
     @property

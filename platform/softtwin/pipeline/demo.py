@@ -18,6 +18,7 @@ from pathlib import Path
 
 from softtwin import keys
 from softtwin.bus.session import BusConfig, open_session
+from softtwin.errors import ConfigError
 from softtwin.model.calibrate import card_path_for
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.demo_loop import format_loop
@@ -37,7 +38,7 @@ class DemoConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.duration_s <= 24 * 3600:
-            raise ValueError("--duration must be between 0 and 86400 s")
+            raise ConfigError("--duration must be between 0 and 86400 s")
 
 
 def _attachments(profile: RobotProfile, model: Path, rig) -> list[tuple[str, str, bytes]]:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from softtwin.bus.session import open_session
+from softtwin.errors import ConfigError
 from softtwin.model.dataset import save_dataset
 from softtwin.msgs import SchemaRegistry
 from softtwin.pipeline.calibration_session import CalibrationSession, CalibrationSessionConfig
@@ -54,10 +55,10 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         if self.calibration_configurations < 10 or self.evaluation_configurations < 1:
-            raise ValueError("the loop needs at least 10 calibration configurations and 1 evaluation configuration")
+            raise ConfigError("the loop needs at least 10 calibration configurations and 1 evaluation configuration")
         cal = {a for lo, hi in self.calibration_angles for a in range(lo, hi + 1)}
         if any(a in cal for lo, hi in self.evaluation_angles for a in range(lo, hi + 1)):
-            raise ValueError("the evaluation angles must be ones the calibration never used")
+            raise ConfigError("the evaluation angles must be ones the calibration never used")
 
 
 def _session(zsession, profile, robot: str, output: Path, count: int, angles, seed: int, registry, metadata,
@@ -93,7 +94,7 @@ def run_loop(profile: RobotProfile, robot: str, loop: LoopConfig, bus, metadata:
     paths = {name: folder / f"{name}.mcap" for name in ("calibration", "evaluation")}
     for p in paths.values():
         if p.exists():
-            raise ValueError(f"{p} already exists; remove {folder} or choose another -o name")
+            raise ConfigError(f"{p} already exists; remove {folder} or choose another -o name")
     registry = SchemaRegistry.default()
     out: dict = {"folder": str(folder), "steps_s": {}}
     t = time.monotonic()

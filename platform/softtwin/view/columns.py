@@ -17,6 +17,8 @@ import pyarrow as pa
 import rerun as rr
 from rerun._baseclasses import ComponentColumn
 
+from softtwin.errors import ConfigError
+
 TIMELINES = ("message", "message_log_time", "message_publish_time")
 
 
@@ -101,7 +103,7 @@ class BatchConfig:
 
     def __post_init__(self) -> None:
         if self.max_rows < 1 or self.max_bytes < 1:
-            raise ValueError("batch bounds must be positive")
+            raise ConfigError("batch bounds must be positive")
 
 
 class EntityRows:

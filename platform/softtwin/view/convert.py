@@ -45,6 +45,7 @@ import numpy as np
 import rerun as rr
 from tqdm import tqdm
 
+from softtwin.errors import ConfigError
 from softtwin.keys import REPROCESSED, parse_data_key
 from softtwin.msgs import SchemaRegistry, stamp_to_ns, type_from_encoding
 from softtwin.view.columns import (
@@ -147,9 +148,9 @@ class ConvertConfig:
 
     def __post_init__(self) -> None:
         if self.mesh_hz is not None and not self.mesh_hz > 0:
-            raise ValueError(f"the mesh rate must be positive, got {self.mesh_hz}")
+            raise ConfigError(f"the mesh rate must be positive, got {self.mesh_hz}")
         if not self.mesh_tolerance_mm >= 0:
-            raise ValueError(f"the mesh tolerance must be 0 or more, got {self.mesh_tolerance_mm}")
+            raise ConfigError(f"the mesh tolerance must be 0 or more, got {self.mesh_tolerance_mm}")
 
 
 def _build_points3(parts):

@@ -28,6 +28,7 @@ from foxglove.websocket import ServerListener
 
 from softtwin import keys
 from softtwin.bus.attachment import parse_seq
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.record import layout
 
@@ -51,11 +52,11 @@ class FoxgloveConfig:
         if self.robot is not None:
             validate_robot_id(self.robot)
         if not 0 <= self.port <= 65535:
-            raise ValueError(f"--port must be in 0..65535, got {self.port}")
+            raise ConfigError(f"--port must be in 0..65535, got {self.port}")
         if not self.host:
-            raise ValueError("the address to bind to is empty")
+            raise ConfigError("the address to bind to is empty")
         if self.message_backlog < 1:
-            raise ValueError("the per-client backlog must be at least one message")
+            raise ConfigError("the per-client backlog must be at least one message")
 
     @property
     def keyexpr(self) -> str:

@@ -20,6 +20,7 @@ from typing import Callable, Iterable
 import zenoh
 
 from softtwin import keys
+from softtwin.errors import ConfigError
 from softtwin.ids import validate_robot_id
 from softtwin.view.rate import MeshBudget
 
@@ -42,9 +43,9 @@ class LiveConfig:
         if self.robot is not None:
             validate_robot_id(self.robot)
         if not self.max_mesh_hz > 0:
-            raise ValueError(f"--max-mesh-hz must be positive, got {self.max_mesh_hz}")
+            raise ConfigError(f"--max-mesh-hz must be positive, got {self.max_mesh_hz}")
         if self.queue_max_messages < 1:
-            raise ValueError("the queue bound must be at least one message")
+            raise ConfigError("the queue bound must be at least one message")
 
     @property
     def keyexpr(self) -> str:

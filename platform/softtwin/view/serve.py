@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from softtwin.bus.ports import free_port
-from softtwin.errors import SofttwinError
+from softtwin.errors import ConfigError, SofttwinError
 
 LOOPBACK = "127.0.0.1"
 
@@ -77,13 +77,13 @@ class ServeConfig:
     def __post_init__(self) -> None:
         for name, port in (("--grpc-port", self.grpc_port), ("--web-port", self.web_port)):
             if not 0 <= port <= 65535:
-                raise ValueError(f"{name} must be in 0..65535, got {port}")
+                raise ConfigError(f"{name} must be in 0..65535, got {port}")
         if self.grpc_port and self.grpc_port == self.web_port:
-            raise ValueError("--grpc-port and --web-port must differ")
+            raise ConfigError("--grpc-port and --web-port must differ")
         if self.startup_timeout_s <= 0:
-            raise ValueError("startup timeout must be positive")
+            raise ConfigError("startup timeout must be positive")
         if not 0 <= self.nice <= 19:
-            raise ValueError(f"niceness must be in 0..19, got {self.nice}")
+            raise ConfigError(f"niceness must be in 0..19, got {self.nice}")
 
 
 class WebViewerServer:
