@@ -57,3 +57,35 @@ def test_the_truth_state_message_reports_contact_load_and_bend():
         seen["contact"] |= bool(contact)
         seen["load"] |= load > 0
     assert seen == {"contact": True, "load": True}
+
+
+def test_garbage_truth_state_is_counted_and_left_out(tmp_path):
+    """Undecodable payloads and a state whose channels change are skipped and counted; the rest is read."""
+    from softtwin import keys, msgs
+    from softtwin.compare.tracks import load_tracks
+    from softtwin.record.writer import Received, SessionWriter, WriterConfig
+
+    profile = load_profile("bellows-finger")
+    reg = msgs.SchemaRegistry.default()
+    truth = TruthMessages(profile)
+    act = VirtualActuator(profile, seed=1)
+    path = tmp_path / "state.mcap"
+    writer = SessionWriter(WriterConfig(output=path, fsync=False), reg, "sid", {"profile": profile.name, "robot": "f1"},
+                           [])
+    enc = reg.zenoh_encoding(msgs.SENSOR_FRAME)
+    key = keys.data_key("f1", "truth/state")
+    for i in range(20):
+        t = 1_000_000_000 + i * 10 * MS
+        state = truth(act.step_auto(0.01, t_ns=t))["truth/state"]
+        if i == 5:
+            payload = b"\x00\x01garbage"
+        elif i == 7:
+            payload = reg.encode(msgs.SENSOR_FRAME, {**state, "channel_names": ["contact"], "units": ["1"],
+                                                     "values": np.array([1.0])})
+        else:
+            payload = reg.encode(msgs.SENSOR_FRAME, state)
+        writer.write(Received(t + 1000, key, payload, enc, None, t + 500))
+    writer.finish({})
+    tracks = load_tracks([path], "f1")
+    assert len(tracks.state) == 18 and tracks.state.channels == list(STATE_CHANNELS)
+    assert tracks.skipped["undecodable truth/state"] == 2
