@@ -35,6 +35,7 @@ from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.timeline import Timeline
 from softtwin.rigs import ALL_STAGE_NAMES, rig_for
 from softtwin.rigs.config import camera_model_of, given_camera_model
+from softtwin.sources.pacer import Pacer
 
 
 def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: bool = False) -> None:
@@ -172,11 +173,15 @@ def _recorded_camera_model(config: PipelineConfig, recording: Path) -> PipelineC
     return config if model is None else dataclasses.replace(config, camera_model=model)
 
 
-def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None) -> None:
+def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None) -> Pacer:
+    """Run until the duration, a signal or the replay's end; the pacer is stopped by the caller once the
+    sources are (their counts final)."""
     stop = stop_event_on_signals()
     deadline = None if duration is None else time.monotonic() + duration
+    pacer = Pacer("sources")        # every robot's paced source on one thread, ticks spread over the period
     for k, pipeline in enumerate(pipelines):
-        pipeline.start(phase=k / len(pipelines))   # robots' ticks spread over the period
+        pipeline.start(phase=k / len(pipelines), pacer=pacer)
+    pacer.start()
     if replay_player is not None:
         threading.Thread(target=replay_player.run, daemon=True).start()
     while not stop.wait(0.1):
@@ -186,6 +191,7 @@ def _serve(pipelines: list[Pipeline], duration: float | None, replay_player=None
             break
     if replay_player is not None:
         replay_player.stop()
+    return pacer
 
 
 def _replay_source(session, source: str, robot: str):
@@ -257,10 +263,11 @@ def _serve_pipeline(args, profile, robot, config, replay: bool, what: str, banne
         return fail(f"cannot start {what}: {exc}")
     for name in robots:
         print(banner(profile, name, config), file=sys.stderr)
-    _serve(pipelines, args.duration, player)
+    pacer = _serve(pipelines, args.duration, player)
     sources = [(p.source, p.camera_source) for p in pipelines]
     for pipeline in pipelines:
-        pipeline.stop_source()  # its thread has ended: its counts are final
+        pipeline.stop_source()  # no tick after this: its counts are final
+    pacer.stop()
     drain(pipelines)
     summaries = {p.robot: _summary(p, source, camera) for p, (source, camera) in zip(pipelines, sources)}
     for pipeline in pipelines:

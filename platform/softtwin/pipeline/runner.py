@@ -22,6 +22,7 @@ from softtwin.profiles import RobotProfile
 from softtwin.rigs import VIZ_SPEC, rig_for
 from softtwin.rigs.config import PipelineConfig
 from softtwin.sources.live import CameraSource
+from softtwin.sources.pacer import Pacer
 from softtwin.viz.core import VizConfig, VizCore
 
 
@@ -140,13 +141,17 @@ class Pipeline:
         """No chain stage thread has work pending."""
         return self.chain is None or self.chain.idle()
 
-    def start(self, phase: float = 0.0) -> None:
+    def start(self, phase: float = 0.0, pacer: Pacer | None = None) -> None:
         """Start the sources; `phase` (0-1): the source's ticks that fraction of a period later, so the
-        chains of several robots in one process take turns instead of queueing for the interpreter lock."""
+        chains of several robots in one process take turns instead of queueing for the interpreter lock;
+        `pacer`: the one thread that ticks the paced sources of every robot of the process."""
         if self.source is not None:
             if phase and hasattr(self.source, "stagger"):
                 self.source.stagger(phase)
-            self.source.start()
+            if pacer is not None and hasattr(self.source, "stagger"):
+                self.source.start(pacer)
+            else:
+                self.source.start()
         if self.camera_source is not None:
             self.camera_source.start()
 

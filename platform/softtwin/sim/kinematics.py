@@ -295,6 +295,7 @@ class Kinematics:
         self.measured_marker_s_mm = true_s + (rng.normal(0.0, cfg.marker_measure_sd_mm, len(true_s))
                                               if cfg.marker_measure_sd_mm > 0 else 0.0)
         self._rod_ends_s = np.concatenate([true_s, [b.rest_s_mm for b in profile.bones]])
+        self._rod_ends_q = rod.query(self._rod_ends_s)
         self._dense_s = rod.dense_s.copy()
         self._dense_s.flags.writeable = False
         self._warm: np.ndarray | None = None
@@ -341,7 +342,7 @@ class Kinematics:
             phi, contact, lam = self._walk(p, obstacle, s, f, fine)
         converged = rod.last_residual <= rod.config.converged_rad
         self._warm, self._warm_key = (phi, obstacle) if loaded and converged else (None, None)
-        pos, head = rod.pose_at(phi, self._rod_ends_s)
+        pos, head = rod.pose_at(phi, self._rod_ends_q)
         nm = len(self.marker_s_mm)
         bones = np.concatenate([pos[nm:], head[nm:, None]], axis=1)
         return Shape(angles_rad=rod.bellow_angles(phi), markers_mm=pos[:nm].copy(), bone_poses=bones,

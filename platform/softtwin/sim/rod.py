@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtwin.profiles.profile import RobotProfile
-from softtwin.sim.layer import Layer, _sinc
+from softtwin.sim.layer import Layer
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,15 @@ class RodConfig:
     100 Hz source's usual case: one residual and one solve per step, warm started)."""
     converged_rad: float = 1e-6
     """A solve whose balance residual stays above this did not converge (`Rod.last_residual`)."""
+
+
+@dataclass(frozen=True)
+class _Query:
+    """`Rod.query` of fixed arc lengths: element index, local arc length, turned fraction (lists)."""
+
+    k: list[int]
+    local: list[float]
+    frac: list[float]
 
 
 def _cross(d: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -94,6 +103,8 @@ class Rod:
         self._tip_len = a.tip_length_mm
         self._probe_s = np.concatenate((nodes_s, self.mid_s, self._tip_end))
         self._beyond_probe = self._probe_s[None, :] > self.mid_s[:, None]
+        self._force_key: bytes | None = None
+        self._force_q: _Query | None = None
 
     # ------------------------------------------------------------------ shape
     def preferred(self, bellow_angles) -> np.ndarray:
@@ -112,45 +123,74 @@ class Rod:
         return self.layer.evaluate(phi[None], self._q_dense, headings=False)[0][0]
 
     # ------------------------------------------------------------------ equilibrium
+    def query(self, s) -> "_Query":
+        """The element, local arc length and turned fraction of every arc length `s` (fixed queries:
+        computed once, so `pose_at` per step is only the chain and a few products)."""
+        s = np.asarray(s, dtype=np.float64)
+        k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
+        local = s - self.start_mm - k * self.element_mm
+        frac = np.where((k < self.n) & (local > 0.0), local / self.element_mm, 0.0)
+        return _Query(k.tolist(), local.tolist(), frac.tolist())
+
+    def _chain1(self, phi: list[float]) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+        """Element start points x, y (n + 1: the last is the tip's start), start headings (n + 1) and
+        midpoints x, y (n) in scalar math: at 20 elements numpy's per-call cost is most of the time."""
+        e = self.element_mm
+        x0 = self.start_mm
+        cos, sin = math.cos, math.sin
+        xs, ys, heads, mx, my = [x0], [0.0], [0.0], [], []
+        cx = cy = h = 0.0
+        for p in phi:
+            half = 0.5 * p
+            quarter = 0.5 * half
+            hc = 0.5 * e * (sin(quarter) / quarter if quarter != 0.0 else 1.0)
+            ma = h + quarter
+            mx.append(hc * cos(ma) + (x0 + cx))
+            my.append(hc * sin(ma) + cy)
+            chord = e * (sin(half) / half if half != 0.0 else 1.0)
+            a = h + half
+            cx += chord * cos(a)
+            cy += chord * sin(a)
+            h += p
+            xs.append(x0 + cx)
+            ys.append(cy)
+            heads.append(h)
+        return xs, ys, heads, mx, my
+
     def _chain(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Element start points (n + 1, 2: the last is the tip's start), start headings (n + 1,), midpoints (n, 2)."""
-        element_mm = self.element_mm
-        head = np.concatenate(([0.0], np.cumsum(phi)))
-        half = 0.5 * phi
-        chord = element_mm * _sinc(half)
-        ang = head[:-1] + half
-        nodes = np.empty((self.n + 1, 2))
-        nodes[0] = (self.start_mm, 0.0)
-        nodes[1:, 0] = self.start_mm + np.cumsum(chord * np.cos(ang))
-        nodes[1:, 1] = np.cumsum(chord * np.sin(ang))
-        quarter = 0.5 * half
-        hc = 0.5 * element_mm * _sinc(quarter)
-        ma = head[:-1] + quarter
-        mids = np.empty((self.n, 2))
-        np.multiply(hc, np.cos(ma), out=mids[:, 0])
-        np.multiply(hc, np.sin(ma), out=mids[:, 1])
-        mids += nodes[:-1]
-        return nodes, head, mids
+        xs, ys, heads, mx, my = self._chain1(phi.tolist())
+        return np.array((xs, ys)).T, np.array(heads), np.array((mx, my)).T
+
+    def _at1(self, phi: list[float], xs, ys, heads, q: "_Query") -> tuple[list[float], list[float], list[float]]:
+        """Layer points x, y and headings at the queries `q` of a `_chain1` (before the first element:
+        the straight base)."""
+        cos, sin = math.cos, math.sin
+        n = self.n
+        px, py, ph = [], [], []
+        for k, local, frac in zip(q.k, q.local, q.frac):
+            turn = phi[k] * frac if k < n else 0.0
+            half = 0.5 * turn
+            ln = local * (sin(half) / half if half != 0.0 else 1.0)
+            a = heads[k] + half
+            px.append(xs[k] + ln * cos(a))
+            py.append(ys[k] + ln * sin(a))
+            ph.append(heads[k] + turn)
+        return px, py, ph
 
     def _at(self, phi: np.ndarray, nodes: np.ndarray, head: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Layer points at arc lengths `s` from a `_chain` (before the first element: the straight base)."""
-        k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
-        local = s - self.start_mm - k * self.element_mm
-        turn = np.where((k < self.n) & (local > 0.0), np.concatenate((phi, [0.0]))[k], 0.0) * local / self.element_mm
-        ln = local * _sinc(0.5 * turn)
-        a = head[k] + 0.5 * turn
-        out = nodes[k]
-        out[:, 0] += ln * np.cos(a)
-        out[:, 1] += ln * np.sin(a)
-        return out
+        px, py, _ = self._at1(phi.tolist(), nodes[:, 0].tolist(), nodes[:, 1].tolist(), head.tolist(), self.query(s))
+        return np.array((px, py)).T
 
-    def pose_at(self, phi: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (Q, 2) and headings (Q,) at arc lengths `s` (the base's too: it is straight along x)."""
-        nodes, head, _ = self._chain(phi)
-        k = np.clip(((s - self.start_mm) // self.element_mm).astype(np.intp), 0, self.n)
-        local = s - self.start_mm - k * self.element_mm
-        turn = np.concatenate((phi, [0.0]))[k] * np.where((k < self.n) & (local > 0.0), local / self.element_mm, 0.0)
-        return self._at(phi, nodes, head, s), head[k] + turn
+    def pose_at(self, phi: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (Q, 2) and headings (Q,) at arc lengths `s` (or a `query` of them; the base's too:
+        it is straight along x)."""
+        q = s if isinstance(s, _Query) else self.query(s)
+        phi1 = phi.tolist()
+        xs, ys, heads, _, _ = self._chain1(phi1)
+        px, py, ph = self._at1(phi1, xs, ys, heads, q)
+        return np.array((px, py)).T, np.array(ph)
 
     def _tip(self, nodes: np.ndarray, head: np.ndarray) -> np.ndarray:
         """(1, 2) the tip end: the rigid tip continues the last element's end heading."""
@@ -198,19 +238,29 @@ class Rod:
         self.last_residual = norm
         return phi, contact, force
 
+    def _force_query(self, force_s: np.ndarray) -> _Query:
+        """`query` of the load points, kept while they stay (a load holds for seconds)."""
+        key = force_s.tobytes()
+        if self._force_key != key:
+            self._force_key, self._force_q = key, self.query(force_s)
+        return self._force_q
+
     def _residual(self, phi, phi0, compliance, force_s, force_n, obstacle):
         """Balance residual phi - phi0 - c M(phi), its Jacobian, contact flag, total contact force and
         the potential energy (elastic + dead loads + penalty, N mm) that the line search lowers."""
         n = self.n
         k_c = self.config.contact_stiffness_n_per_mm
-        nodes, head, mids = self._chain(phi)
+        phi1 = phi.tolist()
+        xs, ys, heads, mx, my = self._chain1(phi1)
+        nodes, mids = np.array((xs, ys)).T, np.array((mx, my)).T
         mom = np.zeros(n)
         dk = np.zeros(n)
         dev = phi - phi0
         energy = 0.5 * float((dev * dev / compliance).sum())
         if len(force_s):
             beyond_f = force_s[None, :] > self.mid_s[:, None]
-            xf = self._at(phi, nodes, head, force_s)
+            px, py, _ = self._at1(phi1, xs, ys, heads, self._force_query(force_s))
+            xf = np.array((px, py)).T
             energy -= float((xf * force_n).sum())
             d = xf[None, :, :] - mids[:, None, :]
             mom += (beyond_f * _cross(d, force_n[None])).sum(axis=1)
@@ -218,7 +268,9 @@ class Rod:
         extra = None
         contact, force = False, 0.0
         if obstacle is not None:
-            pts = np.concatenate((nodes, mids, self._tip(nodes, head)))
+            h = heads[-1]
+            pts = np.array((xs + mx + [xs[-1] + self._tip_len * math.cos(h)],
+                            ys + my + [ys[-1] + self._tip_len * math.sin(h)])).T
             gap, nrm = _gaps(obstacle, pts)
             act = np.flatnonzero(gap < 0.0)
             if act.size:

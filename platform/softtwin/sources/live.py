@@ -26,6 +26,7 @@ from softtwin.msgs import header
 from softtwin.profiles import RobotProfile
 from softtwin.shape.stage import armature_message
 from softtwin.sim.actuator import VirtualActuator
+from softtwin.sources.pacer import PacedLoop, Pacer
 
 log = logging.getLogger(__name__)
 
@@ -83,45 +84,6 @@ def truth_messages(profile: RobotProfile, sample) -> dict[str, dict]:
     return TruthMessages(profile)(sample)
 
 
-class _Paced:
-    """A loop at a fixed rate on an absolute schedule (no drift), stoppable. It waits on the stop
-    event, not `time.sleep`: under libfaketime (the clock-offset fault test) Python's sleep can fail
-    with EINVAL, and a stop is immediate."""
-
-    def __init__(self, rate_hz: float, tick: Callable[[int], None], name: str) -> None:
-        self._period = 1.0 / rate_hz
-        self._tick = tick
-        self.phase = 0.0
-        """The first tick `phase` periods after the start (0-1): robots in one process tick staggered."""
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def _run(self) -> None:
-        t0 = time.perf_counter() + self.phase * self._period
-        if self.phase > 0:
-            self._stop.wait(self.phase * self._period)
-        i = 0
-        while not self._stop.is_set():
-            try:
-                self._tick(i)
-            except Exception:
-                log.exception("source tick failed")
-            i += 1
-            delay = t0 + i * self._period - time.perf_counter()
-            if delay > 0:
-                self._stop.wait(delay)
-            elif delay < -1.0:
-                t0 = time.perf_counter() - i * self._period
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.ident is not None:  # a source closed before it started has no thread to join
-            self._thread.join(timeout=5)
-
-
 class SimSource:
     """The virtual actuator at the profile's sensor rate, its ground truth, and camera frames."""
 
@@ -149,7 +111,7 @@ class SimSource:
             self._encode_jpeg = encode_jpeg
             self._pubs["camera/image"] = StreamPublisher(session, keys.data_key(robot, "camera/image"),
                                                          keys.stream("camera/image").type_name, registry)
-        self._loop = _Paced(self.rate_hz, self._tick, "sim-source")
+        self._loop = PacedLoop(self.rate_hz, self._tick, "sim-source")
 
     def _tick(self, i: int) -> None:
         t_ns = time.time_ns()
@@ -197,8 +159,9 @@ class SimSource:
         at once and queue for the one interpreter lock."""
         self._loop.phase = phase % 1.0
 
-    def start(self) -> None:
-        self._loop.start()
+    def start(self, pacer: Pacer | None = None) -> None:
+        """Tick on `pacer` (shared by the robots of a process), else on a thread of its own."""
+        self._loop.start(pacer)
 
     def close(self) -> None:
         self._loop.stop()

@@ -31,7 +31,7 @@ from softtwin import keys
 from softtwin.bus.diagnostics import StageCounters
 from softtwin.bus.publisher import StreamPublisher
 from softtwin.msgs import header
-from softtwin.sources.live import _Paced
+from softtwin.sources.pacer import PacedLoop, Pacer
 from softtwin.station.client import ClientError, StationClient
 from softtwin.station.emulated import EmulatorProcess
 from softtwin.station.firmware import FirmwareConfig
@@ -90,7 +90,7 @@ class StationSource:
         except BaseException:
             self.close()
             raise
-        self._loop = _Paced(self.rate_hz, self._tick, "station-source")
+        self._loop = PacedLoop(self.rate_hz, self._tick, "station-source")
         self._started = False
 
     @property
@@ -142,8 +142,9 @@ class StationSource:
         """Tick `phase` (0-1) of a period after the start (robots of one process staggered)."""
         self._loop.phase = phase % 1.0
 
-    def start(self) -> None:
-        self._loop.start()
+    def start(self, pacer: Pacer | None = None) -> None:
+        """Tick on `pacer` (shared by the robots of a process), else on a thread of its own."""
+        self._loop.start(pacer)
         self._started = True
 
     def close(self) -> None:
