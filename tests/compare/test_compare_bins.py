@@ -1,19 +1,23 @@
 """Errors by difficulty from the virtual actuator's truth/state: which frame goes in which bin."""
 
+import json
+
 import numpy as np
 
-from softtwin.compare.bins import BINS, StateTrack, bin_scores, difficulty_masks
+from softtwin.compare.bins import BINS, StateTrack, bin_scores, calibrated_unit, difficulty_masks
 from softtwin.profiles import load_profile
 from softtwin.sim.actuator import VirtualActuator
+from softtwin.sim.profile_config import sim_config
 from softtwin.sources.live import STATE_CHANNELS, TruthMessages
 
 MS = 1_000_000
 
 
-def _state(rows):
-    """rows: (t_ms, contact, load_n, bend_fraction)."""
+def _state(rows, unit=2018):
+    """rows: (t_ms, contact, load_n, bend_fraction[, unit])."""
     t = np.array([r[0] * MS for r in rows], dtype=np.int64)
-    v = np.array([[r[1], 0.2 * r[1], r[2], r[3], 23.0] for r in rows], dtype=np.float64)
+    v = np.array([[r[1], 0.2 * r[1], r[2], r[3], 23.0, r[4] if len(r) > 4 else unit] for r in rows],
+                 dtype=np.float64)
     return StateTrack(t, list(STATE_CHANNELS), v)
 
 
@@ -38,8 +42,8 @@ def test_bin_scores_only_for_bins_with_frames():
 
 
 def test_no_state_no_bins():
-    assert difficulty_masks(StateTrack(np.zeros(0, dtype=np.int64), list(STATE_CHANNELS), np.zeros((0, 5))),
-                            np.array([1, 2]), 5 * MS) == {}
+    empty = StateTrack(np.zeros(0, dtype=np.int64), list(STATE_CHANNELS), np.zeros((0, len(STATE_CHANNELS))))
+    assert difficulty_masks(empty, np.array([1, 2]), 5 * MS) == {}
 
 
 def test_the_truth_state_message_reports_contact_load_and_bend():
@@ -51,7 +55,8 @@ def test_the_truth_state_message_reports_contact_load_and_bend():
         s = act.step_auto(0.01, t_ns=i * 10 * MS)
         msg = truth(s)["truth/state"]
         assert list(msg["channel_names"]) == list(STATE_CHANNELS)
-        contact, force, load, bend, temp = msg["values"]
+        contact, force, load, bend, temp, unit = msg["values"]
+        assert unit == 2018                      # the profile's own print
         assert contact == (1.0 if s.contact else 0.0) and force >= 0 and load >= 0 and 0 <= bend <= 1.2
         assert 15 < temp < 40
         seen["contact"] |= bool(contact)
@@ -89,3 +94,29 @@ def test_garbage_truth_state_is_counted_and_left_out(tmp_path):
     tracks = load_tracks([path], "f1")
     assert len(tracks.state) == 18 and tracks.state.channels == list(STATE_CHANNELS)
     assert tracks.skipped["undecodable truth/state"] == 2
+
+
+def test_frames_of_another_print_than_the_calibrated_one_are_binned_apart():
+    state = _state([(0, 0, 0.0, 0.1, 2018), (10, 1, 0.0, 0.2, 7), (20, 0, 0.0, 0.2, 7)])
+    t = np.array([0, 10, 20], dtype=np.int64) * MS
+    m = difficulty_masks(state, t, 5 * MS, calibrated_unit=2018)
+    assert m["other_unit"].tolist() == [False, True, True]
+    assert "other_unit" not in difficulty_masks(state, t, 5 * MS)          # calibrated unit unknown: no such bin
+    assert not difficulty_masks(_state([(0, 0, 0.0, 0.1)]), t[:1], 5 * MS, calibrated_unit=2018)["other_unit"].any()
+
+
+def test_the_calibrated_unit_comes_from_the_model_card_and_garbage_names_none():
+    card = {"dataset": {"meta": {"unit_seed": 2018}}}
+    assert calibrated_unit({"net.onnx": b"\x00", "net.card.json": json.dumps(card).encode()}) == 2018
+    assert calibrated_unit({}) is None
+    assert calibrated_unit({"net.card.json": b"{not json"}) is None
+    assert calibrated_unit({"net.card.json": b"[1, 2]"}) is None
+    assert calibrated_unit({"net.card.json": json.dumps({"dataset": {"meta": {"unit_seed": "x"}}}).encode()}) is None
+    assert calibrated_unit({"net.card.json": json.dumps({"dataset": {"meta": {"unit_seed": True}}}).encode()}) is None
+
+
+def test_another_print_says_so_in_its_truth_state():
+    profile = load_profile("bellows-finger")
+    act = VirtualActuator(profile, seed=0, config=sim_config(profile).for_unit(7))
+    s = act.step_auto(0.01, t_ns=0)
+    assert TruthMessages(profile)(s)["truth/state"]["values"][-1] == 7.0

@@ -54,6 +54,9 @@ def _common(p: argparse.ArgumentParser, mesh_default: int | None, many_robots: b
     p.add_argument("--viz-rate", type=float, default=30.0, metavar="HZ",
                    help="maximum rate of the viz stage's MarkerArray and TF for Foxglove and RViz (default 30)")
     p.add_argument("--seed", type=int, default=0, help="seed of the virtual actuator")
+    p.add_argument("--unit", type=int, default=None,
+                   help="seed of the simulated print (default: the profile's unit, 2018): run a network calibrated "
+                        "on one unit against another (recorded in truth/state, scored apart by compare)")
     p.add_argument("--curvature-from", default=None, choices=("radius", "camera/radius"),
                    help="single-chamber robots: the stream the arc stage reads (default: radius with a "
                    "state model, else camera/radius)")
@@ -130,7 +133,7 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     model = _model_of(args, profile)
     config = PipelineConfig(source=source, model_path=model, curvature_input=getattr(args, "curvature_from", None),
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
-                            camera_fps=camera_fps, seed=args.seed, rate_hz=getattr(args, "rate", None),
+                            camera_fps=camera_fps, seed=args.seed, unit=getattr(args, "unit", None), rate_hz=getattr(args, "rate", None),
                             stages=() if stages is None else stages,
                             camera_model=args.camera_model, camera=getattr(args, "camera", None),
                             viz_rate_hz=getattr(args, "viz_rate", PipelineConfig.viz_rate_hz))
@@ -351,8 +354,9 @@ def run_demo(args: argparse.Namespace) -> int:
         except (SofttwinError, OSError) as exc:
             return fail(str(exc))
         _adopt_model(Path(loop["model"]), config.model_path, say)
-        config = dataclasses.replace(config, model_path=Path(loop["model"]))
-        say(f"demo: live part with the footage-trained model {loop['model']}")
+        config = dataclasses.replace(config, model_path=Path(loop["model"]), camera_model=Path(loop["camera"]["model"]))
+        say(f"demo: live part with the footage-trained model {loop['model']}; its footage converted to mm with the "
+            f"lab's camera model {loop['camera']['model']}")
     try:
         summary = run_demo_session(profile, robot, config, demo, bus, meta, say=say, stop=stop)
     except (SofttwinError, OSError) as exc:

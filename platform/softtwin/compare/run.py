@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from softtwin.compare.align import OffsetEstimate, interpolate_at
-from softtwin.compare.bins import bin_scores, difficulty_masks
+from softtwin.compare.bins import bin_scores, calibrated_unit, difficulty_masks
 from softtwin.compare.control import recording_profile, shuffled_control
 from softtwin.compare.metrics import Comparison, compare_markers
 from softtwin.compare.tracks import (
@@ -194,7 +194,8 @@ def run_compare(sources: list[Path], options: CompareOptions, progress: bool = F
                             "check the offset or the robot")
     result.comparisons.append(main)
     if tracks.state is not None and len(main.t_ns):
-        result.bins = bin_scores(main.marker_error_mm, difficulty_masks(tracks.state, main.t_ns, max_gap_ns))
+        result.bins = bin_scores(main.marker_error_mm, difficulty_masks(tracks.state, main.t_ns, max_gap_ns,
+                                                                        calibrated_unit(tracks.attachments)))
     if options.control:
         try:
             profile = recording_profile(tracks, options.profile)

@@ -11,6 +11,7 @@ provenance in ``meta``: the source files (sha256, session id), the camera model'
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import asdict
 from pathlib import Path
 
@@ -123,6 +124,15 @@ def _target_names(profile) -> tuple[str, ...]:
     return tuple(f"m{i}.{a}" for i in range(profile.markers.count) for a in axes)
 
 
+def _unit_seed(session: dict) -> int | None:
+    """The virtual print a calibration session ran on (its `calibration` metadata), None for a real rig."""
+    try:
+        unit = json.loads(session.get("calibration") or "{}").get("unit_seed")
+    except (ValueError, AttributeError):
+        return None
+    return unit if isinstance(unit, int) and not isinstance(unit, bool) else None
+
+
 def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: str | None = None,
                             config: PairingConfig | None = None) -> tuple[Dataset, dict]:
     """The dataset of the recordings `paths` and a report (counts per reason, per file)."""
@@ -136,6 +146,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
     sources, per_file = [], []
     totals = {"sensor_frames": 0, "kept": 0, **{r: 0 for r in REASONS}}
     camera_shas = set()
+    units: set[int | None] = set()
     configuration_offset = 0
     for s_index, path in enumerate(Path(p) for p in paths):
         rbt, session, attachments, (st, sv, names), (lt, lids, lpts), (sp_t, sp_i), bad = _read(
@@ -172,6 +183,7 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
         rows_cfg.append(config_of[keep] + configuration_offset)
         rows_session.append(np.full(int(keep.sum()), s_index))
         configuration_offset += int(config_of.max()) + 1 if len(config_of) else 0
+        units.add(_unit_seed(session))
         sha = _camera_model_sha(attachments, session)
         if sha is not None:
             camera_shas.add(sha)
@@ -201,6 +213,8 @@ def dataset_from_recordings(paths, profile, *, labels: str = "footage", robot: s
             "fixed_markers": "markers.fixed of the profile take their rest positions (they never move)",
             "frame": "robot base frame: x along the actuator at rest, y toward the bending side",
             "rows": "one per kept sensor frame; `configuration` and `session` say where it was recorded"}
+    if len(units) == 1 and None not in units:
+        meta["unit_seed"] = units.pop()     # sessions of one virtual print: compare scores other prints apart
     ds = Dataset(inputs=np.concatenate(rows_x), targets=targets, input_names=tuple(profile.sensors.channel_names),
                  target_names=_target_names(profile), meta=meta,
                  configuration=np.concatenate(rows_cfg).astype(np.int64),

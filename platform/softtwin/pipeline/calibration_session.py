@@ -220,6 +220,7 @@ class CalibrationSession:
                        "seed": c.seed, "stamp": "host CLOCK_REALTIME just before the sensor request was written"}
         if self.rig is not None:
             calibration["virtual_rig"] = asdict(self.rig.config)
+            calibration["unit_seed"] = self.rig.actuator.config.bend.unit_seed
         pipeline = {"source": "calibration-session", "virtual": self.rig is not None}
         return {**extra, "profile": self.profile.name, "robot": self.robot, "calibration": json.dumps(calibration),
                 "pipeline": json.dumps(pipeline), "camera_model": self.camera_model_json}

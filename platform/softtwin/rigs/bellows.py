@@ -69,7 +69,8 @@ class BellowsRig:
                     on_sim_sample=None):
         if config.source == "sim":
             return SimSource(session, profile, robot, registry, seed=config.seed, rate_hz=config.rate_hz,
-                             camera_fps=0.0 if config.camera else config.camera_fps, on_sample=on_sim_sample)
+                             camera_fps=0.0 if config.camera else config.camera_fps, on_sample=on_sim_sample,
+                             camera_blur_px=config.camera_blur_px, unit=config.unit)
         if config.source.startswith("serial:"):
             return SerialSource(session, profile, robot, registry, config.source[len("serial:"):],
                                 rate_hz=config.rate_hz)

@@ -35,6 +35,12 @@ class PipelineConfig:
     "camera/radius"; None: "radius" when a model is given, else "camera/radius"."""
     viz_rate_hz: float = 30.0
     """The viz stage's rate (MarkerArray and TF for Foxglove and RViz), in sensor time."""
+    unit: int | None = None
+    """The virtual actuator's print (`SimConfig.for_unit`; None: the profile's own unit): run a network calibrated
+    on one unit against another."""
+    camera_blur_px: float = 0.8
+    """The virtual camera's lens blur (Gaussian SD, px), as a calibration session's
+    (`CalibrationSessionConfig.render_blur_px`): footage markers are found in frames a real lens could give."""
 
     def __post_init__(self) -> None:
         if not (self.source in ("sim", "none") or self.source.startswith(("serial:", "replay:"))):
@@ -54,6 +60,8 @@ class PipelineConfig:
             raise ConfigError(f"--camera must be device:N or video:FILE, got {self.camera!r}")
         if not self.viz_rate_hz > 0:
             raise ConfigError("the viz rate must be positive")
+        if not self.camera_blur_px >= 0:
+            raise ConfigError("the camera blur must be >= 0 px")
 
 
 def camera_model_of(config: PipelineConfig):

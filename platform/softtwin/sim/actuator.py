@@ -91,6 +91,8 @@ class SimSample:
     """The external load acting (scaled by its ramp), if any."""
     temperature_c: float = 23.0
     """The sensors' temperature (a state the network does not see)."""
+    unit: int = -1
+    """The print this sample comes from (`SimConfig.for_unit`'s seed: the bending curves' unit seed)."""
 
     @property
     def layer_mm(self) -> np.ndarray:
@@ -255,7 +257,8 @@ class VirtualActuator:
                          bone_poses=s.bone_poses, contact=s.contact,
                          chamber_pressure_kpa=chamber, commanded_pressure_kpa=self.pressure.commanded_kpa,
                          effective_pressure_kpa=eff, outlier=outlier, obstacle=self.obstacle, _shape=s,
-                         load=loads[0] if loads else None, temperature_c=self.effects.temperature_c)
+                         load=loads[0] if loads else None, temperature_c=self.effects.temperature_c,
+                         unit=self.config.bend.unit_seed)
 
     def step_auto(self, dt_s: float, t_ns: int | None = None) -> SimSample:
         """One step driven by the built-in `CommandGenerator` (pressure programme and obstacles)."""

@@ -252,7 +252,7 @@ class Rod:
         k_c = self.config.contact_stiffness_n_per_mm
         phi1 = phi.tolist()
         xs, ys, heads, mx, my = self._chain1(phi1)
-        nodes, mids = np.array((xs, ys)).T, np.array((mx, my)).T
+        mids = np.array((mx, my)).T
         mom = np.zeros(n)
         dk = np.zeros(n)
         dev = phi - phi0

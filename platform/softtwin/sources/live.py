@@ -26,6 +26,7 @@ from softtwin.msgs import header
 from softtwin.profiles import RobotProfile
 from softtwin.shape.stage import armature_message
 from softtwin.sim.actuator import VirtualActuator
+from softtwin.sim.profile_config import sim_config
 from softtwin.sources.pacer import PacedLoop, Pacer
 
 log = logging.getLogger(__name__)
@@ -37,9 +38,10 @@ def sensor_frame(profile: RobotProfile, t_ns: int, index: int, values: np.ndarra
             "units": ["count"] * len(names), "values": np.asarray(values, dtype=np.float64)}
 
 
-STATE_CHANNELS = ("contact", "contact_force_n", "load_n", "bend_fraction", "temperature_c")
+STATE_CHANNELS = ("contact", "contact_force_n", "load_n", "bend_fraction", "temperature_c", "unit")
 """`truth/state`: what makes a frame hard, for scoring by difficulty (free, load, contact, extreme).
-`bend_fraction` is the total bend over the design's maximum (n_bellows x max bend per bellow)."""
+`bend_fraction` is the total bend over the design's maximum (n_bellows x max bend per bellow); `unit` the
+print's seed (`softtwin run --unit`), so a recording of another unit than the calibrated one is scored apart."""
 
 
 class TruthMessages:
@@ -53,7 +55,7 @@ class TruthMessages:
                          "positions": np.zeros(0), "confidence": np.zeros(0, dtype=np.float32)}
         self._armature = armature_message(hdr, profile, np.zeros((0, 3)), np.zeros((0, 4)))
         self._state = {"header": hdr, "source": "sim", "sample_index": 0, "channel_names": list(STATE_CHANNELS),
-                       "units": ["1", "N", "N", "1", "degC"], "values": np.zeros(len(STATE_CHANNELS))}
+                       "units": ["1", "N", "N", "1", "degC", "1"], "values": np.zeros(len(STATE_CHANNELS))}
         act = profile.actuator
         self._max_bend_rad = act.bellows * act.max_bend_rad_per_bellow
 
@@ -75,7 +77,7 @@ class TruthMessages:
             1.0 if sample.contact else 0.0, float(getattr(shape, "contact_force_n", 0.0) or 0.0),
             float(load.total_n) if load is not None else 0.0,
             float(np.sum(sample.bellow_angles_rad)) / self._max_bend_rad,
-            float(getattr(sample, "temperature_c", 0.0))])}
+            float(getattr(sample, "temperature_c", 0.0)), float(getattr(sample, "unit", -1))])}
         return {"truth/markers": markers, "truth/armature": armature, "truth/state": state}
 
 
@@ -89,11 +91,13 @@ class SimSource:
 
     def __init__(self, session, profile: RobotProfile, robot: str, registry, seed: int = 0,
                  rate_hz: float | None = None, camera_fps: float = 0.0,
-                 on_sample: Callable[[object], None] | None = None) -> None:
+                 on_sample: Callable[[object], None] | None = None, camera_blur_px: float = 0.0,
+                 unit: int | None = None) -> None:
 
         self.profile = profile
         self.rate_hz = rate_hz or profile.sensor_rate_hz
-        self.actuator = VirtualActuator(profile, seed=seed)
+        config = None if unit is None else sim_config(profile).for_unit(unit)
+        self.actuator = VirtualActuator(profile, seed=seed, config=config)
         self.counters = StageCounters("source", robot)
         self._on_sample = on_sample
         self._downstream: Callable[[dict, Callable[[], object]], None] | None = None
@@ -104,9 +108,9 @@ class SimSource:
         self._camera = None
         if camera_fps > 0:
             # lazy: pulls in cv2
-            from softtwin.sim.camera import CameraRenderer, FrameClock, encode_jpeg
+            from softtwin.sim.camera import CameraConfig, CameraRenderer, FrameClock, encode_jpeg
 
-            self._camera = CameraRenderer(seed=seed)
+            self._camera = CameraRenderer(CameraConfig(blur_sigma_px=camera_blur_px), seed=seed)
             self._clock = FrameClock(camera_fps)
             self._encode_jpeg = encode_jpeg
             self._pubs["camera/image"] = StreamPublisher(session, keys.data_key(robot, "camera/image"),
