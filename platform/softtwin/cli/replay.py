@@ -8,10 +8,13 @@ import sys
 import threading
 from pathlib import Path
 
+from softtwin import keys
+from softtwin.bus.robot_claim import RobotClaim, RobotIdInUseError
 from softtwin.bus.session import BusConfigError, open_session
 from softtwin.cli.bus_args import add_bus_arguments, bus_config_from_args
 from softtwin.cli.common import fail, stop_event_on_signals
 from softtwin.errors import ConfigError
+from softtwin.ids import InvalidRobotIdError
 from softtwin.mcapio.records import RecordingError
 from softtwin.replay.player import Player, ReplayConfig
 from softtwin.replay.service import ReplayService
@@ -48,6 +51,12 @@ def run(args: argparse.Namespace) -> int:
         session = open_session(bus_config_from_args(args))
     except BusConfigError as exc:
         return fail(str(exc))
+    try:
+        claims = _claim_robots(session, timeline, args.prefix)
+    except (RobotIdInUseError, InvalidRobotIdError) as exc:
+        session.close()
+        timeline.close()
+        return fail(f"cannot replay: {exc}")
     stop = stop_event_on_signals()
     player = Player(session, timeline, config)
     if args.paused:
@@ -65,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     thread.join(timeout=5)
     service.close()
     player.close()
+    for claim in claims:
+        claim.close()
     session.close()
     timeline.close()
     summary = player.status()
@@ -72,6 +83,23 @@ def run(args: argparse.Namespace) -> int:
           f"p99 {_us(summary['lateness_p99_us'])}, max {_us(summary['lateness_max_us'])}", file=sys.stderr)
     print(json.dumps(summary))
     return 0
+
+
+def _claim_robots(session, timeline: Timeline, prefix: str | None) -> list[RobotClaim]:
+    """A replay puts its robots' data on their own keys: like a live source it claims their ids, so a replay
+    and a live run of one robot never mix in a recorder (under --prefix the keys are others: no claim)."""
+    if prefix:
+        return []
+    robots = sorted({parsed[0] for parsed in map(keys.parse_data_key, timeline.topics()) if parsed is not None})
+    claims: list[RobotClaim] = []
+    try:
+        for robot in robots:
+            claims.append(RobotClaim(session, robot, "replay"))
+    except BaseException:
+        for claim in claims:
+            claim.close()
+        raise
+    return claims
 
 
 def _us(v: float | None) -> str:
