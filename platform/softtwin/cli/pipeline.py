@@ -133,7 +133,8 @@ def _setup(args, stages: tuple[str, ...] | None, source: str, camera_fps: float)
     model = _model_of(args, profile)
     config = PipelineConfig(source=source, model_path=model, curvature_input=getattr(args, "curvature_from", None),
                             mesh_vertices=args.mesh_vertices or profile.mesh.vertices, mesh_rate_hz=args.mesh_rate,
-                            camera_fps=camera_fps, seed=args.seed, unit=getattr(args, "unit", None), rate_hz=getattr(args, "rate", None),
+                            camera_fps=camera_fps, seed=args.seed, unit=getattr(args, "unit", None),
+                            rate_hz=getattr(args, "rate", None),
                             stages=() if stages is None else stages,
                             camera_model=args.camera_model, camera=getattr(args, "camera", None),
                             viz_rate_hz=getattr(args, "viz_rate", PipelineConfig.viz_rate_hz))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
@@ -238,20 +239,24 @@ class VirtualActuator:
         self.load = load
 
     def step(self, dt_s: float, commanded_pressure_kpa: float, t_ns: int | None = None,
-             outlier_rate: float | None = None) -> SimSample:
+             outlier_rate: float | None = None, clock_ns: Callable[[], int] | None = None) -> SimSample:
         """Advance by `dt_s` at `commanded_pressure_kpa` and take one sensor reading.
-        `t_ns` stamps the sample (default: the internal clock, advanced by dt_s)."""
+        `t_ns` stamps the sample (default: the internal clock, advanced by dt_s); `clock_ns` instead stamps it
+        when the reading exists, after the physics and the sensor model, as a host stamps a real board's frame
+        on arrival (the simulator's own compute time is no part of a sensor's latency)."""
         chamber, eff = self.pressure.step(dt_s, commanded_pressure_kpa)
         self._apply_pending()
         loads = (self.load,) if self.load is not None and self.kinematics.rod is not None else ()
         self.shape = self.kinematics.solve(eff, self.obstacle, loads)
+        counts, outlier = self.sensors.read(self.shape.sensed_angles_rad, self._noise, outlier_rate,
+                                            self.effects, dt_s)
+        if clock_ns is not None:
+            t_ns = clock_ns()
         if t_ns is None:
             self.t_ns += int(round(dt_s * 1e9))
             t_ns = self.t_ns
         else:
             self.t_ns = int(t_ns)
-        counts, outlier = self.sensors.read(self.shape.sensed_angles_rad, self._noise, outlier_rate,
-                                            self.effects, dt_s)
         s = self.shape
         return SimSample(t_ns=int(t_ns), counts=counts, markers_mm=s.markers_mm, bellow_angles_rad=s.angles_rad,
                          bone_poses=s.bone_poses, contact=s.contact,
@@ -260,10 +265,10 @@ class VirtualActuator:
                          load=loads[0] if loads else None, temperature_c=self.effects.temperature_c,
                          unit=self.config.bend.unit_seed)
 
-    def step_auto(self, dt_s: float, t_ns: int | None = None) -> SimSample:
+    def step_auto(self, dt_s: float, t_ns: int | None = None, clock_ns: Callable[[], int] | None = None) -> SimSample:
         """One step driven by the built-in `CommandGenerator` (pressure programme and obstacles)."""
         cmd = self.commands.step(dt_s)
         if cmd.obstacle is not self.obstacle and (self._pending is False or cmd.obstacle is not self._pending):
             self.set_obstacle(cmd.obstacle)
         self.load = cmd.load
-        return self.step(dt_s, cmd.pressure_kpa, t_ns)
+        return self.step(dt_s, cmd.pressure_kpa, t_ns, clock_ns=clock_ns)

@@ -118,8 +118,8 @@ class SimSource:
         self._loop = PacedLoop(self.rate_hz, self._tick, "sim-source")
 
     def _tick(self, i: int) -> None:
-        t_ns = time.time_ns()
-        sample = self.actuator.step_auto(1.0 / self.rate_hz, t_ns=t_ns)
+        sample = self.actuator.step_auto(1.0 / self.rate_hz, clock_ns=time.time_ns)
+        t_ns = sample.t_ns
         self.counters.record_in()
         t0 = time.perf_counter_ns()
         hdr = header(t_ns, "base")
