@@ -6,7 +6,9 @@ a. **latency**: SensorFrames from this process (stamp = send time, as a source d
    ffnn` -> `softtwin stage shape` -> `softtwin gateway` -> mosquitto -> a paho subscriber in this
    process; latency = receipt - the pose's header stamp (the sensor sample's), p50/p99, beside the
    sensor -> armature latency over Zenoh of the same samples (the gateway's and the broker's share is
-   the difference). The gateway runs with `--max-rate 0`, so no pose is held by the rate limit.
+   the difference). The gateway runs with `--max-rate 0`, so no pose is held by the rate limit. Then the
+   floor of the same path in the same run: the same hops as processes that only forward bytes and one
+   paho QoS 0 publish (`softtwin_bench.bare_chain`), and the ratio.
 b. **throughput**: `robots` robots at `rate_hz` each, real ArmaturePose messages published from this
    process straight to the gateway (no stage processes: 20 of them would measure the 2 cores, not the
    gateway) -> broker -> subscriber; sent/received, latency, and the gateway's RSS sampled every
@@ -34,11 +36,14 @@ from softtwin.bus.session import BusConfig, open_session
 from softtwin.msgs import ARMATURE_POSE, SENSOR_FRAME, SchemaRegistry, header
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
+from softtwin_bench.bare_chain import bare_chain_latency
 from softtwin_bench.pipeline import _Inputs, profile_arg, stamp_ns_of
 from softtwin_bench.procs import MOSQUITTO, BenchError, Broker, Gateway, StageProcs, Subscriber, endpoint, listen_ports
 
 PAPER = {"sensor_to_unity_ms": 5.18, "structure_and_send_mqtt_ms": 1.19}
-TARGETS = {"p50_ms": 1.5, "p99_ms": 3.0, "rss_growth_pct": 5.0}
+TARGETS = {"p50_ms": 1.5, "p99_ms": 3.0, "rss_growth_pct": 5.0, "p50_over_bare": 1.5}
+SENSOR_FRAME_BYTES = 572
+"""A bellows-finger SensorFrame's CDR size: the bare chain forwards payloads of it."""
 def _pcts_ms(values_ns) -> dict:
     v = np.asarray(values_ns, dtype=np.float64) / 1e6
     if v.size == 0:
@@ -150,6 +155,16 @@ def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, ra
             "gateway_step_p50_us": gw_summary.get("robots", {}).get(robot, {}).get("step_p50_us", float("nan")),
             "gateway_step_p99_us": gw_summary.get("robots", {}).get(robot, {}).get("step_p99_us", float("nan")),
             "stages": {k: {"step_p50_us": v.get("step_p50_us")} for k, v in stages.items()}}
+
+
+def _bare_run(broker: Broker, rate_hz: float, seconds: float) -> dict:
+    """The floor of (a): the same hops, each process only forwarding bytes (`softtwin_bench.bare_chain`)."""
+    ep = [endpoint(p) for p in listen_ports(4)]
+    session = open_session(BusConfig(listen=(ep[0],), multicast=False))
+    try:
+        return bare_chain_latency(session, broker.port, ep, rate_hz, seconds, SENSOR_FRAME_BYTES, _pcts_ms)
+    finally:
+        session.close()
 
 
 def _throughput_run(prof, armatures: list[dict], broker: Broker, robots: int, rate_hz: float, minutes: float,
@@ -282,6 +297,12 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
                     f"{rate_hz:g} Hz for {seconds:g} s ...")
                 result["latency"] = _latency_run(prof, Path(model), inputs.counts, broker, rate_hz, seconds,
                                                  startup_timeout_s)
+                say(f"    the bare chain on the same broker: 3 Zenoh relay processes forwarding bytes, one paho "
+                    f"publish (QoS 0), {rate_hz:g} Hz for {seconds:g} s ...")
+                lat = result["latency"]
+                lat["bare_chain"] = bare = _bare_run(broker, rate_hz, seconds)
+                lat["ratio_p50"] = lat["sensor_to_mqtt"]["p50_ms"] / bare["p50_ms"]
+                lat["ratio_p99"] = lat["sensor_to_mqtt"]["p99_ms"] / bare["p99_ms"]
             if "throughput" in parts:
                 say(f"(b) {robots} robots x {robot_rate_hz:g} Hz through the gateway for {minutes:g} min, RSS every "
                     f"{rss_period_s:g} s; then (c) {reconnects} broker restarts ...")
@@ -310,6 +331,12 @@ def format_gateway_bench(r: dict) -> str:
                   f"gateway + broker share p50 {m['p50_ms'] - z['p50_ms']:.2f} ms (paper "
                   f"{PAPER['structure_and_send_mqtt_ms']} ms); gateway step p50 {a['gateway_step_p50_us']:.0f} us, "
                   f"p99 {a['gateway_step_p99_us']:.0f} us"]
+        bare = a.get("bare_chain")
+        if bare:
+            lines.append(f"    bare chain, same hops and broker, same run (3 Zenoh relays forwarding bytes, one paho "
+                         f"QoS 0 publish; {bare['received']} of {bare['sent']}): p50 {bare['p50_ms']:.2f} ms, p99 "
+                         f"{bare['p99_ms']:.2f} ms; ours/bare p50 {a['ratio_p50']:.2f}x, p99 {a['ratio_p99']:.2f}x "
+                         f"(target p50 <= {TARGETS['p50_over_bare']}x)")
     b = r.get("throughput")
     if b:
         m = b["armature_to_mqtt"]
