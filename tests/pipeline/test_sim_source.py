@@ -63,3 +63,32 @@ def test_sim_source_publishes_its_samples(zenoh_pair, registry):
                     assert msg[key] == value, key
             if name == "sensors/raw":
                 assert msg["sample_index"] == i
+
+
+def test_camera_frames_are_rendered_off_the_tick_and_keep_their_sample_stamp(zenoh_pair, registry):
+    a, b, _ = zenoh_pair
+    profile = load_profile("bellows-finger")
+    frames, lock = [], threading.Lock()
+
+    def on(sample):
+        msg = registry.decode(keys.stream("camera/image").type_name, sample.payload.to_bytes())
+        with lock:
+            frames.append(msg)
+
+    sub = b.declare_subscriber(keys.data_key("simcam", "camera/image"), on)
+    samples = []
+    src = SimSource(a, profile, "simcam", registry, seed=3, rate_hz=100, camera_fps=30,
+                    on_sample=samples.append, camera_blur_px=0.8)
+    time.sleep(0.5)
+    src.start()
+    time.sleep(1.0)
+    src.close()
+    time.sleep(0.3)
+    sub.undeclare()
+    counts = src.summary()["camera_frames"]
+    assert counts["failed"] == 0 and counts["submitted"] >= 20
+    assert counts["published"] == counts["submitted"]          # close publishes what was queued
+    assert len(frames) == counts["published"]
+    stamps = {s.t_ns for s in samples}
+    assert all(header_ns(f) in stamps and f["format"] == "jpeg" and bytes(f["data"][:2]) == b"\xff\xd8"
+               for f in frames)

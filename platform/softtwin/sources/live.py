@@ -28,6 +28,7 @@ from softtwin.shape.stage import armature_message
 from softtwin.sim.actuator import VirtualActuator
 from softtwin.sim.profile_config import sim_config
 from softtwin.sources.pacer import PacedLoop, Pacer
+from softtwin.sources.sim_camera import SimCameraThread
 
 log = logging.getLogger(__name__)
 
@@ -110,11 +111,11 @@ class SimSource:
             # lazy: pulls in cv2
             from softtwin.sim.camera import CameraConfig, CameraRenderer, FrameClock, encode_jpeg
 
-            self._camera = CameraRenderer(CameraConfig(blur_sigma_px=camera_blur_px), seed=seed)
+            self._pubs["camera/image"] = pub = StreamPublisher(session, keys.data_key(robot, "camera/image"),
+                                                               keys.stream("camera/image").type_name, registry)
             self._clock = FrameClock(camera_fps)
-            self._encode_jpeg = encode_jpeg
-            self._pubs["camera/image"] = StreamPublisher(session, keys.data_key(robot, "camera/image"),
-                                                         keys.stream("camera/image").type_name, registry)
+            self._camera = SimCameraThread(CameraRenderer(CameraConfig(blur_sigma_px=camera_blur_px), seed=seed),
+                                           encode_jpeg, pub.put)
         self._loop = PacedLoop(self.rate_hz, self._tick, "sim-source")
 
     def _tick(self, i: int) -> None:
@@ -128,9 +129,7 @@ class SimSource:
         for name, msg in self._truth(sample, hdr).items():
             self._pubs[name].put(msg)
         if self._camera is not None and self._clock.due(t_ns):
-            frame = self._camera.render_sample(sample)
-            self._pubs["camera/image"].put({"header": header(t_ns, "camera"), "format": "jpeg",
-                                            "data": self._encode_jpeg(frame.image, 90)})
+            self._camera.submit(sample)
         self.counters.record_out((time.perf_counter_ns() - t0 - chain_ns) / 1e3, None)
         if self._on_sample is not None:
             self._on_sample(sample)
@@ -158,6 +157,13 @@ class SimSource:
         self._downstream(frame, publish)
         return time.perf_counter_ns() - t0 - own[0]
 
+    def summary(self) -> dict:
+        """The source's counters, and the virtual camera's frames (submitted, published, dropped, failed)."""
+        out = self.counters.run_summary()
+        if self._camera is not None:
+            out["camera_frames"] = self._camera.counts()
+        return out
+
     def stagger(self, phase: float) -> None:
         """Tick `phase` (0-1) of a period after the start: the robots of one process do not all wake
         at once and queue for the one interpreter lock."""
@@ -169,6 +175,8 @@ class SimSource:
 
     def close(self) -> None:
         self._loop.stop()
+        if self._camera is not None:
+            self._camera.close()
         for pub in self._pubs.values():
             pub.close()
 
