@@ -73,7 +73,27 @@ def run_codec_bench(repeat: int = 50, large_n: int = 300_000, reference_repeat: 
         out[f"{label}_encode_mcap_ros2_us"] = _median_us(lambda: ref_enc(plain), ref_repeat, 1 if large else 20)
         out[f"{label}_decode_mcap_ros2_us"] = _median_us(lambda: ref_dec(data), ref_repeat, 1 if large else 20)
         out[f"{label}_bytes"] = len(data)
+        out[f"{label}_encode_ratio"] = out[f"{label}_encode_us"] / out[f"{label}_encode_mcap_ros2_us"]
+        out[f"{label}_decode_ratio"] = out[f"{label}_decode_us"] / out[f"{label}_decode_mcap_ros2_us"]
     return out
+
+
+CASES = {"small": "SensorFrame, 30 float64", "markers": "MarkerSet, 10 3D markers",
+         "large_f32": "MeshVertices, float32", "large_f64": "Spline, float64"}
+
+
+def format_codec_bench(r: dict) -> str:
+    """Ours beside mcap_ros2's codec on the same messages (bytes checked equal), and ours / theirs."""
+    lines = [f"CDR codec, medians of {r['repeat']} samples (large: {r['large_n']} values); mcap_ros2 is the "
+             "reference (its bytes checked equal to ours)",
+             f"  {'message':<26} {'bytes':>9}  {'encode us':>10} {'mcap_ros2':>10} {'ratio':>8}  "
+             f"{'decode us':>10} {'mcap_ros2':>10} {'ratio':>8}"]
+    for label, what in CASES.items():
+        lines.append(f"  {what:<26} {r[label + '_bytes']:>9}  {r[label + '_encode_us']:>10.1f} "
+                     f"{r[label + '_encode_mcap_ros2_us']:>10.1f} {r[label + '_encode_ratio']:>8.3g}  "
+                     f"{r[label + '_decode_us']:>10.1f} {r[label + '_decode_mcap_ros2_us']:>10.1f} "
+                     f"{r[label + '_decode_ratio']:>8.3g}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

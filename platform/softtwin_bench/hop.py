@@ -107,3 +107,21 @@ def format_hop(name: str, result: dict, width: int) -> str:
     p99 = "n/a" if lat["p99_us"] is None else f"{lat['p99_us']:.0f}"
     return (f"  {name:<{width}} latency p50 {p50} us p99 {p99} us ({lat['received']}/{lat['sent']}) | "
             f"throughput {thr['msg_per_s']:.0f} msg/s ({thr['received']}/{thr['sent']})")
+
+
+def hop_ratios(result: dict, bare: dict) -> dict:
+    """`result` against the bare hop of the same run: latency p50/p99 as multiples of the bare one's,
+    throughput as a fraction of it (None where a side has no figure)."""
+    def div(a, b):
+        return None if a is None or b in (None, 0) else a / b
+    lat, blat = result["latency"], bare["latency"]
+    return {"latency_p50": div(lat["p50_us"], blat["p50_us"]), "latency_p99": div(lat["p99_us"], blat["p99_us"]),
+            "throughput": div(result["throughput"]["msg_per_s"], bare["throughput"]["msg_per_s"])}
+
+
+def format_ratios(name: str, ratios: dict, bare_name: str, width: int) -> str:
+    """One row: the ratios of `hop_ratios` against `bare_name`."""
+    def fmt(v, unit):
+        return "n/a" if v is None else f"{v:.2f}{unit}"
+    return (f"  {name:<{width}} vs {bare_name}: latency p50 {fmt(ratios['latency_p50'], 'x')}, p99 "
+            f"{fmt(ratios['latency_p99'], 'x')} | throughput {fmt(ratios['throughput'], 'x')}")

@@ -15,7 +15,7 @@ import zenoh
 
 from softtwin.bus.ports import free_port
 from softtwin.bus.session import BusConfig, open_session
-from softtwin_bench.hop import HopConfig, format_hop, measure_hop, start_router
+from softtwin_bench.hop import HopConfig, format_hop, format_ratios, hop_ratios, measure_hop, start_router
 
 _KEY = "softtwin/@bench/router"
 
@@ -51,6 +51,7 @@ def run_router_bench(cfg: RouterBenchConfig) -> dict:
         router.send_signal(signal.SIGTERM)
         router.communicate(timeout=30)
     results["router_exit"] = router.returncode
+    results["ratios"] = {"via_router": hop_ratios(results["via_router"], results["direct"])}
     return results
 
 
@@ -58,4 +59,7 @@ def format_router_bench(r: dict) -> str:
     c = r["config"]
     lines = [f"{c['payload_bytes']} B at {c['rate_hz']:.0f} Hz for {c['seconds']} s, then 64 B flat out (BLOCK):"]
     lines += [format_hop(name, r[name], 10) for name in ("direct", "via_router")]
+    if "ratios" in r:
+        lines.append("ratio to the bare peer-to-peer hop of the same run:")
+        lines.append(format_ratios("via_router", r["ratios"]["via_router"], "direct", 10))
     return "\n".join(lines)

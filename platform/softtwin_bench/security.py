@@ -28,7 +28,7 @@ from softtwin.bus.security import (
 )
 from softtwin.bus.session import BusConfig, open_session
 from softtwin.pipeline.policy import softtwin_policy
-from softtwin_bench.hop import HopConfig, format_hop, measure_hop, start_router
+from softtwin_bench.hop import HopConfig, format_hop, format_ratios, hop_ratios, measure_hop, start_router
 
 CASES = ("tcp", "tls", "tls+auth+acl")
 
@@ -80,6 +80,7 @@ def run_security_bench(cfg: SecurityBenchConfig) -> dict:
                     s.close()
                 router.send_signal(signal.SIGTERM)
                 router.communicate(timeout=30)
+    results["ratios"] = {case: hop_ratios(results[case], results[CASES[0]]) for case in CASES[1:]}
     return results
 
 
@@ -88,4 +89,7 @@ def format_security_bench(r: dict) -> str:
     lines = [(f"through softtwin router, {c['payload_bytes']} B at {c['rate_hz']:.0f} Hz for {c['seconds']} s, "
               "then 64 B flat out (BLOCK):")]
     lines += [format_hop(name, r[name], 13) for name in CASES]
+    if "ratios" in r:
+        lines.append(f"ratio to plain {CASES[0]} through the same router, same run:")
+        lines += [format_ratios(case, r["ratios"][case], CASES[0], 13) for case in CASES[1:]]
     return "\n".join(lines)

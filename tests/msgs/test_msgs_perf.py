@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from softtwin import msgs
-from softtwin_bench.codec import run_codec_bench
+from softtwin_bench.codec import format_codec_bench, run_codec_bench
 
 
 def _best_us(fn, n):
@@ -48,3 +48,7 @@ def test_run_codec_bench_contract():
         for key in ("encode_us", "decode_us", "encode_mcap_ros2_us", "decode_mcap_ros2_us"):
             assert r[f"{label}_{key}"] > 0
     assert r["large_f32_bytes"] > 12_000
+    for label in ("small", "markers", "large_f32", "large_f64"):
+        assert r[f"{label}_encode_ratio"] == r[f"{label}_encode_us"] / r[f"{label}_encode_mcap_ros2_us"]
+    text = format_codec_bench(r)
+    assert "mcap_ros2" in text and len(text.splitlines()) == 6

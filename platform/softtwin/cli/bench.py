@@ -180,8 +180,8 @@ def _run_replay(args: argparse.Namespace) -> int:
 
 def _run_codec(args: argparse.Namespace) -> int:
     # lazy: loaded only when this command runs (CLI start-up stays light)
-    from softtwin_bench.codec import run_codec_bench
-    return _print(args, {"codec": run_codec_bench()})
+    from softtwin_bench.codec import format_codec_bench, run_codec_bench
+    return _print(args, run_codec_bench(), format_codec_bench)
 
 
 def _run_network(args: argparse.Namespace) -> int:
