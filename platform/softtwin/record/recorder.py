@@ -35,7 +35,7 @@ from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
 from softtwin.errors import ConfigError
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.heap import release_free_heap
-from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
+from softtwin.record.writer import Received, SessionWriter, WriterConfig
 
 log = logging.getLogger(__name__)
 _PUT = zenoh.SampleKind.PUT
@@ -269,33 +269,34 @@ class Recorder:
             self._wake.notify()
 
     def _write_batch(self, queue: deque, max_messages: int = 4 * _BATCH, max_bytes: int = 4 << 20) -> None:
-        """Write up to a batch from the queue, then do the time- and size-driven file work once."""
+        """Take up to a batch from the queue, write it in one call, then do the time- and size-driven
+        file work once."""
         w = self._writer
-        write = w.write
-        note_clock = self.clock_offsets.note_source
         popleft = queue.popleft
-        written_bytes = counted_bytes = 0
+        batch = []
+        take = batch.append
+        payload_bytes = 0
         for _ in range(max_messages):
             try:
                 rec = popleft()
             except IndexError:
                 break
-            size = len(rec[2])
-            written_bytes += size
-            counted_bytes += size + ENTRY_OVERHEAD_BYTES
-            try:
-                write(rec)
-            except TypeChangedError as exc:
-                log.warning("%s", exc)
-            except OSError:
-                self._bytes_out += counted_bytes
-                self.dropped_write_error += 1
-                raise
+            take(rec)
+            payload_bytes += len(rec[2])
+            if payload_bytes >= max_bytes:
+                break
+        counted_bytes = payload_bytes + len(batch) * ENTRY_OVERHEAD_BYTES
+        try:
+            w.write_batch(batch)
+        except OSError:
+            self.dropped_write_error += len(batch) - w.batch_consumed
+            raise
+        finally:
+            self._bytes_out += counted_bytes
+        note_clock = self.clock_offsets.note_source
+        for rec in batch:
             if rec[6] is not None:
                 note_clock(rec[6], rec[1], rec[0], rec[5])
-            if written_bytes >= max_bytes:
-                break
-        self._bytes_out += counted_bytes
         if w.due_split():
             self._split()
         w.flush_if_due(time.monotonic())

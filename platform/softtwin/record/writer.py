@@ -15,17 +15,21 @@ import errno
 import json
 import logging
 import os
+import struct
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
+from operator import itemgetter
 from pathlib import Path
 from typing import NamedTuple
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
-from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MODULO, parse_seq
+from softtwin.bus.attachment import SEQ_LAYOUT, SEQ_MAGIC, SEQ_MODULO, parse_seq
 from softtwin.errors import ConfigError, SofttwinError
+from softtwin.mcapio.batch_writer import BatchWriter
 from softtwin.record import layout
 from softtwin.record.files import SessionPaths, active, fsync_dir, open_locked, write_manifest
 from softtwin.record.resume import Resume, find_unfinished
@@ -34,6 +38,7 @@ log = logging.getLogger(__name__)
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _HANDLE_BUFFER = 1 << 20
+_unpack_seq = struct.Struct("<I").unpack_from
 _SPACE_CHECK_BYTES = 64 * 1024  # free space is looked at after this many payload bytes (statvfs: ~1 us)
 #: the mcap library's own default. The writer keeps a chunk index per chunk of the open file: at 10 robots
 #: a 5-minute file held 17 MiB of them with 256 KiB chunks, 6 MiB with 1 MiB (3 % smaller, 6 % less CPU)
@@ -106,13 +111,16 @@ class DiskFullError(SofttwinError, OSError):
 class _OpenFile:
     path: Path
     handle: object
-    writer: Writer
+    writer: BatchWriter
     opened_monotonic: float
     channel_ids: dict[str, int] = field(default_factory=dict)
     schema_ids: dict[str, int] = field(default_factory=dict)
     messages: int = 0
     payload_bytes: int = 0
     flushes: int = 0
+    #: per key whose samples take the batch path in this file: (channel id, the channel's Zenoh encoding)
+    fast: dict[str, tuple[int, str]] = field(default_factory=dict)
+    fast_keys: dict[int, str] = field(default_factory=dict)
 
 
 class SessionWriter:
@@ -142,6 +150,7 @@ class SessionWriter:
         self.written: Counter[str] = Counter()
         self.type_changes: Counter[str] = Counter()
         self.written_total = 0
+        self.batch_consumed = 0
         self.type_changes_total = 0
         self.bytes_written_closed = 0
         # sequence numbers seen per key: a jump forward is a gap (samples lost before the recorder)
@@ -162,7 +171,7 @@ class SessionWriter:
         path = active(final)
         self._check_space(0, path.parent)
         handle = open_locked(path)
-        writer = Writer(handle, chunk_size=self.config.chunk_size_bytes,
+        writer = BatchWriter(handle, chunk_size=self.config.chunk_size_bytes,
                         compression=COMPRESSIONS[self.config.compression])
         writer.start(profile="ros2", library=f"softtwin {_version()}")
         self._file = _OpenFile(path, handle, writer, time.monotonic())
@@ -246,6 +255,70 @@ class SessionWriter:
         self.written[key] += 1
         self.written_total += 1
 
+    def write_batch(self, batch: Sequence[Received]) -> None:
+        """Write samples in order. The common case (a channel already in this file, a softtwin sequence
+        attachment, the channel's encoding, not latched) goes to the mcap writer in one `add_messages`
+        call; anything else takes `write`, in its place. A refused sample (type change) is logged and
+        skipped; an OSError propagates with `batch_consumed` saying how many samples were dealt with."""
+        f = self._file
+        fast = f.fast
+        last_seq = self._last_seq
+        pending: list[tuple[int, int, bytes, int, int]] = []
+        self.batch_consumed = 0
+        unchecked = self._unchecked_bytes
+        for rec in batch:
+            key = rec[1]
+            route = fast.get(key)
+            att = rec[4]
+            if route is not None and rec[3] == route[1] and att is not None and len(att) == 8 \
+                    and att[:4] == SEQ_MAGIC:
+                payload = rec[2]
+                unchecked += len(payload)
+                if unchecked >= _SPACE_CHECK_BYTES:
+                    self._add_pending(pending)
+                    self._unchecked_bytes = unchecked
+                    self._check_space(unchecked)
+                    unchecked = self._unchecked_bytes = 0
+                seq = _unpack_seq(att, 4)[0]
+                last = last_seq.get(key)
+                last_seq[key] = seq
+                if last is not None and seq != last + 1:
+                    self._note_step(key, last, seq)
+                pending.append((route[0], rec[0], payload, rec[5], seq))
+                continue
+            self._add_pending(pending)
+            self._unchecked_bytes = unchecked
+            try:
+                self.write(rec)
+            except TypeChangedError as exc:
+                log.warning("%s", exc)
+            unchecked = self._unchecked_bytes
+            self.batch_consumed += 1
+            spec = self._channels.get(key)
+            channel_id = f.channel_ids.get(key)
+            if (channel_id is not None and spec.attachment_layout == SEQ_LAYOUT and not self._latched_keys[key]
+                    and key not in fast):
+                fast[key] = (channel_id, spec.zenoh_encoding)
+                f.fast_keys[channel_id] = key
+        self._unchecked_bytes = unchecked
+        self._add_pending(pending)
+
+    def _add_pending(self, pending: list) -> None:
+        """Hand the batch path's samples to the mcap writer; counted as written once it took them."""
+        if not pending:
+            return
+        f = self._file
+        f.writer.add_messages(pending)
+        n = len(pending)
+        f.messages += n
+        f.payload_bytes += sum(len(m[2]) for m in pending)
+        self.written_total += n
+        self.batch_consumed += n
+        keys = f.fast_keys
+        for channel_id, count in Counter(map(itemgetter(0), pending)).items():
+            self.written[keys[channel_id]] += count
+        pending.clear()
+
     def _write_message(self, rec: Received, seq: int | None = None) -> int:
         """The hot path of the writer thread (about 4 us, mostly the mcap library's add_message)."""
         f = self._file
@@ -282,8 +355,10 @@ class SessionWriter:
         """Count the numbers skipped since the key's previous sample; a step back is a restarted publisher."""
         last = self._last_seq.get(key)
         self._last_seq[key] = seq
-        if last is None:
-            return
+        if last is not None:
+            self._note_step(key, last, seq)
+
+    def _note_step(self, key: str, last: int, seq: int) -> None:
         step = (seq - last) % SEQ_MODULO
         if 1 < step < SEQ_MODULO // 2:
             self.sequence_gaps[key] += step - 1
