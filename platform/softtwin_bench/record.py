@@ -65,6 +65,21 @@ def disk_write_fsync(path: Path, total_bytes: int) -> dict:
     return {"mb_per_s": total_bytes / dt / 1e6}
 
 
+def _wait_written(rec: Recorder, count: int, proc: subprocess.Popen, timeout_s: float = 30.0) -> float:
+    """perf_counter when `count` samples are written or dropped. Polled every 5 ms with one status call:
+    status() takes the recorder's lock, and polling it every millisecond slowed the recorder down."""
+    deadline = None
+    while True:
+        st = rec.status()
+        if st["written"] + st["dropped"] >= count:
+            return time.perf_counter()
+        if proc.poll() is not None:
+            deadline = deadline or time.monotonic() + timeout_s
+            if time.monotonic() > deadline:
+                return time.perf_counter()
+        time.sleep(0.005)
+
+
 def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, fsync: bool = True) -> dict:
     """`Recorder` in this process, fed by a publisher process over loopback TCP."""
     os.sync()
@@ -75,21 +90,14 @@ def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, f
     cfg = RecorderConfig(writer=WriterConfig(output=out, compression=compression, fsync=fsync),
                          keyexprs=("softtwin/bench/**",), query_latched_timeout_s=0.05)
     rec = Recorder(session, cfg, SchemaRegistry.default())
-    env = dict(os.environ)
-    proc = subprocess.Popen([sys.executable, "-m", "softtwin_bench.blast", "--connect", f"tcp/127.0.0.1:{port}",
-                             "--count", str(count), "--size", str(size)], stdout=subprocess.PIPE, env=env, text=True)
+    proc = _blast(port, count, size)
     first = None
     while first is None and proc.poll() is None:
         if rec.status()["received"]:
             first = time.perf_counter()
         time.sleep(0.0005)
     first = first or time.perf_counter()
-    while rec.status()["written"] + rec.status()["dropped"] < count and proc.poll() is None:
-        time.sleep(0.001)
-    deadline = time.monotonic() + 30
-    while rec.status()["written"] + rec.status()["dropped"] < count and time.monotonic() < deadline:
-        time.sleep(0.001)
-    last = time.perf_counter()
+    last = _wait_written(rec, count, proc)
     sent = json.loads(proc.communicate(timeout=60)[0].strip().splitlines()[-1])
     st = rec.status()
     rec.stop()
@@ -98,6 +106,38 @@ def recorder_over_zenoh(folder: Path, count: int, size: int, compression: str, f
     return {"msg_per_s": st["written"] / dt, "mb_per_s": st["written"] * size / dt / 1e6,
             "written": st["written"], "dropped": st["dropped"], "sent": sent.get("sent_per_key"),
             "queue_high_water": rec.queue_high_water}
+
+
+def _blast(port: int, count: int, size: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "softtwin_bench.blast", "--connect", f"tcp/127.0.0.1:{port}",
+                             "--count", str(count), "--size", str(size)], stdout=subprocess.PIPE, text=True)
+
+
+def bare_zenoh_subscriber(count: int, size: int) -> dict:
+    """The transport's floor: the same publisher process into a subscriber whose callback only counts
+    (zenoh-python's default thread hand-off, as the recorder's), rate from first to last sample."""
+    port = free_port()
+    session = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
+    seen = [0, 0.0, 0.0]
+
+    def count_sample(_sample) -> None:
+        now = time.perf_counter()
+        if not seen[0]:
+            seen[1] = now
+        seen[0] += 1
+        seen[2] = now
+
+    sub = session.declare_subscriber("softtwin/bench/**", count_sample)
+    proc = _blast(port, count, size)
+    sent = json.loads(proc.communicate(timeout=120)[0].strip().splitlines()[-1])
+    deadline = time.monotonic() + 10
+    while seen[0] < count and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sub.undeclare()
+    session.close()
+    dt = max(seen[2] - seen[1], 1e-9)
+    return {"msg_per_s": seen[0] / dt, "mb_per_s": seen[0] * size / dt / 1e6, "received": seen[0],
+            "publisher_msg_per_s": count / sent["elapsed_s"]}
 
 
 def _lateness_file(path: Path, rate_hz: float, seconds: float) -> None:
@@ -312,13 +352,13 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
                          query_latched_timeout_s=0.05)
     rec = Recorder(session, cfg, SchemaRegistry.default())
     release = threading.Event()
-    write = rec._writer.write
+    write_batch = rec._writer.write_batch
 
-    def blocked_write(received) -> None:
+    def blocked_write(batch) -> None:
         release.wait()
-        write(received)
+        write_batch(batch)
 
-    rec._writer.write = blocked_write
+    rec._writer.write_batch = blocked_write
     time.sleep(0.2)
     rss0, anon0 = _rss_bytes(os.getpid()), _rss_bytes(os.getpid(), "RssAnon")
     pubs = [_start_publisher(f"tcp/127.0.0.1:{port}", robots, rate_hz, timeout_s) for _ in range(publishers)]
@@ -347,31 +387,51 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
             "dropped_queue_full": st["dropped"]}
 
 
+#: the parts of `softtwin bench record`, in the order they run
+PARTS = ("throughput", "mixed", "memory", "replay", "seek")
+
+
+def throughput_case(folder: Path, count: int, size: int, compression: str, fsync: bool) -> dict:
+    """One case: the bare mcap writer, the bare Zenoh subscriber and the recorder on the same work, back to
+    back, with the load average before and after; ratios of the recorder to each."""
+    load_start = os.getloadavg()
+    bare = bare_mcap(folder / "bare.mcap", count, size, compression)
+    (folder / "bare.mcap").unlink()
+    floor = bare_zenoh_subscriber(count, size)
+    rec = recorder_over_zenoh(folder, count, size, compression, fsync)
+    for path in folder.glob("bench-*.mcap"):
+        path.unlink()
+    return {"bare_mcap": bare, "bare_zenoh": floor, "recorder": rec,
+            "ratio": rec["msg_per_s"] / bare["msg_per_s"], "ratio_to_zenoh": rec["msg_per_s"] / floor["msg_per_s"],
+            "load_start": list(load_start), "load_end": list(os.getloadavg())}
+
+
 def run_record_bench(small_count: int = 300_000, big_count: int = 400, seek_gb: float = 1.0,
-                     folder: Path | None = None, progress=print) -> dict:
+                     folder: Path | None = None, progress=print, parts: tuple[str, ...] = PARTS) -> dict:
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         tmp = Path(tmp)
         results: dict = {}
-        progress("disk: sequential writes with fsync once a second ...")
-        results["disk_fsync"] = disk_write_fsync(tmp / "disk.bin", big_count << 20)
-        for label, count, size, comp, fsync in (("64B zstd", small_count, 64, "zstd", True),
-                                                ("1MiB zstd", big_count, 1 << 20, "zstd", True),
-                                                ("1MiB none", big_count, 1 << 20, "none", True),
-                                                ("1MiB zstd no-fsync", big_count, 1 << 20, "zstd", False)):
-            progress(f"record {label}: bare mcap writer ...")
-            bare = bare_mcap(tmp / "bare.mcap", count, size, comp)
-            (tmp / "bare.mcap").unlink()
-            progress(f"record {label}: recorder over Zenoh from another process ...")
-            rec = recorder_over_zenoh(tmp, count, size, comp, fsync)
-            results[label] = {"bare_mcap": bare, "recorder": rec, "ratio": rec["msg_per_s"] / bare["msg_per_s"]}
-        progress("recorder CPU per message at the mixed load of 10 robots at 100 Hz ...")
-        results["mixed_cpu"] = recorder_cpu_mixed(tmp)
-        progress("recorder memory with its writer blocked, fed until its queue is full ...")
-        results["blocked_memory"] = recorder_memory_blocked(tmp)
-        progress("replay lateness at 1 kHz ...")
-        results["replay_1khz"] = replay_lateness(tmp)
-        progress(f"seek into the middle of a {seek_gb:g} GB recording ...")
-        results["seek"] = seek_time(tmp, seek_gb)
+        if "throughput" in parts:
+            progress("disk: sequential writes with fsync once a second ...")
+            results["disk_fsync"] = disk_write_fsync(tmp / "disk.bin", big_count << 20)
+            for label, count, size, comp, fsync in (("64B zstd", small_count, 64, "zstd", True),
+                                                    ("1MiB zstd", big_count, 1 << 20, "zstd", True),
+                                                    ("1MiB none", big_count, 1 << 20, "none", True),
+                                                    ("1MiB zstd no-fsync", big_count, 1 << 20, "zstd", False)):
+                progress(f"record {label}: bare mcap writer, bare Zenoh subscriber, recorder over Zenoh ...")
+                results[label] = throughput_case(tmp, count, size, comp, fsync)
+        if "mixed" in parts:
+            progress("recorder CPU per message at the mixed load of 10 robots at 100 Hz ...")
+            results["mixed_cpu"] = recorder_cpu_mixed(tmp)
+        if "memory" in parts:
+            progress("recorder memory with its writer blocked, fed until its queue is full ...")
+            results["blocked_memory"] = recorder_memory_blocked(tmp)
+        if "replay" in parts:
+            progress("replay lateness at 1 kHz ...")
+            results["replay_1khz"] = replay_lateness(tmp)
+        if "seek" in parts:
+            progress(f"seek into the middle of a {seek_gb:g} GB recording ...")
+            results["seek"] = seek_time(tmp, seek_gb)
     return results
 
 

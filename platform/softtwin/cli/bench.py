@@ -18,6 +18,9 @@ def _record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--count", type=int, default=300_000, help="64 B messages per run")
     p.add_argument("--big-count", type=int, default=400, help="1 MiB messages per run")
     p.add_argument("--seek-gb", type=float, default=1.0, help="size of the recording sought into")
+    p.add_argument("--parts", default="throughput,mixed,memory,replay,seek,codec", metavar="A,B,...",
+                   help="throughput (recorder beside the bare mcap writer and the bare Zenoh subscriber), mixed, "
+                        "memory, replay, seek, codec (default all)")
     p.add_argument("--json", action="store_true")
 
 
@@ -162,9 +165,15 @@ def _run_record(args: argparse.Namespace) -> int:
     from softtwin_bench.codec import run_codec_bench
 
     # lazy: loaded only when this command runs (CLI start-up stays light)
-    from softtwin_bench.record import run_record_bench
-    results = run_record_bench(args.count, args.big_count, args.seek_gb, progress=_say)
-    results["codec"] = run_codec_bench()
+    from softtwin_bench.record import PARTS, run_record_bench
+    parts = tuple(x.strip() for x in args.parts.split(",") if x.strip())
+    unknown = set(parts) - {*PARTS, "codec"}
+    if unknown or not parts:
+        print(f"softtwin: error: --parts takes {', '.join((*PARTS, 'codec'))}; got {args.parts!r}", file=sys.stderr)
+        return 2
+    results = run_record_bench(args.count, args.big_count, args.seek_gb, progress=_say, parts=parts)
+    if "codec" in parts:
+        results["codec"] = run_codec_bench()
     return _print(args, results)
 
 
@@ -422,6 +431,11 @@ def format_results(results: dict) -> str:
             lines.append(f"{label:>10}: recorder {rec['msg_per_s']:>10.0f} msg/s {rec['mb_per_s']:>7.1f} MB/s "
                          f"(drops {rec['dropped']}, written {rec['written']}/{rec['sent']}) | bare mcap "
                          f"{b['msg_per_s']:>10.0f} msg/s {b['mb_per_s']:>7.1f} MB/s | ratio {r['ratio']:.2f}")
+            if "bare_zenoh" in r:
+                z = r["bare_zenoh"]
+                lines.append(f"{'':>10}  bare Zenoh subscriber (same publisher, counting callback) "
+                             f"{z['msg_per_s']:>10.0f} msg/s {z['mb_per_s']:>7.1f} MB/s | recorder / it "
+                             f"{r['ratio_to_zenoh']:.2f} | load {r['load_start'][0]:.2f} -> {r['load_end'][0]:.2f}")
     if "disk_fsync" in results:
         lines.append(f"disk: {results['disk_fsync']['mb_per_s']:.0f} MB/s sequential with fsync once a second")
     if "mixed_cpu" in results:

@@ -45,6 +45,9 @@ _PUT = zenoh.SampleKind.PUT
 # It sleeps on a condition the callback signals (at the first sample when idle, at
 # _BATCH samples while a batch builds), not by polling.
 _BATCH = 1024
+#: ... or at this many queued bytes: large samples never make _BATCH of them, and a writer that slept
+#: _BATCH_WAIT_S per 4 MiB batch of 1 MiB samples wrote 200 MB/s
+_BATCH_BYTES = 1 << 20
 _BATCH_WAIT_S = 0.01
 #: what a queued sample costs beyond its payload bytes, counted against the byte bound: the Received
 #: tuple, its ints, the bytes objects' headers, the attachment, the deque slot and the allocator's
@@ -184,8 +187,8 @@ class Recorder:
         with self._lock:
             self.received[key] += 1
             depth = len(self._queue)
-            if (depth >= self._max_messages or self._bytes_in - self._bytes_out + size > self._max_bytes
-                    or self._refusing):
+            queued_bytes = self._bytes_in - self._bytes_out + size
+            if depth >= self._max_messages or queued_bytes > self._max_bytes or self._refusing:
                 self.dropped_queue_full[key] += 1
                 return
             self._bytes_in += size
@@ -193,7 +196,7 @@ class Recorder:
                                                         publish_ns, source_id)))
             if depth >= self.queue_high_water:
                 self.queue_high_water = depth + 1
-            if self._wake_depth and depth >= self._wake_depth - 1:
+            if self._wake_depth and (depth >= self._wake_depth - 1 or queued_bytes >= _BATCH_BYTES):
                 self._wake_depth = 0
                 self._wake.notify()
 
@@ -251,14 +254,16 @@ class Recorder:
             if self.error is not None:
                 self._discard(queue)
                 continue
-            if len(queue) < _BATCH and not self._stopping.is_set():
+            if (len(queue) < _BATCH and self._bytes_in - self._bytes_out < _BATCH_BYTES
+                    and not self._stopping.is_set()):
                 self._wait_for(_BATCH, _BATCH_WAIT_S)
             self._guard(lambda: self._write_batch(queue))
 
     def _wait_for(self, depth: int, timeout_s: float) -> None:
         """Sleep until the queue holds `depth` samples, a command or stop comes, or `timeout_s` passes."""
         with self._lock:
-            if len(self._queue) >= depth or self._commands or self._stopping.is_set():
+            if (len(self._queue) >= depth or self._commands or self._stopping.is_set()
+                    or (depth > 1 and self._bytes_in - self._bytes_out >= _BATCH_BYTES)):
                 return
             self._wake_depth = depth
             self._wake.wait(max(timeout_s, 0.001))
