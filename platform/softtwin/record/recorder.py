@@ -101,9 +101,9 @@ class Recorder:
         self._include = [zenoh.KeyExpr(e) for e in config.keyexprs]
         self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
         self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
-        # per key seen: None if not recorded, else [key, (last Encoding, its str)]: one str per key, not per
-        # sample (str(encoding) is the callback's dearest step); the pair is swapped whole, so threads agree
-        self._routes: dict[str, list | None] = {}
+        # per key seen: None if not recorded, else (key, last Encoding, its str): one str per key, not per
+        # sample (str(encoding) is the callback's dearest step); the tuple is swapped whole, so threads agree
+        self._routes: dict[str, tuple | None] = {}
         self._clock_every = 8
         self._clock_tick = 0
         self._max_messages = config.queue_max_messages
@@ -146,12 +146,36 @@ class Recorder:
 
     # -- receive side (zenoh threads) ---------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """The hot path: stamp, filter, copy into plain values, enqueue; everything else happens in the writer."""
+        """The hot path: stamp, copy into plain values, enqueue; everything else happens in the writer.
+        Python lines are the cost here (about half a microsecond each on a loaded 2-core machine), so the
+        common sample (a recorded key seen before, its last encoding, a timestamp, not replayed) takes the
+        fewest; anything else goes to `_on_other_sample`."""
         log_time_ns = self._clock_ns()
         key = str(sample.key_expr)
-        route = self._routes.get(key, False)
-        if route is False:
-            route = self._routes[key] = [key, (None, "")] if self._accepts(key) else None
+        route = self._routes.get(key)
+        if route is None or sample.kind != _PUT:
+            return self._on_other_sample(sample, log_time_ns, key)
+        attachment = sample.attachment
+        if attachment is not None:
+            attachment = attachment.to_bytes()
+            if attachment[:4] == REPLAY_MAGIC:
+                return self._on_other_sample(sample, log_time_ns, key)
+        timestamp = sample.timestamp
+        if timestamp is None or sample.encoding != route[1]:
+            return self._on_other_sample(sample, log_time_ns, key)
+        payload = sample.payload.to_bytes()
+        self._clock_tick += 1
+        source_id = None if self._clock_tick % self._clock_every else str(timestamp.get_id())
+        self._enqueue(route[0], log_time_ns, payload, route[2], attachment,
+                      timestamp.get_time_as_ntp64().as_nanos(), source_id)
+
+    def _on_other_sample(self, sample: zenoh.Sample, log_time_ns: int, key: str) -> None:
+        """Every case the hot path leaves out: a new key, a key not recorded, a replayed sample, a delete,
+        a changed encoding (queued as it is: the writer refuses and counts it), no timestamp."""
+        if key in self._routes:
+            route = self._routes[key]
+        else:
+            route = self._routes[key] = (key, None, "") if self._accepts(key) else None
         if route is None:
             return
         attachment = sample.attachment
@@ -165,15 +189,12 @@ class Recorder:
                 attachment = unwrap_replayed(attachment)[1]
         if sample.kind != _PUT:
             return
-        key = route[0]
-        payload = sample.payload.to_bytes()
         encoding = sample.encoding
-        last = route[1]
-        if encoding == last[0]:
-            encoding_str = last[1]
+        if encoding == route[1]:
+            encoding_str = route[2]
         else:
             encoding_str = str(encoding)
-            route[1] = (encoding, encoding_str)
+            route = self._routes[key] = (route[0], encoding, encoding_str)
         timestamp = sample.timestamp
         source_id = None
         if timestamp is None:
@@ -183,6 +204,12 @@ class Recorder:
             self._clock_tick += 1
             if not self._clock_tick % self._clock_every:
                 source_id = str(timestamp.get_id())
+        self._enqueue(route[0], log_time_ns, sample.payload.to_bytes(), encoding_str, attachment, publish_ns,
+                      source_id)
+
+    def _enqueue(self, key: str, log_time_ns: int, payload: bytes, encoding: str, attachment: bytes | None,
+                 publish_ns: int, source_id: str | None) -> None:
+        """Into the bounded queue, or counted as dropped (drop-newest); wakes the writer at its threshold."""
         size = len(payload) + ENTRY_OVERHEAD_BYTES
         with self._lock:
             self.received[key] += 1
@@ -192,7 +219,7 @@ class Recorder:
                 self.dropped_queue_full[key] += 1
                 return
             self._bytes_in += size
-            self._queue.append(_new_received(Received, (log_time_ns, key, payload, encoding_str, attachment,
+            self._queue.append(_new_received(Received, (log_time_ns, key, payload, encoding, attachment,
                                                         publish_ns, source_id)))
             if depth >= self.queue_high_water:
                 self.queue_high_water = depth + 1
