@@ -354,9 +354,9 @@ def recorder_memory_blocked(folder: Path, queue_max_messages: int = 200_000, rob
     release = threading.Event()
     write_batch = rec._writer.write_batch
 
-    def blocked_write(batch) -> None:
+    def blocked_write(batch, payload_bytes) -> None:
         release.wait()
-        write_batch(batch)
+        write_batch(batch, payload_bytes)
 
     rec._writer.write_batch = blocked_write
     time.sleep(0.2)

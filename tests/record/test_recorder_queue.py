@@ -33,16 +33,16 @@ def test_full_queue_holds_plain_values_within_its_byte_bound_then_drains(tmp_pat
                          queue_max_bytes=bound, query_latched_timeout_s=0.05)
     rec = Recorder(a, cfg, registry)
     release = threading.Event()
-    write = rec._writer.write
+    write_batch = rec._writer.write_batch
 
-    def blocked(received: Received) -> None:
+    def blocked(batch: list[Received], payload_bytes: int) -> None:
         release.wait()
-        write(received)
+        write_batch(batch, payload_bytes)
 
-    rec._writer.write = blocked
+    rec._writer.write_batch = blocked
     pub = b.declare_publisher(KEY, encoding=zenoh.Encoding(ENCODING), congestion_control=zenoh.CongestionControl.BLOCK)
     assert _wait(lambda: pub.matching_status.matching)
-    pub.put(bytes(64), attachment=seq_attachment(0))  # taken by the writer, which then blocks in write
+    pub.put(bytes(64), attachment=seq_attachment(0))  # taken by the writer, which then blocks in write_batch
     assert _wait(lambda: rec.status()["received"] == 1 and rec.status()["queue_depth"] == 0)
     for i in range(1, 101):
         pub.put(bytes(64), attachment=seq_attachment(i))

@@ -12,8 +12,10 @@ byte-identity test guards.
 from __future__ import annotations
 
 import struct
+from collections import Counter
 from collections.abc import Sequence
 from itertools import chain
+from operator import itemgetter
 
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
@@ -23,6 +25,8 @@ from mcap.writer import Writer
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _HEAD_BYTES = _MESSAGE_HEAD.size
 _FIELDS_BYTES = _HEAD_BYTES - 9
+_channel_of = itemgetter(0)
+_log_time_of = itemgetter(1)
 
 
 class _PackedIndex(MessageIndex):
@@ -56,6 +60,7 @@ class BatchWriter(Writer):
         pack = _MESSAGE_HEAD.pack
         opcode = Opcode.MESSAGE
         i, n = 0, len(messages)
+        rest = iter(messages)
         while i < n:
             indices = builder.message_indices
             buffer = builder.record_writer._buffer
@@ -66,9 +71,7 @@ class BatchWriter(Writer):
             if first == 0:
                 lo = hi = messages[i][1]
             start = i
-            while i < n:
-                channel_id, log_time, data, publish_time, sequence = messages[i]
-                i += 1
+            for i, (channel_id, log_time, data, publish_time, sequence) in enumerate(rest, start):
                 index = indices.get(channel_id)
                 if index is None:
                     index = indices[channel_id] = _PackedIndex(channel_id=channel_id, records=[])
@@ -77,14 +80,16 @@ class BatchWriter(Writer):
                 write(pack(opcode, _FIELDS_BYTES + size, channel_id, sequence, log_time, publish_time))
                 write(data)
                 pos += _HEAD_BYTES + size
-                counts[channel_id] += 1
-                if log_time < lo:
-                    lo = log_time
-                elif log_time > hi:
-                    hi = log_time
                 if pos > chunk_size:
                     break
+            i += 1  # one past the last message taken
             done = i - start
+            # counts and time range per segment, in C: no per-message Python for them
+            segment = messages[start:i]
+            for channel_id, count in Counter(map(_channel_of, segment)).items():
+                counts[channel_id] += count
+            times = list(map(_log_time_of, segment))
+            lo, hi = min(lo, min(times)), max(hi, max(times))
             builder.num_messages = first + done
             builder.message_start_time, builder.message_end_time = lo, hi
             if stats.message_count == 0:

@@ -25,6 +25,7 @@ import time
 import uuid
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Callable
 
@@ -54,6 +55,7 @@ _BATCH_WAIT_S = 0.01
 #: rounding (measured with `softtwin bench record`, blocked_memory: see docs/benchmarks.md)
 ENTRY_OVERHEAD_BYTES = 448
 _new_received = tuple.__new__
+_payload_of = itemgetter(2)
 
 
 @dataclass(frozen=True)
@@ -304,31 +306,24 @@ class Recorder:
         """Take up to a batch from the queue, write it in one call, then do the time- and size-driven
         file work once."""
         w = self._writer
-        popleft = queue.popleft
-        batch = []
-        take = batch.append
-        payload_bytes = 0
-        for _ in range(max_messages):
+        depth = len(queue)
+        if depth:
+            # as many as fit `max_bytes` at the queue's mean entry size: a comprehension, no per-sample test
+            mean_bytes = max(1, (self._bytes_in - self._bytes_out) // depth - ENTRY_OVERHEAD_BYTES)
+            popleft = queue.popleft
+            batch = [popleft() for _ in range(min(depth, max_messages, max(1, max_bytes // mean_bytes)))]
+            payload_bytes = sum(map(len, map(_payload_of, batch)))
             try:
-                rec = popleft()
-            except IndexError:
-                break
-            take(rec)
-            payload_bytes += len(rec[2])
-            if payload_bytes >= max_bytes:
-                break
-        counted_bytes = payload_bytes + len(batch) * ENTRY_OVERHEAD_BYTES
-        try:
-            w.write_batch(batch)
-        except OSError:
-            self.dropped_write_error += len(batch) - w.batch_consumed
-            raise
-        finally:
-            self._bytes_out += counted_bytes
-        note_clock = self.clock_offsets.note_source
-        for rec in batch:
-            if rec[6] is not None:
-                note_clock(rec[6], rec[1], rec[0], rec[5])
+                w.write_batch(batch, payload_bytes)
+            except OSError:
+                self.dropped_write_error += len(batch) - w.batch_consumed
+                raise
+            finally:
+                self._bytes_out += payload_bytes + len(batch) * ENTRY_OVERHEAD_BYTES
+            note_clock = self.clock_offsets.note_source
+            for rec in batch:
+                if rec[6] is not None:
+                    note_clock(rec[6], rec[1], rec[0], rec[5])
         if w.due_split():
             self._split()
         w.flush_if_due(time.monotonic())

@@ -229,7 +229,7 @@ class SessionWriter:
         return self._file.handle.tell() if self._file else 0
 
     # -- messages ----------------------------------------------------------
-    def write(self, rec: Received) -> None:
+    def write(self, rec: Received, check_space: bool = True) -> None:
         """Write one sample; raises TypeChangedError if its encoding differs from its channel's."""
         key = rec.key
         spec = self._channels.get(key)
@@ -244,10 +244,8 @@ class SessionWriter:
             raise TypeChangedError(f"{key}: encoding {rec.encoding!r} differs from the channel's "
                               f"{spec.zenoh_encoding!r}; sample refused")
         size = len(rec.payload)
-        self._unchecked_bytes += size
-        if self._unchecked_bytes >= _SPACE_CHECK_BYTES:
-            self._check_space(self._unchecked_bytes)
-            self._unchecked_bytes = 0
+        if check_space:
+            self._note_incoming(size)
         seq = self._write_message(rec)
         self._file.payload_bytes += size
         if self._latched_keys[key]:
@@ -255,44 +253,43 @@ class SessionWriter:
         self.written[key] += 1
         self.written_total += 1
 
-    def write_batch(self, batch: Sequence[Received]) -> None:
+    def _note_incoming(self, payload_bytes: int) -> None:
+        """Look at the free space once `_SPACE_CHECK_BYTES` have come in since the last look."""
+        self._unchecked_bytes += payload_bytes
+        if self._unchecked_bytes >= _SPACE_CHECK_BYTES:
+            self._check_space(self._unchecked_bytes)
+            self._unchecked_bytes = 0
+
+    def write_batch(self, batch: Sequence[Received], payload_bytes: int | None = None) -> None:
         """Write samples in order. The common case (a channel already in this file, a softtwin sequence
         attachment, the channel's encoding, not latched) goes to the mcap writer in one `add_messages`
-        call; anything else takes `write`, in its place. A refused sample (type change) is logged and
-        skipped; an OSError propagates with `batch_consumed` saying how many samples were dealt with."""
+        call; anything else takes `write`, in its place. The free space is looked at once for the whole
+        batch, before any of it is written. A refused sample (type change) is logged and skipped; an
+        OSError propagates with `batch_consumed` saying how many samples were dealt with."""
         f = self._file
         fast = f.fast
         last_seq = self._last_seq
         pending: list[tuple[int, int, bytes, int, int]] = []
         self.batch_consumed = 0
-        unchecked = self._unchecked_bytes
+        self._note_incoming(sum(len(rec[2]) for rec in batch) if payload_bytes is None else payload_bytes)
         for rec in batch:
             key = rec[1]
             route = fast.get(key)
             att = rec[4]
-            if route is not None and rec[3] == route[1] and att is not None and len(att) == 8 \
-                    and att[:4] == SEQ_MAGIC:
-                payload = rec[2]
-                unchecked += len(payload)
-                if unchecked >= _SPACE_CHECK_BYTES:
-                    self._add_pending(pending)
-                    self._unchecked_bytes = unchecked
-                    self._check_space(unchecked)
-                    unchecked = self._unchecked_bytes = 0
+            if route is not None and rec[3] == route[1] and att is not None and att[:4] == SEQ_MAGIC \
+                    and len(att) == 8:
                 seq = _unpack_seq(att, 4)[0]
                 last = last_seq.get(key)
                 last_seq[key] = seq
                 if last is not None and seq != last + 1:
                     self._note_step(key, last, seq)
-                pending.append((route[0], rec[0], payload, rec[5], seq))
+                pending.append((route[0], rec[0], rec[2], rec[5], seq))
                 continue
             self._add_pending(pending)
-            self._unchecked_bytes = unchecked
             try:
-                self.write(rec)
+                self.write(rec, check_space=False)
             except TypeChangedError as exc:
                 log.warning("%s", exc)
-            unchecked = self._unchecked_bytes
             self.batch_consumed += 1
             spec = self._channels.get(key)
             channel_id = f.channel_ids.get(key)
@@ -300,7 +297,6 @@ class SessionWriter:
                     and key not in fast):
                 fast[key] = (channel_id, spec.zenoh_encoding)
                 f.fast_keys[channel_id] = key
-        self._unchecked_bytes = unchecked
         self._add_pending(pending)
 
     def _add_pending(self, pending: list) -> None:
