@@ -25,6 +25,7 @@ import time
 import uuid
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Callable
 
@@ -35,7 +36,7 @@ from softtwin.bus.attachment import REPLAY_MAGIC, unwrap_replayed
 from softtwin.errors import ConfigError
 from softtwin.record.clocks import ClockOffsets
 from softtwin.record.heap import release_free_heap
-from softtwin.record.writer import Received, SessionWriter, TypeChangedError, WriterConfig
+from softtwin.record.writer import Received, SessionWriter, WriterConfig
 
 log = logging.getLogger(__name__)
 _PUT = zenoh.SampleKind.PUT
@@ -45,12 +46,16 @@ _PUT = zenoh.SampleKind.PUT
 # It sleeps on a condition the callback signals (at the first sample when idle, at
 # _BATCH samples while a batch builds), not by polling.
 _BATCH = 1024
+#: ... or at this many queued bytes: large samples never make _BATCH of them, and a writer that slept
+#: _BATCH_WAIT_S per 4 MiB batch of 1 MiB samples wrote 200 MB/s
+_BATCH_BYTES = 1 << 20
 _BATCH_WAIT_S = 0.01
 #: what a queued sample costs beyond its payload bytes, counted against the byte bound: the Received
 #: tuple, its ints, the bytes objects' headers, the attachment, the deque slot and the allocator's
 #: rounding (measured with `softtwin bench record`, blocked_memory: see docs/benchmarks.md)
 ENTRY_OVERHEAD_BYTES = 448
 _new_received = tuple.__new__
+_payload_of = itemgetter(2)
 
 
 @dataclass(frozen=True)
@@ -98,9 +103,9 @@ class Recorder:
         self._include = [zenoh.KeyExpr(e) for e in config.keyexprs]
         self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
         self._latched_exprs = [zenoh.KeyExpr(e) for e in config.latched_keyexprs]
-        # per key seen: None if not recorded, else [key, (last Encoding, its str)]: one str per key, not per
-        # sample (str(encoding) is the callback's dearest step); the pair is swapped whole, so threads agree
-        self._routes: dict[str, list | None] = {}
+        # per key seen: None if not recorded, else (key, last Encoding, its str): one str per key, not per
+        # sample (str(encoding) is the callback's dearest step); the tuple is swapped whole, so threads agree
+        self._routes: dict[str, tuple | None] = {}
         self._clock_every = 8
         self._clock_tick = 0
         self._max_messages = config.queue_max_messages
@@ -143,12 +148,36 @@ class Recorder:
 
     # -- receive side (zenoh threads) ---------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """The hot path: stamp, filter, copy into plain values, enqueue; everything else happens in the writer."""
+        """The hot path: stamp, copy into plain values, enqueue; everything else happens in the writer.
+        Python lines are the cost here (about half a microsecond each on a loaded 2-core machine), so the
+        common sample (a recorded key seen before, its last encoding, a timestamp, not replayed) takes the
+        fewest; anything else goes to `_on_other_sample`."""
         log_time_ns = self._clock_ns()
         key = str(sample.key_expr)
-        route = self._routes.get(key, False)
-        if route is False:
-            route = self._routes[key] = [key, (None, "")] if self._accepts(key) else None
+        route = self._routes.get(key)
+        if route is None or sample.kind != _PUT:
+            return self._on_other_sample(sample, log_time_ns, key)
+        attachment = sample.attachment
+        if attachment is not None:
+            attachment = attachment.to_bytes()
+            if attachment[:4] == REPLAY_MAGIC:
+                return self._on_other_sample(sample, log_time_ns, key)
+        timestamp = sample.timestamp
+        if timestamp is None or sample.encoding != route[1]:
+            return self._on_other_sample(sample, log_time_ns, key)
+        payload = sample.payload.to_bytes()
+        self._clock_tick += 1
+        source_id = None if self._clock_tick % self._clock_every else str(timestamp.get_id())
+        self._enqueue(route[0], log_time_ns, payload, route[2], attachment,
+                      timestamp.get_time_as_ntp64().as_nanos(), source_id)
+
+    def _on_other_sample(self, sample: zenoh.Sample, log_time_ns: int, key: str) -> None:
+        """Every case the hot path leaves out: a new key, a key not recorded, a replayed sample, a delete,
+        a changed encoding (queued as it is: the writer refuses and counts it), no timestamp."""
+        if key in self._routes:
+            route = self._routes[key]
+        else:
+            route = self._routes[key] = (key, None, "") if self._accepts(key) else None
         if route is None:
             return
         attachment = sample.attachment
@@ -162,15 +191,12 @@ class Recorder:
                 attachment = unwrap_replayed(attachment)[1]
         if sample.kind != _PUT:
             return
-        key = route[0]
-        payload = sample.payload.to_bytes()
         encoding = sample.encoding
-        last = route[1]
-        if encoding == last[0]:
-            encoding_str = last[1]
+        if encoding == route[1]:
+            encoding_str = route[2]
         else:
             encoding_str = str(encoding)
-            route[1] = (encoding, encoding_str)
+            route = self._routes[key] = (route[0], encoding, encoding_str)
         timestamp = sample.timestamp
         source_id = None
         if timestamp is None:
@@ -180,20 +206,26 @@ class Recorder:
             self._clock_tick += 1
             if not self._clock_tick % self._clock_every:
                 source_id = str(timestamp.get_id())
+        self._enqueue(route[0], log_time_ns, sample.payload.to_bytes(), encoding_str, attachment, publish_ns,
+                      source_id)
+
+    def _enqueue(self, key: str, log_time_ns: int, payload: bytes, encoding: str, attachment: bytes | None,
+                 publish_ns: int, source_id: str | None) -> None:
+        """Into the bounded queue, or counted as dropped (drop-newest); wakes the writer at its threshold."""
         size = len(payload) + ENTRY_OVERHEAD_BYTES
         with self._lock:
             self.received[key] += 1
             depth = len(self._queue)
-            if (depth >= self._max_messages or self._bytes_in - self._bytes_out + size > self._max_bytes
-                    or self._refusing):
+            queued_bytes = self._bytes_in - self._bytes_out + size
+            if depth >= self._max_messages or queued_bytes > self._max_bytes or self._refusing:
                 self.dropped_queue_full[key] += 1
                 return
             self._bytes_in += size
-            self._queue.append(_new_received(Received, (log_time_ns, key, payload, encoding_str, attachment,
+            self._queue.append(_new_received(Received, (log_time_ns, key, payload, encoding, attachment,
                                                         publish_ns, source_id)))
             if depth >= self.queue_high_water:
                 self.queue_high_water = depth + 1
-            if self._wake_depth and depth >= self._wake_depth - 1:
+            if self._wake_depth and (depth >= self._wake_depth - 1 or queued_bytes >= _BATCH_BYTES):
                 self._wake_depth = 0
                 self._wake.notify()
 
@@ -251,14 +283,16 @@ class Recorder:
             if self.error is not None:
                 self._discard(queue)
                 continue
-            if len(queue) < _BATCH and not self._stopping.is_set():
+            if (len(queue) < _BATCH and self._bytes_in - self._bytes_out < _BATCH_BYTES
+                    and not self._stopping.is_set()):
                 self._wait_for(_BATCH, _BATCH_WAIT_S)
             self._guard(lambda: self._write_batch(queue))
 
     def _wait_for(self, depth: int, timeout_s: float) -> None:
         """Sleep until the queue holds `depth` samples, a command or stop comes, or `timeout_s` passes."""
         with self._lock:
-            if len(self._queue) >= depth or self._commands or self._stopping.is_set():
+            if (len(self._queue) >= depth or self._commands or self._stopping.is_set()
+                    or (depth > 1 and self._bytes_in - self._bytes_out >= _BATCH_BYTES)):
                 return
             self._wake_depth = depth
             self._wake.wait(max(timeout_s, 0.001))
@@ -269,33 +303,27 @@ class Recorder:
             self._wake.notify()
 
     def _write_batch(self, queue: deque, max_messages: int = 4 * _BATCH, max_bytes: int = 4 << 20) -> None:
-        """Write up to a batch from the queue, then do the time- and size-driven file work once."""
+        """Take up to a batch from the queue, write it in one call, then do the time- and size-driven
+        file work once."""
         w = self._writer
-        write = w.write
-        note_clock = self.clock_offsets.note_source
-        popleft = queue.popleft
-        written_bytes = counted_bytes = 0
-        for _ in range(max_messages):
+        depth = len(queue)
+        if depth:
+            # as many as fit `max_bytes` at the queue's mean entry size: a comprehension, no per-sample test
+            mean_bytes = max(1, (self._bytes_in - self._bytes_out) // depth - ENTRY_OVERHEAD_BYTES)
+            popleft = queue.popleft
+            batch = [popleft() for _ in range(min(depth, max_messages, max(1, max_bytes // mean_bytes)))]
+            payload_bytes = sum(map(len, map(_payload_of, batch)))
             try:
-                rec = popleft()
-            except IndexError:
-                break
-            size = len(rec[2])
-            written_bytes += size
-            counted_bytes += size + ENTRY_OVERHEAD_BYTES
-            try:
-                write(rec)
-            except TypeChangedError as exc:
-                log.warning("%s", exc)
+                w.write_batch(batch, payload_bytes)
             except OSError:
-                self._bytes_out += counted_bytes
-                self.dropped_write_error += 1
+                self.dropped_write_error += len(batch) - w.batch_consumed
                 raise
-            if rec[6] is not None:
-                note_clock(rec[6], rec[1], rec[0], rec[5])
-            if written_bytes >= max_bytes:
-                break
-        self._bytes_out += counted_bytes
+            finally:
+                self._bytes_out += payload_bytes + len(batch) * ENTRY_OVERHEAD_BYTES
+            note_clock = self.clock_offsets.note_source
+            for rec in batch:
+                if rec[6] is not None:
+                    note_clock(rec[6], rec[1], rec[0], rec[5])
         if w.due_split():
             self._split()
         w.flush_if_due(time.monotonic())
