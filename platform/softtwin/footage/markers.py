@@ -34,6 +34,7 @@ Steps of `extract_markers`:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -115,7 +116,11 @@ def _as_bgr(image: np.ndarray) -> np.ndarray:
 
 
 def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -> MarkerDetection:
-    """Ordered red marker centres in `image_bgr` (uint8 BGR). Raises MarkerImageError for non-colour input."""
+    """Ordered red marker centres in `image_bgr` (uint8 BGR). Raises MarkerImageError for non-colour input.
+
+    Only the red-ness (two cheap whole-frame passes) is computed on the whole frame; the HSV gate is
+    evaluated at the pixels the loosest red-ness level keeps and HSV crops around the blobs (HSV is per
+    pixel, so the result is the same as converting the whole frame, which cost a third of a frame)."""
     cfg = config or MarkerConfig()
     if not cfg.red_levels:
         raise ValueError("MarkerConfig.red_levels must hold at least one level")
@@ -123,13 +128,10 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
     h, w = img.shape[:2]
     if h < 3 or w < 3:
         return _empty()
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    base = cv2.bitwise_or(cv2.inRange(hsv, (0, cfg.sat_min, cfg.val_min), (cfg.hue_low_max, 255, 255)),
-                          cv2.inRange(hsv, (cfg.hue_high_min, cfg.sat_min, cfg.val_min), (179, 255, 255)))
     b, g, r = cv2.split(img)
     redness = cv2.subtract(r, cv2.max(g, b))
-    k_open = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.open_px,) * 2) if cfg.open_px > 1 else None
-    k_close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (cfg.close_px,) * 2) if cfg.close_px > 1 else None
+    k_open = _ellipse(cfg.open_px) if cfg.open_px > 1 else None
+    k_close = _ellipse(cfg.close_px) if cfg.close_px > 1 else None
     max_area = cfg.max_area_frac * h * w
     found = []   # (score, -level index, label image, label, (x, y, w, h, area) in the frame, centre)
     considered = 0
@@ -145,10 +147,10 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
         """Components of `mask` (a crop at ox, oy): candidates appended to `found`; returns the
         boxes (frame coordinates) of every component big enough to look into at stricter levels."""
         nonlocal considered
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        n, labels, stats, cents = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
         rois = []
         for i in range(1, n):
-            x, y, bw, bh, area = (int(v) for v in stats[i])
+            x, y, bw, bh, area = stats[i].tolist()
             if area < cfg.min_area_px:
                 continue
             considered += 1
@@ -161,8 +163,10 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
         return rois
 
     # loosest level on the whole frame; stricter levels (subsets) only inside its components
-    _, mask = cv2.threshold(redness, int(cfg.red_levels[0]) - 1, 255, cv2.THRESH_BINARY)
-    rois = collect(clean(cv2.bitwise_and(mask, base)), 0, 0, 0)
+    _, loose = cv2.threshold(redness, int(cfg.red_levels[0]) - 1, 255, cv2.THRESH_BINARY)
+    rois = []
+    for crop, ox, oy in _pieces(clean(_red_gate(img, loose, cfg))):
+        rois += collect(crop, 0, ox, oy)
     for x, y, bw, bh, labels, i, lx, ly in rois:
         comp = (labels[ly:ly + bh, lx:lx + bw] == i).astype(np.uint8) * 255
         red_roi = redness[y:y + bh, x:x + bw]
@@ -189,11 +193,8 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
             continue
         if any(x <= ox < x + bw and y <= oy < y + bh for ox, oy in centres_taken):
             continue
-        px = hsv[y:y + bh, x:x + bw][sel]
-        hue = px[:, 0].astype(np.int32)
-        hue = np.where(hue >= 90, hue - 180, hue)          # red wraps: 175 -> -5
-        ux, uy = _weighted_centre(img, hsv, redness, sel, x, y, cfg)
-        cands.append((ux, uy, float(area), float(np.median(hue)), float(np.median(px[:, 1]))))
+        ux, uy, hue, sat = _measure(img, redness, sel, area, x, y, cfg)
+        cands.append((ux, uy, float(area), hue, sat))
         boxes.append((x, y, bw, bh))
         centres_taken.append((cx, cy))
     if not cands:
@@ -211,36 +212,103 @@ def extract_markers(image_bgr: np.ndarray, config: MarkerConfig | None = None) -
     return MarkerDetection(centres[order], area[keep][order], rejected=considered - len(keep))
 
 
-def _weighted_centre(img: np.ndarray, hsv: np.ndarray, redness: np.ndarray, sel: np.ndarray, x: int, y: int,
-                     cfg: MarkerConfig) -> tuple[float, float]:
-    """Centroid of red-ness R - B over the blob grown by about its radius (`sel`: the blob's mask
-    in its box at (x, y)). Counted: pixels of red hue that are either about as red as the blob
-    (R - max(G, B) at least half the blob's median; refuses a touching finger) or unsaturated
-    (a bead's pale specular highlight, refused by the segmentation). Anti-aliased or blurred
-    edges weigh in proportionally, so there is no threshold bias."""
+@functools.lru_cache(maxsize=64)
+def _ellipse(size_px: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
+
+
+def _red_gate(img: np.ndarray, loose: np.ndarray, cfg: MarkerConfig) -> np.ndarray:
+    """`loose` (0/255) AND the red HSV gate (both hue ranges, minimum saturation and value),
+    the gate evaluated only at the pixels `loose` keeps."""
+    gated = np.zeros_like(loose)
+    found = cv2.findNonZero(loose)
+    if found is None:
+        return gated
+    xy = found.reshape(-1, 2)
+    xs, ys = xy[:, 0], xy[:, 1]
+    hsv = cv2.cvtColor(img[ys, xs].reshape(-1, 1, 3), cv2.COLOR_BGR2HSV)
+    gate = cv2.bitwise_or(cv2.inRange(hsv, (0, cfg.sat_min, cfg.val_min), (cfg.hue_low_max, 255, 255)),
+                          cv2.inRange(hsv, (cfg.hue_high_min, cfg.sat_min, cfg.val_min), (179, 255, 255)))
+    gated[ys, xs] = gate.ravel()
+    return gated
+
+
+_MAX_PIECES = 64
+"""More separate blobs than this (noise): label the whole frame at once instead."""
+
+
+def _pieces(mask: np.ndarray) -> list[tuple[np.ndarray, int, int]]:
+    """Crops (crop, x, y) of `mask` that hold every 8-connected component whole, each in one crop.
+
+    The red mask is sparse: labelling the boxes of its outer contours (merged where they meet, so no
+    component is cut and none is in two crops) instead of the whole frame saves most of the labelling."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if len(contours) > _MAX_PIECES:
+        return [(mask, 0, 0)]
+    boxes = [list(cv2.boundingRect(c)) for c in contours]
+    boxes = [[x, y, x + bw, y + bh] for x, y, bw, bh in boxes]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, o = boxes[i], boxes[j]
+                if a[0] < o[2] and o[0] < a[2] and a[1] < o[3] and o[1] < a[3]:
+                    boxes[i] = [min(a[0], o[0]), min(a[1], o[1]), max(a[2], o[2]), max(a[3], o[3])]
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    boxes.sort(key=lambda bx: (bx[1], bx[0]))
+    return [(mask[y0:y1, x0:x1], x0, y0) for x0, y0, x1, y1 in boxes]
+
+
+def _median(values: np.ndarray) -> float:
+    """`np.median` of a 1-D array without its generic reduction machinery (three per blob)."""
+    n = len(values)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(values, k)[k])
+    part = np.partition(values, (k - 1, k))
+    return (float(part[k - 1]) + float(part[k])) / 2.0
+
+
+def _measure(img: np.ndarray, redness: np.ndarray, sel: np.ndarray, area_px: int, x: int, y: int,
+             cfg: MarkerConfig) -> tuple[float, float, float, float]:
+    """(centre x, centre y, median hue, median saturation) of the blob `sel` (its mask in its box at
+    (x, y), `area_px` pixels). The centre: the centroid of red-ness R - B over the blob grown by about
+    its radius. Counted: pixels of red hue that are either about as red as the blob (R - max(G, B) at
+    least half the blob's median; refuses a touching finger) or unsaturated (a bead's pale specular
+    highlight, refused by the segmentation). Anti-aliased or blurred edges weigh in proportionally, so
+    there is no threshold bias. Hue wraps (175 -> -5) for the median."""
     bh, bw = sel.shape
-    g = max(2, int(round(1.0 * np.sqrt(np.count_nonzero(sel) / np.pi))))
+    g = max(2, int(round(1.0 * np.sqrt(area_px / np.pi))))
     x0, y0 = max(x - g, 0), max(y - g, 0)
     x1, y1 = min(x + bw + g, img.shape[1]), min(y + bh + g, img.shape[0])
+    hsv_roi = cv2.cvtColor(img[y0:y1, x0:x1], cv2.COLOR_BGR2HSV)
+    blob = hsv_roi[y - y0:y - y0 + bh, x - x0:x - x0 + bw][sel]
+    blob_hue = blob[:, 0].astype(np.int16)
+    blob_hue[blob_hue >= 90] -= 180
     near = np.zeros((y1 - y0, x1 - x0), np.uint8)
     near[y - y0:y - y0 + bh, x - x0:x - x0 + bw] = sel
-    near = cv2.dilate(near, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * g + 1, 2 * g + 1)))
-    hsv_roi = hsv[y0:y1, x0:x1]
+    near = cv2.dilate(near, _ellipse(2 * g + 1))
     hue = hsv_roi[..., 0]
     red_roi = redness[y0:y1, x0:x1]
-    med = float(np.median(redness[y:y + bh, x:x + bw][sel]))
+    med = _median(redness[y:y + bh, x:x + bw][sel])
     ok = (((hue <= cfg.hue_low_max) | (hue >= cfg.hue_high_min))
           & ((red_roi >= 0.5 * med) | (hsv_roi[..., 1] < cfg.sat_min)))
-    near &= ok.astype(np.uint8)
     roi = img[y0:y1, x0:x1].astype(np.float32)
-    red = np.where(near > 0, roi[..., 2] - roi[..., 0], 0.0)
+    red = np.where((near > 0) & ok, roi[..., 2] - roi[..., 0], np.float32(0.0))
     peak = float(red.max()) if red.size else 0.0
     wgt = np.clip(red - 0.05 * peak, 0.0, None)
     s = float(wgt.sum())
+    hue_med, sat_med = _median(blob_hue), _median(blob[:, 1])
     if s <= 0:
-        return (x + (bw - 1) / 2.0, y + (bh - 1) / 2.0)
-    gy, gx = np.mgrid[y0:y1, x0:x1]
-    return (float((wgt * gx).sum() / s), float((wgt * gy).sum() / s))
+        return (x + (bw - 1) / 2.0, y + (bh - 1) / 2.0, hue_med, sat_med)
+    cols = wgt.sum(axis=0, dtype=np.float64) @ np.arange(x0, x1, dtype=np.float64)
+    rows = wgt.sum(axis=1, dtype=np.float64) @ np.arange(y0, y1, dtype=np.float64)
+    return (float(cols / s), float(rows / s), hue_med, sat_med)
 
 
 def order_along_strip(points: np.ndarray, start_hint_px=None) -> np.ndarray:
