@@ -213,12 +213,12 @@ class RadiusExtractor:
             return RadiusResult(DEGENERATE, reason=reason)
         eroded, half_width_px = self._erode(filled)
         clock.lap("erode")
-        skel = skeletonize(eroded, method="zhang")
-        v, u = np.nonzero(skel)
+        skel_px = _thin(eroded)
         clock.lap("thin")
-        if len(u) < cfg.fit.min_points:
-            return RadiusResult(DEGENERATE, point_count=len(u), reason=f"{len(u)} skeleton points: no arc")
-        px = np.column_stack([u + box[0] + x0, v + box[1] + y0]).astype(np.float64)
+        if len(skel_px) < cfg.fit.min_points:
+            return RadiusResult(DEGENERATE, point_count=len(skel_px),
+                                reason=f"{len(skel_px)} skeleton points: no arc")
+        px = skel_px + (box[0] + x0, box[1] + y0)
         pts = self._point_model.pixels_to_base_mm(px)[:, :2]
         good = np.all(np.isfinite(pts), axis=1)
         pts, px = pts[good], px[good]
@@ -268,14 +268,14 @@ class RadiusExtractor:
         return filled, box, ""
 
     def _erode(self, filled: np.ndarray) -> tuple[np.ndarray, float]:
-        """(eroded boolean mask, the silhouette's half-width in px)."""
+        """(eroded mask, 0 or 255, the silhouette's half-width in px)."""
         cfg = self.config
         dist = cv2.distanceTransform(filled, cv2.DIST_L2, cv2.DIST_MASK_5)
         half = float(dist.max())
         if cfg.erode_px is not None:
             k = int(cfg.erode_px)
-            return cv2.erode(filled, np.ones((k, k), np.uint8)) > 0, half
-        return dist > cfg.erode_fraction * half, half
+            return cv2.erode(filled, np.ones((k, k), np.uint8)), half
+        return cv2.compare(dist, cfg.erode_fraction * half, cv2.CMP_GT), half
 
     def _result(self, fit: CircleFit, pts: np.ndarray, px: np.ndarray) -> RadiusResult:
         if fit.status != OK:
@@ -298,6 +298,22 @@ class RadiusExtractor:
 
 
 _LEVELS = np.arange(256, dtype=np.float64)
+
+
+def _thin(mask: np.ndarray) -> np.ndarray:
+    """(N, 2) float64 pixels (u, v) of the Zhang-Suen skeleton of `mask`, in row order.
+
+    Thinned on the mask's own bounding box: every pass of the thinning scans its whole input, and
+    the eroded band of a bent finger fills a fraction of the silhouette's box; the skeleton is the
+    same (the thinning pads its input with background anyway)."""
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return np.zeros((0, 2))
+    skel = skeletonize(mask[y:y + h, x:x + w], method="zhang")
+    found = cv2.findNonZero(skel.view(np.uint8))
+    if found is None:
+        return np.zeros((0, 2))
+    return found.reshape(-1, 2).astype(np.float64) + (x, y)
 
 
 def otsu_level(hist: np.ndarray) -> int:

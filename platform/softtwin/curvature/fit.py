@@ -1,7 +1,8 @@
 """The circle fit of the skeleton points, and when an arc is straight (pure numpy + scipy).
 
-Levenberg-Marquardt (`scipy.optimize.least_squares(method="lm")`) over the centre (cx, cy) and
-radius R, residuals `|p_i - c| - R`: it minimises the spread of the point radii around R. As in
+Levenberg-Marquardt (MINPACK's lmder through `scipy.optimize.leastsq`, called exactly as
+`least_squares(method="lm")` calls it, without that wrapper's per-call overhead) over the centre
+(cx, cy) and radius R, residuals `|p_i - c| - R`: it minimises the spread of the point radii around R. As in
 the original the centre starts at the points' mean and R at their mean distance from it (when
 that start is too far from a nearly straight arc's distant centre for LM to converge, it starts
 again from the algebraic (Kasa) circle through the points, which has no such trouble). A
@@ -21,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 
 from softtwin.errors import ConfigError
 
@@ -117,8 +118,21 @@ def kasa_start(points: np.ndarray) -> np.ndarray | None:
     return np.array([c[0] - d / 2.0, c[1] - e / 2.0, math.sqrt(r2)])
 
 
-def _lm(x0: np.ndarray, points: np.ndarray, cfg: FitConfig):
-    return least_squares(_residuals, x0, jac=_jacobian, method="lm", args=(points,), max_nfev=cfg.max_evaluations)
+@dataclass(frozen=True)
+class _Solution:
+    x: np.ndarray
+    success: bool
+    message: str
+
+
+_LM_TOL = 1e-8
+"""ftol, xtol and gtol: `least_squares`'s defaults."""
+
+
+def _lm(x0: np.ndarray, points: np.ndarray, cfg: FitConfig) -> _Solution:
+    x, _, _, message, info = leastsq(_residuals, x0, args=(points,), Dfun=_jacobian, full_output=True,
+                                     ftol=_LM_TOL, xtol=_LM_TOL, gtol=_LM_TOL, maxfev=cfg.max_evaluations)
+    return _Solution(np.asarray(x, dtype=np.float64), info in (1, 2, 3, 4), " ".join(str(message).split()))
 
 
 def fit_circle(points_mm: np.ndarray, config: FitConfig | None = None) -> CircleFit:
