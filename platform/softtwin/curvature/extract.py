@@ -236,7 +236,9 @@ class RadiusExtractor:
 
     def _threshold(self, grey: np.ndarray) -> tuple[np.ndarray | None, str]:
         cfg = self.config
-        hist = cv2.calcHist([grey], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+        # every 4th pixel (2 x 2): Otsu's level lies in the wide valley between finger and background,
+        # the same level on every rendered frame tried, at a quarter of a frame-wide histogram's cost
+        hist = cv2.calcHist([grey[::2, ::2]], [0], None, [256], [0, 256]).ravel().astype(np.float64)
         t = otsu_level(hist) if cfg.threshold is None else int(cfg.threshold)
         dark, light = hist[:t + 1], hist[t + 1:]
         if dark.sum() == 0 or light.sum() == 0:
