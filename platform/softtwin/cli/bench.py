@@ -37,12 +37,14 @@ def _network_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _footage_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
+    p.add_argument("--rounds", type=int, default=3, help="timed rounds, reported as median and range (default 3)")
     p.add_argument("--json", action="store_true")
 
 
 def _radius_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="duration of each timed loop (default 2)")
+    p.add_argument("--rounds", type=int, default=3, help="timed rounds, reported as median and range (default 3)")
     p.add_argument("--json", action="store_true")
 
 
@@ -188,34 +190,22 @@ def _run_network(args: argparse.Namespace) -> int:
     return _print(args, run_network_bench(), format_network_bench)
 
 
-def _format_footage(results: dict) -> str:
-    lines = []
-    for size in ("640x480", "1280x720"):
-        r = results[size]
-        lines.append(f"footage markers {size}: {r['fps']:.0f} frames/s ({r['ms_per_frame']:.2f} ms, "
-                     f"target {r['target_fps']:.0f}) on one thread")
-    mm = results["mm"]
-    lines.append(f"footage markers in mm (640x480): conversion {mm['conversion_fps']:.0f} frames/s "
-                 f"({mm['conversion_us']:.0f} us); whole step {mm['step_with_mm_fps']:.0f} frames/s with mm, "
-                 f"{mm['step_pixels_only_fps']:.0f} without; error vs virtual truth over {mm['frames_in_mm']} "
-                 f"frames: mean {mm['mean_error_mm']:.4f} mm, p95 {mm['p95_error_mm']:.4f}, "
-                 f"max {mm['max_error_mm']:.4f}")
-    return "\n".join(lines)
-
-
 def _run_footage(args: argparse.Namespace) -> int:
     # lazy: pulls in cv2
-    from softtwin_bench.footage import run_footage_bench
-    return _print(args, run_footage_bench(args.seconds), _format_footage)
+    from softtwin_bench.footage import format_footage_bench, run_footage_bench
+    if not args.seconds > 0 or args.rounds < 1:
+        print("softtwin: error: --seconds must be positive and --rounds at least 1", file=sys.stderr)
+        return 2
+    return _print(args, run_footage_bench(args.seconds, args.rounds), format_footage_bench)
 
 
 def _run_radius(args: argparse.Namespace) -> int:
     # lazy: pulls in cv2
     from softtwin_bench.curvature import format_radius_bench, run_radius_bench
-    if not args.seconds > 0:
-        print("softtwin: error: --seconds must be positive", file=sys.stderr)
+    if not args.seconds > 0 or args.rounds < 1:
+        print("softtwin: error: --seconds must be positive and --rounds at least 1", file=sys.stderr)
         return 2
-    return _print(args, run_radius_bench(args.seconds), format_radius_bench)
+    return _print(args, run_radius_bench(args.seconds, args.rounds), format_radius_bench)
 
 
 def _run_session(args: argparse.Namespace) -> int:
