@@ -61,8 +61,11 @@ def test_cli_on_real_footage(capsys):
 
 
 def test_bench_figures():
-    from softtwin_bench.footage import run_footage_bench
+    from softtwin_bench.footage import format_footage_bench, run_footage_bench
 
-    r = run_footage_bench(seconds=0.3)
+    r = run_footage_bench(seconds=0.1, rounds=2)
     for key in ("640x480", "1280x720"):
         assert r[key]["fps"] > 0 and r[key]["markers_per_frame"] == 6.0
+        assert len(r[key]["rounds_fps"]) == 2 and r[key]["bare_fps"] > 0 and r[key]["ratio_to_bare"] > 0
+    assert r["original_cpp_fps"] == [11.0, 18.0] and "load_average_end" in r
+    assert "ours/bare" in format_footage_bench(r)

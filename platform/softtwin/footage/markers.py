@@ -245,21 +245,20 @@ def _pieces(mask: np.ndarray) -> list[tuple[np.ndarray, int, int]]:
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if len(contours) > _MAX_PIECES:
         return [(mask, 0, 0)]
-    boxes = [list(cv2.boundingRect(c)) for c in contours]
-    boxes = [[x, y, x + bw, y + bh] for x, y, bw, bh in boxes]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, o = boxes[i], boxes[j]
+    boxes = [[x, y, x + bw, y + bh] for x, y, bw, bh in (cv2.boundingRect(c) for c in contours)]
+    changed = True
+    while changed:
+        changed = False
+        kept: list[list[int]] = []
+        for a in boxes:
+            for o in kept:
                 if a[0] < o[2] and o[0] < a[2] and a[1] < o[3] and o[1] < a[3]:
-                    boxes[i] = [min(a[0], o[0]), min(a[1], o[1]), max(a[2], o[2]), max(a[3], o[3])]
-                    del boxes[j]
-                    merged = True
+                    o[:] = [min(a[0], o[0]), min(a[1], o[1]), max(a[2], o[2]), max(a[3], o[3])]
+                    changed = True
                     break
-            if merged:
-                break
+            else:
+                kept.append(a)
+        boxes = kept
     boxes.sort(key=lambda bx: (bx[1], bx[0]))
     return [(mask[y0:y1, x0:x1], x0, y0) for x0, y0, x1, y1 in boxes]
 
