@@ -10,8 +10,8 @@ The steps of the original (C++) implementation, in this order per frame:
    full-frame remap. `undistort="image"`: the frame is remapped first (precomputed maps), as the
    original did, and points are mapped through the distortion-free model.
 3. blur 7x7 (box).
-4. binary threshold: Otsu's (`threshold=None`) or a fixed grey level; the finger is dark on a
-   light background (`finger="light"` for the opposite).
+4. binary threshold: Otsu's (`threshold=None`, from the histogram of every 4th pixel) or a fixed
+   grey level; the finger is dark on a light background (`finger="light"` for the opposite).
    A frame whose two Otsu classes differ by less than `min_contrast` grey levels has no
    actuator in it (blank, uniform noise): DEGENERATE.
 5. the largest outer contour, filled (holes closed, specks and other objects dropped); too
@@ -21,7 +21,9 @@ The steps of the original (C++) implementation, in this order per frame:
    kernel to the finger: a disc that removes `erode_fraction` of the finger's half-width,
    applied in O(pixels) by thresholding the distance transform (a disc kernel of that size by
    `cv2.erode` would cost O(k^2) per pixel); an int gives the original's square k x k kernel.
-7. Zhang-Suen thinning: scikit-image's `skeletonize(method="zhang")`, on the bounding box only.
+7. Zhang-Suen thinning: scikit-image's `skeletonize(method="zhang")`, on the eroded band's own
+   bounding box (every pass scans its whole input; the result is the whole frame's). Thinning at
+   half resolution was tried and refused: 3 % radius error at 250 mm instead of 1 %.
 8. skeleton pixels -> mm on the bending plane with the camera model (`CameraModel.pixels_to_base_mm`).
 9. Levenberg-Marquardt circle fit (`softtwin.curvature.fit`).
 
