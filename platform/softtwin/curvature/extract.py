@@ -10,8 +10,8 @@ The steps of the original (C++) implementation, in this order per frame:
    full-frame remap. `undistort="image"`: the frame is remapped first (precomputed maps), as the
    original did, and points are mapped through the distortion-free model.
 3. blur 7x7 (box).
-4. binary threshold: Otsu's (`threshold=None`) or a fixed grey level; the finger is dark on a
-   light background (`finger="light"` for the opposite).
+4. binary threshold: Otsu's (`threshold=None`, from the histogram of every 4th pixel) or a fixed
+   grey level; the finger is dark on a light background (`finger="light"` for the opposite).
    A frame whose two Otsu classes differ by less than `min_contrast` grey levels has no
    actuator in it (blank, uniform noise): DEGENERATE.
 5. the largest outer contour, filled (holes closed, specks and other objects dropped); too
@@ -21,7 +21,9 @@ The steps of the original (C++) implementation, in this order per frame:
    kernel to the finger: a disc that removes `erode_fraction` of the finger's half-width,
    applied in O(pixels) by thresholding the distance transform (a disc kernel of that size by
    `cv2.erode` would cost O(k^2) per pixel); an int gives the original's square k x k kernel.
-7. Zhang-Suen thinning: scikit-image's `skeletonize(method="zhang")`, on the bounding box only.
+7. Zhang-Suen thinning: scikit-image's `skeletonize(method="zhang")`, on the eroded band's own
+   bounding box (every pass scans its whole input; the result is the whole frame's). Thinning at
+   half resolution was tried and refused: 3 % radius error at 250 mm instead of 1 %.
 8. skeleton pixels -> mm on the bending plane with the camera model (`CameraModel.pixels_to_base_mm`).
 9. Levenberg-Marquardt circle fit (`softtwin.curvature.fit`).
 
@@ -213,12 +215,12 @@ class RadiusExtractor:
             return RadiusResult(DEGENERATE, reason=reason)
         eroded, half_width_px = self._erode(filled)
         clock.lap("erode")
-        skel = skeletonize(eroded, method="zhang")
-        v, u = np.nonzero(skel)
+        skel_px = _thin(eroded)
         clock.lap("thin")
-        if len(u) < cfg.fit.min_points:
-            return RadiusResult(DEGENERATE, point_count=len(u), reason=f"{len(u)} skeleton points: no arc")
-        px = np.column_stack([u + box[0] + x0, v + box[1] + y0]).astype(np.float64)
+        if len(skel_px) < cfg.fit.min_points:
+            return RadiusResult(DEGENERATE, point_count=len(skel_px),
+                                reason=f"{len(skel_px)} skeleton points: no arc")
+        px = skel_px + (box[0] + x0, box[1] + y0)
         pts = self._point_model.pixels_to_base_mm(px)[:, :2]
         good = np.all(np.isfinite(pts), axis=1)
         pts, px = pts[good], px[good]
@@ -236,7 +238,9 @@ class RadiusExtractor:
 
     def _threshold(self, grey: np.ndarray) -> tuple[np.ndarray | None, str]:
         cfg = self.config
-        hist = cv2.calcHist([grey], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+        # every 4th pixel (2 x 2): Otsu's level lies in the wide valley between finger and background,
+        # the same level on every rendered frame tried, at a quarter of a frame-wide histogram's cost
+        hist = cv2.calcHist([grey[::2, ::2]], [0], None, [256], [0, 256]).ravel().astype(np.float64)
         t = otsu_level(hist) if cfg.threshold is None else int(cfg.threshold)
         dark, light = hist[:t + 1], hist[t + 1:]
         if dark.sum() == 0 or light.sum() == 0:
@@ -268,14 +272,14 @@ class RadiusExtractor:
         return filled, box, ""
 
     def _erode(self, filled: np.ndarray) -> tuple[np.ndarray, float]:
-        """(eroded boolean mask, the silhouette's half-width in px)."""
+        """(eroded mask, 0 or 255, the silhouette's half-width in px)."""
         cfg = self.config
         dist = cv2.distanceTransform(filled, cv2.DIST_L2, cv2.DIST_MASK_5)
         half = float(dist.max())
         if cfg.erode_px is not None:
             k = int(cfg.erode_px)
-            return cv2.erode(filled, np.ones((k, k), np.uint8)) > 0, half
-        return dist > cfg.erode_fraction * half, half
+            return cv2.erode(filled, np.ones((k, k), np.uint8)), half
+        return cv2.compare(dist, cfg.erode_fraction * half, cv2.CMP_GT), half
 
     def _result(self, fit: CircleFit, pts: np.ndarray, px: np.ndarray) -> RadiusResult:
         if fit.status != OK:
@@ -298,6 +302,22 @@ class RadiusExtractor:
 
 
 _LEVELS = np.arange(256, dtype=np.float64)
+
+
+def _thin(mask: np.ndarray) -> np.ndarray:
+    """(N, 2) float64 pixels (u, v) of the Zhang-Suen skeleton of `mask`, in row order.
+
+    Thinned on the mask's own bounding box: every pass of the thinning scans its whole input, and
+    the eroded band of a bent finger fills a fraction of the silhouette's box; the skeleton is the
+    same (the thinning pads its input with background anyway)."""
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return np.zeros((0, 2))
+    skel = skeletonize(mask[y:y + h, x:x + w], method="zhang")
+    found = cv2.findNonZero(skel.view(np.uint8))
+    if found is None:
+        return np.zeros((0, 2))
+    return found.reshape(-1, 2).astype(np.float64) + (x, y)
 
 
 def otsu_level(hist: np.ndarray) -> int:
