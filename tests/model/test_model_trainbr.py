@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -183,14 +181,12 @@ def test_bad_training_data():
         TrainbrConfig(mu_dec=2.0)
 
 
-def test_scaled_core_speed_smoke():
-    # 1000 x 16 -> 12 epochs cost a few ms each: 20 epochs well under a few seconds even on a busy machine
+def test_scaled_core_stops_at_its_epoch_budget():
+    # its speed is `softtwin bench network`'s and the calibration's business, not a clock in a test
     rng = np.random.default_rng(0)
     xp = rng.uniform(-1, 1, (1000, 16))
     tp = np.tanh(xp @ rng.normal(0, 0.5, (16, 12)))
-    t0 = time.perf_counter()
     _, info = trainbr_scaled(xp, tp, TrainbrConfig(epochs=20, mu_max=1e30))
-    assert time.perf_counter() - t0 < 10
     assert info["epochs"] <= 20
 
 

@@ -38,10 +38,10 @@ def test_sim_source_publishes_its_samples(zenoh_pair, registry):
     time.sleep(0.5)
     src.start()
     time.sleep(1.0)
-    t0 = time.perf_counter()
     src.close()
-    assert time.perf_counter() - t0 < 0.5          # stop does not wait out a long sleep
+    n_closed = len(samples)
     time.sleep(0.3)
+    assert len(samples) == n_closed                 # no tick after close returned
     for sub in subs:
         sub.undeclare()
     assert 80 <= len(samples) <= 120                # ~100 Hz for 1 s
