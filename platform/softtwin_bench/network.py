@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 
 from softtwin.model.matlab_import import MatlabImportError, load_matlab_json
 from softtwin.model.network import MinMaxScaling, MlpNetwork
@@ -72,6 +73,14 @@ def run_network_bench(calls: int = 2000, rounds: int = 15, batch: int = 100_000,
             "ort_iobinding_single_us": _median_us(bound.run_one, xs, calls, rounds),
             "ort_iobinding_single_out_us": _median_us(lambda x: bound.run_one(x, out=out), xs, calls, rounds),
         }
+        # the bare library: a plain InferenceSession (one thread, like ours) and `run` on a (1, n_in) array
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        name = sess.get_inputs()[0].name
+        rows = xs.astype(bound.dtype)[:, None, :]
+        res["bare_ort_run_single_us"] = _median_us(lambda x: sess.run(None, {name: x}), rows, calls, rounds)
+        res["ratio_to_bare"] = res["ort_iobinding_single_us"] / res["bare_ort_run_single_us"]
         xbd = xb.astype(bound.dtype)
         bound.run_batch(xbd)
         per = []
@@ -96,11 +105,15 @@ def run_network_bench(calls: int = 2000, rounds: int = 15, batch: int = 100_000,
 
 
 def format_network_bench(r: dict) -> str:
+    bare = (f"\n  ours (NetworkRuntime.run_one, IO binding) {r['ort_iobinding_single_us']:.1f} us beside the bare "
+            f"library (a plain InferenceSession.run on the same samples) {r['bare_ort_run_single_us']:.1f} us: "
+            f"ratio {r['ratio_to_bare']:.2f}" if "ratio_to_bare" in r else "")
     return (f"network ({r['network']}, {r['dtype']}): numpy {r['numpy_single_us']:.1f} us | "
             f"ORT run {r['ort_run_single_us']:.1f} us | ORT IO binding {r['ort_iobinding_single_us']:.1f} us "
             f"({r['ort_iobinding_single_out_us']:.1f} us into a caller buffer) | batch "
             f"{r['ort_batch_samples_per_s'] / 1e6:.1f} M samples/s ORT, {r['numpy_batch_samples_per_s'] / 1e6:.1f} "
-            f"M samples/s numpy (target < {r['target_single_us']:.0f} us; paper {r['paper_network_us']:.0f} us)")
+            f"M samples/s numpy (target < {r['target_single_us']:.0f} us; paper {r['paper_network_us']:.0f} us)"
+            + bare)
 
 
 if __name__ == "__main__":

@@ -102,3 +102,5 @@ def test_network_bench_reports_figures():
     for key in ("numpy_single_us", "ort_run_single_us", "ort_iobinding_single_us", "ort_batch_samples_per_s"):
         assert r[key] > 0
     assert "ORT IO binding" in format_network_bench(r)
+    assert r["ratio_to_bare"] == r["ort_iobinding_single_us"] / r["bare_ort_run_single_us"] > 0
+    assert "bare library" in format_network_bench(r)
