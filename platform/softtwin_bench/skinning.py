@@ -39,7 +39,7 @@ def _frame_times(fn, min_runs: int, budget_s: float, max_runs: int = 500) -> lis
 
 
 def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1, 2, 4),
-                       methods=("dense", "blocks", "blocks-2threads", "gather"), profile=None,
+                       methods=("dense", "blocks", "blocks-2threads", "gather", "bare"), profile=None,
                        budget_s: float = 0.5, seed: int = 0, progress=None) -> dict:
     """Skinning cost in ms per frame (median) for each vertex count, influence count and method.
 
@@ -47,8 +47,10 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
     per-run products of the columns each run of vertices uses (what ``method="auto"`` picks for
     this mesh); both in single-threaded row chunks (the default); ``blocks-2threads``: whole block
     products on numpy's default BLAS threads (fast on an idle machine, erratic on a shared one);
-    ``gather``: the per-influence reference loop. The rigs are the procedural bellows mesh with a
-    ramp wide enough that most vertices have ``k`` influences (the weights are limited to ``k``).
+    ``gather``: the per-influence reference loop; ``bare``: numpy alone doing the dense product (one
+    ``np.matmul`` of the same matrices), so ``ratios`` gives ours (dense) over the bare library. The rigs
+    are the procedural bellows mesh with a ramp wide enough that most vertices have ``k`` influences (the
+    weights are limited to ``k``).
     ``progress(str)`` is called before each measurement if given.
     """
     # lazy: pulls in scipy
@@ -87,6 +89,11 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
                 elif method == "gather":
                     fn = functools.partial(lbs.deform_gather, pose, k)
                     min_runs = 5
+                elif method == "bare":
+                    # the bare library doing the same work: the dense product alone, one np.matmul of the
+                    # skinning matrix and this pose's bone matrices, nothing of ours around it
+                    fn = functools.partial(np.matmul, lbs._a, lbs.bone_matrix_stack(pose).copy(), out=out)
+                    min_runs = 20
                 else:
                     raise ValueError(f"unknown method {method!r}")
                 t = _frame_times(fn, min_runs, budget_s)
@@ -96,7 +103,12 @@ def run_skinning_bench(vertex_counts=(10_000, 100_000, 1_000_000), influences=(1
                              "median_ms": statistics.median(t) * 1e3,
                              "p90_ms": float(np.percentile(t, 90)) * 1e3, "runs": len(t)})
             del lbs, lbs2, lbsb, rig, out
-    return {"bench": "skinning", "bones": len(prof.bones), "dtype": "float32", "machine": _machine(),
+    cells = {(r["method"], r["vertices"], r["influences"]): r["median_ms"] for r in rows}
+    ratios = [{"vertices": int(n), "influences": int(k),
+               "dense_over_bare": cells[("dense", n, k)] / cells[("bare", n, k)]}
+              for n in vertex_counts for k in influences
+              if ("dense", n, k) in cells and cells.get(("bare", n, k))]
+    return {"bench": "skinning", "ratios": ratios, "bones": len(prof.bones), "dtype": "float32", "machine": _machine(),
             "vertex_counts": [int(n) for n in vertex_counts], "influences": [int(k) for k in influences],
             "methods": list(methods), "targets_ms": {str(n): v for n, v in TARGETS_MS.items()}, "rows": rows}
 
@@ -111,6 +123,11 @@ def skinning_table(results: dict) -> str:
     for n in results["vertex_counts"]:
         vals = [cells.get((m, n, k)) for m in methods for k in infl]
         lines.append(f"| {n:,} | " + " | ".join("-" if v is None else f"{v:.3g}" for v in vals) + " |")
+    if results.get("ratios"):
+        lines.append("")
+        lines.append("dense (single-threaded row chunks) over the bare np.matmul of the same matrices (numpy's "
+                     "default BLAS threads), same run: " + ", ".join(
+            f"{r['vertices']:,} x{r['influences']} {r['dense_over_bare']:.2f}" for r in results["ratios"]))
     return "\n".join(lines)
 
 

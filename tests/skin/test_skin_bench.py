@@ -12,7 +12,9 @@ def test_skinning_bench_small(tmp_path):
     assert all(row["median_ms"] > 0 for row in r["rows"])
     assert all(row["mean_influences"] <= row["influences"] for row in r["rows"])
     table = skinning_table(r)
-    assert table.count("\n") == 3 and "blocks x4 (ms)" in table
+    assert table.count("\n") == 5 and "blocks x4 (ms)" in table and "bare x4 (ms)" in table
+    assert [(x["vertices"], x["influences"]) for x in r["ratios"]] == [(2_000, 1), (2_000, 4), (5_000, 1), (5_000, 4)]
+    assert all(x["dense_over_bare"] > 0 for x in r["ratios"]) and "over the bare np.matmul" in table
     pytest.importorskip("matplotlib")
     png = plot_skinning(r, tmp_path / "skinning.png")
     assert (tmp_path / "skinning.png").stat().st_size > 1000 and png.endswith(".png")
