@@ -75,3 +75,18 @@ def test_mixed_with_add_message_in_one_chunk():
         w.finish()
         outs.append(buf.getvalue())
     assert outs[0] == outs[1]
+
+
+def test_this_mcap_takes_the_fast_path_and_another_falls_back_to_add_message(monkeypatch):
+    rng = random.Random(5)
+    messages = _messages(rng, 80, [1, 2, 3])
+    buf = io.BytesIO()
+    w = BatchWriter(buf, chunk_size=64 * 1024)
+    w.start()
+    assert w._open_chunk() is not None           # the installed mcap has the private state packed into
+    # an mcap whose Writer keeps other internals: the same file through add_message, no AttributeError
+    monkeypatch.setattr("softtwin.mcapio.batch_writer._WRITER_STATE", ("_Writer__no_such_state",))
+    assert w._open_chunk() is None
+    w.finish()
+    ours = _write(BatchWriter, messages, [80], 64 * 1024, CompressionType.ZSTD)
+    assert ours == _write(Writer, messages, [80], 64 * 1024, CompressionType.ZSTD)

@@ -25,6 +25,8 @@ from mcap.writer import Writer
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _HEAD_BYTES = _MESSAGE_HEAD.size
 _FIELDS_BYTES = _HEAD_BYTES - 9
+_WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__maybe_finalize_chunk")
+_BUILDER_STATE = ("message_indices", "num_messages", "message_start_time", "message_end_time")
 _channel_of = itemgetter(0)
 _log_time_of = itemgetter(1)
 
@@ -44,12 +46,24 @@ class _PackedIndex(MessageIndex):
 class BatchWriter(Writer):
     """`Writer` plus `add_messages`; everything else (schemas, channels, metadata, finish) is the base's.
 
-    Only for chunked files (the default): without chunking `add_messages` falls back to `add_message`.
+    Only for chunked files (the default): without chunking, or with an mcap whose private state differs,
+    `add_messages` falls back to `add_message`.
     """
+
+    def _open_chunk(self):
+        """The open chunk's builder when this mcap's private state is the one the fast path packs into
+        (mcap 1.x); None without chunking or where another mcap version has other internals: then every
+        message goes through `add_message` (slower, the same file)."""
+        builder = getattr(self, "_Writer__chunk_builder", None)
+        if builder is None or not all(hasattr(self, name) for name in _WRITER_STATE) \
+                or not all(hasattr(builder, name) for name in _BUILDER_STATE) \
+                or not hasattr(getattr(builder, "record_writer", None), "_buffer"):
+            return None
+        return builder
 
     def add_messages(self, messages: Sequence[tuple[int, int, bytes, int, int]]) -> None:
         """Add (channel_id, log_time, data, publish_time, sequence) tuples, in order."""
-        builder = self._Writer__chunk_builder
+        builder = self._open_chunk()
         if builder is None:
             for channel_id, log_time, data, publish_time, sequence in messages:
                 self.add_message(channel_id, log_time, data, publish_time, sequence)
