@@ -38,3 +38,18 @@ def test_decoded_lists_are_independent_copies():
 def reg_paths(reg):
     from softtwin.msgs import schemas_root
     return [schemas_root()]
+
+
+def test_streams_of_one_type_alternating_keep_their_own_names():
+    """`sensors/raw` and `truth/state` are both SensorFrames: their names alternate message by message,
+    more name sets than the cache holds included, and a list changed in place is seen."""
+    reg = SchemaRegistry.default()
+    sets = [[f"n{k}.{i}" for i in range(4 + k)] for k in range(11)]
+    mutable = [f"m{i}" for i in range(6)]
+    for _ in range(3):
+        for names in (*sets, mutable, sets[0], mutable):
+            msg = frame(names, ["u"] * len(names))
+            data = reg.encode(T, msg)
+            assert data == SchemaRegistry(reg_paths(reg)).encode(T, msg)  # a fresh one: nothing cached
+            assert reg.decode(T, data)["channel_names"] == names
+        mutable[2] = mutable[2] + "x"

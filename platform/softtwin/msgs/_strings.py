@@ -45,6 +45,9 @@ def encode_string_op(f: Field):
 
 
 _CACHE_MIN = 4
+_CACHE_ENTRIES = 8
+"""Name arrays kept per field: one message type carries several streams' names (a SensorFrame is both
+`sensors/raw` and `truth/state`), so one entry would be overwritten at every other message."""
 
 
 def encode_string_array_op(f: Field):
@@ -53,20 +56,23 @@ def encode_string_array_op(f: Field):
     fixed = kind == "fixed"
     checked = kind != "unbounded"
     # Name arrays (bone names, channel names, parameter layouts) repeat in every message of a
-    # stream: the bytes of the last value are kept per start alignment and reused when equal.
-    last: dict[int, tuple[object, bytes, int]] = {}
+    # stream: the bytes of recent values are kept per start alignment and reused when equal.
+    recent: list[tuple[int, object, bytes, int]] = []
 
     def op(parts, msg, pos):
         v = msg.get(name)
         tv = type(v)
         if (tv is list or tv is tuple) and len(v) >= _CACHE_MIN:
-            hit = last.get(pos & 3)
-            if hit is not None and tv is type(hit[0]) and v == hit[0]:
-                parts.append(hit[1])
-                return pos + hit[2]
+            phase = pos & 3
+            for hit in recent:
+                if hit[0] == phase and tv is type(hit[1]) and v == hit[1]:
+                    parts.append(hit[2])
+                    return pos + hit[3]
             start, first = len(parts), pos
             pos = encode(parts, v, pos)
-            last[first & 3] = (list(v) if tv is list else v, b"".join(parts[start:]), pos - first)
+            if len(recent) >= _CACHE_ENTRIES:
+                recent.pop()
+            recent.insert(0, (phase, list(v) if tv is list else v, b"".join(parts[start:]), pos - first))
             return pos
         return encode(parts, v, pos)
 

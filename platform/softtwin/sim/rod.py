@@ -157,6 +157,25 @@ class Rod:
             heads.append(h)
         return xs, ys, heads, mx, my
 
+    def _ends1(self, phi: list[float]) -> tuple[list[float], list[float], list[float]]:
+        """The element start points and headings of `_chain1` without the midpoints (what `pose_at` needs)."""
+        e = self.element_mm
+        x0 = self.start_mm
+        cos, sin = math.cos, math.sin
+        xs, ys, heads = [x0], [0.0], [0.0]
+        cx = cy = h = 0.0
+        for p in phi:
+            half = 0.5 * p
+            chord = e * (sin(half) / half if half != 0.0 else 1.0)
+            a = h + half
+            cx += chord * cos(a)
+            cy += chord * sin(a)
+            h += p
+            xs.append(x0 + cx)
+            ys.append(cy)
+            heads.append(h)
+        return xs, ys, heads
+
     def _chain(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Element start points (n + 1, 2: the last is the tip's start), start headings (n + 1,), midpoints (n, 2)."""
         xs, ys, heads, mx, my = self._chain1(phi.tolist())
@@ -188,7 +207,7 @@ class Rod:
         it is straight along x)."""
         q = s if isinstance(s, _Query) else self.query(s)
         phi1 = phi.tolist()
-        xs, ys, heads, _, _ = self._chain1(phi1)
+        xs, ys, heads = self._ends1(phi1)
         px, py, ph = self._at1(phi1, xs, ys, heads, q)
         return np.array((px, py)).T, np.array(ph)
 
