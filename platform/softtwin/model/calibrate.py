@@ -36,6 +36,7 @@ from softtwin.model.network import MlpNetwork
 from softtwin.model.ridge import ALPHAS, export_ridge_onnx, fit_ridge
 from softtwin.model.split import DESCRIPTIONS, METHODS, SplitError, make_split, random_split
 from softtwin.model.trainbr import EpochInfo, TrainbrConfig, TrainResult, trainbr
+from softtwin.model.unit_facts import card_path_for
 
 CARD_FORMAT = "softtwin.model-card/1"
 BoneErrorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -418,12 +419,6 @@ def write_baseline(model, card: dict, path: str | Path) -> tuple[Path, Path]:
     cp = card_path_for(path)
     write_json(cp, card)
     return path, cp
-
-
-def card_path_for(model_path: str | Path) -> Path:
-    """`model.onnx` -> `model.card.json` (beside it)."""
-    p = Path(model_path)
-    return p.with_name((p.name[:-5] if p.name.endswith(".onnx") else p.name) + ".card.json")
 
 
 def write_model(result: CalibrationResult, path: str | Path, *, dtype: str = "float64") -> tuple[Path, Path]:

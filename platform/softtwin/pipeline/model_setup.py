@@ -9,21 +9,24 @@ from typing import Callable
 import numpy as np
 
 from softtwin.model.dataset import save_dataset
+from softtwin.model.unit_facts import marker_s_from_meta
 from softtwin.profiles import RobotProfile
 from softtwin.sim.dataset import make_calibration_dataset
 from softtwin.sim.kinematics import Kinematics
 
 
-def bone_error_fn(profile: RobotProfile) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def bone_error_fn(profile: RobotProfile, marker_s_mm: tuple[float, ...] | None = None
+                  ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """(predicted markers (N, 2M), true bellow angles (N, n)) -> bone position errors (N, bones) in mm.
 
-    Predicted bones come from the shape stage on the predicted markers; true
-    bones from the virtual actuator's kinematics at the bones' rest arc lengths.
+    Predicted bones come from the shape stage on the predicted markers (placed from `marker_s_mm`, the
+    arc lengths measured on the unit, as the live stage does; None: the nominal ones); true bones from
+    the virtual actuator's kinematics at the bones' rest arc lengths.
     """
     # lazy: pulls in scipy
-    from softtwin.shape import ArmatureSolver
+    from softtwin.shape.stage import ShapeCore
 
-    shape = ArmatureSolver(profile)
+    shape = ShapeCore(profile, marker_s_mm=marker_s_mm).core
     kin = Kinematics(profile)
     rest_s = np.array([b.rest_s_mm for b in profile.bones])
     dims = profile.markers.dims
@@ -60,7 +63,8 @@ def ensure_model(profile: RobotProfile, model_path: Path, n: int = 1000, seed: i
     save_dataset(data_path, ds)
     say(f"training the {profile.sensors.n_inputs}-10-{ds.targets.shape[1]} network "
         f"(Levenberg-Marquardt + Bayesian regularisation) ...")
-    result = calibrate(ds, CalibrationConfig(seed=seed), bone_error=bone_error_fn(profile), dataset_path=data_path)
+    bones = bone_error_fn(profile, marker_s_from_meta(ds.meta, profile))
+    result = calibrate(ds, CalibrationConfig(seed=seed), bone_error=bones, dataset_path=data_path)
     model_path.parent.mkdir(parents=True, exist_ok=True)
     model, card_path = write_model(result, model_path)
     card = load_card(card_path)
@@ -79,7 +83,7 @@ def holdout_errors(profile: RobotProfile, network, seed: int, n: int = HOLDOUT_N
     from softtwin.model.calibrate import evaluate_dataset
 
     ds = make_calibration_dataset(profile, n=n, seed=seed)
-    res = evaluate_dataset(network, ds, bone_error=bone_error_fn(profile))
+    res = evaluate_dataset(network, ds, bone_error=bone_error_fn(profile, marker_s_from_meta(ds.meta, profile)))
     res["n"] = n
     res["seed"] = seed
     res["contact_samples"] = int(ds.contact.sum()) if ds.contact is not None else 0

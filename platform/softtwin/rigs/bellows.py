@@ -10,6 +10,7 @@ from pathlib import Path
 
 from softtwin.bus.node import StageSpec
 from softtwin.errors import ConfigError
+from softtwin.model.unit_facts import measured_marker_s_mm
 from softtwin.profiles import RobotProfile
 from softtwin.rigs.config import PipelineConfig, camera_model_of, given_camera_model
 from softtwin.shape.stage import ShapeCore
@@ -54,7 +55,8 @@ class BellowsRig:
             from softtwin.model.pose_stage import PoseCore
             return PoseCore(profile, model_path=config.model_path)
         if name == "shape":
-            return ShapeCore(profile)
+            model = config.model_path or self.default_model(profile)
+            return ShapeCore(profile, marker_s_mm=measured_marker_s_mm(model, profile))
         if name == "skin":
             return SkinCore(profile, SkinConfig(config.mesh_vertices, config.mesh_rate_hz),
                             self.mesh_rig(profile, config.mesh_vertices))

@@ -26,9 +26,13 @@ class ShapeCore:
 
     outputs = ("spline", "armature")
 
-    def __init__(self, profile: RobotProfile) -> None:
+    def __init__(self, profile: RobotProfile, marker_s_mm: tuple[float, ...] | None = None) -> None:
+        """`marker_s_mm`: where the markers sit on this unit, as measured at calibration (the bones are placed
+        from them); None: the profile's nominal places."""
         self.profile = profile
-        self.core = ArmatureSolver(profile)
+        self.core = (ArmatureSolver(profile) if marker_s_mm is None
+                     else ArmatureSolver(profile, marker_rest_s_mm=tuple(float(s) for s in marker_s_mm)))
+        self.marker_s_mm = self.core.config.marker_rest_s_mm
         self.dims = profile.markers.dims
         self.rejected = 0
         layout = self.core.layout
