@@ -8,6 +8,10 @@ latency is its receive time minus the stamp (one clock, one machine).
 Runs: (a) 1 client and (b) 10 clients at the headset rate (60 Hz); (c) one client while the
 publisher goes as fast as it can: delivered vs published and the latest-wins replacements, and
 whether the client ends on the newest message (no backlog).
+
+Each run is followed by the bare library on the same work (:class:`BareBroadcast`: a plain
+``websockets`` server and its ``broadcast``), same payloads, same rate, same client process, so
+the ratio ours/bare of p50, p99 and the delivered rate is what the fan-out costs on this machine now.
 """
 
 from __future__ import annotations
@@ -15,8 +19,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -45,6 +51,75 @@ def _finger_pose():
     return profile.bone_names, p, q
 
 
+class BareBroadcast:
+    """The bare library doing the fan-out's work: a ``websockets`` server whose handler only waits for
+    the close, and ``broadcast(server.connections, frame)`` per message, the library's documented
+    fan-out (no latest-wins, no HTTP files, no JSON check). Its own asyncio loop in its own thread, as
+    the fanout's, so the publisher hands each frame over with ``call_soon_threadsafe``."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.host, self.port = host, port
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._server = None
+        self._stop: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bare-websocket", daemon=True)
+
+    def start(self) -> int:
+        self._thread.start()
+        if not self._ready.wait(10.0) or self._server is None:
+            raise RuntimeError("the bare websockets server did not start")
+        return self.port
+
+    def publish(self, topic: str, payload: bytes | str) -> None:
+        """The same text frame as the fanout's, put together without checking the payload."""
+        text = payload.decode() if isinstance(payload, bytes) else payload
+        frame = '{"topic":' + json.dumps(topic) + ',"payload":' + text + "}"
+        self._loop.call_soon_threadsafe(self._broadcast, frame)
+
+    def _broadcast(self, frame: str) -> None:
+        self._broadcast_fn(self._server.connections, frame)
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._serve())
+        finally:
+            self._ready.set()   # start() reports a server that never came up
+
+    async def _serve(self) -> None:
+        # lazy: pulls in websockets
+        from websockets.asyncio.server import broadcast, serve
+
+        async def handler(ws) -> None:
+            await ws.wait_closed()
+
+        self._broadcast_fn = broadcast
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        async with serve(handler, self.host, self.port) as server:
+            self._server = server
+            self.port = list(server.sockets)[0].getsockname()[1]
+            self._ready.set()
+            await self._stop.wait()
+
+    def close(self) -> None:
+        if self._loop is not None and self._stop is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._stop.set)
+            except RuntimeError:
+                pass
+        self._thread.join(10.0)
+
+
+def ratios_to_bare(ours: dict, bare: dict) -> dict:
+    """Ours as a multiple of the bare library's figure of the same case (None where a side has none):
+    latency p50/p99 (above 1: slower) and the delivered rate (below 1: fewer messages through)."""
+    def div(a, b):
+        return None if a is None or b is None or not b > 0 or a != a else a / b
+    return {"p50": div(ours.get("p50_ms"), bare.get("p50_ms")), "p99": div(ours.get("p99_ms"), bare.get("p99_ms")),
+            "delivered_rate": div(ours.get("delivered_rate_hz"), bare.get("delivered_rate_hz"))}
+
+
 def _start_clients(url: str, n: int) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "softtwin_bench.websocket", "--client", url, "--clients", str(n)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -71,15 +146,20 @@ def _run_case(fanout, url: str, clients: int, rate_hz: float, seconds: float, na
     out, err = proc.communicate(timeout=60)
     result = json.loads(out.strip().splitlines()[-1]) if out.strip() else {"error": err}
     result.update(published=n, publish_rate_hz=n / elapsed, clients=clients)
+    first, last = result.pop("first_ns", None), result.pop("last_ns", None)
+    span_s = (last - first) / 1e9 if first is not None and last is not None else 0.0
+    # per client, intervals between first and last receipt: a backlog draining after the publisher stopped counts
+    per_client = result.get("received", 0) / clients
+    result["delivered_rate_hz"] = (per_client - 1) / span_s if span_s > 0 and per_client > 1 else None
     return result
 
 
-def run_websocket_bench(seconds: float = 3.0, rate_hz: float = 60.0, many: int = 10) -> dict:
+def run_websocket_bench(seconds: float = 3.0, rate_hz: float = 60.0, many: int = 10, bare: bool = True) -> dict:
     # lazy: pulls in websockets
     from softtwin.gateway.websocket import WebSocketFanout
 
     names, p, q = _finger_pose()
-    results = {"payload_bytes": len(_payload(1, time.time_ns(), names, p, q))}
+    results = {"payload_bytes": len(_payload(1, time.time_ns(), names, p, q)), "load_start": list(os.getloadavg())}
     for key, clients, rate in (("one_client", 1, rate_hz), ("many_clients", many, rate_hz),
                                ("saturated_one_client", 1, 0.0)):
         fanout = WebSocketFanout("127.0.0.1", 0, None, {})
@@ -90,7 +170,20 @@ def run_websocket_bench(seconds: float = 3.0, rate_hz: float = 60.0, many: int =
             results[key] = r
         finally:
             fanout.close()
+        if bare:  # right after ours: the same case on the bare library
+            r["bare"] = run_bare_case(clients, rate, seconds, names, p, q)
+    results["load_end"] = list(os.getloadavg())
     return finish(results)
+
+
+def run_bare_case(clients: int, rate_hz: float, seconds: float, names, p, q) -> dict:
+    """One case on :class:`BareBroadcast`: the same publisher loop and client process as ours."""
+    server = BareBroadcast()
+    port = server.start()
+    try:
+        return _run_case(server, f"ws://127.0.0.1:{port}/ws", clients, rate_hz, seconds, names, p, q)
+    finally:
+        server.close()
 
 
 def format_websocket_bench(r: dict) -> str:
@@ -106,7 +199,31 @@ def format_websocket_bench(r: dict) -> str:
                      f"max {c['max_ms']:.2f} ms; published {c['published']} ({c['publish_rate_hz']:.0f}/s), "
                      f"received {c['received']} over all clients, replaced (latest-wins) {c['frames_replaced']}, "
                      f"every client ended on the newest: {c['all_ended_on_newest']}")
+        b = c.get("bare")
+        if b is None:
+            continue
+        if "error" in b:
+            lines.append(f"    bare websockets broadcast: failed {b}")
+            continue
+        lines.append(f"    bare websockets broadcast: p50 {b['p50_ms']:.3f} ms, p99 {b['p99_ms']:.3f} ms, "
+                     f"max {b['max_ms']:.2f} ms; published {b['published']} ({b['publish_rate_hz']:.0f}/s), "
+                     f"delivered {_rate(b.get('delivered_rate_hz'))} per client "
+                     f"(ours {_rate(c.get('delivered_rate_hz'))}), "
+                     f"ended on the newest: {b['all_ended_on_newest']}")
+        ratio = c.get("ratio_to_bare") or {}
+        lines.append(f"    ours/bare: p50 {_x(ratio.get('p50'))}, p99 {_x(ratio.get('p99'))}, "
+                     f"delivered rate {_x(ratio.get('delivered_rate'))}")
+    if "load_start" in r:
+        lines.append(f"  load average {r['load_start'][0]:.2f} -> {r['load_end'][0]:.2f}")
     return "\n".join(lines)
+
+
+def _rate(v) -> str:
+    return "n/a" if v is None else f"{v:.0f}/s"
+
+
+def _x(v) -> str:
+    return "n/a" if v is None else f"{v:.2f}x"
 
 
 # -- the client process ----------------------------------------------------------------------------
@@ -117,6 +234,7 @@ async def _clients(url: str, n: int) -> dict:
     latencies: list[int] = []
     last_seq: list[int] = [0] * n
     counts = [0] * n
+    span = [None, None]   # first and last receipt over all clients (ns)
 
     async def one(i: int, ws) -> None:
         async for text in ws:
@@ -126,6 +244,8 @@ async def _clients(url: str, n: int) -> dict:
                 return
             header = frame["payload"]["header"]
             latencies.append(now - (header["stamp"]["secs"] * 1_000_000_000 + header["stamp"]["nsecs"]))
+            span[0] = span[0] or now
+            span[1] = now
             last_seq[i] = header["seq"]
             counts[i] += 1
 
@@ -137,7 +257,8 @@ async def _clients(url: str, n: int) -> dict:
     lat = np.array(latencies, dtype=np.float64) / 1e6
     return {"received": int(sum(counts)), "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
-            "max_ms": float(lat.max()) if lat.size else float("nan"), "last_seq": last_seq}
+            "max_ms": float(lat.max()) if lat.size else float("nan"), "last_seq": last_seq,
+            "first_ns": span[0], "last_ns": span[1]}
 
 
 def _client_main(argv: list[str]) -> int:
@@ -151,11 +272,17 @@ def _client_main(argv: list[str]) -> int:
 
 
 def finish(results: dict) -> dict:
-    """Mark whether each client's last message was the last one published (no backlog left)."""
+    """Mark whether each client's last message was the last one published (no backlog left), for ours
+    and the bare case beside it; then the ratios ours/bare."""
     for v in results.values():
-        if isinstance(v, dict) and "last_seq" in v:
-            v["all_ended_on_newest"] = all(s == v["published"] for s in v["last_seq"])
-            del v["last_seq"]
+        if not isinstance(v, dict):
+            continue
+        for case in (v, v.get("bare")):
+            if isinstance(case, dict) and "last_seq" in case:
+                case["all_ended_on_newest"] = all(s == case["published"] for s in case["last_seq"])
+                del case["last_seq"]
+        if isinstance(v.get("bare"), dict) and "error" not in v and "error" not in v["bare"]:
+            v["ratio_to_bare"] = ratios_to_bare(v, v["bare"])
     return results
 
 
