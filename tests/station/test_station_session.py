@@ -169,6 +169,21 @@ def test_bench_session_reports_its_figures():
     c = r["none"]
     assert c["requests"] >= 1 and c["samples"] <= c["requests"] and c["recorded"] >= c["samples"]
     assert c["jitter_p99_ms"] >= c["jitter_p50_ms"] >= 0
-    assert "camera none" in format_session_bench(r)
+    # the bare pyserial loop ran beside it against its own emulator process (figures, not speed)
+    b = c["bare"]
+    assert b["requests"] >= 2 and 1 <= b["answers"] <= b["requests"] and b["rate_hz"] > 0
+    assert b["jitter_max_ms"] >= b["jitter_p99_ms"] >= b["jitter_p50_ms"] > 0
+    for k in ("p50", "p99", "max"):
+        assert c["ratio_to_bare"][k] == pytest.approx(c[f"jitter_{k}_ms"] / b[f"jitter_{k}_ms"])
+    text = format_session_bench(r)
+    assert "camera none" in text and "bare pyserial loop" in text and "ours/bare jitter" in text
     with pytest.raises(ValueError):
         run_session_bench(0.0)
+
+
+def test_jitter_ratios_are_none_without_a_bare_figure():
+    from softtwin_bench.station import jitter_ratios
+
+    ours = {"jitter_p50_ms": 0.5, "jitter_p99_ms": 3.0, "jitter_max_ms": 4.0}
+    assert jitter_ratios(ours, {"jitter_p50_ms": 0.25, "jitter_p99_ms": 0.0}) == {"p50": 2.0, "p99": None,
+                                                                                  "max": None}
