@@ -171,4 +171,4 @@ def _ms(v) -> str:
 
 
 def _x(v) -> str:
-    return "n/a" if v is None else f"{v:.2f}x"
+    return "n/a" if v is None else f"{v:.3g}x"

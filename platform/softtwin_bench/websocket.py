@@ -223,7 +223,7 @@ def _rate(v) -> str:
 
 
 def _x(v) -> str:
-    return "n/a" if v is None else f"{v:.2f}x"
+    return "n/a" if v is None else f"{v:.3g}x"
 
 
 # -- the client process ----------------------------------------------------------------------------
