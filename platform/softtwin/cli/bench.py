@@ -364,7 +364,8 @@ BENCHES = (
      "per-step breakdown"),
     ("session", _session_arguments, _run_session,
      "the softtwin session loop against the emulated station, recorded: "
-     "10 Hz sampling and host-stamp jitter (p99 target < 2 ms), without and with the camera"),
+     "10 Hz sampling and host-stamp jitter (p99 target < 2 ms), without and with the camera, "
+     "beside a bare pyserial loop on the same grid"),
     ("skinning", _skinning_arguments, _run_skinning,
      "skinning cost against vertex count and influences (table and plot)"),
     ("pipeline", _pipeline_arguments, _run_pipeline,
@@ -376,7 +377,8 @@ BENCHES = (
      "10 robots x 100 Hz through the gateway with its RSS over time, broker restarts"),
     ("websocket", _websocket_arguments, _run_websocket,
      "the gateway's WebSocket fan-out: publish -> client latency for 1 and "
-     "10 clients at 60 Hz, and latest-wins under a flat-out publisher"),
+     "10 clients at 60 Hz, and latest-wins under a flat-out publisher, beside the bare "
+     "websockets broadcast"),
     ("view", _view_arguments, _run_view,
      "softtwin view --save of a recording vs real time and vs rerun mcap "
      "convert; pipeline latency with and without a live viewer logging the 100 k mesh at 30 Hz"),
