@@ -34,6 +34,7 @@ from softtwin.ids import validate_robot_id
 from softtwin.mcapio.records import RecordingError
 from softtwin.pipeline.model_setup import ensure_model
 from softtwin.profiles import load_profile
+from softtwin_bench.bare_soak import bare_ratios, run_bare_soak, soak_payloads
 from softtwin_bench.pipeline import profile_arg
 from softtwin_bench.procs import (
     BenchError,
@@ -92,6 +93,8 @@ class SoakConfig:
     layout: str = "robot"
     robots_per_process: int = 1
     """Layout `robot`: robots served by one `softtwin run --robot A --robot B ...` (one pipeline each)."""
+    bare_seconds: float = 60.0
+    """After the soak, the same traffic through the bare libraries for this long (0: not run)."""
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
@@ -105,6 +108,8 @@ class SoakConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not 1 <= self.robots <= 50:
             raise ConfigError(f"robots must be 1..50, got {self.robots}")
+        if not self.bare_seconds >= 0:
+            raise ConfigError(f"bare_seconds must not be negative, got {self.bare_seconds}")
         if self.min_available_mib < 0:
             raise ConfigError(f"min_available_mib must not be negative, got {self.min_available_mib}")
         if self.warmup_s is not None and self.warmup_s < 0:
@@ -460,8 +465,25 @@ def run_soak(cfg: SoakConfig, model: Path | None = None, keep: Path | None = Non
         say("checking the session: split files (mcap reader, softtwin info), one timeline ...")
         result.update(_verdicts(cfg, robots, summaries, sampler, output, result["sources_s"],
                                 result.get("mqtt_latency", {}).get("unparsed", 0)))
+        if cfg.bare_seconds > 0:
+            result["bare"] = _bare_reference(cfg, prof, Path(model), robots, work, say)
+            result["bare_ratios"] = bare_ratios(result["cpu_cores_by_kind"], result["source_rate_hz"]["median"],
+                                                result["bare"])
         result["kept"] = str(work) if keep is not None else None
     return result
+
+
+def _bare_reference(cfg: SoakConfig, prof, model: Path, robots: list[str], work: Path, say) -> dict:
+    """The same traffic through the bare libraries (`softtwin_bench.bare_soak`) on a broker of its own."""
+    say(f"the bare reference: the same streams through bare Zenoh, mcap and paho processes for "
+        f"{cfg.bare_seconds:g} s ...")
+    payloads = soak_payloads(prof.name, model, cfg.mesh_vertices)
+    broker = Broker(work)
+    broker.start()
+    try:
+        return run_bare_soak(robots, cfg.rate_hz, cfg.bare_seconds, payloads, broker.port, work, cfg.mesh_rate_hz)
+    finally:
+        broker.kill()
 
 
 def _verdicts(cfg: SoakConfig, robots: list[str], summaries: dict, sampler: _Sampler, output: Path,

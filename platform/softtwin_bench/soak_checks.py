@@ -277,6 +277,10 @@ def _ms(v: float | None) -> str:
     return f">= {top_ms - LATENCY_BIN_NS / 1e6:.0f} ms" if v >= top_ms - LATENCY_BIN_NS / 1e6 else f"{v:.2f} ms"
 
 
+def _x(v) -> str:
+    return "-" if v is None else f"{v:.2f}x"
+
+
 def format_soak(r: dict) -> str:
     c, m, d, tl = r["config"], r["machine"], r["drops"], r["timeline"]
     w = r["memory_worst"]
@@ -322,6 +326,16 @@ def format_soak(r: dict) -> str:
              f"{_ok(bool(tl.get('count_matches')) and bool(tl.get('monotonic')))}  (stated "
              f"{tl.get('messages_stated')}, {tl.get('time_backwards')} steps back in time, "
              f"{tl.get('latched_repeats')} latched repeats emitted once, {tl.get('duration_s', 0):.0f} s)"]
+    bare, ratio = r.get("bare"), r.get("bare_ratios") or {}
+    if bare:
+        cores = bare["cores"]
+        lines.append(f"  bare libraries, same streams ({bare['seconds']:g} s: Zenoh publisher, mcap Writer, paho "
+                     f"relay): sources {bare['source_rate_hz']['median']:.1f} Hz, {bare['recorded']} recorded, "
+                     f"{bare['mqtt_received']} of {bare['relayed']} over MQTT; cores publisher "
+                     f"{cores['publisher']:.2f}, "
+                     f"recorder {cores['recorder']:.2f}, relay {cores['relay']:.2f}; ours/bare cores: "
+                     + ", ".join(f"{k} {_x(ratio.get(k))}" for k in ("run", "recorder", "gateway"))
+                     + f"; source rate {_x(ratio.get('source_rate'))}")
     lines[1:1] = early
     for f in r["splits"]:
         lines.append(f"    {Path(f['path']).name}: {f['messages_read']} messages, {f['size_mb']:.1f} MB, "

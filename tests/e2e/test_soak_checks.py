@@ -209,3 +209,16 @@ def test_rss_max_per_split_period_and_the_default_warmup():
     assert SoakConfig(minutes=30, split_minutes=5).effective_warmup_s == 360.0
     assert SoakConfig(minutes=3, split_minutes=5).effective_warmup_s == 60.0  # a third of a short run
     assert SoakConfig(minutes=30, warmup_s=20).effective_warmup_s == 20.0
+
+
+def test_bare_ratios_are_ours_over_the_bare_libraries():
+    from softtwin_bench.bare_soak import bare_ratios
+
+    bare = {"cores": {"publisher": 0.2, "recorder": 0.25, "relay": 0.1}, "source_rate_hz": {"median": 100.0}}
+    r = bare_ratios({"run": 0.9, "recorder": 0.5, "gateway": 0.3, "bench": 0.1}, 90.0, bare)
+    assert r == pytest.approx({"run": 4.5, "recorder": 2.0, "gateway": 3.0, "source_rate": 0.9})
+    none = bare_ratios({}, 90.0, {"cores": {"publisher": 0.0, "recorder": 0.2, "relay": 0.1},
+                                  "source_rate_hz": {"median": 0.0}})
+    assert none == {"run": None, "recorder": None, "gateway": None, "source_rate": None}
+    with pytest.raises(ValueError):
+        SoakConfig(bare_seconds=-1)

@@ -23,18 +23,22 @@ pytestmark = pytest.mark.skipif(shutil.which("mosquitto") is None and not Path("
                                 reason="needs mosquitto (apt-get install mosquitto)")
 
 
-@pytest.mark.parametrize("layout, per_process, kinds", [("robot", 2, ("run",)),
-                                                      ("stage", 1, ("source", "ffnn", "shape", "skin"))])
-def test_short_soak_splits_timeline_no_drops(tmp_path, layout, per_process, kinds):
-    """The robot layout with both robots in one `softtwin run` (one pipeline each)."""
+@pytest.mark.parametrize("layout, per_process, kinds, bare_s", [("robot", 2, ("run",), 3),
+                                                              ("stage", 1, ("source", "ffnn", "shape", "skin"), 0)])
+def test_short_soak_splits_timeline_no_drops(tmp_path, layout, per_process, kinds, bare_s):
+    """The robot layout with both robots in one `softtwin run` (one pipeline each), then its bare reference."""
     work = tmp_path / "soak"
     p = run_softtwin("bench", "soak", "--minutes", str(15 / 60), "--robots", "2", "--split-minutes", str(5 / 60),
                      "--rss-period", "1", "--warmup", "2", "--layout", layout, "--robots-per-process",
-                     str(per_process), "--keep", str(work), "--json", timeout=400)
+                     str(per_process), "--bare-seconds", str(bare_s), "--keep", str(work), "--json", timeout=400)
     assert p.returncode == 0, p.stderr[-2000:]
     r = json.loads(p.stdout)
     assert r["config"]["layout"] == layout
     assert f"layout {layout} (" in format_soak(r)
+    if bare_s:
+        _check_bare(r)
+    else:
+        assert "bare" not in r and "bare libraries" not in format_soak(r)
 
     splits = r["splits"]
     assert len(splits) >= 3, [s["path"] for s in splits]  # 15 s + start-up at 5 s per split
@@ -100,3 +104,16 @@ def test_soak_with_a_model_that_is_not_onnx_fails_cleanly(tmp_path):
         except OSError:
             continue
     assert not left, f"stage processes of {robot} left running: {left}"
+
+
+def _check_bare(r: dict) -> None:
+    """The bare reference ran its real processes: every robot's streams published, recorded and relayed."""
+    bare, ratios = r["bare"], r["bare_ratios"]
+    assert bare["robots"] == 2 and bare["source_rate_hz"]["min"] > 0
+    assert {"sensors/raw", "truth/state", "markers", "spline", "armature", "mesh"} <= set(bare["streams"])
+    assert all(n > 0 for n in bare["payload_bytes"].values())
+    assert bare["recorded"] > 0 and bare["relayed"] > 0 and 0 < bare["mqtt_received"] <= bare["relayed"]
+    assert all(bare["cores"][role] > 0 for role in ("publisher", "recorder", "relay"))
+    assert ratios["run"] == pytest.approx(r["cpu_cores_by_kind"]["run"] / bare["cores"]["publisher"])
+    assert ratios["source_rate"] == pytest.approx(r["source_rate_hz"]["median"] / bare["source_rate_hz"]["median"])
+    assert "bare libraries, same streams" in format_soak(r)

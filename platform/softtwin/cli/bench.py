@@ -146,6 +146,9 @@ def _soak_arguments(p: argparse.ArgumentParser) -> None:
                    "process per stage (source, ffnn, shape, skin) per robot")
     p.add_argument("--robots-per-process", type=int, default=1, metavar="N",
                    help="layout robot: N robots per `softtwin run` process (one pipeline each, default 1)")
+    p.add_argument("--bare-seconds", type=float, default=60.0, metavar="S",
+                   help="after the soak, the same streams through bare Zenoh, mcap and paho processes for S "
+                   "seconds, ours/bare printed (default 60; 0: not run)")
     add_cpu_latency_argument(p)
     p.add_argument("--model", type=Path, default=None, help="ONNX model (default: train one into the work folder)")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR",
@@ -338,7 +341,8 @@ def _run_soak(args: argparse.Namespace) -> int:
     try:
         cfg = SoakConfig(minutes=args.minutes, robots=args.robots, rate_hz=args.rate,
                          split_minutes=args.split_minutes, rss_period_s=args.rss_period, warmup_s=args.warmup,
-                         layout=args.layout, robots_per_process=args.robots_per_process)
+                         layout=args.layout, robots_per_process=args.robots_per_process,
+                         bare_seconds=args.bare_seconds)
         results = run_soak(cfg, model=args.model, keep=args.keep, say=_say)
     except (ConfigError, BenchError, RuntimeError) as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
