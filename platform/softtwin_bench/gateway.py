@@ -157,6 +157,41 @@ def _latency_run(prof, model: Path, counts: list[np.ndarray], broker: Broker, ra
             "stages": {k: {"step_p50_us": v.get("step_p50_us")} for k, v in stages.items()}}
 
 
+def _latency_rounds(prof, model: Path, counts: list[np.ndarray], broker: Broker, rate_hz: float, seconds: float,
+                    startup_timeout_s: float, rounds: int, say: Callable[[str], None]) -> dict:
+    """Ours and the bare chain in `rounds` pairs, the order swapped every round (a load spike lands on
+    either side as often): the round with the median p50 ratio is reported in full, with every round's
+    figures and the median ratios beside it."""
+    pairs: list[dict] = []
+    for k in range(rounds):
+        order = ("ours", "bare") if k % 2 == 0 else ("bare", "ours")
+        pair: dict = {}
+        for which in order:
+            if which == "ours":
+                say(f"(a) round {k + 1}/{rounds}: sensor -> ffnn -> shape -> gateway -> mosquitto -> paho, "
+                    f"{rate_hz:g} Hz for {seconds:g} s ...")
+                pair["ours"] = _latency_run(prof, model, counts, broker, rate_hz, seconds, startup_timeout_s)
+            else:
+                say(f"    round {k + 1}/{rounds}: the bare chain on the same broker (3 Zenoh relay processes "
+                    f"forwarding bytes, one paho QoS 0 publish), {rate_hz:g} Hz for {seconds:g} s ...")
+                pair["bare"] = _bare_run(broker, rate_hz, seconds)
+        ours, bare = pair["ours"]["sensor_to_mqtt"], pair["bare"]
+        pair["ratio_p50"] = ours["p50_ms"] / bare["p50_ms"]
+        pair["ratio_p99"] = ours["p99_ms"] / bare["p99_ms"]
+        pairs.append(pair)
+    by_ratio = sorted(pairs, key=lambda p: p["ratio_p50"])
+    middle = by_ratio[len(by_ratio) // 2]
+    lat = dict(middle["ours"])
+    lat["bare_chain"] = middle["bare"]
+    lat["ratio_p50"] = float(np.median([p["ratio_p50"] for p in pairs]))
+    lat["ratio_p99"] = float(np.median([p["ratio_p99"] for p in pairs]))
+    lat["rounds"] = [{"first": "ours" if k % 2 == 0 else "bare", "ours_p50_ms": p["ours"]["sensor_to_mqtt"]["p50_ms"],
+                      "ours_p99_ms": p["ours"]["sensor_to_mqtt"]["p99_ms"], "bare_p50_ms": p["bare"]["p50_ms"],
+                      "bare_p99_ms": p["bare"]["p99_ms"], "ratio_p50": p["ratio_p50"], "ratio_p99": p["ratio_p99"]}
+                     for k, p in enumerate(pairs)]
+    return lat
+
+
 def _bare_run(broker: Broker, rate_hz: float, seconds: float) -> dict:
     """The floor of (a): the same hops, each process only forwarding bytes (`softtwin_bench.bare_chain`)."""
     ep = [endpoint(p) for p in listen_ports(4)]
@@ -271,8 +306,11 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
                       seconds: float = 5.0, robots: int = 10, robot_rate_hz: float = 100.0, minutes: float = 1.0,
                       rss_period_s: float = 5.0, reconnects: int = 3, train_samples: int = 300,
                       startup_timeout_s: float = 90.0, parts: tuple[str, ...] = ("latency", "throughput"),
+                      rounds: int = 3,
                       mosquitto: str = MOSQUITTO, say: Callable[[str], None] = lambda _m: None) -> dict:
     """The measurements of the module docstring (reconnect runs at the end of the throughput run)."""
+    if rounds < 1:
+        raise ValueError(f"rounds must be at least 1, got {rounds}")
     unknown = set(parts) - {"latency", "throughput"}
     if unknown:
         raise ValueError(f"unknown bench part(s): {', '.join(sorted(unknown))}")
@@ -293,16 +331,8 @@ def run_gateway_bench(model: Path | None = None, *, profile: str = "bellows-fing
                         "paper": dict(PAPER), "targets": dict(TARGETS)}
         try:
             if "latency" in parts:
-                say("(a) sensor -> ffnn -> shape -> gateway -> mosquitto -> paho, "
-                    f"{rate_hz:g} Hz for {seconds:g} s ...")
-                result["latency"] = _latency_run(prof, Path(model), inputs.counts, broker, rate_hz, seconds,
-                                                 startup_timeout_s)
-                say(f"    the bare chain on the same broker: 3 Zenoh relay processes forwarding bytes, one paho "
-                    f"publish (QoS 0), {rate_hz:g} Hz for {seconds:g} s ...")
-                lat = result["latency"]
-                lat["bare_chain"] = bare = _bare_run(broker, rate_hz, seconds)
-                lat["ratio_p50"] = lat["sensor_to_mqtt"]["p50_ms"] / bare["p50_ms"]
-                lat["ratio_p99"] = lat["sensor_to_mqtt"]["p99_ms"] / bare["p99_ms"]
+                result["latency"] = _latency_rounds(prof, Path(model), inputs.counts, broker, rate_hz, seconds,
+                                                    startup_timeout_s, rounds, say)
             if "throughput" in parts:
                 say(f"(b) {robots} robots x {robot_rate_hz:g} Hz through the gateway for {minutes:g} min, RSS every "
                     f"{rss_period_s:g} s; then (c) {reconnects} broker restarts ...")
@@ -337,6 +367,12 @@ def format_gateway_bench(r: dict) -> str:
                          f"QoS 0 publish; {bare['received']} of {bare['sent']}): p50 {bare['p50_ms']:.2f} ms, p99 "
                          f"{bare['p99_ms']:.2f} ms; ours/bare p50 {a['ratio_p50']:.2f}x, p99 {a['ratio_p99']:.2f}x "
                          f"(target p50 <= {TARGETS['p50_over_bare']}x)")
+        rows = a.get("rounds") or []
+        if len(rows) > 1:
+            lines.append(f"    {len(rows)} rounds, the order swapped each round (the median one above; ratios are "
+                         "medians): " + "; ".join(
+                             f"{k + 1} ({row['first']} first) ours {row['ours_p50_ms']:.2f} / bare "
+                             f"{row['bare_p50_ms']:.2f} ms = {row['ratio_p50']:.2f}x" for k, row in enumerate(rows)))
     b = r.get("throughput")
     if b:
         m = b["armature_to_mqtt"]

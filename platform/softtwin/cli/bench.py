@@ -93,6 +93,8 @@ def _gateway_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rss-period", type=float, default=5.0, metavar="S", help="RSS sampling period (default 5 s)")
     p.add_argument("--parts", default="latency,throughput", metavar="A,B",
                    help="latency (with the bare chain beside it), throughput (with broker restarts); default both")
+    p.add_argument("--rounds", type=int, default=3, metavar="N",
+                   help="latency: N rounds of ours and the bare chain, the order swapped each round (default 3)")
     p.add_argument("--json", action="store_true")
     add_cpu_latency_argument(p)
 
@@ -281,7 +283,7 @@ def _run_gateway(args: argparse.Namespace) -> int:
     try:
         results = run_gateway_bench(args.model, rate_hz=args.rate, seconds=args.seconds, robots=args.robots,
                                     robot_rate_hz=args.robot_rate, minutes=args.minutes,
-                                    rss_period_s=args.rss_period, say=_say,
+                                    rss_period_s=args.rss_period, say=_say, rounds=args.rounds,
                                     parts=tuple(x.strip() for x in args.parts.split(",") if x.strip()))
     except (BenchError, ValueError) as exc:
         print(f"softtwin: error: {exc}", file=sys.stderr)
