@@ -72,3 +72,16 @@ def zenoh_pair():
 def registry():
     from softtwin.msgs import SchemaRegistry
     return SchemaRegistry.default()
+
+
+@pytest.fixture(scope="session")
+def quick_model(tmp_path_factory):
+    """A briefly trained bellows-finger model, for the benches (their figures do not depend on its accuracy)."""
+    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
+    from softtwin.profiles import load_profile
+    from softtwin.sim.dataset import make_calibration_dataset
+
+    profile = load_profile("bellows-finger")
+    result = calibrate(make_calibration_dataset(profile, n=120, seed=0), CalibrationConfig(restarts=1, epochs=40))
+    path, _ = write_model(result, tmp_path_factory.mktemp("bench-model") / "quick.onnx")
+    return path

@@ -23,7 +23,7 @@ import numpy as np
 import paho.mqtt.client as mqtt
 
 from softtwin.bus.session import BusConfig, open_session
-from softtwin_bench.procs import BenchError
+from softtwin_bench.procs import BenchError, subscribed_client
 
 STAMP = struct.Struct("<q")
 KEYS = ("softtwin/bare/sensors/raw", "softtwin/bare/markers", "softtwin/bare/armature")
@@ -85,16 +85,8 @@ class StampSubscriber:
     def __init__(self, port: int) -> None:
         self.latency_ns: list[int] = []
         self._lock = threading.Lock()
-        subscribed = threading.Event()
-        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bare-sub-{os.getpid()}")
-        self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(TOPIC, 0)
-        self._client.on_subscribe = lambda *_a: subscribed.set()
-        self._client.on_message = self._on_message
-        self._client.connect_async("127.0.0.1", port, keepalive=10)
-        self._client.loop_start()
-        if not subscribed.wait(10):
-            self.close()
-            raise BenchError("the bare chain's MQTT subscriber did not subscribe")
+        self._client = subscribed_client(port, [(TOPIC, 0)], self._on_message, f"bare-sub-{os.getpid()}",
+                                         "the bare chain's MQTT subscriber")
 
     def _on_message(self, _c, _u, msg) -> None:
         t = time.time_ns()

@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from softtwin_bench.procs import BenchError, child_env, endpoint, listen_ports
+from softtwin_bench.procs import BenchError, child_env, endpoint, listen_ports, subscribed_client
 
 ROLES = ("publisher", "recorder", "relay")
 MQTT_TOPIC = "bare/{robot}/armature"
@@ -108,6 +108,17 @@ def _publisher(args) -> dict:
     return {"role": "publisher", "rate_hz": [t / wall for t in ticks], "cpu_s": cpu, "wall_s": wall}
 
 
+def _subscribe_until_stdin_closes(args, key_expr: str, on_sample) -> float:
+    """Subscribe, say "ready", serve until the bench closes our stdin; the CPU seconds it took meanwhile."""
+    session = _session(args.listen, args.connect)
+    sub = session.declare_subscriber(key_expr, on_sample)
+    cpu0 = time.process_time()
+    print("ready", flush=True)
+    sys.stdin.read()
+    sub.undeclare()
+    return time.process_time() - cpu0
+
+
 def _recorder(args) -> dict:
     """Every sample into one MCAP file with mcap's Writer, a channel per key, log time at receipt."""
     from mcap.writer import Writer
@@ -130,16 +141,11 @@ def _recorder(args) -> dict:
             writer.add_message(cid, log_time=t, data=data, publish_time=t)
             count[0] += 1
 
-    session = _session(args.listen, args.connect)
-    sub = session.declare_subscriber("softtwin/**", on_sample)
-    cpu0 = time.process_time()
-    print("ready", flush=True)
-    sys.stdin.read()
-    sub.undeclare()
+    cpu_s = _subscribe_until_stdin_closes(args, "softtwin/**", on_sample)
     with lock:
         writer.finish()
         stream.close()
-    return {"role": "recorder", "written": count[0], "cpu_s": time.process_time() - cpu0}
+    return {"role": "recorder", "written": count[0], "cpu_s": cpu_s}
 
 
 def _relay(args) -> dict:
@@ -156,14 +162,9 @@ def _relay(args) -> dict:
         client.publish(MQTT_TOPIC.format(robot=robot), sample.payload.to_bytes(), qos=0)
         sent[0] += 1
 
-    session = _session(args.listen, args.connect)
-    sub = session.declare_subscriber("softtwin/*/armature", on_sample)
-    cpu0 = time.process_time()
-    print("ready", flush=True)
-    sys.stdin.read()
-    sub.undeclare()
+    cpu_s = _subscribe_until_stdin_closes(args, "softtwin/*/armature", on_sample)
     client.loop_stop()
-    return {"role": "relay", "sent": sent[0], "cpu_s": time.process_time() - cpu0}
+    return {"role": "relay", "sent": sent[0], "cpu_s": cpu_s}
 
 
 # -- the bench side ------------------------------------------------------------------------------------
@@ -171,20 +172,10 @@ class _Counter:
     """Armatures arriving over MQTT, counted per robot (no parse)."""
 
     def __init__(self, port: int) -> None:
-        import paho.mqtt.client as mqtt
-
         self.counts: dict[str, int] = {}
         self._lock = threading.Lock()
-        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bare-soak-count-{os.getpid()}")
-        subscribed = threading.Event()
-        self._client.on_connect = lambda c, *_a: c.subscribe(MQTT_TOPIC.format(robot="+"))
-        self._client.on_subscribe = lambda *_a: subscribed.set()
-        self._client.on_message = self._on_message
-        self._client.connect("127.0.0.1", port, keepalive=30)
-        self._client.loop_start()
-        if not subscribed.wait(10):
-            self.close()
-            raise BenchError("the bare soak's MQTT counter did not subscribe")
+        self._client = subscribed_client(port, [(MQTT_TOPIC.format(robot="+"), 0)], self._on_message,
+                                         f"bare-soak-count-{os.getpid()}", "the bare soak's MQTT counter")
 
     def _on_message(self, _c, _u, msg) -> None:
         robot = msg.topic.split("/")[1]

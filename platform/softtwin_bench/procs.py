@@ -101,6 +101,26 @@ def latency_percentiles_ms(hist: list[int], pcts: tuple[float, ...] = (50.0, 99.
     return out
 
 
+def subscribed_client(port: int, topics, on_message, client_id: str, what: str, configure=None) -> mqtt.Client:
+    """A paho client on the loopback broker at `port`, its network loop running and `topics` subscribed
+    (the broker's SUBACK seen) before it returns; `configure(client)` runs before the connect. BenchError
+    naming `what` when the subscription is not there within 10 s."""
+    subscribed = threading.Event()
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id)
+    client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(topics)
+    client.on_subscribe = lambda *_a: subscribed.set()
+    client.on_message = on_message
+    if configure is not None:
+        configure(client)
+    client.connect_async("127.0.0.1", port, keepalive=10)
+    client.loop_start()
+    if not subscribed.wait(10):
+        client.disconnect()
+        client.loop_stop()
+        raise BenchError(f"{what} did not subscribe")
+    return client
+
+
 class Subscriber:
     """The armature poses and the status messages of every robot, in this process.
 
@@ -127,18 +147,12 @@ class Subscriber:
         self._closing = False
         self.disconnects = 0
 
-        subscribed = threading.Event()
-        self._client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"bench-{os.getpid()}")
-        self._client.reconnect_delay_set(0.02, 0.05)
-        self._client.on_connect = lambda c, _u, _f, rc, _p: None if rc.is_failure else c.subscribe(self.TOPICS)
-        self._client.on_subscribe = lambda *_a: subscribed.set()
-        self._client.on_message = self._on_count_message if counting else self._on_message
-        self._client.on_disconnect = self._on_disconnect
-        self._client.connect_async("127.0.0.1", port, keepalive=10)
-        self._client.loop_start()
-        if not subscribed.wait(10):
-            self.close()
-            raise BenchError("the bench's MQTT subscriber did not subscribe")
+        def configure(client: mqtt.Client) -> None:
+            client.reconnect_delay_set(0.02, 0.05)
+            client.on_disconnect = self._on_disconnect
+
+        self._client = subscribed_client(port, self.TOPICS, self._on_count_message if counting else self._on_message,
+                                         f"bench-{os.getpid()}", "the bench's MQTT subscriber", configure)
 
     def _on_disconnect(self, *_a) -> None:
         if not self._closing:

@@ -10,23 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from softtwin.profiles import load_profile
 from softtwin_bench.gateway import format_gateway_bench, run_gateway_bench
 from softtwin_bench.procs import MOSQUITTO
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(not Path(MOSQUITTO).exists(), reason="mosquitto not installed")]
-
-
-@pytest.fixture(scope="module")
-def quick_model(tmp_path_factory):
-    """A briefly trained model (latency does not depend on its accuracy)."""
-    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
-    from softtwin.sim.dataset import make_calibration_dataset
-
-    profile = load_profile("bellows-finger")
-    result = calibrate(make_calibration_dataset(profile, n=120, seed=0), CalibrationConfig(restarts=1, epochs=40))
-    path, _ = write_model(result, tmp_path_factory.mktemp("gw-bench-model") / "quick.onnx")
-    return path
 
 
 def test_latency_rounds_swap_the_order_and_report_median_ratios(quick_model):

@@ -7,20 +7,7 @@ import math
 
 import pytest
 
-from softtwin.profiles import load_profile
 from softtwin_bench.pipeline import format_pipeline_bench, run_pipeline_bench, stamp_ns_of
-
-
-@pytest.fixture(scope="module")
-def quick_model(tmp_path_factory):
-    """A briefly trained model (timing does not depend on its accuracy)."""
-    from softtwin.model.calibrate import CalibrationConfig, calibrate, write_model
-    from softtwin.sim.dataset import make_calibration_dataset
-
-    profile = load_profile("bellows-finger")
-    result = calibrate(make_calibration_dataset(profile, n=120, seed=0), CalibrationConfig(restarts=1, epochs=40))
-    path, _ = write_model(result, tmp_path_factory.mktemp("bench-model") / "quick.onnx")
-    return path
 
 
 def test_stamp_is_read_from_the_cdr_bytes(registry):
