@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from softtwin_bench.procs import BenchError, child_env, endpoint, listen_ports, subscribed_client
+from softtwin_bench.procs import BenchError, child_env, endpoint, listen_ports, ratio_or_none, subscribed_client
 
 ROLES = ("publisher", "recorder", "relay")
 MQTT_TOPIC = "bare/{robot}/armature"
@@ -251,11 +251,9 @@ def run_bare_soak(robots: list[str], rate_hz: float, seconds: float, payloads: d
 def bare_ratios(ours_cores: dict[str, float], ours_rate_hz: float, bare: dict) -> dict:
     """Ours / bare: cores of each role (run vs publisher, recorder vs recorder, gateway vs relay) and the
     source rate (below 1: ours falls behind where the libraries keep up)."""
-    def div(a, b):
-        return None if a is None or not b or b <= 0 else a / b
     pairs = {"run": "publisher", "recorder": "recorder", "gateway": "relay"}
-    out = {ours: div(ours_cores.get(ours), bare["cores"].get(theirs)) for ours, theirs in pairs.items()}
-    out["source_rate"] = div(ours_rate_hz, bare["source_rate_hz"]["median"])
+    out = {ours: ratio_or_none(ours_cores.get(ours), bare["cores"].get(theirs)) for ours, theirs in pairs.items()}
+    out["source_rate"] = ratio_or_none(ours_rate_hz, bare["source_rate_hz"]["median"])
     return out
 
 

@@ -84,6 +84,14 @@ def armature_stamp_ns(payload: bytes) -> int | None:
     return int(m[1]) * 1_000_000_000 + int(m[2]) if m is not None else None
 
 
+def ratio_or_none(ours: float | None, bare: float | None) -> float | None:
+    """Ours / bare, the benches' ratio to the bare library; None where a side has no figure (None, NaN, or a
+    bare figure that is not positive)."""
+    if ours is None or ours != ours or bare is None or not bare > 0:
+        return None
+    return ours / bare
+
+
 def latency_percentiles_ms(hist: list[int], pcts: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
     """Percentiles of a latency histogram of `LATENCY_BIN_NS` bins (bin centres), NaN when it is empty."""
     total = sum(hist)

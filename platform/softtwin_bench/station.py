@@ -29,6 +29,7 @@ from softtwin.station import protocol as proto
 from softtwin.station.emulated import EmulatorProcess
 from softtwin.station.firmware import FirmwareConfig
 from softtwin.station.session import SessionConfig, StationSession, jitter_stats, plant_config_for, sleep_until
+from softtwin_bench.procs import ratio_or_none
 
 TARGET_P99_MS = 2.0
 
@@ -85,9 +86,7 @@ def bare_serial_loop(profile, seconds: float, rate_hz: float, timeout_s: float =
 
 def jitter_ratios(ours: dict, bare: dict) -> dict:
     """Our jitter p50/p99/max as multiples of the bare loop's (None where a side has no figure)."""
-    def div(a, b):
-        return None if a is None or b is None or not b > 0 else a / b
-    return {k: div(ours.get(f"jitter_{k}_ms"), bare.get(f"jitter_{k}_ms")) for k in ("p50", "p99", "max")}
+    return {k: ratio_or_none(ours.get(f"jitter_{k}_ms"), bare.get(f"jitter_{k}_ms")) for k in ("p50", "p99", "max")}
 
 
 def run_session_bench(seconds: float = 20.0, rate_hz: float = 10.0, cases: tuple[str, ...] = ("none", "sim"),

@@ -30,6 +30,7 @@ import numpy as np
 from softtwin.gateway.coords import unity_local_poses
 from softtwin.gateway.formats import armature_json
 from softtwin.profiles import load_profile
+from softtwin_bench.procs import ratio_or_none
 
 STOP_TOPIC = "softtwin/bench/stop"
 TOPIC = "softtwin/bench/armature"
@@ -114,10 +115,9 @@ class BareBroadcast:
 def ratios_to_bare(ours: dict, bare: dict) -> dict:
     """Ours as a multiple of the bare library's figure of the same case (None where a side has none):
     latency p50/p99 (above 1: slower) and the delivered rate (below 1: fewer messages through)."""
-    def div(a, b):
-        return None if a is None or b is None or not b > 0 or a != a else a / b
-    return {"p50": div(ours.get("p50_ms"), bare.get("p50_ms")), "p99": div(ours.get("p99_ms"), bare.get("p99_ms")),
-            "delivered_rate": div(ours.get("delivered_rate_hz"), bare.get("delivered_rate_hz"))}
+    return {"p50": ratio_or_none(ours.get("p50_ms"), bare.get("p50_ms")),
+            "p99": ratio_or_none(ours.get("p99_ms"), bare.get("p99_ms")),
+            "delivered_rate": ratio_or_none(ours.get("delivered_rate_hz"), bare.get("delivered_rate_hz"))}
 
 
 def _start_clients(url: str, n: int) -> subprocess.Popen:
